@@ -1,0 +1,3 @@
+from ofdpath.cli import main
+
+raise SystemExit(main())

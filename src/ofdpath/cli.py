@@ -1,0 +1,116 @@
+"""Command line: argument parsing, progress and exit codes. No geometry here.
+
+Each command lives in ``ofdpath.commands.<name>`` and provides ``register(subparsers)``, which
+adds its parser and sets ``func`` (called with the parsed namespace, returns an exit code).
+Options shared by several commands are added by the ``add_*_options`` helpers below so that
+every command spells them the same way.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import importlib.util
+import sys
+
+from ofdpath import __version__
+from ofdpath.errors import OfdpathError
+
+# Order of appearance in `ofdpath --help`.
+COMMANDS = ["demo", "plan", "compare", "field", "detect", "detect_bench", "verify", "inspect"]
+
+
+def add_mesh_options(p: argparse.ArgumentParser) -> None:
+    """Intake options: units, scale, tool side, component and hole handling."""
+    g = p.add_argument_group("mesh intake")
+    g.add_argument("--units", choices=["mm", "inch", "m"], default="mm",
+                   help="unit of the file's coordinates (default: mm)")
+    g.add_argument("--scale", type=float, default=1.0, metavar="F",
+                   help="multiply coordinates by F after the unit conversion (default: 1)")
+    g.add_argument("--fit", type=float, default=None, metavar="MM",
+                   help="scale so that the largest extent is MM millimetres (overrides --scale)")
+    g.add_argument("--tool-side", choices=["+z", "-z", "+x", "-x", "+y", "-y"], default="+z",
+                   help="side of the file's coordinates the tool comes from; it becomes +Z of the "
+                        "part (default: +z)")
+    g.add_argument("--largest-component", action="store_true",
+                   help="keep the largest connected component instead of refusing several")
+    g.add_argument("--fill-holes", action="store_true",
+                   help="close the inner boundary loops (holes) before planning")
+
+
+def add_tool_options(p: argparse.ArgumentParser) -> None:
+    """Ball-end mill and tolerance options (mm, mm/s)."""
+    g = p.add_argument_group("tool")
+    g.add_argument("--tool-radius", type=float, default=2.0, metavar="MM",
+                   help="ball radius r in mm (default: 2)")
+    g.add_argument("--scallop", type=float, default=0.1, metavar="MM",
+                   help="maximum scallop height h in mm (default: 0.1)")
+    g.add_argument("--feed", type=float, default=35.0, metavar="MM_S",
+                   help="programmed feed F0 in mm/s (default: 35)")
+
+
+def add_machine_options(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("machine")
+    g.add_argument("--machine", default="haas-vf2tr", metavar="NAME|FILE.toml",
+                   help="built-in machine name or a machine TOML file (default: haas-vf2tr)")
+
+
+def tool_config(args: argparse.Namespace):
+    """Build the checked :class:`~ofdpath.config.ToolConfig` from parsed options."""
+    from ofdpath.config import ToolConfig
+
+    return ToolConfig(radius_mm=args.tool_radius, scallop_mm=args.scallop, feed_mm_s=args.feed)
+
+
+def load_mesh_from_args(args: argparse.Namespace, path: str):
+    """Load and validate a mesh with the intake options of ``args``."""
+    from ofdpath.mesh import load_mesh
+
+    return load_mesh(
+        path,
+        units=args.units,
+        scale=args.scale,
+        fit_mm=args.fit,
+        tool_side=args.tool_side,
+        largest_component=args.largest_component,
+        fill_holes=args.fill_holes,
+    )
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="ofdpath",
+        description="5-axis finishing toolpaths on triangular meshes. Units: mm, s, degrees.",
+    )
+    parser.add_argument("--version", action="version", version=f"ofdpath {__version__}")
+    parser.add_argument("--debug", action="store_true", help="show tracebacks of internal errors")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in COMMANDS:
+        modname = f"ofdpath.commands.{name}"
+        if importlib.util.find_spec(modname) is None:
+            continue
+        importlib.import_module(modname).register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help(sys.stderr)
+        return 2
+    try:
+        return int(args.func(args) or 0)
+    except OfdpathError as exc:
+        msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        print(f"ofdpath: error: {msg}", file=sys.stderr)
+        return exc.exit_code
+    except KeyboardInterrupt:
+        print("ofdpath: interrupted", file=sys.stderr)
+        return 130
+    except Exception as exc:  # internal error: exit 1, traceback only with --debug
+        if args.debug:
+            raise
+        print(f"ofdpath: internal error: {type(exc).__name__}: {exc} (rerun with --debug)",
+              file=sys.stderr)
+        return 1
