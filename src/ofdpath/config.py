@@ -60,3 +60,57 @@ def _opt(field: str) -> str:
     """CLI option name of a config field: radius_mm -> tool-radius, scallop_mm -> scallop."""
     names = {"radius_mm": "tool-radius", "scallop_mm": "scallop", "feed_mm_s": "feed"}
     return names.get(field, field.rsplit("_", 1)[0].replace("_", "-"))
+
+
+STRATEGIES = ("auto", "contour", "spiral", "radial", "zigzag",
+              "iso-u", "iso-v", "iso-planar", "sfc", "offset")
+FLATTEN_METHODS = ("auto", "harmonic-circle", "harmonic-square")
+OFD_MODES = ("strip", "kinematic")
+
+
+@dataclass(frozen=True)
+class PlanConfig:
+    """Everything ``pipeline.plan`` needs besides the mesh. Recorded in plan.json."""
+
+    tool: ToolConfig = ToolConfig()
+    machine: str = "haas-vf2tr"
+    strategy: str = "auto"
+    angle_deg: float | None = None
+    flatten: str = "auto"
+    ofd: str = "strip"
+    field_size: int = 256
+    chord_tol_mm: float = 0.005
+    max_step_mm: float | None = None
+    axis: str = "normal"
+    lead_deg: float = 0.0
+    tilt_deg: float = 0.0
+    collision_check: bool = True
+    origin: str = "table"
+    inverse_time: bool = False
+    verify: bool = True
+    verify_samples: int = 200_000
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.strategy not in STRATEGIES:
+            raise ConfigError(f"--strategy: unknown {self.strategy!r} (choose from {', '.join(STRATEGIES)})")
+        if self.flatten not in FLATTEN_METHODS:
+            raise ConfigError(f"--flatten: unknown {self.flatten!r} (choose from {', '.join(FLATTEN_METHODS)})")
+        if self.ofd not in OFD_MODES:
+            raise ConfigError(f"--ofd: unknown {self.ofd!r} (choose from {', '.join(OFD_MODES)})")
+        if self.angle_deg is not None and not math.isfinite(float(self.angle_deg)):
+            raise ConfigError(f"--angle: {self.angle_deg!r} is not a finite angle")
+        if not (16 <= int(self.field_size) <= 4096):
+            raise ConfigError(f"--field-size: {self.field_size!r} must be between 16 and 4096")
+        _finite_positive("--chord-tol", self.chord_tol_mm)
+        if self.max_step_mm is not None:
+            _finite_positive("--max-step", self.max_step_mm)
+        if self.origin not in ("table", "as-is"):
+            raise ConfigError(f"--origin: unknown {self.origin!r} (choose table or as-is)")
+        if int(self.verify_samples) < 1000:
+            raise ConfigError(f"--verify-samples: {self.verify_samples!r} must be at least 1000")
+
+    def to_dict(self) -> dict:
+        from dataclasses import asdict
+
+        return asdict(self)

@@ -1,0 +1,151 @@
+"""`ofdpath plan MESH`: one verified toolpath and its program."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from ofdpath.cli import add_machine_options, add_mesh_options, add_tool_options, tool_config
+
+
+def add_plan_options(p: argparse.ArgumentParser) -> None:
+    from ofdpath.config import FLATTEN_METHODS, OFD_MODES, STRATEGIES
+    from ofdpath.orient import AXIS_MODES
+
+    add_mesh_options(p)
+    add_tool_options(p)
+    add_machine_options(p)
+    g = p.add_argument_group("strategy")
+    g.add_argument("--strategy", choices=STRATEGIES, default="auto",
+                   help="track strategy; auto follows the detected pattern (default: auto)")
+    g.add_argument("--angle", type=float, default=None, metavar="DEG",
+                   help="zigzag direction in the parameter plane, degrees (default: detected)")
+    g.add_argument("--flatten", choices=FLATTEN_METHODS, default="auto",
+                   help="flattening of the surface; auto = harmonic-square when the outline has "
+                        "four corners, else harmonic-circle (default: auto)")
+    g.add_argument("--ofd", choices=OFD_MODES, default="strip",
+                   help="feed-direction model: strip = paper's MRR = F0*w, kinematic = F(f)*w "
+                        "(default: strip)")
+    g.add_argument("--field-size", type=int, default=256, metavar="N",
+                   help="orientation-field cells on the long side (default: 256)")
+    g.add_argument("--chord-tol", type=float, default=0.005, metavar="MM",
+                   help="chordal tolerance between CC points in mm (default: 0.005)")
+    g.add_argument("--max-step", type=float, default=None, metavar="MM",
+                   help="longest step between CC points in mm (default: tracks module's)")
+    a = p.add_argument_group("tool axis")
+    a.add_argument("--axis", choices=AXIS_MODES, default="normal",
+                   help="tool-axis mode (default: normal, as the paper)")
+    a.add_argument("--lead", type=float, default=0.0, metavar="DEG", help="lead angle (default: 0)")
+    a.add_argument("--tilt", type=float, default=0.0, metavar="DEG", help="side tilt angle (default: 0)")
+    a.add_argument("--no-collision-check", action="store_true",
+                   help="skip the shank/holder collision check")
+    a.add_argument("--origin", choices=["table", "as-is"], default="table",
+                   help="table: bounding-box bottom centre at the pivot (default); as-is: file origin")
+    o = p.add_argument_group("program and checks")
+    o.add_argument("--inverse-time", action="store_true", help="G93 inverse-time feeds")
+    o.add_argument("--no-verify", action="store_true", help="skip the cut simulation")
+    o.add_argument("--verify-samples", type=int, default=200_000, metavar="N",
+                   help="surface samples of the cut simulation (default: 200000)")
+    o.add_argument("--seed", type=int, default=0, help="random seed of the simulation samples")
+    o.add_argument("--out", default="out/plan", metavar="DIR", help="output directory (default: out/plan)")
+    o.add_argument("--json", action="store_true", help="print plan.json instead of a summary")
+    o.add_argument("--quiet", action="store_true", help="no progress output")
+
+
+def config_from_args(args: argparse.Namespace):
+    from ofdpath.config import PlanConfig
+
+    return PlanConfig(
+        tool=tool_config(args), machine=args.machine, strategy=args.strategy,
+        angle_deg=args.angle, flatten=args.flatten, ofd=args.ofd, field_size=args.field_size,
+        chord_tol_mm=args.chord_tol, max_step_mm=args.max_step, axis=args.axis,
+        lead_deg=args.lead, tilt_deg=args.tilt, collision_check=not args.no_collision_check,
+        origin=args.origin, inverse_time=args.inverse_time, verify=not args.no_verify,
+        verify_samples=args.verify_samples, seed=args.seed,
+    )
+
+
+def progress_printer(args: argparse.Namespace):
+    if args.quiet or args.json or not sys.stderr.isatty():
+        return None
+
+    def show(stage: str) -> None:
+        print(f"  {stage} ...", file=sys.stderr, flush=True)
+
+    return show
+
+
+def write_plan_outputs(result, out_dir: str | Path) -> Path:
+    """toolpath.nc, plan.json, cc.csv, surface.stl and plots, staged and moved into place."""
+    import numpy as np
+
+    from ofdpath.mesh import write_stl
+    from ofdpath.outputs import Outputs
+
+    out_dir = Path(out_dir)
+    with Outputs(out_dir) as out:
+        out.path("toolpath.nc").write_text(result.program)
+        write_stl(result.mesh, out.path("surface.stl"))
+        cc = np.column_stack([result.track, result.cc, result.normal, result.axis])
+        header = "track,x,y,z,nx,ny,nz,tx,ty,tz"
+        np.savetxt(out.path("cc.csv"), cc, delimiter=",", header=header, comments="",
+                   fmt=["%d"] + ["%.6f"] * 3 + ["%.8f"] * 6)
+        summary = result.summary()
+        out.path("plan.json").write_text(json.dumps(summary, indent=2) + "\n")
+        _write_plots(result, out)
+    return out_dir
+
+
+def _write_plots(result, out) -> None:
+    """PNG plots of every stage that has a plot module."""
+    import importlib
+
+    plots = [
+        ("ofdpath.report.plot_field", "plot_all", (result,)),
+        ("ofdpath.report.plot_tracks", "plot_tracks", (result.toolpath, result.smap, out.path("tracks.png"))),
+    ]
+    for mod, fn, fargs in plots:
+        try:
+            f = getattr(importlib.import_module(mod), fn)
+        except (ImportError, AttributeError):
+            continue
+        f(*fargs) if fn != "plot_all" else None
+
+
+def print_summary(result, out_dir: Path) -> None:
+    s = result.summary()
+    tp = s["toolpath"]
+    print(f"pattern   {s['pattern']['name']}  (alpha {s['pattern']['alpha_deg']})")
+    print(f"strategy  {s['strategy']} at {s['strategy_angle_deg']} deg")
+    print(f"toolpath  {tp['n_cc']} CC points, {tp['n_tracks']} tracks, {tp['length_mm']:.1f} mm")
+    print(f"time      {tp['time_s']:.1f} s (eq 2.8), {tp['time_accel_s']:.1f} s with accelerations")
+    v = s.get("verify")
+    if v:
+        print(f"verify    max scallop {v['max_scallop_mm']:.4f} mm, ok {100 * v['scallop_ok_fraction']:.2f} %, "
+              f"max gouge {v['max_gouge_mm']:.4f} mm, reachable {100 * v['reachable_fraction']:.1f} %")
+    print(f"written   {out_dir}/toolpath.nc, plan.json, cc.csv, surface.stl")
+
+
+def run(args: argparse.Namespace) -> int:
+    from ofdpath.cli import load_mesh_from_args
+    from ofdpath.pipeline import plan
+
+    config = config_from_args(args)
+    mesh = load_mesh_from_args(args, args.mesh)
+    result = plan(mesh, config, progress=progress_printer(args))
+    out_dir = write_plan_outputs(result, args.out)
+    if args.json:
+        print(json.dumps(result.summary(), indent=2))
+    else:
+        print_summary(result, out_dir)
+    return 0
+
+
+def register(sub) -> None:
+    p = sub.add_parser("plan", help="one verified toolpath and program for a mesh",
+                       description="Plan a 5-axis finishing toolpath for MESH (units: mm, s, deg).")
+    p.add_argument("mesh", metavar="MESH", help="STL, OBJ, PLY or OFF file of an open surface")
+    add_plan_options(p)
+    p.set_defaults(func=run)

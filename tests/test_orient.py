@@ -1,0 +1,91 @@
+import numpy as np
+import pytest
+
+from ofdpath.config import ToolConfig
+from ofdpath.errors import ConfigError
+from ofdpath.orient import AxisConfig, feed_directions, smooth_along, tool_axes
+from ofdpath.surfaces import cylinder_patch, height_field, plane
+
+TOOL = ToolConfig()
+
+
+def _line_on_plane(n=50):
+    cc = np.column_stack([np.linspace(-10, 10, n), np.zeros(n), np.zeros(n)])
+    nrm = np.tile([0.0, 0.0, 1.0], (n, 1))
+    return cc, nrm, np.zeros(n, int)
+
+
+def test_normal_mode_follows_normal_on_convex_cylinder():
+    V, F = cylinder_patch(radius=10, axis="x")
+    a = np.linspace(-0.8, 0.8, 40)
+    cc = np.column_stack([np.zeros_like(a), 10 * np.sin(a), 10 * np.cos(a)])
+    nrm = cc / 10.0
+    res = tool_axes(cc, nrm, np.zeros(len(a), int), V=V, F=F, tool=TOOL,
+                    config=AxisConfig(smooth_mm=0.0))
+    assert res.reachable.all()
+    assert np.allclose(res.axis, nrm, atol=1e-12)
+
+
+def test_lead_angle_tilts_against_feed_by_the_angle():
+    V, F = plane()
+    cc, nrm, piece = _line_on_plane()
+    res = tool_axes(cc, nrm, piece, V=V, F=F, tool=TOOL, config=AxisConfig(lead_deg=10, smooth_mm=0))
+    ang = np.degrees(np.arccos(res.axis[:, 2]))
+    assert np.allclose(ang, 10.0, atol=1e-9)
+    # Feed is +x: the spindle leans back, toward -x.
+    assert np.all(res.axis[:, 0] < 0)
+    assert np.allclose(res.axis[:, 1], 0, atol=1e-12)
+
+
+def test_fixed_mode_is_vertical_everywhere():
+    V, F = cylinder_patch(radius=10, axis="x")
+    a = np.linspace(-0.8, 0.8, 20)
+    cc = np.column_stack([np.zeros_like(a), 10 * np.sin(a), 10 * np.cos(a)])
+    res = tool_axes(cc, cc / 10, np.zeros(20, int), V=V, F=F, tool=TOOL, config=AxisConfig(mode="fixed"))
+    assert np.allclose(res.axis, [0, 0, 1])
+    assert res.reachable.all()
+
+
+def test_holder_collision_in_a_pocket_is_tilted_clear_or_reported():
+    # A deep narrow pocket with steep walls: the holder (30 mm) cannot follow a tilted normal
+    # on the wall foot; the axis must be moved toward +Z or the point reported.
+    def z(x, y):
+        return -25.0 * np.exp(-((x / 12.0) ** 2 + (y / 12.0) ** 2))
+
+    V, F = height_field(z, (-40, 40), (-40, 40), 121, 121)
+    from ofdpath.mesh import from_arrays
+
+    m = from_arrays(V, F)
+    idx = np.flatnonzero((np.abs(V[:, 1]) < 1e-9) & (np.abs(V[:, 0]) < 20))
+    cc, nrm = m.V[idx], m.vertex_normals[idx]
+    res = tool_axes(cc, nrm, np.zeros(len(idx), int), V=m.V, F=m.F, tool=TOOL,
+                    config=AxisConfig(smooth_mm=0.0))
+    from ofdpath.orient import _Clearance
+
+    clear = _Clearance(m.V, m.F, TOOL)
+    ok = res.reachable
+    # Whatever is kept is clear; the normal itself collided somewhere (the test is meaningful).
+    assert not clear.collides(cc[ok] + 2 * nrm[ok], res.axis[ok]).any()
+    assert clear.collides(cc + 2 * nrm, nrm).any()
+    assert res.n_tilted + res.n_unreachable > 0
+
+
+def test_smoothing_does_not_cross_pieces_and_averages_within():
+    s = np.arange(10, dtype=float)
+    piece = np.array([0] * 5 + [1] * 5)
+    v = np.column_stack([np.where(piece == 0, 1.0, -1.0), np.zeros(10), np.zeros(10)])
+    out = smooth_along(v, s, piece, 3.0)
+    assert np.all(out[piece == 0, 0] == 1.0) and np.all(out[piece == 1, 0] == -1.0)
+
+
+def test_feed_directions_are_tangent_and_unit():
+    cc, nrm, piece = _line_on_plane(10)
+    f = feed_directions(cc, nrm, piece)
+    assert np.allclose(f, [1, 0, 0])
+
+
+@pytest.mark.parametrize("kw", [dict(mode="wild"), dict(lead_deg=60), dict(smooth_mm=-1),
+                                dict(fixed_axis=(0, 0, 0))])
+def test_bad_axis_options_raise_config_error(kw):
+    with pytest.raises(ConfigError):
+        AxisConfig(**kw)

@@ -1,0 +1,115 @@
+"""End to end: plan -> program, checked against the plan by forward kinematics and rs274."""
+
+import json
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ofdpath.cli import main
+from ofdpath.config import PlanConfig, ToolConfig
+from ofdpath.mesh import from_arrays, load_mesh
+from ofdpath.pipeline import plan, sharp_corners
+from ofdpath.surfaces import demo_surface, sphere_cap
+
+DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+if not DATA.exists():
+    DATA = Path("/work/shared/data")
+RS274 = shutil.which("rs274")
+
+
+def _check_program(result, tmp_path):
+    from ofdpath.gcode import read_program
+    from ofdpath.kinematics import fk
+
+    r = result.config.tool.radius_mm
+    moves = read_program(result.program, result.machine)
+    feed = ~moves.rapid
+    joints = moves.joints[feed]
+    # Every planned ball centre is programmed (in order) and FK gives it back.
+    tip, axis = fk(result.machine, joints)
+    centres = tip + r * axis
+    planned = result.cc + r * result.normal
+    from scipy.spatial import cKDTree
+
+    d, _ = cKDTree(centres).query(planned)
+    assert d.max() < 1e-3
+    A = moves.joints[:, 3]
+    assert np.all(np.abs(A) <= 120.0 + 1e-9)
+    dc = np.abs(np.diff(moves.joints[:, 4]))
+    assert dc.max() <= 180.0
+    if RS274:
+        p = tmp_path / "prog.ngc"
+        p.write_text(result.program)
+        out = subprocess.run([RS274, "-g", str(p)], stdin=subprocess.DEVNULL, capture_output=True,
+                             text=True, timeout=300)
+        assert out.returncode == 0, out.stdout[-500:] + out.stderr[-500:]
+
+
+def test_demo_surface_detects_shear_and_plans_a_valid_program(tmp_path):
+    V, F = demo_surface()
+    res = plan(from_arrays(V, F, name="demo"), PlanConfig(verify_samples=20000))
+    assert res.detection.pattern == "shear"
+    assert abs(((res.detection.alpha_deg - 30.0 + 90) % 180) - 90) < 5.0
+    assert res.strategy == "zigzag"
+    _check_program(res, tmp_path)
+    s = res.summary()
+    json.dumps(s)
+    assert s["toolpath"]["time_s"] > 0 and s["verify"]["samples"] > 0
+
+
+@pytest.mark.skipif(not (DATA / "19.stl").exists(), reason="shared data not present")
+def test_molar_crown_end_to_end(tmp_path):
+    mesh = load_mesh(DATA / "19.stl")
+    res = plan(mesh, PlanConfig(tool=ToolConfig(feed_mm_s=10.0), verify=False))
+    _check_program(res, tmp_path)
+
+
+@pytest.mark.skipif(not (DATA / "nefertiti.off").exists(), reason="shared data not present")
+def test_nefertiti_fit_80_end_to_end(tmp_path):
+    mesh = load_mesh(DATA / "nefertiti.off", fit_mm=80)
+    res = plan(mesh, PlanConfig(verify=False))
+    _check_program(res, tmp_path)
+
+
+def test_sharp_corners_of_square_and_circle():
+    t = np.linspace(0, 1, 200, endpoint=False)
+    sq = np.concatenate([np.column_stack([t, 0 * t]), np.column_stack([1 + 0 * t, t]),
+                         np.column_stack([1 - t, 1 + 0 * t]), np.column_stack([0 * t, 1 - t])])
+    sq = np.column_stack([sq, np.zeros(len(sq))])
+    assert len(sharp_corners(sq)) == 4
+    a = np.linspace(0, 2 * np.pi, 400, endpoint=False)
+    circ = np.column_stack([np.cos(a), np.sin(a), 0 * a])
+    assert len(sharp_corners(circ)) == 0
+
+
+@pytest.mark.parametrize("opts", [["--tool-radius", "-1"], ["--scallop", "3"], ["--machine", "nope"],
+                                  ["--feed", "nan"]])
+def test_bad_plan_options_exit_2_and_write_nothing(tmp_path, capsys, opts):
+    V, F = sphere_cap(radius=30, n_rings=10)
+    import trimesh
+
+    src = tmp_path / "cap.stl"
+    trimesh.Trimesh(V, F, process=False).export(src)
+    out = tmp_path / "out"
+    rc = main(["plan", str(src), "--out", str(out), "--no-verify", *opts])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2
+    assert len(err) == 1 and err[0].startswith("ofdpath: error:")
+    assert not out.exists()
+
+
+def test_unreadable_machine_file_exits_2(tmp_path, capsys):
+    V, F = sphere_cap(radius=30, n_rings=10)
+    import trimesh
+
+    src = tmp_path / "cap.stl"
+    trimesh.Trimesh(V, F, process=False).export(src)
+    bad = tmp_path / "m.toml"
+    bad.write_text("this is [not toml")
+    rc = main(["plan", str(src), "--out", str(tmp_path / "o"), "--machine", str(bad)])
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert "m.toml" in err and len(err.strip().splitlines()) == 1
