@@ -93,8 +93,75 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _config_file(argv: list[str]) -> str | None:
+    for i, a in enumerate(argv):
+        if a == "--config" and i + 1 < len(argv):
+            return argv[i + 1]
+        if a.startswith("--config="):
+            return a.split("=", 1)[1]
+    return None
+
+
+def apply_config_file(parser: argparse.ArgumentParser, argv: list[str], path: str) -> None:
+    """Make the values of a TOML file the defaults of the chosen command (the CLI overrides).
+
+    Keys are option names with dashes or underscores (``tool-radius = 1.5``); tables are
+    flattened, so ``[tool] radius = 1.5`` is ``tool-radius``.
+    """
+    import tomllib
+
+    from ofdpath.errors import ConfigError
+
+    try:
+        with open(path, "rb") as fh:
+            data = tomllib.load(fh)
+    except FileNotFoundError:
+        raise ConfigError(f"--config {path}: file not found") from None
+    except (OSError, tomllib.TOMLDecodeError) as exc:
+        raise ConfigError(f"--config {path}: cannot read TOML ({str(exc).splitlines()[0]})") from None
+    flat: dict[str, object] = {}
+
+    def walk(d: dict, prefix: str) -> None:
+        for k, v in d.items():
+            key = f"{prefix}{k}".replace("-", "_")
+            if isinstance(v, dict):
+                walk(v, key + "_")
+            else:
+                flat[key] = v
+
+    walk(data, "")
+    sub_action = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    command = next((a for a in argv if a in sub_action.choices), None)
+    if command is None:
+        return
+    sp = sub_action.choices[command]
+    dests = {a.dest: a for a in sp._actions}
+    for key, value in flat.items():
+        if key not in dests or key in ("help", "config"):
+            raise ConfigError(f"--config {path}: unknown option {key.replace('_', '-')!r} for '{command}'")
+        action = dests[key]
+        if action.type is not None and value is not None and not isinstance(value, list):
+            try:
+                value = action.type(value)
+            except (TypeError, ValueError):
+                raise ConfigError(f"--config {path}: {key.replace('_', '-')} = {value!r} is not valid") from None
+        if action.choices is not None and value not in action.choices:
+            raise ConfigError(f"--config {path}: {key.replace('_', '-')} must be one of "
+                              f"{', '.join(map(str, action.choices))}, got {value!r}")
+        flat[key] = value
+    sp.set_defaults(**flat)
+
+
 def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser()
+    try:
+        cfg = _config_file(argv)
+        if cfg is not None:
+            apply_config_file(parser, argv, cfg)
+    except OfdpathError as exc:
+        print(f"ofdpath: error: {str(exc).splitlines()[0]}", file=sys.stderr)
+        return exc.exit_code
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
         parser.print_help(sys.stderr)

@@ -52,6 +52,7 @@ class Plan:
     candidates: list = dc_field(default_factory=list)
     timings_s: dict = dc_field(default_factory=dict)
     notes: list = dc_field(default_factory=list)
+    intake_options: dict = dc_field(default_factory=dict)
 
     def summary(self) -> dict:
         det = self.detection
@@ -66,7 +67,7 @@ class Plan:
                 "bbox_mm": [round(float(x), 4) for x in m.bbox_mm],
                 "intake": _jsonable(m.intake),
             },
-            "params": _jsonable(self.config.to_dict()),
+            "params": _jsonable({**self.config.to_dict(), "intake": self.intake_options}),
             "machine": self.machine.name,
             "pattern": {
                 "name": det.pattern,

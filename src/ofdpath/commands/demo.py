@@ -3,25 +3,15 @@
 from __future__ import annotations
 
 import argparse
-import json
 
 
 def run(args: argparse.Namespace) -> int:
-    from ofdpath.commands.plan import config_from_args, print_summary, progress_printer, write_plan_outputs
+    from ofdpath.commands.plan import execute
     from ofdpath.mesh import from_arrays
-    from ofdpath.pipeline import plan
     from ofdpath.surfaces import demo_surface
 
-    config = config_from_args(args)
     V, F = demo_surface()
-    mesh = from_arrays(V, F, name="<built-in demo surface>")
-    result = plan(mesh, config, progress=progress_printer(args))
-    out_dir = write_plan_outputs(result, args.out)
-    if args.json:
-        print(json.dumps(result.summary(), indent=2))
-    else:
-        print_summary(result, out_dir)
-    return 0
+    return execute(args, from_arrays(V, F, name="<built-in demo surface>"))
 
 
 def register(sub) -> None:

@@ -51,7 +51,12 @@ def add_plan_options(p: argparse.ArgumentParser) -> None:
     o.add_argument("--seed", type=int, default=0, help="random seed of the simulation samples")
     o.add_argument("--out", default="out/plan", metavar="DIR", help="output directory (default: out/plan)")
     o.add_argument("--json", action="store_true", help="print plan.json instead of a summary")
+    o.add_argument("--save-field", metavar="FIELD.npz", default=None,
+                   help="also write the orientation field (SPEC format) to FIELD.npz")
     o.add_argument("--quiet", action="store_true", help="no progress output")
+    o.add_argument("--config", metavar="FILE.toml", default=None,
+                   help="TOML file with any of these options (keys as option names); the command "
+                        "line overrides it")
 
 
 def config_from_args(args: argparse.Namespace):
@@ -128,19 +133,30 @@ def print_summary(result, out_dir: Path) -> None:
     print(f"written   {out_dir}/toolpath.nc, plan.json, cc.csv, surface.stl")
 
 
-def run(args: argparse.Namespace) -> int:
-    from ofdpath.cli import load_mesh_from_args
+def execute(args: argparse.Namespace, mesh) -> int:
+    """Plan ``mesh`` with the options of ``args``, write the outputs and print the summary."""
     from ofdpath.pipeline import plan
 
     config = config_from_args(args)
-    mesh = load_mesh_from_args(args, args.mesh)
     result = plan(mesh, config, progress=progress_printer(args))
+    result.intake_options = {k: getattr(args, k) for k in
+                             ("units", "scale", "fit", "tool_side", "largest_component", "fill_holes")}
     out_dir = write_plan_outputs(result, args.out)
+    if args.save_field:
+        from ofdpath.field import save
+
+        save(result.field, args.save_field)
     if args.json:
         print(json.dumps(result.summary(), indent=2))
     else:
         print_summary(result, out_dir)
     return 0
+
+
+def run(args: argparse.Namespace) -> int:
+    from ofdpath.cli import load_mesh_from_args
+
+    return execute(args, load_mesh_from_args(args, args.mesh))
 
 
 def register(sub) -> None:

@@ -1,0 +1,77 @@
+"""``ofdpath detect FIELD.npz``: classify one orientation field (curl/star/spiral/shear/none)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+
+from ofdpath.errors import ConfigError
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "detect", help="classify an orientation field (.npz) by moment invariants",
+        description="Classify an orientation field (SPEC §3 .npz) as curl, star, spiral, shear "
+                    "or none, with the shear angle alpha (degrees).")
+    p.add_argument("field", metavar="FIELD.npz", help="orientation field file")
+    p.add_argument("--json", action="store_true", help="print the result as JSON")
+    p.add_argument("--map", metavar="OUT.png", default=None,
+                   help="also write the per-window detection map as a PNG")
+    p.add_argument("--window-frac", type=float, default=2.0 / 3.0, metavar="F",
+                   help="sliding-window side as a fraction of the field (default: 2/3)")
+    p.add_argument("--zeta", type=float, default=0.15, metavar="Z",
+                   help="classification threshold on the normalised distance (default: 0.15)")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from ofdpath.fieldfile import load_field
+    from ofdpath.moments import detect
+
+    if not (math.isfinite(args.window_frac) and 0.0 < args.window_frac <= 1.0):
+        raise ConfigError(f"--window-frac must be in (0, 1], got {args.window_frac}")
+    if not (math.isfinite(args.zeta) and args.zeta > 0):
+        raise ConfigError(f"--zeta must be a positive number, got {args.zeta}")
+    if args.map is not None and Path(args.map).suffix.lower() != ".png":
+        raise ConfigError(f"--map {args.map}: the map is written as PNG (use a .png name)")
+    vx, vy, mask = load_field(args.field)
+    det = detect(vx, vy, mask, window_frac=args.window_frac, zeta=args.zeta,
+                 with_map=args.map is not None)
+    if args.map is not None:
+        import os
+        import tempfile
+
+        from ofdpath.report.plot_detect import plot_detection
+
+        target = Path(args.map)
+        target.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".png", dir=target.parent)
+        os.close(fd)
+        try:
+            plot_detection(vx, vy, mask, det, tmp, title=None)
+            os.replace(tmp, target)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+    if args.json:
+        print(json.dumps(det.to_json()))
+        return 0
+    h, w = vx.shape
+    lines = [f"{args.field}: {w}x{h} cells, {int(mask.sum())} inside the mask, "
+             f"window {det.window} cells"]
+    head = f"pattern: {det.pattern}"
+    if det.alpha_deg is not None:
+        head += f"  (alpha = {det.alpha_deg:.2f} deg)"
+    if det.beta_deg is not None:
+        head += f"  (beta = {det.beta_deg:.2f} deg)"
+    if det.centre_xy is not None:
+        head += f"  centre x = {det.centre_xy[0]:.2f}, y = {det.centre_xy[1]:.2f}"
+    lines.append(head)
+    lines.append("distances (threshold {:g}): ".format(args.zeta)
+                 + "  ".join(f"{k} {v:.4f}" for k, v in det.distances.items()))
+    if args.map is not None:
+        lines.append(f"map: {args.map}")
+    print("\n".join(lines))
+    return 0

@@ -1,0 +1,227 @@
+"""``ofdpath detect-bench``: the paper's Table 1 (detection rates under noise), reproduced.
+
+Every sample is a synthetic template field (star, curl, spiral, shear) with a random rotation,
+a random offset of the singularity inside the central window (up to a quarter of the window
+side along each axis), a random spiral angle (|β| in 20°–70°, either sign) and shear angle,
+random per-cell sign flips, alternately on a square and a disk mask, degraded by zero-mean
+Gaussian noise of standard deviation σ added to the vector components before renormalising.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+
+import numpy as np
+
+from ofdpath.errors import ConfigError
+
+#: Table 1 of the paper: detection rate (%) at σ = 0.2, 0.3, 0.4.
+PAPER_TABLE1 = {
+    "star": {0.2: 100, 0.3: 98, 0.4: 86},
+    "curl": {0.2: 100, 0.3: 94, 0.4: 88},
+    "spiral": {0.2: 98, 0.3: 96, 0.4: 84},
+    "shear": {0.2: 98, 0.3: 92, 0.4: 90},
+}
+KINDS = ("star", "curl", "spiral", "shear")
+SPIRAL_BETA_BENCH_DEG = (20.0, 70.0)
+
+
+def _angle_err_deg(a: float, b: float, period: float = 180.0) -> float:
+    d = (a - b) % period
+    return min(d, period - d)
+
+
+def sample_params(kind: str, size: int, rng: np.random.Generator, index: int,
+                  window_frac: float = 2.0 / 3.0) -> dict:
+    """Random parameters of one bench sample (the keyword arguments of ``synthetic_field``)."""
+    from ofdpath.moments import window_side
+
+    side = window_side((size, size), window_frac)
+    c0 = (size - 1) / 2.0
+    off = rng.uniform(-side / 4.0, side / 4.0, 2)
+    lo, hi = SPIRAL_BETA_BENCH_DEG
+    beta = float(rng.uniform(lo, hi) * rng.choice([-1.0, 1.0]))
+    return {
+        "kind": kind,
+        "size": size,
+        "centre": (float(c0 + off[0]), float(c0 + off[1])),
+        "rotation_deg": float(rng.uniform(0.0, 360.0)),
+        "beta_deg": beta,
+        "alpha_deg": float(rng.uniform(-90.0, 90.0)),
+        "mask": "square" if index % 2 == 0 else "disk",
+        "flip": True,
+    }
+
+
+def run_bench(*, samples: int = 50, sigmas=(0.2, 0.3, 0.4), size: int = 128, seed: int = 0,
+              window_frac: float = 2.0 / 3.0, zeta: float = 0.15) -> dict:
+    """Detection rates per template and σ.
+
+    Returns
+    -------
+    dict
+        ``{"size", "samples", "seed", "rows": [{"pattern", "sigma", "rate_pct", "paper_pct",
+        "confusions": {pattern: count}, "alpha_err_deg_max" | "beta_err_deg_max" |
+        "centre_err_cells_max", "time_ms_per_field"}]}``.
+    """
+    from ofdpath.moments import detect, synthetic_field
+
+    rows = []
+    for sigma in sigmas:
+        for ki, kind in enumerate(KINDS):
+            rng = np.random.default_rng([seed, ki, int(round(sigma * 1000)), size])
+            conf: dict[str, int] = {}
+            errs = []
+            t_total = 0.0
+            hits = 0
+            for s in range(samples):
+                prm = sample_params(kind, size, rng, s, window_frac)
+                rot = prm["rotation_deg"]
+                vx, vy, m = synthetic_field(sigma=sigma, rng=rng, **prm)
+                t0 = time.perf_counter()
+                det = detect(vx, vy, m, window_frac=window_frac, zeta=zeta)
+                t_total += time.perf_counter() - t0
+                conf[det.pattern] = conf.get(det.pattern, 0) + 1
+                if det.pattern != kind:
+                    continue
+                hits += 1
+                if kind == "shear":
+                    errs.append(_angle_err_deg(det.alpha_deg, prm["alpha_deg"] + rot))
+                elif kind == "spiral":
+                    errs.append(_angle_err_deg(det.beta_deg, prm["beta_deg"]))
+                else:
+                    cx, cy = prm["centre"]
+                    errs.append(math.hypot(det.centre_xy[0] - cx, det.centre_xy[1] - cy))
+            row = {
+                "pattern": kind,
+                "sigma": float(sigma),
+                "rate_pct": 100.0 * hits / samples,
+                "paper_pct": PAPER_TABLE1[kind].get(round(float(sigma), 1)),
+                "confusions": conf,
+                "time_ms_per_field": 1e3 * t_total / samples,
+            }
+            key = {"shear": "alpha_err_deg_max", "spiral": "beta_err_deg_max"}.get(
+                kind, "centre_err_cells_max")
+            row[key] = float(max(errs)) if errs else None
+            rows.append(row)
+    return {"size": size, "samples": samples, "seed": seed, "rows": rows}
+
+
+def sample_point_distances(*, size: int = 128, sigma: float = 0.2, seed: int = 0,
+                           window_frac: float = 2.0 / 3.0) -> dict:
+    """Table 2/4 style: template distances of the windows at 4 sample points, one field per kind.
+
+    The sample points are the window centres at the field centre and at ±1/8 of the field side
+    diagonally and horizontally from it.
+    """
+    from ofdpath.moments import PATTERNS, detection_map, synthetic_field
+
+    rng = np.random.default_rng([seed, 99])
+    c = (size - 1) // 2
+    q = size // 8
+    pts = [(c, c), (c + q, c + q), (c - q, c + q), (c, c - q)]   # (row, col)
+    out = {}
+    for kind in KINDS:
+        prm = sample_params(kind, size, rng, 0, window_frac)
+        prm["centre"] = ((size - 1) / 2.0, (size - 1) / 2.0)
+        vx, vy, m = synthetic_field(sigma=sigma, rng=rng, **prm)
+        _, dmap, _ = detection_map(vx, vy, m, window_frac=window_frac)
+        out[kind] = [{"row": r, "col": cc, **{p: float(dmap[r, cc, k]) for k, p in
+                                                enumerate(PATTERNS)}} for r, cc in pts]
+    return out
+
+
+def format_table(res: dict) -> str:
+    sig = sorted({r["sigma"] for r in res["rows"]})
+    lines = [f"Detection rate (%), {res['samples']} samples per cell, {res['size']}x{res['size']} "
+             f"grid, seed {res['seed']}  (ours / paper Table 1)"]
+    lines.append("pattern  " + "".join(f"{'sigma=' + format(s, 'g'):>16}" for s in sig)
+                 + f"{'ms/field':>10}")
+    by = {(r["pattern"], r["sigma"]): r for r in res["rows"]}
+    for kind in KINDS:
+        cells = []
+        for s in sig:
+            r = by[(kind, s)]
+            p = "-" if r["paper_pct"] is None else f"{r['paper_pct']:g}"
+            cells.append(f"{r['rate_pct']:>9.0f} / {p:>4}")
+        ms = np.mean([by[(kind, s)]["time_ms_per_field"] for s in sig])
+        lines.append(f"{kind:<9}" + "".join(f"{c:>16}" for c in cells) + f"{ms:>10.1f}")
+    avg = []
+    for s in sig:
+        ours = np.mean([by[(k, s)]["rate_pct"] for k in KINDS])
+        pap = [by[(k, s)]["paper_pct"] for k in KINDS]
+        p = "-" if None in pap else f"{np.mean(pap):.0f}"
+        avg.append(f"{ours:>9.1f} / {p:>4}")
+    lines.append(f"{'average':<9}" + "".join(f"{c:>16}" for c in avg))
+    miss = [f"{r['pattern']}@{r['sigma']:g}: {r['confusions']}" for r in res["rows"]
+            if r["rate_pct"] < 100]
+    if miss:
+        lines.append("misclassified: " + "; ".join(miss))
+    acc = []
+    for kind, key, unit in (("shear", "alpha_err_deg_max", "deg"),
+                            ("spiral", "beta_err_deg_max", "deg"),
+                            ("curl", "centre_err_cells_max", "cells"),
+                            ("star", "centre_err_cells_max", "cells")):
+        vals = [by[(kind, s)][key] for s in sig if by[(kind, s)][key] is not None]
+        if vals:
+            acc.append(f"{kind} {key.split('_err')[0]} error max {max(vals):.2f} {unit}")
+    lines.append("accuracy of detected fields: " + ", ".join(acc))
+    return "\n".join(lines)
+
+
+def format_points(pts: dict, sigma: float) -> str:
+    from ofdpath.moments import PATTERNS
+
+    lines = [f"Distances ||M - M0|| at 4 sample points (Table 2/4 style), sigma={sigma:g}"]
+    for kind, rows in pts.items():
+        lines.append(f"  {kind} field      " + "".join(f"{p:>9}" for p in PATTERNS))
+        for r in rows:
+            lines.append(f"    (row {r['row']:>3}, col {r['col']:>3})"
+                         + "".join(f"{r[p]:>9.4f}" for p in PATTERNS))
+    return "\n".join(lines)
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "detect-bench", help="reproduce Table 1: detection rates of noisy synthetic patterns",
+        description=__doc__.splitlines()[0])
+    p.add_argument("--samples", type=int, default=50, help="random samples per cell (default: 50)")
+    p.add_argument("--sigma", type=float, nargs="+", default=[0.2, 0.3, 0.4],
+                   help="noise standard deviations (default: 0.2 0.3 0.4)")
+    p.add_argument("--size", type=int, default=128, help="grid side in cells (default: 128)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
+    p.add_argument("--window-frac", type=float, default=2.0 / 3.0, metavar="F",
+                   help="window side as a fraction of the field (default: 2/3)")
+    p.add_argument("--zeta", type=float, default=0.15, metavar="Z",
+                   help="classification threshold (default: 0.15)")
+    p.add_argument("--json", action="store_true", help="print JSON instead of the table")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.samples < 1:
+        raise ConfigError(f"--samples must be at least 1, got {args.samples}")
+    if args.size < 16:
+        raise ConfigError(f"--size must be at least 16, got {args.size}")
+    for s in args.sigma:
+        if not (math.isfinite(s) and s >= 0):
+            raise ConfigError(f"--sigma must be non-negative, got {s}")
+    if not (0.0 < args.window_frac <= 1.0):
+        raise ConfigError(f"--window-frac must be in (0, 1], got {args.window_frac}")
+    if not (math.isfinite(args.zeta) and args.zeta > 0):
+        raise ConfigError(f"--zeta must be positive, got {args.zeta}")
+    res = run_bench(samples=args.samples, sigmas=tuple(args.sigma), size=args.size,
+                    seed=args.seed, window_frac=args.window_frac, zeta=args.zeta)
+    pts = sample_point_distances(size=args.size, sigma=args.sigma[0], seed=args.seed,
+                                 window_frac=args.window_frac)
+    if args.json:
+        res["sample_points"] = {"sigma": args.sigma[0], "points": pts}
+        print(json.dumps(res, indent=2))
+    else:
+        print(format_table(res))
+        print()
+        print(format_points(pts, args.sigma[0]))
+    return 0

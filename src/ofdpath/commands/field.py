@@ -1,0 +1,90 @@
+"""`ofdpath field MESH -o FIELD.npz`: the orientation field of a mesh in the parameter plane."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from ofdpath.cli import (add_machine_options, add_mesh_options, add_tool_options,
+                         load_mesh_from_args, tool_config)
+
+
+def register(subparsers) -> None:
+    from ofdpath.config import FLATTEN_METHODS, OFD_MODES
+
+    p = subparsers.add_parser(
+        "field", help="orientation field of a mesh in the parameter plane (SPEC §3 .npz)",
+        description="Optimal feed directions (paper eq 2.1-2.2) pushed into the harmonic "
+                    "parameter plane and rasterised as an orientation field (.npz: vx, vy, "
+                    "mask, weight, extent).",
+    )
+    p.add_argument("mesh", metavar="MESH", help="triangle mesh (STL, OBJ, PLY, OFF)")
+    p.add_argument("-o", "--output", required=True, metavar="FIELD.npz",
+                   help="field file to write")
+    p.add_argument("--out", default=None, metavar="DIR",
+                   help="also write the plots (ofd_3d.png, field_uv.png, strip_width.png) here")
+    p.add_argument("--size", type=int, default=256, metavar="N",
+                   help="cells on the long side of the parameter domain (default: 256)")
+    p.add_argument("--ofd", choices=OFD_MODES, default="strip",
+                   help="feed-direction model: strip = F0*w (paper), kinematic = F(f)*w "
+                        "(default: strip)")
+    default_flatten = "auto" if "auto" in FLATTEN_METHODS else "harmonic-circle"
+    p.add_argument("--flatten", choices=FLATTEN_METHODS, default=default_flatten,
+                   help="flattening of the surface; auto = square for a four-cornered outline, "
+                        f"else circle, as plan does (default: {default_flatten})")
+    p.add_argument("--quiet", action="store_true", help="no summary on stdout")
+    add_mesh_options(p)
+    add_tool_options(p)
+    add_machine_options(p)
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from ofdpath.curvature import principal_curvature
+    from ofdpath.errors import ConfigError
+    from ofdpath.field import rasterise, save
+    from ofdpath.flatten import SurfaceMap, harmonic
+    from ofdpath.mesh import place_on_table
+    from ofdpath.ofd import optimal_feed
+
+    if not (16 <= args.size <= 4096):
+        raise ConfigError(f"--size: {args.size!r} must be between 16 and 4096")
+    if not str(args.output).endswith(".npz"):
+        raise ConfigError(f"-o: {args.output!r} must end in .npz")
+    tool = tool_config(args)
+    machine = None
+    if args.ofd == "kinematic":
+        from ofdpath.kinematics import load_machine
+
+        machine = load_machine(args.machine)
+    mesh = place_on_table(load_mesh_from_args(args, args.mesh))
+    V, F, N = mesh.V, mesh.F, mesh.vertex_normals
+    curv = principal_curvature(V, F, N)
+    feed = optimal_feed(curv, tool=tool, mode=args.ofd, points=V, machine=machine)
+    method = args.flatten
+    if method == "auto":
+        from ofdpath.pipeline import choose_flatten
+
+        method = choose_flatten(mesh)
+    boundary = "square" if method == "harmonic-square" else "circle"
+    flat = harmonic(V, F, mesh.boundary_loops[0], boundary=boundary)
+    smap = SurfaceMap(V, F, flat.uv, N, loops=mesh.boundary_loops)
+    of = rasterise(smap, feed, size=args.size)
+    # Plots first: the field file appears only when everything succeeded.
+    if args.out:
+        from ofdpath.outputs import Outputs
+        from ofdpath.report.plot_field import plot_all
+
+        with Outputs(args.out) as out:
+            plot_all(V, F, feed, of, out)
+    save(of, args.output)
+    if not args.quiet:
+        H, W = of.vx.shape
+        print(f"{args.output}: {W}x{H} cells, {int(of.mask.sum())} inside; "
+              f"{len(V)} vertices, mode {feed.mode}, {feed.n_isotropic} isotropic, "
+              f"{feed.n_no_fit} where the tool does not fit")
+    if feed.n_no_fit:
+        print(f"ofdpath: warning: {args.mesh}: the tool radius {tool.radius_mm:g} mm exceeds "
+              f"the concave radius at {feed.n_no_fit} vertices (they carry no weight)",
+              file=sys.stderr)
+    return 0
