@@ -1,0 +1,90 @@
+"""`ofdpath verify MESH PROGRAM.nc`: simulate the ball cutter along a program (SPEC §5)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from ofdpath.cli import (add_machine_options, add_mesh_options, add_tool_options,
+                         load_mesh_from_args, tool_config)
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "verify", help="simulate the ball cutter along a program: scallop, gouges, reach",
+        description="Move the ball cutter along PROGRAM.nc as the machine does (joints "
+                    "interpolated linearly, no TCP) and check it against the design surface "
+                    "MESH (e.g. surface.stl of a plan, in part coordinates): residual height "
+                    "on dense surface samples, gouges, uncut and unreachable areas, rapids that "
+                    "touch the part, tilt-limit violations.")
+    p.add_argument("mesh", metavar="MESH", help="design surface (STL, OBJ, PLY, OFF)")
+    p.add_argument("program", metavar="PROGRAM.nc", help="G-code program")
+    p.add_argument("--out", default=None, metavar="DIR",
+                   help="write verify.json and scallop.png into DIR")
+    p.add_argument("--json", action="store_true", help="print verify.json instead of a summary")
+    p.add_argument("--samples", type=int, default=200_000, metavar="N",
+                   help="surface samples (default: 200000)")
+    p.add_argument("--seed", type=int, default=0, help="random seed of the samples (default: 0)")
+    add_mesh_options(p)
+    add_tool_options(p)
+    add_machine_options(p)
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from ofdpath.errors import ConfigError, ProgramError
+    from ofdpath.gcode import read_program
+    from ofdpath.kinematics import load_machine
+    from ofdpath.verify import verify_program
+
+    if args.samples < 1:
+        raise ConfigError(f"--samples: must be a positive integer, got {args.samples}")
+    tool = tool_config(args)
+    machine = load_machine(args.machine)
+    prog = Path(args.program)
+    try:
+        text = prog.read_text()
+    except FileNotFoundError:
+        raise ProgramError(f"{args.program}: no such file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ProgramError(f"{args.program}: cannot read ({type(exc).__name__})") from None
+    moves = read_program(text, machine, name=str(args.program))
+    if len(moves) == 0:
+        raise ProgramError(f"{args.program}: no motion lines")
+    mesh = load_mesh_from_args(args, args.mesh)
+    res = verify_program(mesh, moves, tool=tool, machine=machine, samples=args.samples,
+                         seed=args.seed)
+    js = res.to_json()
+    if args.out is not None:
+        from ofdpath.outputs import Outputs
+        from ofdpath.report.plot_verify import plot_verify
+
+        with Outputs(args.out) as out:
+            out.path("verify.json").write_text(json.dumps(js, indent=2) + "\n")
+            plot_verify(res, out.path("scallop.png"),
+                        title=f"{prog.name} on {Path(args.mesh).name}")
+    if args.json:
+        print(json.dumps(js))
+    else:
+        print(format_summary(res, args))
+    return 0
+
+
+def format_summary(res, args: argparse.Namespace) -> str:
+    """Human-readable lines for :func:`run`."""
+    h = res.scallop_mm
+    lines = [
+        f"{args.program} on {args.mesh}: {res.samples} samples, {res.time_s:.2f} s",
+        f"  scallop: max {res.max_scallop_mm:.4f} mm, <= h = {h:g} mm on "
+        f"{100 * res.scallop_ok_fraction:.2f} % of the reachable samples",
+        f"  reachable: {100 * res.reachable_fraction:.2f} % of the samples farther than "
+        f"r = {res.radius_mm:g} mm from the boundary; uncut {100 * res.uncut_fraction:.2f} %",
+        f"  gouge: max {res.max_gouge_mm:.4f} mm, {100 * res.gouge_fraction:.3f} % of the samples "
+        "deeper than 0.01 mm",
+        f"  rapid contacts: {res.rapid_contacts}; tilt-limit violations: {res.a_limit_violations}",
+        f"  verdict: {'PASS' if res.passed else 'FAIL'} (SPEC §5)",
+    ]
+    if args.out is not None:
+        lines.append(f"  wrote {Path(args.out) / 'verify.json'}, {Path(args.out) / 'scallop.png'}")
+    return "\n".join(lines)

@@ -1,0 +1,636 @@
+"""Independent cut simulation: does a program meet the scallop height and never gouge?
+
+The ball cutter is moved as the machine moves it: the joints ``X Y Z`` and the two rotary axes
+are interpolated linearly between program points (no TCP), every sub-point goes through the
+machine's forward kinematics and gives a ball centre in part coordinates. The swept volume of
+the ball along a feed move is then a chain of capsules (segments of centres, radius r).
+
+On dense, area-uniform samples of the design surface (SPEC §5):
+
+- **residual height** at a sample ``p`` with normal ``n``: the smallest ``t`` with
+  ``p + t n`` inside a capsule, i.e. where the normal line first meets the swept envelope.
+  ``t > 0`` is material left (scallop), ``t < 0`` material removed below the surface (gouge).
+  A sample that no capsule meets within ``max_height_mm`` is *uncut*.
+- **reachable**: a ball of radius r centred at ``p + (r + h) n`` meets no other part of the
+  surface (closest-point distance to the mesh >= r, libigl AABB).
+- **counted**: farther than r from the mesh boundary.
+
+Gouges are also measured on the ball centres directly: ``r - d`` with ``d`` the exact distance
+from a centre to the mesh. Rapids are checked with the ball and the shank; tilt-axis positions
+beyond the machine's limits are counted.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ofdpath._types import BoolArray, FloatArray, IntArray
+from ofdpath.errors import ConfigError, ProgramError
+
+#: Default relative slack of the reachability test (distance >= r (1 - eps)).
+REACH_EPS = 1e-3
+
+
+@dataclass
+class VerifyResult:
+    """Outcome of one verification; :meth:`to_json` gives the ``verify.json`` keys (SPEC §3).
+
+    Scalars (mm unless named otherwise) follow the ``verify.json`` keys. The per-sample arrays
+    are kept for plots and for repairs: ``points (n, 3)``, ``normals (n, 3)``, ``residual (n,)``
+    (signed height in mm, ``+inf`` uncut), ``reachable (n,)`` and ``counted (n,)`` bool.
+    ``gouge_centres (k, 3)`` and ``gouge_depth_mm (k,)`` list the ball centres of feed moves
+    that come closer than ``r - gouge_tol_mm`` to the surface.
+    """
+
+    max_scallop_mm: float
+    scallop_ok_fraction: float
+    reachable_fraction: float
+    uncut_fraction: float
+    max_gouge_mm: float
+    gouge_fraction: float
+    rapid_contacts: int
+    a_limit_violations: int
+    samples: int
+    time_s: float
+    scallop_mm: float = 0.0
+    radius_mm: float = 0.0
+    points: FloatArray = field(default_factory=lambda: np.zeros((0, 3)), repr=False)
+    normals: FloatArray = field(default_factory=lambda: np.zeros((0, 3)), repr=False)
+    residual: FloatArray = field(default_factory=lambda: np.zeros(0), repr=False)
+    reachable: BoolArray = field(default_factory=lambda: np.zeros(0, bool), repr=False)
+    counted: BoolArray = field(default_factory=lambda: np.zeros(0, bool), repr=False)
+    gouge_centres: FloatArray = field(default_factory=lambda: np.zeros((0, 3)), repr=False)
+    gouge_depth_mm: FloatArray = field(default_factory=lambda: np.zeros(0), repr=False)
+    timings_s: dict[str, float] = field(default_factory=dict, repr=False)
+
+    JSON_KEYS = ("max_scallop_mm", "scallop_ok_fraction", "reachable_fraction",
+                 "uncut_fraction", "max_gouge_mm", "gouge_fraction", "rapid_contacts",
+                 "a_limit_violations", "samples", "time_s")
+
+    def to_json(self) -> dict[str, Any]:
+        """The ``verify.json`` object: exactly the keys of SPEC §3, plain Python numbers."""
+        out: dict[str, Any] = {}
+        for k in self.JSON_KEYS:
+            v = getattr(self, k)
+            out[k] = int(v) if k in ("rapid_contacts", "a_limit_violations", "samples") \
+                else round(float(v), 6)
+        return out
+
+    @property
+    def passed(self) -> bool:
+        """SPEC §5: scallop <= h on >= 99.5 % of reachable samples, no gouge > 0.01 mm."""
+        return (self.scallop_ok_fraction >= 0.995 and self.max_gouge_mm <= 0.01
+                and self.rapid_contacts == 0 and self.a_limit_violations == 0)
+
+
+# --------------------------------------------------------------------------- surface samples
+
+
+def surface_samples(V: FloatArray, F: IntArray, N: FloatArray, n: int, *,
+                    seed: int = 0) -> tuple[FloatArray, FloatArray, IntArray]:
+    """Area-uniform random points on a mesh, stratified per face.
+
+    Each face receives ``floor(n a_f / A)`` points plus one more with the probability of the
+    remainder, so the count per face follows its area exactly up to one point.
+
+    Parameters
+    ----------
+    V : (nv, 3) float, F : (nf, 3) int, N : (nv, 3) float unit vertex normals
+    n : int, wanted number of samples (the result has n up to rounding)
+
+    Returns
+    -------
+    P : (m, 3) float, points in mm
+    normals : (m, 3) float, unit normals interpolated from N (face normal where that degenerates)
+    face : (m,) int64, the face of each point
+    """
+    rng = np.random.default_rng(seed)
+    tri = V[F]
+    cr = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    area = 0.5 * np.linalg.norm(cr, axis=1)
+    total = float(area.sum())
+    if not total > 0:
+        return np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, np.int64)
+    expect = n * area / total
+    cnt = np.floor(expect).astype(np.int64)
+    cnt += rng.random(len(F)) < (expect - cnt)
+    face = np.repeat(np.arange(len(F), dtype=np.int64), cnt)
+    u = rng.random(len(face))
+    v = rng.random(len(face))
+    flip = u + v > 1.0
+    u[flip], v[flip] = 1.0 - u[flip], 1.0 - v[flip]
+    w0 = 1.0 - u - v
+    t = tri[face]
+    P = w0[:, None] * t[:, 0] + u[:, None] * t[:, 1] + v[:, None] * t[:, 2]
+    fn = N[F[face]]
+    nn = w0[:, None] * fn[:, 0] + u[:, None] * fn[:, 1] + v[:, None] * fn[:, 2]
+    ln = np.linalg.norm(nn, axis=1)
+    bad = ln < 1e-9
+    if bad.any():
+        fcr = cr[face[bad]]
+        nn[bad] = fcr
+        ln[bad] = np.linalg.norm(fcr, axis=1)
+    nn /= np.maximum(ln, 1e-300)[:, None]
+    return P, nn, face
+
+
+def boundary_edges(F: IntArray) -> IntArray:
+    """Edges used by exactly one face, ``(k, 2)`` int64 vertex indices."""
+    E = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    Es = np.sort(E, axis=1)
+    _, inv, cnt = np.unique(Es, axis=0, return_inverse=True, return_counts=True)
+    return E[cnt[inv.ravel()] == 1].astype(np.int64)
+
+
+def boundary_distance(V: FloatArray, F: IntArray, P: FloatArray, *, upper_mm: float,
+                      face: IntArray | None = None) -> FloatArray:
+    """Euclidean distance from each point to the mesh boundary, capped at ``upper_mm``.
+
+    The boundary edges are densified at spacing ``upper_mm / 40``, which overestimates a
+    distance near ``upper_mm`` by at most ``upper_mm / 12800``.
+
+    Parameters
+    ----------
+    V : (nv, 3) float, F : (nf, 3) int
+    P : (m, 3) float, points in mm
+    upper_mm : float, the cap (the distance that matters)
+    face : (m,) int, optional
+        The face each point lies in. Then only points of faces that can be within
+        ``upper_mm`` of the boundary are queried (a point is no nearer to the boundary than a
+        vertex of its face minus the face's longest edge).
+
+    Returns
+    -------
+    (m,) float mm; ``upper_mm`` for points farther (or for a closed mesh).
+    """
+    from scipy.spatial import cKDTree
+
+    out = np.full(len(P), float(upper_mm))
+    E = boundary_edges(F)
+    if len(E) == 0 or len(P) == 0:
+        return out
+    a, b = V[E[:, 0]], V[E[:, 1]]
+    step = upper_mm / 40.0
+    k = np.maximum(1, np.ceil(np.linalg.norm(b - a, axis=1) / step).astype(np.int64))
+    seg = np.repeat(np.arange(len(E)), k + 1)
+    off = np.arange(len(seg)) - np.repeat(np.cumsum(k + 1) - (k + 1), k + 1)
+    s = off / k[seg]
+    tree = cKDTree(a[seg] + s[:, None] * (b - a)[seg])
+    todo = np.arange(len(P))
+    if face is not None:
+        tri = V[F]
+        edge = np.linalg.norm(tri - np.roll(tri, 1, axis=1), axis=2).max(axis=1)
+        cap = upper_mm + 2.0 * float(edge.max()) + 1e-6
+        dv, _ = tree.query(V, distance_upper_bound=cap, workers=-1)
+        lower = np.minimum(dv, cap)[F].max(axis=1) - edge
+        todo = np.flatnonzero(lower[np.asarray(face)] < upper_mm)
+    d, _ = tree.query(P[todo], distance_upper_bound=upper_mm, workers=-1)
+    out[todo] = np.minimum(d, upper_mm)
+    return out
+
+
+def _aabb(V: FloatArray, F: IntArray):
+    import igl
+
+    tree = igl.AABB()
+    Vc = np.ascontiguousarray(V, dtype=np.float64)
+    Fc = np.ascontiguousarray(F, dtype=np.int64)
+    tree.init(Vc, Fc)
+    return tree, Vc, Fc
+
+
+def _mesh_distance(tree_pack, Q: FloatArray) -> FloatArray:
+    """Exact closest-point distance (mm) from points ``Q (m, 3)`` to the mesh."""
+    if len(Q) == 0:
+        return np.zeros(0)
+    tree, Vc, Fc = tree_pack
+    d2, _, _ = tree.squared_distance(Vc, Fc, np.ascontiguousarray(Q, dtype=np.float64))
+    return np.sqrt(np.maximum(d2, 0.0))
+
+
+def reachable_samples(tree_pack, P: FloatArray, normals: FloatArray, *, radius_mm: float,
+                      scallop_mm: float, eps: float = REACH_EPS) -> BoolArray:
+    """SPEC §5 reachability: the ball at ``p + (r + h) n`` meets no other part of the surface."""
+    c = P + (radius_mm + scallop_mm) * normals
+    return _mesh_distance(tree_pack, c) >= radius_mm * (1.0 - eps)
+
+
+# --------------------------------------------------------------------------- cutter motion
+
+
+def _subdivide(machine, j0: FloatArray, j1: FloatArray, *, radius_mm: float, tol_mm: float,
+               max_piece_mm: float, max_sub: int = 20000) -> tuple[IntArray, FloatArray]:
+    """Joint-space sub-points of the moves ``j0 -> j1`` (linear in every joint).
+
+    The number of steps of a move bounds the chord error of the ball-centre path in part
+    coordinates: a point moving linearly in machine coordinates seen from the rotating part has
+    ``|p''| <= theta^2 rho + 2 theta |dm|`` (theta the rotary travel in radians, rho its distance
+    from the pivot), so ``n >= sqrt(|p''| / (8 tol))`` steps keep it within ``tol``; the steps
+    are also at most ``max_piece_mm`` long.
+
+    Returns
+    -------
+    move : (q,) int64, the move of each sub-point (sub-points of a move are consecutive,
+        ``n_i + 1`` of them including both ends)
+    J : (q, 5) float, the sub-point joints
+    """
+    j0 = np.asarray(j0, float).reshape(-1, 5)
+    j1 = np.asarray(j1, float).reshape(-1, 5)
+    pivot = float(np.linalg.norm(np.asarray(getattr(machine, "pivot_offset_mm", (0, 0, 0)),
+                                            float)))
+    dm = np.linalg.norm(j1[:, :3] - j0[:, :3], axis=1)
+    theta = np.radians(np.abs(j1[:, 3] - j0[:, 3]) + np.abs(j1[:, 4] - j0[:, 4]))
+    rho = np.maximum(np.linalg.norm(j0[:, :3], axis=1), np.linalg.norm(j1[:, :3], axis=1)) \
+        + pivot + radius_mm
+    n_dev = np.ceil(np.sqrt((theta**2 * rho + 2 * theta * dm) / (8 * tol_mm)))
+    n_len = np.ceil((dm + theta * rho) / max_piece_mm)
+    n = np.clip(np.maximum(n_dev, n_len), 1, max_sub).astype(np.int64)
+    move = np.repeat(np.arange(len(j0), dtype=np.int64), n + 1)
+    k = np.arange(len(move)) - np.repeat(np.cumsum(n + 1) - (n + 1), n + 1)
+    s = k / n[move]
+    J = j0[move] + s[:, None] * (j1 - j0)[move]
+    return move, J
+
+
+def _centres(machine, J: FloatArray, radius_mm: float) -> tuple[FloatArray, FloatArray]:
+    from ofdpath.kinematics import fk
+
+    tip, axis = fk(machine, J)
+    tip = np.asarray(tip, float)
+    axis = np.asarray(axis, float)
+    return tip + radius_mm * axis, axis
+
+
+def _tilt_limits(machine) -> tuple[float, float]:
+    lim = getattr(machine, "tilt_limits_deg", (-120.0, 120.0))
+    return float(lim[0]), float(lim[1])
+
+
+# --------------------------------------------------------------------------- ray vs capsules
+
+
+# The kernel is plain Python here and compiled with numba on first use (cached on disk), so
+# importing this module does not import numba. `prange` is rebound to numba's when compiled.
+prange = range
+
+
+def _entry_py(px, py, pz, nx, ny, nz, ax, ay, az, bx, by, bz, r2):
+    # Lowest t with p + t n inside the capsule [a, b] of radius^2 r2 (inf: the line misses).
+    best = np.inf
+    wx, wy, wz = px - ax, py - ay, pz - az
+    # sphere at a
+    wn = wx * nx + wy * ny + wz * nz
+    disc = wn * wn - (wx * wx + wy * wy + wz * wz - r2)
+    if disc >= 0.0:
+        best = -wn - math.sqrt(disc)
+    # sphere at b
+    vx, vy, vz = px - bx, py - by, pz - bz
+    vn = vx * nx + vy * ny + vz * nz
+    disc = vn * vn - (vx * vx + vy * vy + vz * vz - r2)
+    if disc >= 0.0:
+        t = -vn - math.sqrt(disc)
+        if t < best:
+            best = t
+    # cylinder body (entry point must project inside the segment)
+    dx, dy, dz = bx - ax, by - ay, bz - az
+    L2 = dx * dx + dy * dy + dz * dz
+    if L2 > 1e-24:
+        wd = (wx * dx + wy * dy + wz * dz) / L2
+        nd = (nx * dx + ny * dy + nz * dz) / L2
+        upx, upy, upz = wx - wd * dx, wy - wd * dy, wz - wd * dz
+        unx, uny, unz = nx - nd * dx, ny - nd * dy, nz - nd * dz
+        A = unx * unx + uny * uny + unz * unz
+        if A > 1e-18:
+            B = upx * unx + upy * uny + upz * unz
+            C = upx * upx + upy * upy + upz * upz - r2
+            disc = B * B - A * C
+            if disc >= 0.0:
+                t = (-B - math.sqrt(disc)) / A
+                s = wd + t * nd
+                if s >= 0.0 and s <= 1.0 and t < best:
+                    best = t
+    return best
+
+
+def _inside_py(qx, qy, qz, ax, ay, az, bx, by, bz, r2):
+    # Is q inside the capsule [a, b] of radius^2 r2?
+    dx, dy, dz = bx - ax, by - ay, bz - az
+    wx, wy, wz = qx - ax, qy - ay, qz - az
+    L2 = dx * dx + dy * dy + dz * dz
+    s = 0.0
+    if L2 > 1e-24:
+        s = (wx * dx + wy * dy + wz * dz) / L2
+        s = min(1.0, max(0.0, s))
+    ex, ey, ez = wx - s * dx, wy - s * dy, wz - s * dz
+    return ex * ex + ey * ey + ez * ez <= r2
+
+
+def _residual_py(P, Nn, A, B, M, order, ukeys, starts, origin, cs, reach, r, tmin, tmax,
+                 out):
+    # For each sample, the lowest entry t of its normal line into any capsule, over the
+    # window [tmin, tmax]; candidates come from the 27 hash cells around the window midpoint.
+    r2 = r * r
+    reach2 = reach * reach
+    tc = 0.5 * (tmin + tmax)
+    W = np.int64(1 << 20)
+    OFF = np.int64(1 << 19)
+    nk = ukeys.shape[0]
+    for i in prange(P.shape[0]):
+        px, py, pz = P[i, 0], P[i, 1], P[i, 2]
+        nx, ny, nz = Nn[i, 0], Nn[i, 1], Nn[i, 2]
+        # Candidates: piece midpoints within reach of the window's midpoint.
+        mx, my, mz = px + tc * nx, py + tc * ny, pz + tc * nz
+        ci = np.int64(math.floor((mx - origin[0]) / cs))
+        cj = np.int64(math.floor((my - origin[1]) / cs))
+        ck = np.int64(math.floor((mz - origin[2]) / cs))
+        best = np.inf
+        qx, qy, qz = px + tmin * nx, py + tmin * ny, pz + tmin * nz
+        for di in range(-1, 2):
+            for dj in range(-1, 2):
+                for dk in range(-1, 2):
+                    key = (ci + di + OFF) + W * ((cj + dj + OFF) + W * (ck + dk + OFF))
+                    pos = np.searchsorted(ukeys, key)
+                    if pos >= nk or ukeys[pos] != key:
+                        continue
+                    for q in range(starts[pos], starts[pos + 1]):
+                        s = order[q]
+                        ex, ey, ez = M[s, 0] - mx, M[s, 1] - my, M[s, 2] - mz
+                        if ex * ex + ey * ey + ez * ez > reach2:
+                            continue
+                        t = _entry_py(px, py, pz, nx, ny, nz, A[s, 0], A[s, 1], A[s, 2],
+                                      B[s, 0], B[s, 1], B[s, 2], r2)
+                        if t > tmax or t >= best:
+                            continue
+                        if t < tmin:
+                            # Entered below the window: counts only if still inside there.
+                            if _inside_py(qx, qy, qz, A[s, 0], A[s, 1], A[s, 2],
+                                          B[s, 0], B[s, 1], B[s, 2], r2):
+                                best = tmin
+                        else:
+                            best = t
+        out[i] = best
+
+
+_KERNEL = None
+
+
+def _kernel():
+    """The numba-compiled ray-capsule kernel (compiled once per process, cached on disk)."""
+    global _KERNEL, _entry_py, _inside_py, prange
+    if _KERNEL is None:
+        import numba
+
+        prange = numba.prange
+        _entry_py = numba.njit(cache=True)(_entry_py)
+        _inside_py = numba.njit(cache=True)(_inside_py)
+        _KERNEL = numba.njit(parallel=True, cache=True)(_residual_py)
+    return _KERNEL
+
+
+def residual_heights(P: FloatArray, normals: FloatArray, A: FloatArray, B: FloatArray, *,
+                     radius_mm: float, t_min_mm: float, t_max_mm: float) -> FloatArray:
+    """Signed height where each sample's normal line first enters the swept capsules.
+
+    Parameters
+    ----------
+    P, normals : (m, 3) float, samples and unit normals
+    A, B : (k, 3) float, capsule axis segments (ball-centre pieces), radius ``radius_mm``;
+        pieces should be shorter than about ``radius_mm`` for a fast candidate search
+    t_min_mm, t_max_mm : the window along the normal; an entry below ``t_min_mm`` counts as
+        ``t_min_mm`` when the capsule still contains that point, one above ``t_max_mm`` is ignored
+
+    Returns
+    -------
+    (m,) float mm, ``+inf`` where no capsule is met within the window.
+    """
+    m = len(P)
+    out = np.full(m, np.inf)
+    if m == 0 or len(A) == 0:
+        return out
+    A = np.ascontiguousarray(A, float)
+    B = np.ascontiguousarray(B, float)
+    mid = 0.5 * (A + B)
+    half = 0.5 * float(np.linalg.norm(B - A, axis=1).max())
+    # A capsule that meets the window (the normal segment t_min..t_max) has its piece
+    # midpoint within `reach` of the window's midpoint.
+    reach = radius_mm + 0.5 * (t_max_mm - t_min_mm) + half + 1e-9
+    cs = reach
+    origin = np.minimum(mid.min(axis=0), P.min(axis=0)) - 2 * cs - abs(t_min_mm) - abs(t_max_mm)
+    ijk = np.floor((mid - origin) / cs).astype(np.int64)
+    W, OFF = np.int64(1 << 20), np.int64(1 << 19)
+    span = float((np.maximum(mid.max(axis=0), P.max(axis=0)) - origin).max()) + 2 * reach
+    if span / cs >= OFF - 8:
+        # Keys hold 2^19 cells per axis: coarser cells for a part that is huge against r.
+        cs = span / (OFF - 8)
+        ijk = np.floor((mid - origin) / cs).astype(np.int64)
+    keys = (ijk[:, 0] + OFF) + W * ((ijk[:, 1] + OFF) + W * (ijk[:, 2] + OFF))
+    order = np.argsort(keys, kind="stable").astype(np.int64)
+    ukeys, first = np.unique(keys[order], return_index=True)
+    starts = np.append(first, len(keys)).astype(np.int64)
+    kern = _kernel()
+    kern(np.ascontiguousarray(P, float), np.ascontiguousarray(normals, float), A, B,
+         np.ascontiguousarray(mid), order, ukeys.astype(np.int64), starts, origin.astype(float),
+         float(cs), float(reach), float(radius_mm),
+         float(t_min_mm), float(t_max_mm), out)
+    return out
+
+
+# --------------------------------------------------------------------------- verification
+
+
+def verify_moves(V: FloatArray, F: IntArray, N: FloatArray, joints: FloatArray,
+                 rapid: BoolArray, *, tool, machine, samples: int = 200000, seed: int = 0,
+                 tol_mm: float = 0.002, gouge_tol_mm: float = 0.01,
+                 max_height_mm: float | None = None) -> VerifyResult:
+    """Simulate the ball cutter along machine moves and measure scallop, gouges and reach.
+
+    Parameters
+    ----------
+    V : (nv, 3) float, F : (nf, 3) int, N : (nv, 3) float
+        The design surface in part coordinates, unit vertex normals toward the tool.
+    joints : (M, 5) float
+        Machine joints after each program move: X Y Z (mm, tool tip), tilt and rotary (deg).
+    rapid : (M,) bool
+        True where move ``i`` (from ``joints[i-1]`` to ``joints[i]``) is a rapid (G0).
+    tool : ToolConfig
+        Ball radius r, scallop bar h, shank size (for rapids).
+    machine : Machine
+        Forward kinematics, tilt limits.
+    samples : int
+        Number of surface samples.
+    tol_mm : float
+        Chord tolerance of the ball-centre path between sub-points.
+    gouge_tol_mm : float
+        Depth below the surface that counts as a gouge (and as a rapid contact).
+    max_height_mm : float, optional
+        Height above a sample beyond which it counts as uncut (default: r). Below the surface
+        the search goes down to r/2: a sample cut deeper counts as a gouge of r/2 there (the
+        exact depth of such gouges comes from the ball centres, ``max_gouge_mm``).
+
+    Returns
+    -------
+    VerifyResult
+    """
+    t_start = time.perf_counter()
+    timings: dict[str, float] = {}
+
+    def lap(name: str, t0: float) -> float:
+        t1 = time.perf_counter()
+        timings[name] = round(t1 - t0, 4)
+        return t1
+
+    V = np.asarray(V, np.float64)
+    F = np.asarray(F, np.int64)
+    N = np.asarray(N, np.float64)
+    joints = np.asarray(joints, np.float64)
+    rapid = np.asarray(rapid, bool).ravel()
+    if joints.ndim != 2 or joints.shape[1] != 5:
+        raise ProgramError(f"program: expected joints of shape (M, 5), got {joints.shape}")
+    if len(rapid) != len(joints):
+        raise ProgramError(f"program: {len(rapid)} rapid flags for {len(joints)} moves")
+    if not np.isfinite(joints).all():
+        raise ProgramError("program: non-finite axis value")
+    samples = int(samples)
+    if samples < 1:
+        raise ConfigError(f"--samples: must be a positive integer, got {samples}")
+    r = float(tool.radius_mm)
+    h = float(tool.scallop_mm)
+    hmax = r if max_height_mm is None else float(max_height_mm)
+    piece = min(0.25 * r, 0.5)
+
+    t0 = time.perf_counter()
+    P, Nrm, face = surface_samples(V, F, N, samples, seed=seed)
+    counted = boundary_distance(V, F, P, upper_mm=r, face=face) >= r
+    t0 = lap("samples", t0)
+    tree = _aabb(V, F)
+    reachable = reachable_samples(tree, P, Nrm, radius_mm=r, scallop_mm=h)
+    t0 = lap("reachability", t0)
+
+    # Feed moves -> chains of ball centres -> capsules.
+    idx = np.arange(1, len(joints))
+    feed = idx[~rapid[1:]]
+    A = np.zeros((0, 3))
+    B = np.zeros((0, 3))
+    centres = np.zeros((0, 3))
+    if len(feed):
+        move, J = _subdivide(machine, joints[feed - 1], joints[feed], radius_mm=r,
+                             tol_mm=tol_mm, max_piece_mm=piece)
+        centres, _ = _centres(machine, J, r)
+        same = move[1:] == move[:-1]
+        A, B = centres[:-1][same], centres[1:][same]
+    t0 = lap("motion", t0)
+
+    max_gouge = 0.0
+    gouge_centres = np.zeros((0, 3))
+    gouge_depth = np.zeros(0)
+    if len(centres):
+        depth = r - _mesh_distance(tree, centres)
+        max_gouge = max(0.0, float(depth.max()))
+        g = depth > gouge_tol_mm
+        gouge_centres, gouge_depth = centres[g], depth[g]
+    t0 = lap("gouge", t0)
+
+    # Two windows along the normal: most samples of a sound program are cut within 2h, which
+    # needs only the nearby capsules; the rest are searched again up to `hmax`. (No capsule
+    # meets the first window of those, so none can enter the second one from below.)
+    t_low, t_mid = -0.5 * r, min(2.0 * h, hmax)
+    residual = residual_heights(P, Nrm, A, B, radius_mm=r, t_min_mm=t_low, t_max_mm=t_mid)
+    miss = np.flatnonzero(np.isinf(residual))
+    if len(miss) and hmax > t_mid:
+        residual[miss] = residual_heights(P[miss], Nrm[miss], A, B, radius_mm=r,
+                                          t_min_mm=t_mid, t_max_mm=hmax)
+    t0 = lap("residual", t0)
+
+    rapid_contacts = _rapid_contacts(tree, machine, joints, rapid, tool=tool, tol_mm=tol_mm,
+                                     clearance_tol_mm=gouge_tol_mm)
+    lo, hi = _tilt_limits(machine)
+    tilt = joints[:, 3]
+    a_viol = int(np.count_nonzero((tilt < lo - 1e-6) | (tilt > hi + 1e-6)))
+    t0 = lap("rapids", t0)
+
+    n_counted = int(counted.sum())
+    rc = reachable & counted
+    n_rc = int(rc.sum())
+    res_rc = residual[rc]
+    finite = np.isfinite(res_rc)
+    max_scallop = float(res_rc[finite].max()) if finite.any() else 0.0
+    ok = float(np.count_nonzero(res_rc <= h + 1e-9) / n_rc) if n_rc else 1.0
+    uncut = float(np.count_nonzero(~finite) / n_rc) if n_rc else 0.0
+    reach_frac = float(n_rc / n_counted) if n_counted else 1.0
+    res_c = residual[counted]
+    gouge_frac = float(np.count_nonzero(res_c < -gouge_tol_mm) / n_counted) if n_counted else 0.0
+    if n_counted and np.isfinite(res_c).any():
+        max_gouge = max(max_gouge, float(-res_c[np.isfinite(res_c)].min()))
+    timings["total"] = round(time.perf_counter() - t_start, 4)
+    return VerifyResult(
+        max_scallop_mm=max(0.0, max_scallop), scallop_ok_fraction=ok,
+        reachable_fraction=reach_frac, uncut_fraction=uncut, max_gouge_mm=max_gouge,
+        gouge_fraction=gouge_frac, rapid_contacts=rapid_contacts, a_limit_violations=a_viol,
+        samples=len(P), time_s=time.perf_counter() - t_start, scallop_mm=h, radius_mm=r,
+        points=P, normals=Nrm, residual=residual, reachable=reachable, counted=counted,
+        gouge_centres=gouge_centres, gouge_depth_mm=gouge_depth, timings_s=timings)
+
+
+def _rapid_contacts(tree, machine, joints: FloatArray, rapid: BoolArray, *, tool,
+                    tol_mm: float, clearance_tol_mm: float) -> int:
+    """Number of rapid moves whose ball or shank comes into the surface.
+
+    The shank is a cylinder of the shank diameter from the ball centre up the axis, covered by
+    spheres of its radius at half-radius spacing from one radius up; a sphere (or the ball)
+    deeper than ``clearance_tol_mm`` in the surface is a contact, so a rapid that ends with the
+    ball touching the surface does not count.
+    """
+    r = float(tool.radius_mm)
+    rs = 0.5 * float(tool.shank_diameter_mm)
+    ls = float(tool.shank_length_mm)
+    ids = np.flatnonzero(rapid)
+    if len(ids) == 0:
+        return 0
+    start = np.where(ids > 0, ids - 1, ids)  # the first move: its end point only
+    move, J = _subdivide(machine, joints[start], joints[ids], radius_mm=r, tol_mm=tol_mm,
+                         max_piece_mm=0.5 * min(r, rs))
+    c, axis = _centres(machine, J, r)
+    dc = _mesh_distance(tree, c)
+    hit = dc < r - clearance_tol_mm
+    # The shank only where it can reach the surface at all.
+    near = np.flatnonzero(~hit & (dc < ls + rs + r))
+    z = np.arange(rs, ls + 1e-9, 0.5 * rs) if ls > rs else np.zeros(0)
+    if len(near) and len(z):
+        Q = (c[near, None, :] + z[None, :, None] * axis[near, None, :]).reshape(-1, 3)
+        d = _mesh_distance(tree, Q).reshape(len(near), len(z))
+        hit[near] = (d < rs - clearance_tol_mm).any(axis=1)
+    return int(len(np.unique(move[hit])))
+
+
+def verify_program(mesh, program, *, tool, machine, samples: int = 200000, seed: int = 0,
+                   name: str = "program", **kwargs) -> VerifyResult:
+    """Verify a G-code program (text, or moves already read) against a ``Mesh``.
+
+    Parameters
+    ----------
+    mesh : Mesh
+        The design surface as planned (part coordinates, e.g. ``surface.stl`` of a plan).
+    program : str or Moves
+        Program text (read with :func:`ofdpath.gcode.read_program`) or an object with
+        ``joints (M, 5)`` and ``rapid (M,)``.
+    tool, machine, samples, seed, **kwargs
+        As :func:`verify_moves`.
+    name : str
+        Names the program in error messages.
+    """
+    if isinstance(program, str):
+        from ofdpath.gcode import read_program
+
+        moves = read_program(program, machine, name=name)
+    else:
+        moves = program
+    joints = np.asarray(moves.joints, float)
+    if joints.size == 0:
+        raise ProgramError(f"{name}: no motion lines")
+    return verify_moves(mesh.V, mesh.F, mesh.vertex_normals, joints, moves.rapid, tool=tool,
+                        machine=machine, samples=samples, seed=seed, **kwargs)
