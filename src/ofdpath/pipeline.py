@@ -300,8 +300,11 @@ def plan(mesh, config: PlanConfig = PlanConfig(), *, progress: ProgressFn | None
     with stage("kinematics"):
         r = config.tool.radius_mm
         tip = result.cc + r * result.normal - r * result.axis
-        result.joints = ik(machine, tip, result.axis)
-        result.safe_z_mm = float(np.linalg.norm(mesh.V, axis=1).max()) + 10.0
+        result.joints = ik(machine, tip, result.axis, tool_radius_mm=r)
+        # Above this machine Z any table rotation is clear: the part's radius about the pivot,
+        # the ball, the approach distance and a clearance.
+        pivot = np.asarray(machine.pivot_offset_mm, float)
+        result.safe_z_mm = float(np.linalg.norm(mesh.V - pivot, axis=1).max() + pivot[2]) + 2 * r + 2.0 + 10.0
     with stage("time"):
         result.timing = machining_time(machine, result.cc, result.joints, config.tool.feed_mm_s,
                                        result.link, safe_z_mm=result.safe_z_mm)

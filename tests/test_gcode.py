@@ -1,0 +1,337 @@
+"""G-code writer and reader; every written program is checked with LinuxCNC's rs274."""
+
+from __future__ import annotations
+
+import pathlib
+import re
+import shutil
+import subprocess
+import tempfile
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from ofdpath import gcode as G
+from ofdpath import kinematics as K
+from ofdpath.errors import ProgramError
+
+RS274 = shutil.which("rs274") or ("/usr/bin/rs274" if shutil.os.path.exists("/usr/bin/rs274")
+                                  else None)
+needs_rs274 = pytest.mark.skipif(
+    RS274 is None, reason="rs274 (LinuxCNC standalone interpreter, Debian package "
+                          "linuxcnc-uspace) is not installed")
+
+HAAS = K.load_machine("haas-vf2tr")
+BC = K.load_machine("xyzbc-trt")
+_CANON = re.compile(r"(STRAIGHT_FEED|STRAIGHT_TRAVERSE)\(([^)]*)\)")
+
+
+def run_rs274(text: str, tmp_path, name="prog.ngc"):
+    """Run rs274 on a program; return (exit code, canonical moves (M, 6), feed flags, stderr)."""
+    p = tmp_path / name
+    p.write_text(text)
+    res = subprocess.run([RS274, "-g", str(p)], stdin=subprocess.DEVNULL, capture_output=True,
+                         text=True, timeout=120, cwd=tmp_path)
+    moves, feed = [], []
+    for kind, args in _CANON.findall(res.stdout):
+        moves.append([float(v) for v in args.split(",")])
+        feed.append(kind == "STRAIGHT_FEED")
+    return res.returncode, np.array(moves).reshape(-1, 6), np.array(feed, bool), res.stderr
+
+
+def canon_to_joints(canon: np.ndarray, machine) -> np.ndarray:
+    """rs274 prints X Y Z A B C: pick our five axes."""
+    tilt = 3 if machine.tilt_name == "A" else 4
+    return canon[:, [0, 1, 2, tilt, 5]]
+
+
+def random_path(rng, n, n_retracts=3, scale=80.0):
+    j = np.column_stack([rng.normal(size=(n, 3)) * scale, rng.uniform(-110, 110, n),
+                         np.cumsum(rng.uniform(-170, 170, n))])
+    link = rng.choice([0, 0, 0, 1], n).astype(np.int8)
+    link[0] = 2
+    link[rng.choice(n, min(n_retracts, n), replace=False)] = 2
+    feed = rng.uniform(0.5, 60.0, n)
+    safe = float(np.abs(j[:, 2]).max() + 20)
+    return j, feed, link, safe
+
+
+def assert_program_shape(text):
+    body = re.sub(r"\([^)]*\)", "", text)
+    assert not re.search(r"\d[eE][-+]?\d", body)  # no exponents
+    assert not re.search(r"[A-Z]-0(?![.\d]*[1-9])", body)  # no negative zero
+    assert all(len(line) < 255 for line in text.splitlines())
+    check_rs274(text)
+
+
+def check_rs274(text, machine=None):
+    """When rs274 is installed, every program a test writes must pass it."""
+    if RS274 is None:
+        return
+    with tempfile.TemporaryDirectory() as d:
+        rc, canon, is_feed, err = run_rs274(text, pathlib.Path(d))
+    assert rc == 0, err
+    if machine is not None:
+        mv = G.read_program(text, machine)
+        np.testing.assert_allclose(canon_to_joints(canon, machine), mv.joints, atol=1e-4)
+
+
+# --------------------------------------------------------------------------- writer
+
+def test_layout_and_header():
+    j = np.array([[1, 2, 3, 10, 20], [1.5, 2, 3, 10, 20.0]])
+    text = G.write_program(j, 10.0, np.array([2, 0]), machine=HAAS, safe_z_mm=50.0,
+                           comments=["a (b)"], tool_number=3, spindle_rpm=9000)
+    lines = text.splitlines()
+    assert lines[0] == "(a [b])"
+    assert lines[1] == "G21 G90 G94 G17 G40 G49"
+    assert lines[2] == "T3 M6" and lines[3] == "S9000 M3"
+    assert lines[-3:] == ["G0 Z50", "M5", "M30"]
+    body = lines[lines.index("G0 A10 C20") - 1:]
+    assert body[:5] == ["G0 Z50", "G0 A10 C20", "G0 X1 Y2", "G0 Z5", "G1 Z3 F600"]
+    assert body[5] == "G1 X1.5"  # modal: only what changes
+    text_full = G.write_program(j, 10.0, np.array([2, 0]), machine=HAAS, safe_z_mm=50.0,
+                                modal=False)
+    assert "G1 X1.5 Y2 Z3 A10 C20 F600" in text_full
+    assert_program_shape(text)
+    assert_program_shape(text_full)
+
+
+def test_bc_machine_words():
+    j = np.array([[1, 2, 3, 10, 20], [1.5, 2, 3, 11, 20.0]])
+    text = G.write_program(j, 10.0, np.array([2, 0]), machine=BC, safe_z_mm=50.0)
+    assert "G0 B10 C20" in text and " A" not in text
+    assert_program_shape(text)
+    mv = G.read_program(text, BC)
+    np.testing.assert_allclose(mv.joints[~mv.rapid], j)
+    mv2 = G.read_program(text)  # letters from the program
+    assert mv2.axis_names[3] == "B"
+
+
+def test_no_exponents_and_no_negative_zero():
+    j = np.array([[1e-9, -1e-9, 123456.78912, 1e-12, -4e-5],
+                  [-0.00004, 9.99999e7 / 10, -3e-5, -119.99999, 1e7]])
+    text = G.write_program(j, np.array([1e-3, 1e5]), np.array([2, 0]), machine=HAAS,
+                           safe_z_mm=2e5)
+    assert_program_shape(text)
+    assert "X0 Y0 " not in text  # X Y on the XY rapid line
+    assert "G0 X0 Y0" in text and "A0 C0" in text
+    assert "Z123456.7891" in text and "C10000000" in text and "F0.06\n" in text
+
+
+def test_fixed_format_matches_python():
+    rng = np.random.default_rng(0)
+    v = np.concatenate([rng.normal(size=500) * 10.0 ** rng.integers(-6, 7, 500),
+                        [0.0, -0.0, 0.5, -0.5, 1e-5, -4.9e-5, 5e-5, 99999.99995]])
+    got = [G._fmt(x, 4) for x in v]
+    for x, s in zip(v, got):
+        ref = f"{x:.4f}"
+        if "." in ref:
+            ref = ref.rstrip("0").rstrip(".")
+        if ref == "-0":
+            ref = "0"
+        assert float(s) == pytest.approx(float(ref), abs=1.1e-4), (x, s, ref)
+        assert "e" not in s and s != "-0"
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(1, 60), modal=st.booleans(),
+       inverse=st.booleans(), bc=st.booleans(), approach=st.sampled_from([0.0, 2.0]))
+def test_read_write_round_trip(seed, n, modal, inverse, bc, approach):
+    rng = np.random.default_rng(seed)
+    m = BC if bc else HAAS
+    j, feed, link, safe = random_path(rng, n)
+    text = G.write_program(j, feed, link, machine=m, safe_z_mm=safe, modal=modal,
+                           inverse_time=inverse, approach_mm=approach)
+    assert_program_shape(text)
+    mv = G.read_program(text, m)
+    cut = ~mv.rapid
+    assert cut.sum() == n
+    np.testing.assert_allclose(mv.joints[cut], j, atol=0.51e-4)
+    fed = link != 2
+    if not inverse:
+        np.testing.assert_allclose(mv.feed_mm_s[cut][fed], feed[fed], rtol=1e-6, atol=1e-5)
+    else:
+        assert mv.inverse_time[cut].all()
+    check_rs274(text, m)
+    # Rotations and XY rapids only at safe Z; rapid descents stop at the target + approach.
+    prev = np.vstack([np.zeros(5), mv.joints[:-1]])
+    r = mv.rapid
+    sideways = np.abs(mv.joints[:, [0, 1, 3, 4]] - prev[:, [0, 1, 3, 4]]).max(1) > 1e-9
+    assert (mv.joints[r & sideways, 2] >= safe - 1e-4).all()
+    assert (prev[r & sideways, 2] >= safe - 1e-4).all()
+    nxt = np.flatnonzero(r[:-1] & ~r[1:])  # last rapid before each plunge
+    assert (mv.joints[nxt, 2] >= mv.joints[nxt + 1, 2] - 1e-4).all()
+
+
+def test_default_plunge_feed_and_explicit():
+    j = np.array([[0, 0, 0, 0, 0.0], [1, 0, 0, 0, 0.0]])
+    text = G.write_program(j, np.array([5.0, 10.0]), np.array([2, 0]), machine=HAAS,
+                           safe_z_mm=10, plunge_feed_mm_s=2.0)
+    assert "G1 Z0 F120" in text and "G1 X1 F600" in text
+    assert_program_shape(text)
+
+
+@pytest.mark.parametrize("kwargs, needle", [
+    (dict(link=np.array([0, 0])), "link[0]"),
+    (dict(safe_z_mm=1.0), "safe_z_mm"),
+    (dict(feed_mm_s=np.array([1.0, 0.0])), "feed"),
+])
+def test_write_rejects_bad_arguments(kwargs, needle):
+    args = dict(joints=np.array([[0, 0, 0, 0, 0.0], [1, 0, 0, 0, 0.0]]),
+                feed_mm_s=np.array([1.0, 1.0]), link=np.array([2, 0]), machine=HAAS,
+                safe_z_mm=10.0)
+    args.update(kwargs)
+    with pytest.raises(ValueError, match=re.escape(needle)):
+        G.write_program(**args)
+
+
+# --------------------------------------------------------------------------- reader
+
+def test_reader_variants():
+    text = """%
+(header) ; comment
+n10 g21 g90 g94
+N20 G0 Z 50 (retract)
+N30 G0 A10 C20 ;rotate
+g1 x1 y2 z3 f600
+X2
+G64 P0.01
+G20
+G1 X1 F60
+G21
+G93 G1 X0 F2
+M30
+%
+"""
+    mv = G.read_program(text, HAAS)
+    np.testing.assert_allclose(mv.joints[-1], [0, 2, 3, 10, 20])
+    np.testing.assert_allclose(mv.joints[-2], [25.4, 2, 3, 10, 20])
+    assert mv.rapid.tolist() == [True, True, False, False, False, False]
+    np.testing.assert_allclose(mv.feed_mm_s[2:5], [10, 10, 25.4])
+    assert mv.line.tolist() == [4, 5, 6, 7, 10, 12]
+    assert mv.inverse_time.tolist() == [False] * 5 + [True]
+    np.testing.assert_allclose(mv.feed_mm_s[-1], 25.4 * 2 / 60)  # 25.4 mm in 1/2 min
+
+
+@pytest.mark.parametrize("line, needle", [
+    ("G2 X1 Y1 I1", "line 2: unsupported G2"),
+    ("G91", "unsupported G91"),
+    ("G1 X1 Q3", "Q word"),
+    ("G1 X1..2 F10", "malformed"),
+    ("G1 X1 (open", "parenthesis"),
+    ("G1 B1 F10", "B word"),
+    ("G1 X1 X2 F10", "repeated"),
+    ("G93\nG1 X1", "line 3: G93 feed move without F"),
+    ("G1 X1", "no feed rate"),
+    ("M98 P1", "unsupported M98"),
+    ("O100", "unsupported word O100"),
+    ("O100 sub", "malformed"),
+])
+def test_reader_errors_name_the_line(line, needle):
+    with pytest.raises(ProgramError) as exc:
+        G.read_program("G21 G90\n" + line + "\nM30\n", HAAS, name="p.ngc")
+    assert needle in str(exc.value) and str(exc.value).startswith("p.ngc: line")
+
+
+_PIECES = ["G0", "G1", "G01", " X1.5", " X-0.25", " Y.5", " Z12", " Z-3.", " A-1.0001", " C7",
+           " F100", " F0.5", " X1..2", " X-", " Y1-2", " B3", " Q2", " X1 X2", "  ", " (c)", ";x",
+           " F-3", " G93", " G94", " G20", " G21", " N5", " C1234567890123456.5", "\r", " x2"]
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.lists(st.sampled_from(_PIECES), min_size=0, max_size=6), min_size=1,
+                max_size=12))
+def test_fast_reader_agrees_with_general_reader(pieces):
+    """The numpy fast path and the per-line parser read every line the same way."""
+    text = "G21 G90\n" + "\n".join("".join(p) for p in pieces) + "\nM30\n"
+
+    def outcome(disable):
+        orig = G._fast_records
+        if disable:
+            G._fast_records = lambda data, starts, ends, letters: (
+                np.zeros(0, dtype=np.int64), np.zeros((0, G._NCOL)))
+        try:
+            return G.read_program(text, HAAS)
+        except ProgramError as exc:
+            return str(exc)
+        finally:
+            G._fast_records = orig
+
+    a, b = outcome(False), outcome(True)
+    if isinstance(a, str) or isinstance(b, str):
+        assert a == b
+    else:
+        np.testing.assert_array_equal(a.joints, b.joints)
+        np.testing.assert_array_equal(a.rapid, b.rapid)
+        np.testing.assert_array_equal(a.feed_mm_s, b.feed_mm_s)
+        np.testing.assert_array_equal(a.line, b.line)
+
+
+def test_fast_reader_takes_the_writers_lines():
+    rng = np.random.default_rng(3)
+    j, feed, link, safe = random_path(rng, 300)
+    for inverse in (False, True):
+        text = G.write_program(j, feed, link, machine=HAAS, safe_z_mm=safe,
+                               inverse_time=inverse, comments=["c"])
+        data = np.frombuffer(text.encode(), np.uint8)
+        nl = np.flatnonzero(data == 10)
+        starts = np.concatenate([[0], nl + 1])
+        ends = np.concatenate([nl, [len(data)]])
+        idx, rec = G._fast_records(data, starts, ends, HAAS.axis_names)
+        lines = text.split("\n")
+        motion = [i for i, s in enumerate(lines) if s.startswith(("G0 ", "G1 "))]
+        assert idx.tolist() == motion
+        ref = np.array([G._parse_general(lines[i], i + 1, {c: k for k, c in
+                                         enumerate(HAAS.axis_names)}, "B", HAAS.axis_names,
+                                         None) for i in motion])
+        np.testing.assert_array_equal(rec, ref)
+
+
+def test_axis_words_without_motion_mode():
+    with pytest.raises(ProgramError, match="no motion mode"):
+        G.read_program("X1\n", HAAS)
+
+
+# --------------------------------------------------------------------------- rs274
+
+@needs_rs274
+@pytest.mark.parametrize("machine", [HAAS, BC], ids=["xyzac", "xyzbc"])
+@pytest.mark.parametrize("inverse", [False, True], ids=["G94", "G93"])
+def test_rs274_accepts_and_agrees(tmp_path, machine, inverse):
+    rng = np.random.default_rng(7)
+    j, feed, link, safe = random_path(rng, 400, n_retracts=6)
+    j[5] = j[4]  # a repeated point
+    link[5] = 0
+    text = G.write_program(j, feed, link, machine=machine, safe_z_mm=safe,
+                           inverse_time=inverse, comments=["rs274 check"])
+    rc, canon, is_feed, err = run_rs274(text, tmp_path)
+    assert rc == 0, err
+    mv = G.read_program(text, machine)
+    assert len(canon) == len(mv) + 0  # one canonical move per motion line
+    got = canon_to_joints(canon, machine)
+    np.testing.assert_allclose(got, mv.joints, atol=1e-4)
+    assert (is_feed == ~mv.rapid).all()
+    np.testing.assert_allclose(got[is_feed], j, atol=1.6e-4)  # both rounded to 1e-4
+
+
+@needs_rs274
+def test_rs274_accepts_extremes(tmp_path):
+    j = np.array([[1e-9, -1e-9, 1234.56789, 1e-12, -4e-5],
+                  [-0.00004, 99999.9, -3e-5, -119.99999, 1e6],
+                  [-0.00004, 99999.9, -3e-5, -119.99999, 1e6]])
+    for inverse in (False, True):
+        text = G.write_program(j, np.array([1e-3, 1e3, 1.0]), np.array([2, 0, 0]),
+                               machine=HAAS, safe_z_mm=2000.0, inverse_time=inverse)
+        rc, canon, is_feed, err = run_rs274(text, tmp_path)
+        assert rc == 0, err
+        np.testing.assert_allclose(canon_to_joints(canon, HAAS)[is_feed], j, atol=1e-4)
+
+
+@needs_rs274
+def test_rs274_rejects_what_we_reject(tmp_path):
+    """Sanity check of the harness: rs274 fails on a G93 move without F."""
+    rc, _, _, err = run_rs274("G21 G90\nG93\nG1 X1\nM30\n", tmp_path, "bad.ngc")
+    assert rc != 0 and "F word missing" in err

@@ -1,0 +1,358 @@
+"""Kinematics: machine files, FK(IK) round trips, branch choice, C unwrapping, singular cone."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from ofdpath import kinematics as K
+from ofdpath.errors import MachineError
+
+
+def _machine(kind="xyzac-trt", offset=(0.0, 0.0, 0.0), tilt=(-120.0, 120.0), cone=0.01):
+    return K.Machine(name=f"test-{kind}", kind=kind, pivot_offset_mm=offset,
+                     tilt_limits_deg=tilt, singular_cone_deg=cone)
+
+
+def _unit(v):
+    v = np.asarray(v, float)
+    return v / np.linalg.norm(v, axis=-1, keepdims=True)
+
+
+def _rot(kind, tilt, c):
+    """Reference rotation matrix R_tilt · Rz(C) (degrees), built independently."""
+    a, g = np.radians(tilt), np.radians(c)
+    rz = np.array([[np.cos(g), -np.sin(g), 0], [np.sin(g), np.cos(g), 0], [0, 0, 1]])
+    if kind == "xyzac-trt":
+        rt = np.array([[1, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]])
+    else:
+        rt = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+    return rt @ rz
+
+
+# --------------------------------------------------------------------------- machine files
+
+def test_builtin_machines_load():
+    names = K.builtin_machines()
+    assert {"haas-vf2tr", "xyzbc-trt"} <= set(names)
+    m = K.load_machine("haas-vf2tr")
+    assert m.kind == "xyzac-trt" and m.axis_names == ("X", "Y", "Z", "A", "C")
+    np.testing.assert_array_equal(m.vmax, [275, 275, 275, 100, 150])
+    np.testing.assert_array_equal(m.amax, [5000, 5000, 5000, 1000, 1000])
+    assert m.tilt_limits_deg == (-120.0, 120.0)
+    np.testing.assert_array_equal(m.pivot_offset_mm, 0.0)
+    b = K.load_machine("xyzbc-trt")
+    assert b.axis_names == ("X", "Y", "Z", "B", "C") and b.tilt_name == "B"
+
+
+def test_load_machine_from_path(tmp_path):
+    p = tmp_path / "mine.toml"
+    p.write_text('kind = "xyzbc-trt"\nvelocity_max = [1, 2, 3, 4, 5]\n'
+                 'acceleration_max = [10, 20, 30, 40, 50]\npivot_offset_mm = [1, 2, 3]\n'
+                 'tilt_limits_deg = [-30, 110]\n'
+                 '[travel_mm]\nx = [-1, 1]\ny = [-2, 2]\nz = [-3, 3]\n')
+    m = K.load_machine(str(p))
+    assert m.name == "mine" and m.kind == "xyzbc-trt"
+    np.testing.assert_array_equal(m.rapid, [1, 2, 3, 4, 5])
+    np.testing.assert_array_equal(m.pivot_offset_mm, [1, 2, 3])
+    assert m.tilt_limits_deg == (-30.0, 110.0)
+    np.testing.assert_array_equal(m.travel_mm, [[-1, 1], [-2, 2], [-3, 3]])
+
+
+@pytest.mark.parametrize("text, needle", [
+    ("kind = \n", "invalid TOML"),
+    ('kind = "xyzac-trt"\n', "missing key"),
+    ('kind = "xyzzy"\nvelocity_max = [1,1,1,1,1]\nacceleration_max = [1,1,1,1,1]\n', "kind"),
+    ('kind = "xyzac-trt"\nvelocity_max = [1,1,0,1,1]\nacceleration_max = [1,1,1,1,1]\n',
+     "positive"),
+    ('kind = "xyzac-trt"\nvelocity_max = [1,1,1,1]\nacceleration_max = [1,1,1,1,1]\n', "5"),
+    ('kind = "xyzac-trt"\nvelocity_max = [1,1,1,1,1]\nacceleration_max = [1,1,1,1,1]\n'
+     'tilt_limits_deg = [10, -10]\n', "tilt_limits_deg"),
+    ('kind = "xyzac-trt"\nvelocity_max = [1,1,1,1,1]\nacceleration_max = [1,1,1,1,1]\n'
+     'speeed = 3\n', "unknown key"),
+])
+def test_bad_machine_files(tmp_path, text, needle):
+    p = tmp_path / "bad.toml"
+    p.write_text(text)
+    with pytest.raises(MachineError) as exc:
+        K.load_machine(str(p))
+    msg = str(exc.value)
+    assert str(p) in msg and needle in msg and "\n" not in msg
+
+
+def test_unknown_and_unreadable_machine(tmp_path):
+    with pytest.raises(MachineError, match="unknown machine 'nope'"):
+        K.load_machine("nope")
+    with pytest.raises(MachineError, match="cannot read"):
+        K.load_machine(str(tmp_path / "missing.toml"))
+    p = tmp_path / "bin.toml"
+    p.write_bytes(b"\xff\xfe\x00kind")
+    with pytest.raises(MachineError, match="bin.toml"):
+        K.load_machine(str(p))
+
+
+# --------------------------------------------------------------------------- conventions
+
+@pytest.mark.parametrize("kind", ["xyzac-trt", "xyzbc-trt"])
+def test_convention_matches_rotation_matrices(kind):
+    """m = R_tilt Rz(C) (p - o) + o, and the tool axis is R^T ẑ (SPEC §4)."""
+    rng = np.random.default_rng(1)
+    off = rng.normal(size=3) * 20
+    m = _machine(kind, offset=off)
+    j = np.column_stack([rng.normal(size=(20, 3)) * 50, rng.uniform(-120, 120, 20),
+                         rng.uniform(-720, 720, 20)])
+    p = rng.normal(size=(20, 3)) * 30
+    got = K.machine_coords(m, p, j)
+    for i in range(20):
+        R = _rot(kind, j[i, 3], j[i, 4])
+        np.testing.assert_allclose(got[i], R @ (p[i] - off) + off, atol=1e-12)
+        np.testing.assert_allclose(K.tool_axis(m, j[i:i + 1])[0], R.T @ [0, 0, 1], atol=1e-15)
+    if kind == "xyzac-trt":
+        a, c = np.radians(j[:, 3]), np.radians(j[:, 4])
+        np.testing.assert_allclose(
+            K.tool_axis(m, j), np.column_stack([np.sin(a) * np.sin(c), np.sin(a) * np.cos(c),
+                                                np.cos(a)]), atol=1e-15)
+    np.testing.assert_allclose(K.part_coords(m, got, j), p, atol=1e-12)
+
+
+# --------------------------------------------------------------------------- round trips
+
+def _random_axes(rng, n, min_polar_deg=0.5, max_polar_deg=119.0):
+    polar = np.radians(rng.uniform(min_polar_deg, max_polar_deg, n))
+    az = rng.uniform(-np.pi, np.pi, n)
+    return np.column_stack([np.sin(polar) * np.cos(az), np.sin(polar) * np.sin(az), np.cos(polar)])
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), kind=st.sampled_from(["xyzac-trt", "xyzbc-trt"]),
+       offset=st.tuples(*[st.floats(-200, 200)] * 3), n=st.integers(1, 40))
+def test_fk_ik_round_trip_random_poses(seed, kind, offset, n):
+    rng = np.random.default_rng(seed)
+    m = _machine(kind, offset=offset)
+    tip = rng.normal(size=(n, 3)) * 100
+    axis = _random_axes(rng, n)
+    for joints in (K.ik(m, tip, axis), K.ik_pointwise(m, tip, axis),
+                   K.ik_pointwise(m, tip, axis, ref=rng.uniform(-400, 400, (n, 5)))):
+        t2, a2 = K.fk(m, joints)
+        np.testing.assert_allclose(t2, tip, atol=1e-9)
+        np.testing.assert_allclose(a2, axis, atol=1e-9)
+        lo, hi = m.tilt_limits_deg
+        assert ((joints[:, 3] >= lo) & (joints[:, 3] <= hi)).all()
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), kind=st.sampled_from(["xyzac-trt", "xyzbc-trt"]),
+       offset=st.tuples(*[st.floats(-100, 100)] * 3))
+def test_ik_fk_round_trip_joints(seed, kind, offset):
+    """IK(FK(joints)) gives back the same pose (maybe on the other branch / another turn)."""
+    rng = np.random.default_rng(seed)
+    m = _machine(kind, offset=offset)
+    j = np.column_stack([rng.normal(size=(30, 3)) * 80, rng.uniform(1, 119, 30) *
+                         rng.choice([-1, 1], 30), rng.uniform(-1000, 1000, 30)])
+    tip, axis = K.fk(m, j)
+    j2 = K.ik_pointwise(m, tip, axis, ref=j)
+    np.testing.assert_allclose(j2, j, atol=1e-8)  # nearest the reference = the same joints
+
+
+def test_smooth_path_is_continuous():
+    m = _machine()
+    s = np.linspace(0, 8 * np.pi, 5000)
+    axis = _unit(np.column_stack([0.6 * np.sin(s), 0.6 * np.cos(3 * s), np.ones_like(s)]))
+    tip = np.column_stack([s, np.sin(s), np.cos(s)]) * 10
+    j = K.ik(m, tip, axis)
+    t2, a2 = K.fk(m, j)
+    np.testing.assert_allclose(t2, tip, atol=1e-9)
+    np.testing.assert_allclose(a2, axis, atol=1e-9)
+    # Axis steps are ~0.01 rad: joints must move by comparable amounts, no jumps.
+    assert np.abs(np.diff(j[:, 3])).max() < 2.0
+    assert np.abs(np.diff(j[:, 4])).max() < 10.0
+
+
+def test_c_unwraps_across_180():
+    """An axis circling around +Z at constant tilt: C grows monotonically past ±180 deg."""
+    m = _machine()
+    az = np.linspace(0, 6 * np.pi, 721)
+    axis = np.column_stack([np.sin(0.5) * np.cos(az), np.sin(0.5) * np.sin(az),
+                            np.full_like(az, np.cos(0.5))])
+    j = K.ik(m, np.zeros((len(az), 3)), axis)
+    dc = np.diff(j[:, 4])
+    assert np.abs(dc).max() <= 180.0
+    assert (np.sign(dc) == np.sign(dc[0])).all()
+    assert abs(abs(j[-1, 4] - j[0, 4]) - 1080.0) < 1e-6
+    np.testing.assert_allclose(np.abs(j[:, 3]), np.degrees(0.5), atol=1e-9)
+
+
+def test_branch_flips_through_vertical_instead_of_spinning():
+    """A path tilting from +Y through vertical to -Y: A changes sign, C stays put."""
+    m = _machine()
+    ang = np.radians(np.linspace(30, -30, 601))
+    axis = np.column_stack([np.zeros_like(ang), np.sin(ang), np.cos(ang)])
+    j = K.ik(m, np.zeros((len(ang), 3)), axis)
+    assert np.ptp(j[:, 4]) < 1e-9  # C steady
+    np.testing.assert_allclose(np.abs(j[:, 3]), np.abs(np.degrees(ang)), atol=1e-9)
+    assert np.abs(np.diff(j[:, 3])).max() < 0.2
+    _, a2 = K.fk(m, j)
+    np.testing.assert_allclose(a2, axis, atol=1e-9)
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1))
+def test_no_c_step_over_180(seed):
+    rng = np.random.default_rng(seed)
+    m = _machine()
+    axis = _random_axes(rng, 200, min_polar_deg=0.0, max_polar_deg=90.0)
+    j = K.ik(m, rng.normal(size=(200, 3)), axis)
+    assert np.abs(np.diff(j[:, 4])).max() <= 180.0 + 1e-9
+
+
+def test_singular_cone_holds_c():
+    """Inside the cone around +Z the C angle is held; noise there does not spin the table."""
+    m = _machine(cone=0.5)
+    rng = np.random.default_rng(3)
+    n = 300
+    axis = np.tile([0.0, 0.0, 1.0], (n, 1))
+    axis[:100] = _unit([np.sin(0.3), 0.0, np.cos(0.3)])  # defined, C = 90 for xyzac
+    axis[100:200, :2] = rng.normal(size=(100, 2)) * 1e-3  # noisy, within the cone
+    axis = _unit(axis)
+    axis[200:] = _unit([0.0, np.sin(0.3), np.cos(0.3)])  # defined, C = 0
+    r = 2.0
+    tip = rng.normal(size=(n, 3))
+    j = K.ik(m, tip, axis, tool_radius_mm=r)
+    np.testing.assert_allclose(j[100:200, 4], j[99, 4], atol=1e-12)  # held
+    t2, a2 = K.fk(m, j)
+    err = np.degrees(np.arccos(np.clip((a2 * axis).sum(1), -1, 1)))
+    assert err.max() <= 0.5 + 1e-9
+    np.testing.assert_allclose(t2 + r * a2, tip + r * axis, atol=1e-9)  # ball centre exact
+    assert np.abs(np.diff(j[:, 4])).max() <= 90.0 + 1e-9
+    # A path that starts inside the cone takes the next defined C.
+    j2 = K.ik(m, tip[100:], axis[100:])
+    np.testing.assert_allclose(j2[:100, 4], j2[100, 4], atol=1e-12)
+
+
+def test_all_vertical_path():
+    m = _machine()
+    j = K.ik(m, np.zeros((5, 3)), np.tile([0, 0, 1.0], (5, 1)))
+    np.testing.assert_array_equal(j[:, 3:], 0.0)
+
+
+def test_unreachable_detected():
+    m = _machine(tilt=(-120.0, 120.0))
+    axis = _unit([[0, 0.5, 1], [0, 1, -0.9], [0, 0.5, 1]])  # middle one: 138 deg from +Z
+    j, ok = K.ik_checked(m, np.zeros((3, 3)), axis)
+    assert ok.tolist() == [True, False, True]
+    with pytest.raises(MachineError, match="index 1"):
+        K.ik(m, np.zeros((3, 3)), axis)
+
+
+def test_asymmetric_limits_choose_feasible_branch():
+    """Tilt limits [-30, 120]: a 60 deg tilt must use the positive branch everywhere."""
+    m = _machine(tilt=(-30.0, 120.0))
+    s = np.linspace(0, 1, 200)
+    ang = np.radians(60.0)
+    az = np.pi * s  # azimuth sweeps 180 deg
+    axis = np.column_stack([np.sin(ang) * np.cos(az), np.sin(ang) * np.sin(az),
+                            np.full_like(s, np.cos(ang))])
+    j, ok = K.ik_checked(m, np.zeros((200, 3)), axis)
+    assert ok.all() and (j[:, 3] > 0).all()
+    _, a2 = K.fk(m, j)
+    np.testing.assert_allclose(a2, axis, atol=1e-9)
+
+
+def test_travel_limits_flagged():
+    m = K.Machine(name="small", travel_mm=[[-10, 10], [-10, 10], [-10, 10]])
+    tip = np.array([[0.0, 0.0, 0.0], [50.0, 0.0, 0.0]])
+    _, ok = K.ik_checked(m, tip, np.tile([0, 0, 1.0], (2, 1)))
+    assert ok.tolist() == [True, False]
+
+
+def _viterbi_reference(cand, bad, machine):
+    """Plain sequential 2-state Viterbi with the same costs (the test oracle)."""
+    n = len(cand[0])
+    u = [b * K._LIMIT_PENALTY + (1e-9 if s else 0.0) for s, b in enumerate(bad)]
+    vt, vc = machine.vmax[3], machine.vmax[4]
+    cost = np.array([u[0][0], u[1][0]])
+    back = np.zeros((n, 2), int)
+    for i in range(1, n):
+        new = np.empty(2)
+        for t in range(2):
+            opts = [cost[s] + abs(cand[t][i, 3] - cand[s][i - 1, 3]) / vt
+                    + abs(K._wrap(cand[t][i, 4] - cand[s][i - 1, 4])) / vc + u[t][i]
+                    for s in range(2)]
+            back[i, t] = int(np.argmin(opts))
+            new[t] = min(opts)
+        cost = new
+    return cost.min()
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(1, 70),
+       lo=st.sampled_from([-120.0, -40.0, -5.0]))
+def test_branch_choice_is_optimal(seed, n, lo):
+    """The scan-based choice reaches the optimal cost of a sequential Viterbi."""
+    rng = np.random.default_rng(seed)
+    m = _machine(tilt=(lo, 120.0))
+    axis = _random_axes(rng, n, 0.0, 100.0)
+    c0, _, _ = K._candidates(m, axis, m.singular_cone_deg, None)
+    cand, bad = K._branches(m, np.zeros((n, 3)), axis, c0, 0.0)
+    state = K._choose_branch(cand, bad, m)
+    u = [b * K._LIMIT_PENALTY + (1e-9 if s else 0.0) for s, b in enumerate(bad)]
+    pick = [cand[s][i] for i, s in enumerate(state)]
+    total = sum(u[s][i] for i, s in enumerate(state))
+    for i in range(1, n):
+        total += (abs(pick[i][3] - pick[i - 1][3]) / m.vmax[3]
+                  + abs(K._wrap(pick[i][4] - pick[i - 1][4])) / m.vmax[4])
+    assert total == pytest.approx(_viterbi_reference(cand, bad, m), rel=1e-9, abs=1e-9)
+
+
+def test_scan_matches_sequential():
+    rng = np.random.default_rng(0)
+    for n in list(range(1, 12)) + [37, 64, 100]:
+        x = rng.integers(0, 2, size=(2, n)).astype(np.int8)
+        got = K._scan((x[0], x[1]), K._after)
+        acc = (x[0][:1], x[1][:1])
+        ref = [acc]
+        for i in range(1, n):
+            acc = K._after(acc, (x[0][i:i + 1], x[1][i:i + 1]))
+            ref.append(acc)
+        np.testing.assert_array_equal(got[0], [r[0][0] for r in ref])
+        np.testing.assert_array_equal(got[1], [r[1][0] for r in ref])
+
+
+def test_pointwise_follows_reference():
+    m = _machine()
+    axis = _unit([[0.0, 0.5, 1.0]] * 3)  # C = 0, A = +26.6 or A = -26.6, C = 180
+    ref = np.array([[0, 0, 0, -20.0, 175.0], [0, 0, 0, 20.0, 715.0], [0, 0, 0, 0.0, -360.0]])
+    j = K.ik_pointwise(m, np.zeros((3, 3)), axis, ref=ref)
+    np.testing.assert_allclose(j[:, 3], [-26.565051177, 26.565051177, 26.565051177], atol=1e-8)
+    np.testing.assert_allclose(j[:, 4], [180.0, 720.0, -360.0], atol=1e-9)
+    # Vertical axis: C is the reference C.
+    jv = K.ik_pointwise(m, np.zeros((1, 3)), [[0, 0, 1.0]], ref=[[0, 0, 0, 5, 400.0]])
+    np.testing.assert_allclose(jv[0, 3:], [0.0, 400.0], atol=1e-12)
+
+
+def test_c_start():
+    m = _machine()
+    j = K.ik(m, np.zeros((2, 3)), _unit([[0.0, 0.5, 1.0]] * 2), c_start_deg=725.0)
+    np.testing.assert_allclose(j[:, 4], 720.0, atol=1e-9)
+
+
+def test_bad_shapes():
+    m = _machine()
+    with pytest.raises(ValueError):
+        K.ik(m, np.zeros((3, 3)), np.zeros((2, 3)))
+    with pytest.raises(ValueError):
+        K.ik(m, np.zeros((1, 3)), np.zeros((1, 3)))
+
+
+def test_machine_validation():
+    with pytest.raises(MachineError, match="kind"):
+        K.Machine(name="x", kind="xyz")
+    with pytest.raises(MachineError, match="amax"):
+        K.Machine(name="x", amax=(1, 1, 1, 1, -1))
+    m = K.Machine(name="x")
+    assert not m.vmax.flags.writeable
+    assert list(itertools.islice(m.axis_names, 5)) == ["X", "Y", "Z", "A", "C"]
