@@ -28,7 +28,7 @@ def add_mesh_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--scale", type=float, default=1.0, metavar="F",
                    help="multiply coordinates by F after the unit conversion (default: 1)")
     g.add_argument("--fit", type=float, default=None, metavar="MM",
-                   help="scale so that the largest extent is MM millimetres (overrides --scale)")
+                   help="scale so that the largest extent is MM millimetres (overrides --units and --scale)")
     g.add_argument("--tool-side", choices=["+z", "-z", "+x", "-x", "+y", "-y"], default="+z",
                    help="side of the file's coordinates the tool comes from; it becomes +Z of the "
                         "part (default: +z)")

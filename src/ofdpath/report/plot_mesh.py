@@ -1,0 +1,88 @@
+"""Plot of intake: the surface in part coordinates beside its UV layout."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ofdpath._types import FloatArray, IntArray
+
+#: Faces drawn at most per panel; larger meshes are drawn from an even subsample.
+MAX_FACES = 80000
+
+
+def _subsample(m: int, k: int = MAX_FACES) -> IntArray:
+    if m <= k:
+        return np.arange(m)
+    return np.linspace(0, m - 1, k).astype(np.int64)
+
+
+def plot_mesh(V: FloatArray, F: IntArray, path: str | Path, *, uv: FloatArray | None = None,
+              loops: list[IntArray] | None = None, color: FloatArray | None = None,
+              color_label: str = "z (mm)", title: str = "") -> Path:
+    """Write a PNG: the surface (3D, coloured) and, when given, its UV layout.
+
+    Parameters
+    ----------
+    V : (n, 3) float64, mm, part coordinates.
+    F : (m, 3) int64
+    path : output PNG path.
+    uv : (n, 2) float64, optional
+        Parameter-plane position per vertex; drawn as a wireframe with the boundary loops.
+    loops : list of (k,) int64, optional
+        Boundary loops (outer first), drawn in both panels.
+    color : (n,) float64, optional
+        Per-vertex value for the 3D colour (default: z).
+    color_label : str
+        Colour-bar label.
+    title : str
+        Figure title.
+    """
+    from ofdpath.report import new_figure, save_figure
+
+    fig, ax0 = new_figure(12.0 if uv is not None else 7.0, 5.5)
+    ax0.remove()
+    ncol = 2 if uv is not None else 1
+    ax = fig.add_subplot(1, ncol, 1, projection="3d")
+    sel = _subsample(len(F))
+    Fs = F[sel]
+    c = V[:, 2] if color is None else np.asarray(color, dtype=float)
+    fc = c[Fs].mean(axis=1)
+    surf = ax.plot_trisurf(V[:, 0], V[:, 1], V[:, 2], triangles=Fs, cmap="viridis",
+                           linewidth=0.0, antialiased=False)
+    surf.set_array(fc)
+    # Robust colour range: a few spikes (boundary, slivers) must not wash out the rest.
+    lo, hi = np.percentile(fc, [2, 98]) if len(fc) else (0.0, 1.0)
+    surf.set_clim(lo, hi if hi > lo else lo + 1e-12)
+    fig.colorbar(surf, ax=ax, shrink=0.6, label=color_label)
+    for k, lp in enumerate(loops or []):
+        cl = np.r_[lp, lp[:1]]
+        ax.plot(V[cl, 0], V[cl, 1], V[cl, 2], color="red" if k == 0 else "orange", lw=1.0)
+    span = (V.max(axis=0) - V.min(axis=0)).max() / 2 or 1.0
+    mid = (V.max(axis=0) + V.min(axis=0)) / 2
+    ax.set_xlim(mid[0] - span, mid[0] + span)
+    ax.set_ylim(mid[1] - span, mid[1] + span)
+    ax.set_zlim(mid[2] - span, mid[2] + span)
+    ax.set_xlabel("x (mm)")
+    ax.set_ylabel("y (mm)")
+    ax.set_zlabel("z (mm)")
+    ax.set_title("surface (part coordinates, tool from +Z)")
+    if uv is not None:
+        from matplotlib.collections import LineCollection
+
+        ax2 = fig.add_subplot(1, 2, 2)
+        seg = uv[np.stack([Fs[:, [0, 1]], Fs[:, [1, 2]], Fs[:, [2, 0]]], 1).reshape(-1, 2)]
+        ax2.add_collection(LineCollection(seg, colors="0.45", linewidths=0.2))
+        for k, lp in enumerate(loops or []):
+            cl = np.r_[lp, lp[:1]]
+            ax2.plot(uv[cl, 0], uv[cl, 1], color="red" if k == 0 else "orange", lw=1.0)
+        ax2.set_xlim(uv[:, 0].min(), uv[:, 0].max())
+        ax2.set_ylim(uv[:, 1].min(), uv[:, 1].max())
+        ax2.set_aspect("equal")
+        ax2.set_xlabel("u")
+        ax2.set_ylabel("v")
+        ax2.set_title("UV layout (harmonic map)")
+    if title:
+        fig.suptitle(title)
+    return save_figure(fig, path)
