@@ -53,6 +53,7 @@ class Plan:
     timings_s: dict = dc_field(default_factory=dict)
     notes: list = dc_field(default_factory=list)
     intake_options: dict = dc_field(default_factory=dict)
+    chosen: Any = None
 
     def summary(self) -> dict:
         det = self.detection
@@ -233,92 +234,230 @@ def analyse(mesh, config: PlanConfig, machine, stage: _Stages, plan: Plan) -> No
         plan.detection = detect(plan.field.vx, plan.field.vy, plan.field.mask, with_map=True)
 
 
+@dataclass
+class Program:
+    """One strategy carried through tool axes, kinematics, time and G-code."""
+
+    strategy: str
+    alpha_deg: float | None
+    toolpath: Any
+    axes: Any
+    cc: Any
+    normal: Any
+    axis: Any
+    track: Any
+    link: Any
+    joints: Any
+    timing: Any
+    program: str
+    safe_z_mm: float
+    verify: Any = None
+    width_factor: float = 1.0
+
+    def row(self) -> dict:
+        """The compare.json row of this program (without the improvement)."""
+        t = self.timing
+        v = self.verify.to_json() if self.verify is not None else {}
+        return {
+            "strategy": self.strategy,
+            "angle_deg": _r(self.alpha_deg, 2),
+            "n_cc": int(len(self.cc)),
+            "n_tracks": int(len(np.unique(self.track))),
+            "length_mm": _r(t.length_mm, 2),
+            "time_s": _r(t.time_s, 2),
+            "time_accel_s": _r(t.time_accel_s, 2),
+            "retracts": int(np.sum(self.link == 2)),
+            "max_scallop_mm": v.get("max_scallop_mm"),
+            "scallop_ok_fraction": v.get("scallop_ok_fraction"),
+            "max_gouge_mm": v.get("max_gouge_mm"),
+        }
+
+
+def _centre_uv(result: "Plan"):
+    det = result.detection
+    if getattr(det, "centre_xy", None) is not None:
+        return tuple(result.field.cell_to_uv(np.asarray(det.centre_xy, float)))
+    return None
+
+
+def make_tracks(result: "Plan", strategy: str, alpha_deg: float | None, *, width_factor: float = 1.0):
+    """Tracks of any strategy (pattern strategies from ``tracks``, baselines from ``baselines``)."""
+    from ofdpath.tracks import STRATEGIES as TRACK_STRATEGIES, plan_tracks
+
+    config = result.config
+    width_fn = None
+    if width_factor != 1.0:
+        from ofdpath.ofd import strip_width
+
+        def width_fn(kappa):
+            return width_factor * strip_width(kappa, tool=config.tool)
+
+    if strategy in TRACK_STRATEGIES:
+        return plan_tracks(result.smap, strategy=strategy, tool=config.tool, curv=result.curvature,
+                           centre_uv=_centre_uv(result), alpha_deg=float(alpha_deg or 0.0),
+                           chord_tol_mm=config.chord_tol_mm, max_step_mm=config.max_step_mm,
+                           width_fn=width_fn)
+    from ofdpath.baselines import baseline_tracks
+
+    return baseline_tracks(result, strategy, width_fn=width_fn)
+
+
+def realise(result: "Plan", toolpath, strategy: str, alpha_deg: float | None, stage: "_Stages", *,
+            verify: bool) -> Program:
+    """Tool axes -> kinematics -> time -> G-code (-> verification) for one toolpath."""
+    from ofdpath.gcode import write_program
+    from ofdpath.kinematics import ik
+    from ofdpath.orient import AxisConfig, tool_axes
+    from ofdpath.timing import machining_time
+
+    config, machine, mesh = result.config, result.machine, result.mesh
+    r = config.tool.radius_mm
+    tp = toolpath
+    with stage("tool_axis"):
+        axis_cfg = AxisConfig(mode=config.axis, lead_deg=config.lead_deg, tilt_deg=config.tilt_deg,
+                              collision_check=config.collision_check)
+        piece = np.cumsum(tp.link != 0)
+        axes = tool_axes(tp.cc, tp.normal, piece, V=mesh.V, F=mesh.F, tool=config.tool,
+                         config=axis_cfg, tilt_limits_deg=tuple(machine.tilt_limits_deg))
+        keep = axes.reachable
+        link = tp.link.copy()
+        dropped = ~keep
+        if dropped.any():
+            # A point left out forces a retract before the next point that is kept.
+            prev_dropped = np.concatenate([[True], dropped[:-1]])
+            link = np.where(prev_dropped & keep, 2, link)
+        sel = np.flatnonzero(keep)
+        if not len(sel):
+            raise ConfigError("no CC point can be reached by the tool without collision "
+                              "(check --tool-radius and the tool sizes)")
+        cc, normal, axis = tp.cc[sel], tp.normal[sel], axes.axis[sel]
+        track, link = tp.track[sel], link[sel].astype(np.int8)
+        link[0] = 2
+    with stage("kinematics"):
+        tip = cc + r * normal - r * axis
+        joints = ik(machine, tip, axis, tool_radius_mm=r)
+        # Above this machine Z any table rotation is clear: the part's radius about the pivot,
+        # the ball, the approach distance and a clearance.
+        pivot = np.asarray(machine.pivot_offset_mm, float)
+        safe_z = float(np.linalg.norm(mesh.V - pivot, axis=1).max() + pivot[2]) + 2 * r + 2.0 + 10.0
+    with stage("time"):
+        timing = machining_time(machine, cc, joints, config.tool.feed_mm_s, link, safe_z_mm=safe_z)
+    with stage("gcode"):
+        comments = [f"ofdpath plan: {mesh.path}",
+                    f"strategy {strategy}" + (f" at {alpha_deg:.2f} deg" if alpha_deg is not None else ""),
+                    f"ball r {r:g} mm, scallop {config.tool.scallop_mm:g} mm, "
+                    f"F0 {config.tool.feed_mm_s:g} mm/s, machine {machine.name}"]
+        feed_in = np.concatenate([[config.tool.feed_mm_s], timing.feed_mm_s])
+        text = write_program(joints, feed_in, link, machine=machine, safe_z_mm=safe_z,
+                             inverse_time=config.inverse_time, comments=comments)
+    prog = Program(strategy=strategy, alpha_deg=alpha_deg, toolpath=tp, axes=axes, cc=cc,
+                   normal=normal, axis=axis, track=track, link=link, joints=joints, timing=timing,
+                   program=text, safe_z_mm=safe_z)
+    if verify:
+        from ofdpath.verify import verify_program
+
+        with stage("verify"):
+            prog.verify = verify_program(mesh, text, tool=config.tool, machine=machine,
+                                         samples=config.verify_samples, seed=config.seed)
+    return prog
+
+
+def _adopt(result: "Plan", prog: Program) -> None:
+    result.strategy, result.alpha_deg = prog.strategy, prog.alpha_deg
+    result.toolpath, result.axes = prog.toolpath, prog.axes
+    result.cc, result.normal, result.axis = prog.cc, prog.normal, prog.axis
+    result.track, result.link, result.joints = prog.track, prog.link, prog.joints
+    result.timing, result.program, result.safe_z_mm = prog.timing, prog.program, prog.safe_z_mm
+    result.verify = prog.verify
+    result.chosen = prog
+
+
+def auto_candidates(result: "Plan") -> list[tuple[str, float | None]]:
+    """Strategies ``auto`` weighs: the detected pattern's (or the nearest template's when none
+    matched), and zigzag along and across the field's dominant orientation."""
+    det = result.detection
+    alpha = det.alpha_deg if det.alpha_deg is not None else field_angle_deg(result.field)
+    if det.pattern in PATTERN_STRATEGY:
+        primary = PATTERN_STRATEGY[det.pattern]
+    else:
+        nearest = min(det.distances, key=det.distances.get)
+        primary = PATTERN_STRATEGY[nearest]
+    def wrap(a: float) -> float:
+        return round(((a + 90.0) % 180.0) - 90.0, 6)
+
+    cands: list[tuple[str, float | None]] = [(primary, wrap(alpha) if primary == "zigzag" else None)]
+    for a in (alpha, alpha + 90.0):
+        if ("zigzag", wrap(a)) not in cands:
+            cands.append(("zigzag", wrap(a)))
+    return cands
+
+
+# Repairs when the simulation finds the scallop bar missed: tighten the spacing by these
+# factors of the strip width, in turn.
+REPAIR_FACTORS = (0.9, 0.8, 0.7)
+SCALLOP_OK_BAR = 0.995
+GOUGE_BAR_MM = 0.01
+
+
 def plan(mesh, config: PlanConfig = PlanConfig(), *, progress: ProgressFn | None = None) -> Plan:
     """Run the whole pipeline on an intake-validated mesh (part coordinates, +Z toward the tool).
 
     The mesh is placed on the table (bounding-box bottom centre at the pivot) unless
-    ``config.origin == "as-is"``.
+    ``config.origin == "as-is"``. With ``strategy="auto"`` the candidates of
+    :func:`auto_candidates` are each planned and timed (eq 2.8) and the fastest is kept. The
+    kept program is verified by simulation; if it misses the scallop bar the spacing is
+    tightened and the program planned again (recorded in ``notes``).
     """
-    from ofdpath.gcode import write_program
-    from ofdpath.kinematics import ik, load_machine
+    from ofdpath.kinematics import load_machine
     from ofdpath.mesh import place_on_table
-    from ofdpath.orient import AxisConfig, tool_axes
-    from ofdpath.timing import machining_time
-    from ofdpath.tracks import plan_tracks
 
     timings: dict[str, float] = {}
     stage = _Stages(timings, progress)
     with stage("setup"):
         machine = load_machine(config.machine)
-        axis_cfg = AxisConfig(mode=config.axis, lead_deg=config.lead_deg, tilt_deg=config.tilt_deg,
-                              collision_check=config.collision_check)
         mesh = place_on_table(mesh, origin=config.origin)
     result = Plan(mesh=mesh, config=config, machine=machine, timings_s=timings)
     analyse(mesh, config, machine, stage, result)
     det = result.detection
 
-    strategy = config.strategy
-    if strategy == "auto":
-        strategy = PATTERN_STRATEGY.get(det.pattern, "zigzag")
+    if config.strategy == "auto":
+        cands = auto_candidates(result)
+        if config.angle_deg is not None:
+            cands = [(s, config.angle_deg if s == "zigzag" else a) for s, a in cands]
         if det.pattern == "none":
-            result.notes.append("no template matched within the threshold: zigzag along the "
-                                "field's dominant orientation")
-    alpha = config.angle_deg
-    if alpha is None:
-        alpha = det.alpha_deg if det.alpha_deg is not None else field_angle_deg(result.field)
-    centre_uv = None
-    if getattr(det, "centre_xy", None) is not None:
-        centre_uv = tuple(result.field.cell_to_uv(np.asarray(det.centre_xy, float)))
-    result.strategy, result.alpha_deg = strategy, float(alpha)
+            result.notes.append("no template matched within the threshold: auto weighed the "
+                                "nearest template's strategy and zigzag along/across the field")
+    else:
+        a = config.angle_deg
+        if a is None and config.strategy in ("zigzag", "iso-planar"):
+            a = det.alpha_deg if det.alpha_deg is not None else field_angle_deg(result.field)
+        cands = [(config.strategy, a)]
 
-    with stage("tracks"):
-        tp = plan_tracks(result.smap, strategy=strategy, tool=config.tool, curv=result.curvature,
-                         centre_uv=centre_uv, alpha_deg=float(alpha),
-                         chord_tol_mm=config.chord_tol_mm, max_step_mm=config.max_step_mm)
-        result.toolpath = tp
-    with stage("tool_axis"):
-        piece = np.cumsum(tp.link != 0)
-        axes = tool_axes(tp.cc, tp.normal, piece, V=mesh.V, F=mesh.F, tool=config.tool,
-                         config=axis_cfg, tilt_limits_deg=tuple(machine.tilt_limits_deg))
-        result.axes = axes
-        keep = axes.reachable
-        link = tp.link.copy()
-        # A point left out forces a retract before the next point that is kept.
-        dropped = ~keep
-        if dropped.any():
-            prev_dropped = np.concatenate([[True], dropped[:-1]])
-            link = np.where(prev_dropped & keep, 2, link)
-            result.notes.append(f"{int(dropped.sum())} CC points unreachable without collision: "
-                                "skipped with a retract")
-        sel = np.flatnonzero(keep)
-        if not len(sel):
-            raise ConfigError("no CC point can be reached by the tool without collision "
-                              "(check --tool-radius and the tool sizes)")
-        result.cc, result.normal, result.axis = tp.cc[sel], tp.normal[sel], axes.axis[sel]
-        result.track, result.link = tp.track[sel], link[sel].astype(np.int8)
-        result.link[0] = 2
-    with stage("kinematics"):
-        r = config.tool.radius_mm
-        tip = result.cc + r * result.normal - r * result.axis
-        result.joints = ik(machine, tip, result.axis, tool_radius_mm=r)
-        # Above this machine Z any table rotation is clear: the part's radius about the pivot,
-        # the ball, the approach distance and a clearance.
-        pivot = np.asarray(machine.pivot_offset_mm, float)
-        result.safe_z_mm = float(np.linalg.norm(mesh.V - pivot, axis=1).max() + pivot[2]) + 2 * r + 2.0 + 10.0
-    with stage("time"):
-        result.timing = machining_time(machine, result.cc, result.joints, config.tool.feed_mm_s,
-                                       result.link, safe_z_mm=result.safe_z_mm)
-    with stage("gcode"):
-        comments = [f"ofdpath plan: {mesh.path}", f"strategy {strategy} at {alpha:.2f} deg",
-                    f"ball r {r:g} mm, scallop {config.tool.scallop_mm:g} mm, F0 {config.tool.feed_mm_s:g} mm/s"]
-        feed_in = np.concatenate([[config.tool.feed_mm_s], result.timing.feed_mm_s])
-        result.program = write_program(result.joints, feed_in, result.link,
-                                       machine=machine, safe_z_mm=result.safe_z_mm,
-                                       inverse_time=config.inverse_time, comments=comments)
+    programs = []
+    for strategy, alpha in cands:
+        with stage("tracks"):
+            tp = make_tracks(result, strategy, alpha)
+        programs.append(realise(result, tp, strategy, alpha, stage, verify=False))
+    best = min(programs, key=lambda p: p.timing.time_s)
+    result.candidates = [p.row() | {"chosen": p is best} for p in programs] if len(programs) > 1 else []
+
     if config.verify:
         from ofdpath.verify import verify_program
 
         with stage("verify"):
-            result.verify = verify_program(mesh, result.program, tool=config.tool, machine=machine,
-                                           samples=config.verify_samples, seed=config.seed)
+            best.verify = verify_program(mesh, best.program, tool=config.tool, machine=machine,
+                                         samples=config.verify_samples, seed=config.seed)
+        for factor in REPAIR_FACTORS:
+            v = best.verify
+            if v.scallop_ok_fraction >= SCALLOP_OK_BAR:
+                break
+            result.notes.append(
+                f"repair: {100 * v.scallop_ok_fraction:.2f} % of reachable samples within the "
+                f"scallop height (bar {100 * SCALLOP_OK_BAR:.1f} %): spacing tightened to "
+                f"{factor:g} x the strip width")
+            with stage("tracks"):
+                tp = make_tracks(result, best.strategy, best.alpha_deg, width_factor=factor)
+            best = realise(result, tp, best.strategy, best.alpha_deg, stage, verify=True)
+            best.width_factor = factor
+    _adopt(result, best)
     return result
