@@ -31,7 +31,7 @@ def _check_program(result, tmp_path):
     # Every planned ball centre is programmed (in order) and FK gives it back.
     tip, axis = fk(result.machine, joints)
     centres = tip + r * axis
-    planned = result.cc + r * result.normal
+    planned = result.centre
     from scipy.spatial import cKDTree
 
     d, _ = cKDTree(centres).query(planned)

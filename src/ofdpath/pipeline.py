@@ -42,6 +42,7 @@ class Plan:
     cc: Any = None
     normal: Any = None
     axis: Any = None
+    centre: Any = None
     track: Any = None
     link: Any = None
     joints: Any = None
@@ -54,6 +55,16 @@ class Plan:
     notes: list = dc_field(default_factory=list)
     intake_options: dict = dc_field(default_factory=dict)
     chosen: Any = None
+    _distance: Any = None
+
+    @property
+    def distance(self):
+        """Closest-point queries on the design surface (built once)."""
+        if self._distance is None:
+            from ofdpath.proximity import MeshDistance
+
+            self._distance = MeshDistance(self.mesh.V, self.mesh.F)
+        return self._distance
 
     def summary(self) -> dict:
         det = self.detection
@@ -95,6 +106,11 @@ class Plan:
                 "strip_width_mm_p50": _r(float(np.nanmedian(self.feed.w_mm)), 4),
             },
             "tool_axis": self.axes.summary(),
+            "cutter_location": {
+                "lifted_points": int(np.sum(self.chosen.lift_mm > 0)),
+                "max_lift_mm": _r(float(self.chosen.lift_mm.max()) if len(self.chosen.lift_mm) else 0.0),
+                "dropped_points": int(self.chosen.n_dropped),
+            },
             "toolpath": {
                 "n_cc": int(len(self.cc)),
                 "n_tracks": int(len(np.unique(self.track))),
@@ -253,6 +269,9 @@ class Program:
     safe_z_mm: float
     verify: Any = None
     width_factor: float = 1.0
+    centre: Any = None
+    lift_mm: Any = None
+    n_dropped: int = 0
 
     def row(self) -> dict:
         """The compare.json row of this program (without the improvement)."""
@@ -270,6 +289,8 @@ class Program:
             "max_scallop_mm": v.get("max_scallop_mm"),
             "scallop_ok_fraction": v.get("scallop_ok_fraction"),
             "max_gouge_mm": v.get("max_gouge_mm"),
+            "lifted_points": int(np.sum(self.lift_mm > 0)),
+            "dropped_points": self.n_dropped,
         }
 
 
@@ -319,7 +340,11 @@ def realise(result: "Plan", toolpath, strategy: str, alpha_deg: float | None, st
         piece = np.cumsum(tp.link != 0)
         axes = tool_axes(tp.cc, tp.normal, piece, V=mesh.V, F=mesh.F, tool=config.tool,
                          config=axis_cfg, tilt_limits_deg=tuple(machine.tilt_limits_deg))
-        keep = axes.reachable
+    with stage("cutter_location"):
+        from ofdpath.cutter import lift_clear
+
+        lifted = lift_clear(tp.cc + r * tp.normal, axes.axis, result.distance, r)
+        keep = axes.reachable & lifted.ok
         link = tp.link.copy()
         dropped = ~keep
         if dropped.any():
@@ -331,17 +356,40 @@ def realise(result: "Plan", toolpath, strategy: str, alpha_deg: float | None, st
             raise ConfigError("no CC point can be reached by the tool without collision "
                               "(check --tool-radius and the tool sizes)")
         cc, normal, axis = tp.cc[sel], tp.normal[sel], axes.axis[sel]
+        centre, lift_mm = lifted.centre[sel], lifted.lift_mm[sel]
         track, link = tp.track[sel], link[sel].astype(np.int8)
         link[0] = 2
+        from ofdpath.cutter import refine_segments
+
+        pos, centre, axis, contact, cnormal = refine_segments(centre, axis, link, result.distance, r)
+        inserted = pos != np.floor(pos)
+        prev_i, next_i = np.floor(pos).astype(np.int64), np.ceil(pos).astype(np.int64)
+        cc = np.where(inserted[:, None], contact, cc[prev_i])
+        normal = np.where(inserted[:, None], cnormal, normal[prev_i])
+        lift_mm = np.where(inserted, np.linalg.norm(centre - (contact + r * cnormal), axis=1) + 1e-9,
+                           lift_mm[prev_i])
+        track = track[prev_i]
+        link = np.where(inserted, link[next_i], link[prev_i]).astype(np.int8)
+        # Consecutive coincident centres (a lift that met the previous one) are one point.
+        step = np.linalg.norm(np.diff(centre, axis=0), axis=1)
+        keep = np.concatenate([[True], (step > 1e-6) | (link[1:] == 2)])
+        cc, normal, axis, centre = cc[keep], normal[keep], axis[keep], centre[keep]
+        lift_mm, track, link = lift_mm[keep], track[keep], link[keep]
     with stage("kinematics"):
-        tip = cc + r * normal - r * axis
+        tip = centre - r * axis
         joints = ik(machine, tip, axis, tool_radius_mm=r)
         # Above this machine Z any table rotation is clear: the part's radius about the pivot,
         # the ball, the approach distance and a clearance.
         pivot = np.asarray(machine.pivot_offset_mm, float)
         safe_z = float(np.linalg.norm(mesh.V - pivot, axis=1).max() + pivot[2]) + 2 * r + 2.0 + 10.0
     with stage("time"):
-        timing = machining_time(machine, cc, joints, config.tool.feed_mm_s, link, safe_z_mm=safe_z)
+        # l_k between CC points (eq 2.8); where the contact stands still while the lifted ball
+        # moves (groove rims), the ball-centre step is the path length.
+        l_cc = np.linalg.norm(np.diff(cc, axis=0), axis=1)
+        l_c = np.linalg.norm(np.diff(centre, axis=0), axis=1)
+        length = np.where(l_cc > 0.05 * l_c, l_cc, l_c)
+        timing = machining_time(machine, cc, joints, config.tool.feed_mm_s, link, safe_z_mm=safe_z,
+                                length_mm=length)
     with stage("gcode"):
         comments = [f"ofdpath plan: {mesh.path}",
                     f"strategy {strategy}" + (f" at {alpha_deg:.2f} deg" if alpha_deg is not None else ""),
@@ -352,7 +400,8 @@ def realise(result: "Plan", toolpath, strategy: str, alpha_deg: float | None, st
                              inverse_time=config.inverse_time, comments=comments)
     prog = Program(strategy=strategy, alpha_deg=alpha_deg, toolpath=tp, axes=axes, cc=cc,
                    normal=normal, axis=axis, track=track, link=link, joints=joints, timing=timing,
-                   program=text, safe_z_mm=safe_z)
+                   program=text, safe_z_mm=safe_z, centre=centre, lift_mm=lift_mm,
+                   n_dropped=int(len(tp.cc) - len(sel)))
     if verify:
         from ofdpath.verify import verify_program
 
@@ -370,6 +419,7 @@ def _adopt(result: "Plan", prog: Program) -> None:
     result.timing, result.program, result.safe_z_mm = prog.timing, prog.program, prog.safe_z_mm
     result.verify = prog.verify
     result.chosen = prog
+    result.centre = prog.centre
 
 
 def auto_candidates(result: "Plan") -> list[tuple[str, float | None]]:

@@ -200,7 +200,8 @@ def _descent(machine: Machine, z: np.ndarray, safe_z: float, approach: float,
 def machining_time(machine: Machine, cc: FloatArray, joints: FloatArray,
                    feed_mm_s: FloatArray | float, link: np.ndarray, *,
                    safe_z_mm: float | None = None, approach_mm: float = 2.0,
-                   plunge_feed_mm_s: float | None = None) -> Timing:
+                   plunge_feed_mm_s: float | None = None,
+                   length_mm: FloatArray | None = None) -> Timing:
     """Machining time of a toolpath (eq 2.8–2.9, links, and an acceleration-limited estimate).
 
     Parameters
@@ -221,6 +222,9 @@ def machining_time(machine: Machine, cc: FloatArray, joints: FloatArray,
         rapid straight to the next point (slowest axis governs).
     approach_mm, plunge_feed_mm_s
         As for ``write_program`` (plunge feed default: the feed into the point).
+    length_mm : (N-1,) float, optional
+        Path length of each segment, replacing ``|cc[k+1] - cc[k]|`` (e.g. where the contact
+        point stands still while the ball rolls over a groove rim).
 
     Returns
     -------
@@ -242,7 +246,8 @@ def machining_time(machine: Machine, cc: FloatArray, joints: FloatArray,
     appr = float(approach_mm)
 
     seg_link = lk[1:]
-    length = np.linalg.norm(np.diff(cc, axis=0), axis=1)
+    length = (np.linalg.norm(np.diff(cc, axis=0), axis=1) if length_mm is None
+              else np.asarray(length_mm, dtype=np.float64))
     t, feed, limiting = segment_time(machine, j[:-1], j[1:], length, f_in[1:])
     rapid_seg = seg_link == 2
     fed = ~rapid_seg

@@ -195,22 +195,14 @@ def boundary_distance(V: FloatArray, F: IntArray, P: FloatArray, *, upper_mm: fl
 
 
 def _aabb(V: FloatArray, F: IntArray):
-    import igl
+    from ofdpath.proximity import MeshDistance
 
-    tree = igl.AABB()
-    Vc = np.ascontiguousarray(V, dtype=np.float64)
-    Fc = np.ascontiguousarray(F, dtype=np.int64)
-    tree.init(Vc, Fc)
-    return tree, Vc, Fc
+    return MeshDistance(V, F)
 
 
 def _mesh_distance(tree_pack, Q: FloatArray) -> FloatArray:
     """Exact closest-point distance (mm) from points ``Q (m, 3)`` to the mesh."""
-    if len(Q) == 0:
-        return np.zeros(0)
-    tree, Vc, Fc = tree_pack
-    d2, _, _ = tree.squared_distance(Vc, Fc, np.ascontiguousarray(Q, dtype=np.float64))
-    return np.sqrt(np.maximum(d2, 0.0))
+    return tree_pack.distance(Q)
 
 
 def reachable_samples(tree_pack, P: FloatArray, normals: FloatArray, *, radius_mm: float,

@@ -1,0 +1,138 @@
+"""Cutter location: the ball centre of every CC point, lifted clear of the design surface.
+
+A ball of radius r centred at ``cc + r n`` touches the surface at ``cc`` only where the
+surface's concave radius is at least r. In grooves and tight corners it would cut into the
+walls beside ``cc``; there the ball is lifted along the tool axis until it touches without
+penetrating (the "drop cutter" rule, along the axis), which leaves the groove uncut — the
+verifier reports such areas as unreachable — but never gouges.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ofdpath._types import BoolArray, FloatArray
+
+
+@dataclass(frozen=True)
+class Lift:
+    """Ball centres after the lift.
+
+    centre : (N, 3) float, mm.
+    lift_mm : (N,) float, how far each centre moved along the axis.
+    ok : (N,) bool, False where no lift up to ``max_lift_mm`` clears the surface.
+    """
+
+    centre: FloatArray
+    lift_mm: FloatArray
+    ok: BoolArray
+
+    @property
+    def n_lifted(self) -> int:
+        return int(np.sum(self.lift_mm > 0))
+
+
+def lift_clear(centre: FloatArray, axis: FloatArray, dist, radius_mm: float, *,
+               tol_mm: float = 0.001, max_lift_mm: float | None = None, iters: int = 30) -> Lift:
+    """Move every ball centre along its axis until it is at least ``radius_mm - tol_mm`` from
+    the mesh.
+
+    Parameters
+    ----------
+    centre, axis : (N, 3) float — ball centres (mm) and unit tool axes.
+    dist : :class:`ofdpath.proximity.MeshDistance` of the design surface.
+    radius_mm : ball radius.
+    max_lift_mm : give up beyond this lift (default 3 r): the point is not machinable.
+    """
+    centre0 = np.asarray(centre, float)
+    axis = np.asarray(axis, float)
+    n = len(centre0)
+    max_lift = 3.0 * radius_mm if max_lift_mm is None else float(max_lift_mm)
+    target = radius_mm - tol_mm
+    lift = np.zeros(n)
+    d0 = dist.distance(centre0)
+    todo = np.flatnonzero(d0 < target)
+    # Bracket the smallest clear lift of each bad centre: lo is known to gouge, hi is known to
+    # be clear. Newton-like steps from below until a clear lift is found, then bisection.
+    lo = np.zeros(len(todo))
+    hi = np.full(len(todo), np.inf)
+    cur = np.zeros(len(todo))
+    active = np.ones(len(todo), bool)
+    for _ in range(iters):
+        if not active.any():
+            break
+        k = np.flatnonzero(active)
+        d, _, C = dist.closest(centre0[todo[k]] + cur[k, None] * axis[todo[k]])
+        clear = d >= target
+        hi[k[clear]] = np.minimum(hi[k[clear]], cur[k[clear]])
+        lo[k[~clear]] = np.maximum(lo[k[~clear]], cur[k[~clear]])
+        done = np.isfinite(hi[k]) & (hi[k] - lo[k] <= 0.25 * tol_mm)
+        gave_up = ~np.isfinite(hi[k]) & (lo[k] > max_lift)
+        active[k[done | gave_up]] = False
+        k2 = k[~(done | gave_up)]
+        if not len(k2):
+            break
+        bracketed = np.isfinite(hi[k2])
+        # Newton-like guess for unbracketed points.
+        sel = ~(done | gave_up)
+        u = (centre0[todo[k2]] + cur[k2, None] * axis[todo[k2]]) - C[sel]
+        u /= np.maximum(np.linalg.norm(u, axis=1, keepdims=True), 1e-12)
+        rate = np.clip(np.sum(axis[todo[k2]] * u, axis=1), 0.2, 1.0)
+        guess = cur[k2] + (radius_mm - d[sel] + 0.5 * tol_mm) / rate
+        cur[k2] = np.where(bracketed, 0.5 * (lo[k2] + hi[k2]), guess)
+    ok = np.ones(n, bool)
+    good = np.isfinite(hi) & (hi <= max_lift)
+    lift[todo[good]] = hi[good]
+    ok[todo[~good]] = False
+    centre = centre0 + lift[:, None] * axis
+    return Lift(centre=centre, lift_mm=lift, ok=ok)
+
+
+def refine_segments(centre: FloatArray, axis: FloatArray, link, dist, radius_mm: float, *,
+                    tol_mm: float = 0.002, rounds: int = 8, probes: int = 3):
+    """Insert lifted points into ball-centre segments that would cut into the surface.
+
+    Between two clear centres the straight move can still dip below the offset surface (over
+    a convex ridge, or across a groove rim). Every fed segment (``link`` 0 or 1 at its end) is
+    probed at ``probes`` interior points; a segment that comes closer than
+    ``radius_mm - tol_mm`` gets its midpoint inserted, lifted clear by :func:`lift_clear`;
+    repeated for a few rounds, all segments of a round at once.
+
+    Returns
+    -------
+    order : (M,) float — position of every output point in the input sequence (integers for
+        the input points, fractions for inserted ones), increasing.
+    centre, axis : (M, 3) — the refined centres and unit axes.
+    contact, normal : (M, 3) — the contact point on the surface and the unit direction from it
+        to the centre (for the input points: the closest point too).
+    """
+    centre = np.asarray(centre, float)
+    axis = np.asarray(axis, float)
+    link = np.asarray(link)
+    pos = np.arange(len(centre), dtype=float)
+    fed = np.concatenate([[False], link[1:] != 2])   # segment i-1 -> i is fed
+    for _ in range(rounds):
+        if len(centre) < 2:
+            break
+        a, b = centre[:-1], centre[1:]
+        f = np.linspace(0, 1, probes + 2)[1:-1]
+        P = a[:, None] + f[None, :, None] * (b - a)[:, None]
+        d = dist.distance(P.reshape(-1, 3)).reshape(len(a), probes)
+        bad = np.flatnonzero(fed[1:] & (d.min(axis=1) < radius_mm - tol_mm))
+        if not len(bad):
+            break
+        mid = 0.5 * (centre[bad] + centre[bad + 1])
+        ax = axis[bad] + axis[bad + 1]
+        ax /= np.maximum(np.linalg.norm(ax, axis=1, keepdims=True), 1e-12)
+        lifted = lift_clear(mid, ax, dist, radius_mm, tol_mm=0.5 * tol_mm)
+        ins = bad + 1
+        centre = np.insert(centre, ins, lifted.centre, axis=0)
+        axis = np.insert(axis, ins, ax, axis=0)
+        pos = np.insert(pos, ins, 0.5 * (pos[bad] + pos[bad + 1]))
+        fed = np.insert(fed, ins, True)
+    _, _, contact = dist.closest(centre)
+    normal = centre - contact
+    normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-12)
+    return pos, centre, axis, contact, normal
