@@ -72,17 +72,7 @@ def config_from_args(args: argparse.Namespace):
     )
 
 
-def progress_printer(args: argparse.Namespace):
-    if args.quiet or args.json or not sys.stderr.isatty():
-        return None
-
-    def show(stage: str) -> None:
-        print(f"  {stage} ...", file=sys.stderr, flush=True)
-
-    return show
-
-
-def write_plan_outputs(result, out_dir: str | Path) -> Path:
+def write_plan_outputs(result, out_dir: str | Path, *, progress=None) -> Path:
     """toolpath.nc, plan.json, cc.csv, surface.stl and plots, staged and moved into place."""
     import numpy as np
 
@@ -99,24 +89,10 @@ def write_plan_outputs(result, out_dir: str | Path) -> Path:
                    fmt=["%d"] + ["%.6f"] * 3 + ["%.8f"] * 6)
         summary = result.summary()
         out.path("plan.json").write_text(json.dumps(summary, indent=2) + "\n")
-        _write_plots(result, out)
+        from ofdpath.report.outputs import write_report_files
+
+        write_report_files(result, out, progress=progress)
     return out_dir
-
-
-def _write_plots(result, out) -> None:
-    """PNG plots of every stage that has a plot module."""
-    import importlib
-
-    plots = [
-        ("ofdpath.report.plot_field", "plot_all", (result,)),
-        ("ofdpath.report.plot_tracks", "plot_tracks", (result.toolpath, result.smap, out.path("tracks.png"))),
-    ]
-    for mod, fn, fargs in plots:
-        try:
-            f = getattr(importlib.import_module(mod), fn)
-        except (ImportError, AttributeError):
-            continue
-        f(*fargs) if fn != "plot_all" else None
 
 
 def print_summary(result, out_dir: Path) -> None:
@@ -130,18 +106,21 @@ def print_summary(result, out_dir: Path) -> None:
     if v:
         print(f"verify    max scallop {v['max_scallop_mm']:.4f} mm, ok {100 * v['scallop_ok_fraction']:.2f} %, "
               f"max gouge {v['max_gouge_mm']:.4f} mm, reachable {100 * v['reachable_fraction']:.1f} %")
-    print(f"written   {out_dir}/toolpath.nc, plan.json, cc.csv, surface.stl")
+    print(f"written   {out_dir}/toolpath.nc, plan.json, cc.csv, surface.stl, report.html")
 
 
 def execute(args: argparse.Namespace, mesh) -> int:
     """Plan ``mesh`` with the options of ``args``, write the outputs and print the summary."""
     from ofdpath.pipeline import plan
 
+    from ofdpath.progress import progress_from_args
+
     config = config_from_args(args)
-    result = plan(mesh, config, progress=progress_printer(args))
-    result.intake_options = {k: getattr(args, k) for k in
-                             ("units", "scale", "fit", "tool_side", "largest_component", "fill_holes")}
-    out_dir = write_plan_outputs(result, args.out)
+    with progress_from_args(args) as progress:
+        result = plan(mesh, config, progress=progress)
+        result.intake_options = {k: getattr(args, k) for k in
+                                 ("units", "scale", "fit", "tool_side", "largest_component", "fill_holes")}
+        out_dir = write_plan_outputs(result, args.out, progress=progress)
     if args.save_field:
         from ofdpath.field import save
 
@@ -165,3 +144,10 @@ def register(sub) -> None:
     p.add_argument("mesh", metavar="MESH", help="STL, OBJ, PLY or OFF file of an open surface")
     add_plan_options(p)
     p.set_defaults(func=run)
+
+
+def progress_printer(args: argparse.Namespace):
+    """Stage progress for ``args`` (silent off a terminal, with --quiet or --json)."""
+    from ofdpath.progress import progress_from_args
+
+    return progress_from_args(args)
