@@ -1,0 +1,251 @@
+"""Every PNG of a run and its ``report.html``, written into an output staging area.
+
+``write_report_files(result, out)`` is called by ``plan``/``demo`` (through
+``commands.plan.write_plan_outputs``); ``write_compare_report(rows, out, ...)`` by ``compare``.
+``out`` is an :class:`ofdpath.outputs.Outputs` (files land in its staging directory) or a plain
+directory.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+from typing import Any, Callable, Mapping, Sequence
+
+import numpy as np
+
+#: (section of the page, caption) per PNG file name, in page order.
+CAPTIONS: dict[str, tuple[str, str]] = {
+    "toolpath_feed.png": ("Toolpath", "toolpath coloured by feed (UV and 3D)"),
+    "tracks.png": ("Toolpath", "tracks in cut order (UV and 3D)"),
+    "feed.png": ("Toolpath", "feed along the path (eq 2.8)"),
+    "field_uv.png": ("Orientation field and pattern detection", "orientation field in UV"),
+    "detection.png": ("Orientation field and pattern detection", "pattern detection map"),
+    "ofd_3d.png": ("Orientation field and pattern detection", "optimal feed directions on the surface"),
+    "strip_width.png": ("Orientation field and pattern detection", "strip width (eq 2.1)"),
+    "scallop.png": ("Cut simulation", "scallop map (residual height)"),
+    "compare.png": ("Strategies compared", "machining time per strategy"),
+    "mesh.png": ("Surface", "surface and its UV layout"),
+}
+
+
+def _where(out: Any) -> Callable[[str], Path]:
+    if hasattr(out, "path"):
+        return out.path
+    d = Path(out)
+    d.mkdir(parents=True, exist_ok=True)
+    return lambda name: d / name
+
+
+def _feed_per_point(result) -> np.ndarray:
+    """(N,) feed into each point: F0 at the first point, then eq 2.8 per segment."""
+    f0 = float(result.config.tool.feed_mm_s)
+    seg = np.asarray(getattr(result.timing, "feed_mm_s", np.zeros(0)), dtype=float)
+    feed = np.concatenate([[f0], seg])
+    n = len(result.cc)
+    if len(feed) != n:  # be tolerant of a timing that does not match the kept points
+        feed = np.resize(feed, n) if len(feed) else np.full(n, f0)
+    return feed
+
+
+def _kept_uv(result) -> np.ndarray | None:
+    """UV of the kept CC points (the pipeline drops unreachable ones from the toolpath)."""
+    tp = result.toolpath
+    uv = getattr(tp, "uv", None)
+    if uv is None:
+        return None
+    if len(uv) == len(result.cc):
+        return np.asarray(uv)
+    reach = getattr(result.axes, "reachable", None)
+    if reach is not None and len(reach) == len(uv) and int(np.sum(reach)) == len(result.cc):
+        return np.asarray(uv)[np.asarray(reach, bool)]
+    return None
+
+
+def _plot_jobs(result, where) -> list[tuple[str, Callable[[], Any]]]:
+    """(file name, thunk) for every plot this result supports."""
+    jobs: list[tuple[str, Callable[[], Any]]] = []
+    mesh = result.mesh
+    V, F = mesh.V, mesh.F
+    feed = _feed_per_point(result)
+
+    def feed_path():
+        from ofdpath.report.plot_path import plot_toolpath_feed
+
+        smap = result.smap
+        plot_toolpath_feed(result.cc, result.link, feed, where("toolpath_feed.png"),
+                           uv=_kept_uv(result),
+                           boundary_uv=getattr(smap, "boundary_uv", []) if smap is not None else [],
+                           title=f"{result.strategy}: toolpath coloured by feed")
+
+    def feed_along():
+        from ofdpath.report.plot_path import plot_feed_along
+
+        plot_feed_along(result.cc, result.link, feed, where("feed.png"),
+                        feed0_mm_s=float(result.config.tool.feed_mm_s),
+                        limiting_axis=getattr(result.timing, "limiting_axis", None),
+                        axis_names=tuple(getattr(result.machine, "axis_names", ("X", "Y", "Z", "rot 1", "rot 2"))))
+
+    def tracks():
+        from ofdpath.report.plot_tracks import plot_tracks
+
+        plot_tracks(result.toolpath, result.smap, where("tracks.png"))
+
+    def field():
+        from ofdpath.report.plot_field import plot_all
+
+        plot_all(V, F, result.feed, result.field, _Named(where))
+
+    def detection():
+        from ofdpath.report.plot_detect import plot_detection
+
+        fld = result.field
+        plot_detection(fld.vx, fld.vy, fld.mask, result.detection, where("detection.png"))
+
+    def scallop():
+        from ofdpath.report.plot_verify import plot_verify
+
+        plot_verify(result.verify, where("scallop.png"))
+
+    def mesh_plot():
+        from ofdpath.report.plot_mesh import plot_mesh
+
+        fl = result.flattening
+        plot_mesh(V, F, where("mesh.png"), uv=getattr(fl, "uv", None),
+                  loops=list(getattr(mesh, "boundary_loops", []) or []))
+
+    if result.cc is not None and len(result.cc):
+        jobs += [("toolpath_feed.png", feed_path), ("feed.png", feed_along)]
+    if result.toolpath is not None and result.smap is not None:
+        jobs.append(("tracks.png", tracks))
+    if result.feed is not None and result.field is not None:
+        jobs.append(("field_uv.png", field))
+    if result.field is not None and result.detection is not None:
+        jobs.append(("detection.png", detection))
+    if result.verify is not None and len(getattr(result.verify, "points", ())):
+        jobs.append(("scallop.png", scallop))
+    jobs.append(("mesh.png", mesh_plot))
+    return jobs
+
+
+class _Named:
+    """Adapter giving ``.path(name)`` to a ``where`` function (for plot_field.plot_all)."""
+
+    def __init__(self, where: Callable[[str], Path]) -> None:
+        self.path = where
+
+
+def _run_plots(jobs, progress: Callable[[str], None] | None) -> tuple[list[str], dict[str, float]]:
+    """Run each plot; a failing plot is reported (stderr and the page), never fatal: the
+    program and plan.json of a run are worth more than one of its pictures."""
+    warnings: list[str] = []
+    times: dict[str, float] = {}
+    for name, job in jobs:
+        if progress is not None:
+            progress(f"plot {name}")
+        t0 = time.perf_counter()
+        try:
+            job()
+        except Exception as exc:  # noqa: BLE001 - reported, see docstring
+            msg = f"plot {name} failed: {type(exc).__name__}: {exc}".splitlines()[0]
+            warnings.append(msg)
+            print(f"warning: {msg}", file=sys.stderr)
+        times[name] = time.perf_counter() - t0
+    return warnings, times
+
+
+def _figures(where, names: Sequence[str]) -> list[tuple[str, str, Path]]:
+    figs = []
+    for name in CAPTIONS:
+        p = where(name)
+        if name in names or p.exists():
+            if p.exists():
+                sec, cap = CAPTIONS[name]
+                figs.append((sec, cap, p))
+    return figs
+
+
+def write_report_files(result, out: Any, *, compare: Sequence[Mapping] | None = None,
+                       progress: Callable[[str], None] | None = None,
+                       title: str | None = None) -> Path:
+    """Render every PNG of a plan and ``report.html`` into ``out``.
+
+    Parameters
+    ----------
+    result : ofdpath.pipeline.Plan
+    out : Outputs or str or Path
+        Staging area (``out.path(name)``) or a directory.
+    compare : compare.json rows, optional (adds the compare table, chart and compare.png).
+    progress : callable(stage_name), optional
+        Called before each plot (e.g. :func:`ofdpath.progress.stage_progress`).
+    title : str, optional
+        Page title (default ``ofdpath plan: <mesh file name>``).
+
+    Returns
+    -------
+    Path
+        The report.html written.
+
+    Files: ``toolpath_feed.png``, ``feed.png``, ``tracks.png``, ``ofd_3d.png``,
+    ``field_uv.png``, ``strip_width.png``, ``detection.png``, ``scallop.png`` (with a
+    verification), ``mesh.png``, ``compare.png`` (with ``compare``), ``report.html``.
+    """
+    from ofdpath.report.html import write_report
+
+    where = _where(out)
+    jobs = _plot_jobs(result, where)
+    if compare:
+        from ofdpath.report.plot_path import plot_compare
+
+        jobs.append(("compare.png", lambda: plot_compare(compare, where("compare.png"))))
+    t0 = time.perf_counter()
+    warnings, _ = _run_plots(jobs, progress)
+    summary = dict(result.summary())
+    timings = dict(summary.get("timings_s") or {})
+    timings["plots"] = round(time.perf_counter() - t0, 3)
+    summary["timings_s"] = timings
+    if progress is not None:
+        progress("report.html")
+    name = getattr(result.mesh, "path", "") or ""
+    return write_report(
+        where("report.html"), summary, V=result.mesh.V, F=result.mesh.F, cc=result.cc,
+        link=result.link, feed_mm_s=_feed_per_point(result), axis=result.axis,
+        verify=result.verify,
+        figures=_figures(where, [n for n, _ in jobs]), compare=compare, warnings=warnings,
+        title=title or f"ofdpath plan: {Path(str(name)).name or name}")
+
+
+def write_compare_report(rows: Sequence[Mapping], out: Any, *, plan=None,
+                         summary: Mapping | None = None, title: str = "ofdpath compare",
+                         progress: Callable[[str], None] | None = None) -> Path:
+    """``compare.png`` and a ``report.html`` with the compare table and chart.
+
+    Parameters
+    ----------
+    rows : compare.json rows, one per strategy.
+    out : Outputs or str or Path
+    plan : ofdpath.pipeline.Plan, optional
+        The auto plan: when given, the page also holds its 3D view and every plot of
+        :func:`write_report_files`.
+    summary : dict, optional
+        Shown without a plan (e.g. ``{"mesh": ..., "params": ..., "timings_s": ...}``).
+    title : str
+    progress : callable(stage_name), optional
+
+    Returns
+    -------
+    Path
+        The report.html written.
+    """
+    from ofdpath.report.html import write_report
+    from ofdpath.report.plot_path import plot_compare
+
+    rows = list(rows)
+    if plan is not None:
+        return write_report_files(plan, out, compare=rows, progress=progress, title=title)
+    where = _where(out)
+    warnings, _ = _run_plots([("compare.png", lambda: plot_compare(rows, where("compare.png")))],
+                             progress)
+    return write_report(where("report.html"), dict(summary or {}), compare=rows,
+                        figures=_figures(where, ["compare.png"]), warnings=warnings, title=title)
