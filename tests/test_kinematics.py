@@ -356,3 +356,132 @@ def test_machine_validation():
     m = K.Machine(name="x")
     assert not m.vmax.flags.writeable
     assert list(itertools.islice(m.axis_names, 5)) == ["X", "Y", "Z", "A", "C"]
+
+
+# --------------------------------------------------------------------------- axis tolerance near A = 0
+
+def _near_pole_path(n=600, miss=0.004, noise=0.0, seed=0):
+    """A path whose axis passes ``miss`` rad beside +Z: its azimuth turns 180 deg on the way."""
+    rng = np.random.default_rng(seed)
+    x = np.linspace(-20, 20, n)
+    axis = np.column_stack([np.full(n, miss), 0.004 * x, np.ones(n)])
+    axis[:, :2] += rng.normal(size=(n, 2)) * noise
+    tip = np.column_stack([x, np.full(n, 35.0), 2.0 * np.sin(x / 7)])
+    return tip, _unit(axis)
+
+
+@pytest.mark.parametrize("kind", ["xyzac-trt", "xyzbc-trt"])
+@pytest.mark.parametrize("noise", [0.0, 2e-3])
+def test_axis_tol_keeps_c_steady_near_pole_and_ball_centre_exact(kind, noise):
+    m = _machine(kind)
+    tip, axis = _near_pole_path(noise=noise)
+    r, tol = 2.0, 1.0
+    exact = K.ik(m, tip, axis, tool_radius_mm=r)
+    j = K.ik(m, tip, axis, tool_radius_mm=r, axis_tol_deg=tol)
+    t2, a2 = K.fk(m, j)
+    err = np.degrees(np.arccos(np.clip((a2 * axis).sum(1), -1, 1)))
+    assert err.max() <= tol + 1e-6
+    np.testing.assert_allclose(t2 + r * a2, tip + r * axis, atol=1e-9)
+    # No C flip: inside the tolerance cone C does not move at all, and nowhere does it jump.
+    inside = np.degrees(np.arccos(axis[:, 2])) <= tol
+    assert inside.any()
+    dc = np.abs(np.diff(j[:, 4]))
+    both_in = inside[1:] & inside[:-1]
+    assert dc[both_in].max() < 1.0  # moves evenly, never a swing
+    assert dc.max() < 0.5 * np.abs(np.diff(exact[:, 4])).max() + 1.0
+    assert dc.max() < 5.0
+
+
+def test_axis_tol_respects_retracts():
+    """Runs between retracts are smoothed independently: C may differ across a link 2."""
+    m = _machine()
+    n = 200
+    ang = np.radians(20.0)
+    axis = np.tile([0.0, np.sin(ang), np.cos(ang)], (n, 1))  # C = 0
+    axis[100:] = [np.sin(ang), 0.0, np.cos(ang)]  # C = 90
+    link = np.zeros(n, np.int8)
+    link[0] = link[100] = 2
+    j = K.ik(m, np.zeros((n, 3)), axis, axis_tol_deg=1.0, link=link)
+    _, a2 = K.fk(m, j)
+    err = np.degrees(np.arccos(np.clip((a2 * axis).sum(1), -1, 1)))
+    assert err.max() <= 1.0 + 1e-6
+    assert np.ptp(j[:100, 4]) < 1e-6 and np.ptp(j[100:, 4]) < 1e-6
+
+
+# --------------------------------------------------------------------------- kinematic error
+
+def _dense_deviation(m, joints, centres, link, r, k=200):
+    """Ball-centre distance from the chords, by dense FK of the joint-linear moves."""
+    seg = np.flatnonzero(np.asarray(link)[1:] != 2)
+    s = np.linspace(0, 1, k + 1)[1:-1]
+    j0, j1 = joints[seg], joints[seg + 1]
+    J = (j0[:, None] + s[None, :, None] * (j1 - j0)[:, None]).reshape(-1, 5)
+    tip, ax = K.fk(m, J)
+    c = (tip + r * ax).reshape(len(seg), len(s), 3)
+    a, b = centres[seg], centres[seg + 1]
+    ab = b - a
+    t = np.clip(np.einsum("kij,kj->ki", c - a[:, None], ab) / (ab * ab).sum(1)[:, None], 0, 1)
+    return np.linalg.norm(c - (a[:, None] + t[..., None] * ab[:, None]), axis=2).max()
+
+
+@settings(max_examples=15, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), tol=st.sampled_from([0.002, 0.005, 0.02]),
+       kind=st.sampled_from(["xyzac-trt", "xyzbc-trt"]))
+def test_refine_path_bounds_joint_linear_deviation(seed, tol, kind):
+    rng = np.random.default_rng(seed)
+    m = _machine(kind, offset=tuple(rng.uniform(-50, 50, 3)))
+    n, r = 120, 2.0
+    s = np.linspace(0, 1, n)
+    # Coarse steps with large rotary moves far from the pivot: a strong nonlinearity.
+    centres = np.column_stack([80 * s - 40, 30 * np.sin(3 * s + rng.uniform(0, 6)), 10 * s + 20])
+    tilt = np.radians(rng.uniform(5, 60)) * np.sin(4 * s + rng.uniform(0, 6))
+    az = rng.uniform(0, 2 * np.pi) + 2.5 * s
+    axis = np.column_stack([np.sin(tilt) * np.cos(az), np.sin(tilt) * np.sin(az), np.cos(tilt)])
+    link = np.zeros(n, np.int8)
+    link[0] = 2
+    link[n // 2] = 2  # a retract is never refined
+    j = K.ik(m, centres - r * axis, axis, tool_radius_mm=r)
+    before = _dense_deviation(m, j, centres, link, r)
+    ref = K.refine_path(m, j, link, tool_radius_mm=r, centres=centres, tol_mm=tol)
+    c2 = ref.take(centres)
+    l2 = ref.take_link(link)
+    after = _dense_deviation(m, ref.joints, c2, l2, r)
+    assert after <= tol
+    if before > tol:
+        assert ref.n_inserted > 0
+    # Originals unchanged and in order; inserted points lie on their segment, link 0.
+    orig = ~ref.inserted
+    np.testing.assert_array_equal(ref.index[orig], np.arange(n))
+    np.testing.assert_allclose(ref.joints[orig], j, atol=1e-12)
+    assert (l2[ref.inserted] == 0).all() and (l2[orig] == link).all()
+    assert (np.diff(ref.index) >= 0).all() and ((ref.frac > 0) & (ref.frac <= 1)).all()
+    assert not np.isin(ref.index[ref.inserted], [0, n // 2]).any()
+    # Ball centres of all points on the intended chords.
+    tip, ax = K.fk(m, ref.joints)
+    np.testing.assert_allclose(tip + r * ax, c2, atol=1e-9)
+
+
+def test_refine_path_leaves_linear_moves_alone():
+    m = _machine()
+    n = 50
+    j = np.column_stack([np.linspace(0, 40, n), np.zeros((n, 4))])
+    ref = K.refine_path(m, j, np.zeros(n, int), tool_radius_mm=2.0)
+    assert ref.n_inserted == 0 and ref.max_dev_mm < 1e-12
+    np.testing.assert_array_equal(ref.joints, j)
+    with pytest.raises(ValueError):
+        K.refine_path(m, j, np.zeros(3, int), tool_radius_mm=2.0)
+
+
+def test_axis_tol_never_pushes_tilt_past_its_limit():
+    """Beyond 90 deg from +Z a C off the azimuth raises the tilt: the limit must still hold."""
+    m = _machine()
+    n = 300
+    rng = np.random.default_rng(5)
+    polar = np.radians(np.clip(119.5 + rng.normal(0, 0.4, n), 100, 119.999))
+    az = np.linspace(0, np.pi, n) + rng.normal(0, 0.05, n)
+    axis = np.column_stack([np.sin(polar) * np.cos(az), np.sin(polar) * np.sin(az), np.cos(polar)])
+    j, ok = K.ik_checked(m, np.zeros((n, 3)), axis, axis_tol_deg=1.0)
+    assert ok.all()
+    assert np.abs(j[:, 3]).max() <= 120.0
+    _, a2 = K.fk(m, j)
+    assert np.degrees(np.arccos(np.clip((a2 * axis).sum(1), -1, 1))).max() <= 1.0 + 1e-6

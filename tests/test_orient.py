@@ -89,3 +89,51 @@ def test_feed_directions_are_tangent_and_unit():
 def test_bad_axis_options_raise_config_error(kw):
     with pytest.raises(ConfigError):
         AxisConfig(**kw)
+
+
+# --------------------------------------------------------------------------- cone projection, modes
+
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from ofdpath.orient import AXIS_MODES, project_to_cone
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), lo=st.floats(0, 20), hi=st.floats(25, 80))
+def test_project_to_cone_lands_in_annulus_and_fixes_inside(seed, lo, hi):
+    rng = np.random.default_rng(seed)
+    n = 200
+    nrm = rng.normal(size=(n, 3))
+    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+    g = rng.normal(size=(n, 3))
+    g /= np.linalg.norm(g, axis=1, keepdims=True)
+    out = project_to_cone(g, nrm, np.radians(lo), np.radians(hi))
+    ang = np.degrees(np.arccos(np.clip(np.sum(out * nrm, 1), -1, 1)))
+    assert np.allclose(np.linalg.norm(out, axis=1), 1.0)
+    assert (ang >= lo - 1e-6).all() and (ang <= hi + 1e-6).all()
+    g_ang = np.degrees(np.arccos(np.clip(np.sum(g * nrm, 1), -1, 1)))
+    inside = (g_ang >= lo) & (g_ang <= hi)
+    np.testing.assert_allclose(out[inside], g[inside], atol=1e-9)
+    # Nearest point of the annulus: on the great circle through n and g (coplanar).
+    det = np.einsum("ij,ij->i", np.cross(nrm, g), out)
+    assert np.abs(det).max() < 1e-9
+
+
+def test_min_rotation_is_vertical_on_gentle_surface_and_tilts_on_steep_one():
+    V, F = plane()
+    cc, nrm, piece = _line_on_plane()
+    res = tool_axes(cc, nrm, piece, V=V, F=F, tool=TOOL, config=AxisConfig(mode="min-rotation"))
+    np.testing.assert_allclose(res.axis, np.tile([0, 0, 1.0], (len(cc), 1)), atol=1e-12)
+    # On a 60 deg slope with a 40 deg cone the axis leans exactly 20 deg from vertical.
+    s = np.radians(60)
+    nn = np.tile([np.sin(s), 0, np.cos(s)], (len(cc), 1))
+    res = tool_axes(cc, nn, piece, V=V, F=F, tool=TOOL,
+                    config=AxisConfig(mode="min-rotation", max_tilt_deg=40.0, collision_check=False))
+    ang_z = np.degrees(np.arccos(res.axis[:, 2]))
+    np.testing.assert_allclose(ang_z, 20.0, atol=1e-9)
+    np.testing.assert_allclose(res.max_tilt_deg, 40.0, atol=1e-9)
+
+
+def test_modes_listed():
+    assert AXIS_MODES == ("normal", "min-rotation", "fixed", "indexed")

@@ -81,9 +81,13 @@ class PlanConfig:
     field_size: int = 256
     chord_tol_mm: float = 0.005
     max_step_mm: float | None = None
-    axis: str = "normal"
+    axis: str = "min-rotation"
     lead_deg: float = 0.0
     tilt_deg: float = 0.0
+    max_tilt_deg: float = 60.0
+    min_lead_deg: float = 0.0
+    axis_tol_deg: float = 1.0
+    kin_tol_mm: float = 0.005
     collision_check: bool = True
     origin: str = "table"
     inverse_time: bool = False
@@ -103,6 +107,7 @@ class PlanConfig:
         if not (16 <= int(self.field_size) <= 4096):
             raise ConfigError(f"--field-size: {self.field_size!r} must be between 16 and 4096")
         _finite_positive("--chord-tol", self.chord_tol_mm)
+        _finite_positive("--kin-tol", self.kin_tol_mm)
         if self.max_step_mm is not None:
             _finite_positive("--max-step", self.max_step_mm)
         if self.origin not in ("table", "as-is"):

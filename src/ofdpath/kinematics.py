@@ -17,6 +17,13 @@ orientation has two solutions: (tilt, C) and (−tilt, C + 180°). Programmed X 
 
 Joints are ``(N, 5)``: X Y Z in mm (machine coordinates of the tip), then tilt and C in degrees.
 Angles are degrees at the interface, radians inside.
+
+Near tilt = 0 the C angle of an axis is ill-defined: a path passing beside +Z turns C by up to
+180° over a few points, and the controller's joint-linear interpolation then turns the part
+under the tool. ``ik(..., axis_tol_deg=)`` lets the programmed axis deviate by a small angle
+(the ball centre stays exact) and chooses the smoothest C inside that tolerance; after it,
+:func:`refine_path` inserts points wherever a joint-linear move would still take the ball centre
+off the chord by more than a tolerance (the kinematic, or nonlinearity, error).
 """
 
 from __future__ import annotations
@@ -30,7 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ofdpath._types import BoolArray, FloatArray
+from ofdpath._types import BoolArray, FloatArray, IntArray
 from ofdpath.errors import MachineError
 
 __all__ = [
@@ -44,7 +51,14 @@ __all__ = [
     "tool_axis",
     "machine_coords",
     "part_coords",
+    "refine_path",
+    "Refined",
+    "DEFAULT_AXIS_TOL_DEG",
 ]
+
+# Axis deviation a ball-end mill tolerates near A = 0 (deg): the ball centre stays exact, only
+# the shank leans by this much more or less. Used by the pipeline; ``ik`` defaults to exact.
+DEFAULT_AXIS_TOL_DEG = 1.0
 
 KINDS = {"xyzac-trt": ("X", "Y", "Z", "A", "C"), "xyzbc-trt": ("X", "Y", "Z", "B", "C")}
 
@@ -494,7 +508,8 @@ def _unwrap_c(c: np.ndarray, start: float | None = None) -> np.ndarray:
 
 def ik_checked(machine: Machine, tip: FloatArray, axis: FloatArray, *,
                tool_radius_mm: float = 0.0, singular_cone_deg: float | None = None,
-               c_start_deg: float | None = None) -> tuple[FloatArray, BoolArray]:
+               c_start_deg: float | None = None, axis_tol_deg: float | None = None,
+               link: IntArray | None = None) -> tuple[FloatArray, BoolArray]:
     """Inverse kinematics of a continuous path, with a reachability mask.
 
     Chooses per point the tilt branch ((tilt, C) or (−tilt, C + 180°)) minimising the total
@@ -518,6 +533,16 @@ def ik_checked(machine: Machine, tip: FloatArray, axis: FloatArray, *,
         Overrides ``machine.singular_cone_deg``.
     c_start_deg : float, optional
         Start C at the turn nearest this value (e.g. the end of a previous path).
+    axis_tol_deg : float, optional
+        Let the programmed axis deviate from the requested one by up to this angle to keep C
+        from swinging near the singularity (see :func:`_smooth_c`): C is the smoothest path
+        (least sum of squared C steps per mm) whose axis stays within the tolerance; where
+        the axis is within the tolerance of +Z, C is free and moves linearly between the
+        values its neighbours need. Use with ``tool_radius_mm`` so the ball centre stays
+        exact. None (default): C exact outside the singular cone, held inside it.
+    link : (N,) int, optional
+        Link code per point (0 cut, 1 fed link, 2 retract before the point): C is smoothed
+        within each run between retracts only. Used with ``axis_tol_deg``.
 
     Returns
     -------
@@ -544,11 +569,91 @@ def ik_checked(machine: Machine, tip: FloatArray, axis: FloatArray, *,
     joints = np.where(pick, cand[1], cand[0])
     joints[:, 4] = _unwrap_c(joints[:, 4], c_start_deg)
     reachable = ~np.where(state == 1, bad[1], bad[0])
+    if axis_tol_deg is not None and float(axis_tol_deg) > 0 and n > 1:
+        lo, hi = machine.tilt_limits_deg
+        c_new = _smooth_c(tip, axis, joints[:, 4], float(axis_tol_deg), link,
+                          tilt_max_deg=min(abs(lo), abs(hi)))
+        j = np.empty_like(joints)
+        j[:, 3], j[:, 4] = _tilt_for(machine, axis, c_new), c_new
+        t_prog = tool_axis(machine, j)
+        tip_eff = tip + float(tool_radius_mm) * (axis - t_prog) if tool_radius_mm else tip
+        j[:, :3] = machine_coords(machine, tip_eff, j)
+        joints = j
+        reachable = ~_outside(machine, j[:, :3], j[:, 3])
     return joints, reachable
 
 
+def _smooth_c(tip: np.ndarray, axis: np.ndarray, c_des: np.ndarray, tol_deg: float,
+              link: np.ndarray | None, tilt_max_deg: float = 180.0) -> np.ndarray:
+    """A smooth C path keeping the axis within ``tol_deg`` of the requested one.
+
+    With C off by ΔC from the axis' own azimuth C* and the best tilt for that C, the
+    programmed axis is off by ε with sin ε = |h| |sin ΔC| (|h| the horizontal length of the
+    unit axis). So C may move in [C* − w, C* + w], w = asin(sin tol / |h|), and is free where
+    |h| <= sin tol. Start from C* on the constrained points, linear in arc length across the
+    free runs (no spinning near A = 0); then alternate a moving average over arc length and a
+    clip into the intervals, from wide windows to narrow ones: the path tightens toward the
+    taut string in the tube, i.e. the table turns as evenly as the tolerance allows. Runs
+    between retracts (``link == 2``) are independent. O(N) per pass, a fixed number of passes.
+
+    Beyond 90° from +Z a C off the azimuth raises the tilt (tan(tilt) = |h| cos ΔC / z with
+    z < 0), so there the interval is narrowed to keep |tilt| <= ``tilt_max_deg``.
+    """
+    n = len(c_des)
+    hn = np.hypot(axis[:, 0], axis[:, 1])
+    sin_tol = math.sin(math.radians(tol_deg))
+    free = hn <= sin_tol
+    if free.all():
+        return np.full(n, c_des[0])
+    idx = np.arange(n)
+    defined = ~free
+    # C* of the constrained points, continuous over them only (free points carry no azimuth).
+    prev = np.maximum.accumulate(np.where(defined, idx, -1))
+    nxt = np.minimum.accumulate(np.where(defined, idx, n)[::-1])[::-1]
+    src = np.where(prev >= 0, prev, nxt)
+    cd = c_des[src]
+    cd = cd[0] + np.concatenate([[0.0], np.cumsum(_wrap(np.diff(cd)))])
+    w = np.degrees(np.arcsin(np.clip(sin_tol / np.maximum(hn, 1e-300), 0.0, 1.0)))
+    below = axis[:, 2] < 0
+    if below.any():
+        lim = math.radians(tilt_max_deg) - 1e-7
+        if lim <= math.pi / 2:
+            w_lim = np.zeros(int(below.sum()))
+        else:
+            ratio = -axis[below, 2] * math.tan(math.pi - lim) / np.maximum(hn[below], 1e-300)
+            w_lim = np.degrees(np.arccos(np.clip(ratio, -1.0, 1.0)))
+        w[below] = np.minimum(w[below], w_lim)
+        free &= ~below
+    lo = np.where(free, -np.inf, cd - w * (1 - 1e-9))
+    hi = np.where(free, np.inf, cd + w * (1 - 1e-9))
+    step = np.zeros(n)
+    step[1:] = np.linalg.norm(np.diff(tip, axis=0), axis=1)
+    piece = np.zeros(n, np.int64)
+    if link is not None:
+        piece = np.cumsum(np.asarray(link).reshape(-1) == 2)
+        step[1:][piece[1:] != piece[:-1]] = 0.0
+    s = np.cumsum(step)
+    gap = float(s[-1]) + 1e3
+    key = s + piece * gap  # arc length with the pieces far apart: windows never straddle
+    c = np.interp(key, key[defined], cd[defined])  # linear across free runs
+    c = np.clip(c, lo, hi)
+    span = float(np.ptp(s)) if n > 1 else 0.0
+    width = min(64.0, max(span, 1.0))
+    csum_pad = np.zeros(n + 1)
+    while width >= 0.5:
+        lo_i = np.searchsorted(key, key - width / 2, side="left")
+        hi_i = np.searchsorted(key, key + width / 2, side="right")
+        cnt = hi_i - lo_i
+        for _ in range(3):
+            csum_pad[1:] = np.cumsum(c)
+            c = np.clip((csum_pad[hi_i] - csum_pad[lo_i]) / cnt, lo, hi)
+        width /= 2.0
+    return c
+
+
 def ik(machine: Machine, tip: FloatArray, axis: FloatArray, *, tool_radius_mm: float = 0.0,
-       singular_cone_deg: float | None = None, c_start_deg: float | None = None) -> FloatArray:
+       singular_cone_deg: float | None = None, c_start_deg: float | None = None,
+       axis_tol_deg: float | None = None, link: IntArray | None = None) -> FloatArray:
     """Inverse kinematics of a continuous path; see :func:`ik_checked`.
 
     Returns
@@ -562,7 +667,8 @@ def ik(machine: Machine, tip: FloatArray, axis: FloatArray, *, tool_radius_mm: f
         branches; the message names the first point.
     """
     joints, ok = ik_checked(machine, tip, axis, tool_radius_mm=tool_radius_mm,
-                            singular_cone_deg=singular_cone_deg, c_start_deg=c_start_deg)
+                            singular_cone_deg=singular_cone_deg, c_start_deg=c_start_deg,
+                            axis_tol_deg=axis_tol_deg, link=link)
     if not ok.all():
         i = int(np.flatnonzero(~ok)[0])
         lo, hi = machine.tilt_limits_deg
@@ -611,3 +717,177 @@ def ik_pointwise(machine: Machine, tip: FloatArray, axis: FloatArray, *,
     joints = np.where(pick, cand[1], cand[0])
     joints[:, 4] = ref_arr[:, 4] + _wrap(joints[:, 4] - ref_arr[:, 4])
     return joints
+
+
+# --------------------------------------------------------------------------- kinematic error
+
+@dataclass(frozen=True, eq=False)
+class Refined:
+    """A path with points inserted against the kinematic (nonlinearity) error.
+
+    Attributes
+    ----------
+    joints : (M, 5) float
+        The refined joints; M >= N.
+    index : (M,) int64
+        For each point, the original point i at the end of the segment it lies on
+        (``i - 1 -> i``); for an original point, its own index.
+    frac : (M,) float
+        Position along that segment, in (0, 1]; exactly 1 for the original points.
+    max_dev_mm : float
+        Largest ball-centre deviation from the chords left after refinement (sampled).
+    rounds : int
+        Refinement rounds run.
+    """
+
+    joints: FloatArray
+    index: IntArray
+    frac: FloatArray
+    max_dev_mm: float
+    rounds: int
+
+    @property
+    def inserted(self) -> BoolArray:
+        """(M,) bool, True for the inserted points."""
+        return self.frac < 1.0
+
+    @property
+    def n_inserted(self) -> int:
+        return int(np.count_nonzero(self.frac < 1.0))
+
+    def take(self, values: FloatArray, *, unit: bool = False) -> FloatArray:
+        """Per-point values (N, ...) carried to the refined path: linear along each segment.
+
+        ``unit=True`` renormalises rows (normals, axes).
+        """
+        v = np.asarray(values)
+        out = v[self.index].astype(np.float64, copy=True)
+        ins = np.flatnonzero(self.frac < 1.0)
+        if len(ins):
+            f = self.frac[ins].reshape((-1,) + (1,) * (v.ndim - 1))
+            out[ins] = v[self.index[ins] - 1] * (1.0 - f) + v[self.index[ins]] * f
+        if unit:
+            out /= np.linalg.norm(out, axis=-1, keepdims=True)
+        return out
+
+    def take_int(self, values: IntArray) -> IntArray:
+        """Integer labels (track ids) carried to the refined path: those of the segment end."""
+        return np.asarray(values)[self.index]
+
+    def take_link(self, link: IntArray) -> np.ndarray:
+        """Link codes on the refined path: the original code at original points, 0 (cut) at
+        the inserted ones (they continue the move they split)."""
+        out = np.asarray(link)[self.index].copy()
+        out[self.frac < 1.0] = 0
+        return out
+
+
+def _segment_deviation(machine: Machine, joints: np.ndarray, target: np.ndarray,
+                       seg: np.ndarray, radius: float, samples: int) -> np.ndarray:
+    """Max distance (mm) of the joint-linear ball centre of segments seg -> seg+1 from the
+    chord between their target centres, at ``samples - 1`` interior sub-samples."""
+    if len(seg) == 0:
+        return np.zeros(0)
+    s = np.arange(1, samples) / samples
+    j0, j1 = joints[seg], joints[seg + 1]
+    J = (j0[:, None, :] + s[None, :, None] * (j1 - j0)[:, None, :]).reshape(-1, 5)
+    tip, ax = fk(machine, J)
+    c = (tip + radius * ax).reshape(len(seg), samples - 1, 3)
+    a, b = target[seg], target[seg + 1]
+    ab = b - a
+    L2 = np.maximum(np.sum(ab * ab, axis=1), 1e-300)
+    t = np.clip(np.einsum("kij,kj->ki", c - a[:, None], ab) / L2[:, None], 0.0, 1.0)
+    near = a[:, None] + t[..., None] * ab[:, None]
+    return np.linalg.norm(c - near, axis=2).max(axis=1)
+
+
+def refine_path(machine: Machine, joints: FloatArray, link: IntArray, *, tool_radius_mm: float,
+                centres: FloatArray | None = None, tol_mm: float = 0.005, samples: int = 16,
+                max_rounds: int = 6, max_split: int = 64) -> Refined:
+    """Insert points where joint-linear motion would move the ball centre off the path.
+
+    The controller interpolates every joint linearly between two program points; seen from
+    the rotating part, the ball centre then follows a curve, not the chord between the
+    intended centres. Each round measures, for every fed segment at once (link of its end
+    != 2), the largest distance of the ball centre from the chord at ``samples - 1`` interior
+    sub-samples, and splits each segment over ``tol_mm`` into n equal parts
+    (n ≈ sqrt(dev / tol), the error being quadratic in the step). An inserted point has
+    rotary joints linear between its neighbours and X Y Z chosen so its ball centre is
+    exactly on the chord; rounds repeat until every segment is within tolerance.
+
+    Parameters
+    ----------
+    machine : Machine
+    joints : (N, 5) float
+        Joints of the path (from :func:`ik`, ball centres exact).
+    link : (N,) int
+        0 cut, 1 fed link, 2 retract before the point (that move is not refined).
+    tool_radius_mm : float
+        Ball radius r (centre = tip + r·axis).
+    centres : (N, 3) float, optional
+        Intended ball centres (part coordinates, mm); default: those of ``joints``.
+    tol_mm : float
+        Largest allowed deviation of the ball centre from the chord (default 0.005 mm).
+    samples : int
+        Sub-samples per segment in each round.
+    max_rounds, max_split : int
+        Rounds of refinement and the most parts a segment is split into per round.
+
+    Returns
+    -------
+    Refined
+        Joints and the map from the refined points to the original ones; carry cc, normal,
+        axis, track and link with ``take`` / ``take_int`` / ``take_link``.
+    """
+    J = np.asarray(joints, dtype=np.float64).reshape(-1, 5)
+    lk = np.asarray(link).reshape(-1)
+    n = len(J)
+    if lk.shape != (n,):
+        raise ValueError(f"link must be ({n},), got {lk.shape}")
+    if not (np.isfinite(tol_mm) and tol_mm > 0):
+        raise ValueError(f"tol_mm must be positive, got {tol_mm!r}")
+    r = float(tool_radius_mm)
+    if centres is None:
+        tip, ax = fk(machine, J)
+        C = tip + r * ax
+    else:
+        C = np.asarray(centres, dtype=np.float64).reshape(-1, 3).copy()
+        if len(C) != n:
+            raise ValueError(f"centres must be ({n}, 3), got {np.shape(centres)}")
+    u = np.arange(n, dtype=np.float64)  # position: original index, fractions in between
+    fed = np.zeros(n, bool)
+    fed[1:] = lk[1:] != 2  # segment k-1 -> k is fed (joint-linear)
+    aim = 0.8 * tol_mm  # measure against a margin: the sampled maximum may miss the peak
+    rounds = 0
+    dev = np.zeros(0)
+    for rounds in range(1, max_rounds + 1):
+        seg = np.flatnonzero(fed[1:])
+        dev = _segment_deviation(machine, J, C, seg, r, samples)
+        over = dev > aim
+        if not over.any():
+            break
+        s_over = seg[over]
+        parts = np.clip(np.ceil(np.sqrt(dev[over] / aim) * 1.05), 2, max_split).astype(np.int64)
+        k = np.repeat(s_over, parts - 1)
+        # Fractions j / p for j = 1 .. p-1 of every split segment (vectorised ragged range).
+        starts = np.cumsum(parts - 1) - (parts - 1)
+        jj = np.arange(len(k)) - np.repeat(starts, parts - 1) + 1
+        f = jj / np.repeat(parts, parts - 1)
+        Jn = J[k] + f[:, None] * (J[k + 1] - J[k])
+        Cn = C[k] + f[:, None] * (C[k + 1] - C[k])
+        tn = tool_axis(machine, Jn)
+        Jn[:, :3] = machine_coords(machine, Cn - r * tn, Jn)
+        un = u[k] + f * (u[k + 1] - u[k])
+        order = np.argsort(np.concatenate([u, un]), kind="stable")
+        J = np.concatenate([J, Jn])[order]
+        C = np.concatenate([C, Cn])[order]
+        u = np.concatenate([u, un])[order]
+        fed = np.concatenate([fed, np.ones(len(un), bool)])[order]
+    else:
+        seg = np.flatnonzero(fed[1:])
+        dev = _segment_deviation(machine, J, C, seg, r, samples)
+    index = np.ceil(u - 1e-12).astype(np.int64)
+    frac = np.where(np.abs(u - np.round(u)) < 1e-12, 1.0, u - (index - 1))
+    index = np.where(frac == 1.0, np.round(u).astype(np.int64), index)
+    return Refined(joints=J, index=index, frac=frac,
+                   max_dev_mm=float(dev.max()) if len(dev) else 0.0, rounds=rounds)

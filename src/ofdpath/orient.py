@@ -10,6 +10,20 @@ Collisions are found by casting rays parallel to the axis from the bottom discs 
 and holder cylinders (Embree through trimesh); an axis that collides is tilted step by step
 toward the open side until the assembly is clear. Points no admissible axis can reach are
 returned as unreachable; the caller leaves them out and retracts around them.
+
+Modes (``AXIS_MODES``):
+
+* ``normal``: the paper's axis along the normal (with optional lead/tilt), smoothed.
+* ``min-rotation``: per point the axis inside the admissible cone (angle to the normal in
+  [min_lead, max_tilt], |tilt axis| within the machine's range, shank and holder clear) that
+  is nearest a constant reference (+Z, or +Z leaned by the minimum lead): a constant axis
+  costs no rotary motion, so the rotary axes only move where the cone forces them to; the
+  forced part is then smoothed on the sphere of directions and projected back into the cone,
+  a few rounds over the whole path at once.
+* ``fixed``: 3-axis, one axis for the whole surface; what it cannot reach is reported.
+* ``indexed`` (3+2): the normals are clustered into as few patches as give every point an
+  admissible fixed axis; each patch is machined with its own axis and the tool retracts
+  between patches (``AxisResult.select`` orders the path patch by patch).
 """
 
 from __future__ import annotations
@@ -22,12 +36,31 @@ from ofdpath._types import BoolArray, FloatArray, IntArray
 from ofdpath.config import ToolConfig
 from ofdpath.errors import ConfigError
 
-AXIS_MODES = ("normal", "fixed")
+AXIS_MODES = ("normal", "min-rotation", "fixed", "indexed")
 
 
 @dataclass(frozen=True)
 class AxisConfig:
-    """Options of the tool-axis stage (angles in degrees, lengths in mm)."""
+    """Options of the tool-axis stage (angles in degrees, lengths in mm).
+
+    Attributes
+    ----------
+    mode : one of ``AXIS_MODES``.
+    lead_deg, tilt_deg : ``normal`` mode: lean against the feed / to the side.
+    smooth_mm : ``normal`` mode: moving-average window of the axis along the path.
+    max_contact_deg : ``fixed``/``indexed``/``normal``: largest angle between axis and normal
+        (the contact stays on the ball).
+    collision_check : test shank and holder against the mesh (ray casts).
+    fixed_axis : ``fixed`` mode's axis.
+    max_tilt_deg, min_lead_deg : ``min-rotation``: the admissible angles between axis and
+        normal (the minimum keeps the ball's tip, where the cutting speed is zero, off the
+        surface).
+    rotation_smooth_mm : ``min-rotation``: smoothing window where the cone forces a tilt.
+    axis_tol_deg : deviation of the programmed axis the kinematics may use near A = 0 to keep
+        C from swinging (``kinematics.ik(..., axis_tol_deg=)``); harmless for a ball-end mill
+        since the ball centre is kept exact.
+    max_patches : ``indexed``: most fixed-axis patches.
+    """
 
     mode: str = "normal"
     lead_deg: float = 0.0
@@ -36,6 +69,11 @@ class AxisConfig:
     max_contact_deg: float = 80.0
     collision_check: bool = True
     fixed_axis: tuple[float, float, float] = (0.0, 0.0, 1.0)
+    max_tilt_deg: float = 60.0
+    min_lead_deg: float = 0.0
+    rotation_smooth_mm: float = 10.0
+    axis_tol_deg: float = 1.0
+    max_patches: int = 8
 
     def __post_init__(self) -> None:
         if self.mode not in AXIS_MODES:
@@ -46,6 +84,18 @@ class AxisConfig:
                 raise ConfigError(f"--{name[:-4]}: {v!r} deg must be finite and below 45 deg")
         if not np.isfinite(self.smooth_mm) or self.smooth_mm < 0:
             raise ConfigError(f"--axis-smooth: {self.smooth_mm!r} mm must be >= 0")
+        if not np.isfinite(self.max_tilt_deg) or not (0.0 < self.max_tilt_deg < 90.0):
+            raise ConfigError(f"--max-tilt: {self.max_tilt_deg!r} deg must be in (0, 90)")
+        if not np.isfinite(self.min_lead_deg) or not (0.0 <= self.min_lead_deg < self.max_tilt_deg):
+            raise ConfigError(f"--min-lead: {self.min_lead_deg!r} deg must be in [0, --max-tilt)")
+        if not np.isfinite(self.rotation_smooth_mm) or self.rotation_smooth_mm < 0:
+            raise ConfigError(f"--rotation-smooth: {self.rotation_smooth_mm!r} mm must be >= 0")
+        if not np.isfinite(self.axis_tol_deg) or not (0.0 <= self.axis_tol_deg <= 5.0):
+            raise ConfigError(f"--axis-tol: {self.axis_tol_deg!r} deg must be in [0, 5]")
+        if not (1 <= int(self.max_patches) <= 32):
+            raise ConfigError(f"--max-patches: {self.max_patches!r} must be in 1..32")
+        if not (0.0 < self.max_contact_deg <= 90.0):
+            raise ConfigError(f"--max-contact: {self.max_contact_deg!r} deg must be in (0, 90]")
         a = np.asarray(self.fixed_axis, float)
         if a.shape != (3,) or not np.all(np.isfinite(a)) or np.linalg.norm(a) < 1e-9:
             raise ConfigError(f"--fixed-axis: {self.fixed_axis!r} is not a direction")
@@ -57,6 +107,9 @@ class AxisResult:
 
     axis : (N, 3) float, unit, from the tip toward the spindle, part coordinates.
     reachable : (N,) bool, False where no admissible axis clears the part.
+    patch : (N,) int or None, the patch of each point (``indexed``), else None.
+    order : (N,) int or None, the cut order (a permutation of the points; ``indexed`` machines
+        patch by patch), None = as given.
     """
 
     axis: FloatArray
@@ -65,14 +118,51 @@ class AxisResult:
     n_unreachable: int
     max_tilt_deg: float
     mode: str
+    patch: IntArray | None = None
+    order: IntArray | None = None
+    patch_axes: FloatArray | None = None
+
+    def select(self, link: IntArray) -> tuple[IntArray, np.ndarray]:
+        """The points to cut, in cut order, and their link codes.
+
+        Parameters
+        ----------
+        link : (N,) int
+            Link codes of the toolpath as planned (0 cut, 1 fed link, 2 retract).
+
+        Returns
+        -------
+        sel : (M,) int64
+            Indices into the toolpath arrays of the reachable points, in cut order.
+        link : (M,) int8
+            Their link codes: 2 (retract) before a point whose predecessor was left out or
+            reordered, at every patch change, and at the first point.
+        """
+        link = np.asarray(link).reshape(-1)
+        n = len(self.reachable)
+        order = np.arange(n, dtype=np.int64) if self.order is None else np.asarray(self.order, np.int64)
+        sel = order[self.reachable[order]]
+        out = link[sel].astype(np.int8)
+        if len(sel):
+            brk = np.ones(len(sel), bool)
+            brk[1:] = sel[1:] != sel[:-1] + 1
+            if self.patch is not None:
+                p = np.asarray(self.patch)[sel]
+                brk[1:] |= p[1:] != p[:-1]
+            out[brk] = 2
+        return sel, out
 
     def summary(self) -> dict:
-        return {
+        out = {
             "mode": self.mode,
             "tilted_for_clearance": self.n_tilted,
             "unreachable_points": self.n_unreachable,
             "max_tilt_from_normal_deg": round(self.max_tilt_deg, 3),
         }
+        if self.patch_axes is not None:
+            out["patches"] = int(len(self.patch_axes))
+            out["patch_axes"] = np.round(self.patch_axes, 6).tolist()
+        return out
 
 
 def _unit(v: FloatArray) -> FloatArray:
@@ -181,6 +271,118 @@ class _Clearance:
         return hit.reshape(len(starts), m).any(axis=0)
 
 
+def _angle(a: FloatArray, b: FloatArray) -> FloatArray:
+    """Row-wise angle (rad) between unit vectors."""
+    return np.arccos(np.clip(np.sum(a * b, axis=-1), -1.0, 1.0))
+
+
+def project_to_cone(g: FloatArray, normal: FloatArray, lo_rad: float, hi_rad: float,
+                    fallback: FloatArray | None = None) -> FloatArray:
+    """Nearest direction to g (N, 3) whose angle to the normal is in [lo, hi] (radians).
+
+    Moves along the great circle through the normal and g; where g is (anti)parallel to the
+    normal the circle is taken toward ``fallback`` (N, 3) (any direction not along n).
+    """
+    c = np.sum(g * normal, axis=1)
+    perp = g - c[:, None] * normal
+    pn = np.linalg.norm(perp, axis=1)
+    if fallback is None:
+        fallback = np.where(np.abs(normal[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
+    fb = fallback - np.sum(fallback * normal, axis=1, keepdims=True) * normal
+    perp = np.where((pn > 1e-9)[:, None], perp, fb)
+    perp = _unit(perp)
+    ang = np.clip(np.arccos(np.clip(c, -1.0, 1.0)), lo_rad, hi_rad)
+    return _unit(np.cos(ang)[:, None] * normal + np.sin(ang)[:, None] * perp)
+
+
+def _reference_axis(n: int, lead_rad: float) -> FloatArray:
+    """The constant axis min-rotation aims at: +Z, leaned toward +X past the minimum lead
+    (so that it stays off the normal where the surface is level)."""
+    if lead_rad <= 0:
+        return np.tile([0.0, 0.0, 1.0], (n, 1))
+    a = lead_rad + np.radians(2.0)
+    return np.tile([np.sin(a), 0.0, np.cos(a)], (n, 1))
+
+
+def _min_rotation(cc: FloatArray, normal: FloatArray, piece: IntArray, config: AxisConfig,
+                  zmax: float) -> FloatArray:
+    """Axes of ``min-rotation`` before the collision check: the constant reference projected
+    into each point's cone, then smoothed along the path and projected back, a few rounds."""
+    n = len(cc)
+    lo, hi = np.radians(config.min_lead_deg), np.radians(config.max_tilt_deg)
+    g = _reference_axis(n, lo)
+    axis = project_to_cone(g, normal, lo, hi, fallback=g)
+    if config.rotation_smooth_mm > 0 and n > 2:
+        s = _arc_length(cc, piece)
+        for width in (config.rotation_smooth_mm, config.rotation_smooth_mm / 2):
+            for _ in range(2):
+                sm = _unit(smooth_along(axis, s, piece, width))
+                axis = project_to_cone(sm, normal, lo, hi, fallback=g)
+    # The smoothing's far tails are tiny leans off the reference with arbitrary azimuths:
+    # snap them back so the reference (and a steady C) holds exactly there.
+    near = _angle(axis, g) < np.radians(0.05)
+    axis[near] = g[near]
+    # The tilt axis range: lean toward +Z (on the cone's side nearest +Z) where needed.
+    over = np.arccos(np.clip(axis[:, 2], -1, 1)) > zmax
+    if over.any():
+        axis[over] = project_to_cone(np.tile([0.0, 0.0, 1.0], (int(over.sum()), 1)),
+                                     normal[over], lo, hi)
+    return axis
+
+
+def _kmeans_axes(normal: FloatArray, k: int, seed: int = 0) -> FloatArray:
+    """k unit directions clustering the normals (k-means on the sphere, spherical means)."""
+    from scipy.cluster.vq import kmeans2
+
+    if k == 1:
+        return _unit(normal.mean(axis=0, keepdims=True))
+    cent, _ = kmeans2(normal, k, minit="++", seed=seed, iter=20)
+    return _unit(cent)
+
+
+def _indexed(cc: FloatArray, normal: FloatArray, piece: IntArray, config: AxisConfig,
+             zmax: float) -> tuple[FloatArray, IntArray, FloatArray, BoolArray]:
+    """Patches of ``indexed`` (3+2): as few fixed axes as give every point one within the
+    maximum contact angle. Returns (axis (N,3), patch (N,), patch_axes (k,3), admissible (N,))."""
+    contact = np.radians(config.max_contact_deg)
+    n = len(cc)
+    # One vertical patch is the 3-axis program; further patches cluster the normals +Z
+    # cannot reach.
+    zc = np.arccos(np.clip(normal[:, 2], -1, 1)) <= contact + 1e-9
+    rest = normal[~zc]
+    best = None
+    for k in range(1, int(config.max_patches) + 1):
+        axes = np.array([[0.0, 0.0, 1.0]])
+        if k > 1:
+            if len(rest) < k - 1:
+                break
+            axes = np.vstack([axes, _kmeans_axes(rest, k - 1)])
+        axes = axes[np.arccos(np.clip(axes[:, 2], -1, 1)) <= zmax + 1e-9]
+        ang = np.arccos(np.clip(normal @ axes.T, -1.0, 1.0))  # (N, k)
+        adm = ang <= contact + 1e-9
+        frac = adm.any(axis=1).mean()
+        if best is None or frac > best[0] + 1e-12:
+            best = (frac, axes, ang, adm)
+        if frac >= 1.0:
+            break
+    _, axes, ang, adm = best
+    # +Z wherever it is admissible (fewest patch changes), else the admissible axis closest
+    # to the normal; then keep runs long:
+    # a point takes its predecessor's patch when that axis is admissible for it too.
+    label = np.where(adm[:, 0], 0, np.argmin(np.where(adm, ang, np.inf), axis=1))
+    ok = adm.any(axis=1)
+    for _ in range(3):
+        prev = np.concatenate([[-1], label[:-1]])
+        same_piece = np.concatenate([[False], piece[1:] == piece[:-1]])
+        can = same_piece & (prev >= 0) & adm[np.arange(n), np.maximum(prev, 0)]
+        nxt = np.concatenate([label[1:], [-1]])
+        same_next = np.concatenate([piece[1:] == piece[:-1], [False]])
+        # A point whose neighbours agree with each other but not with it joins them.
+        joins = can & same_next & (nxt == prev) & (label != prev)
+        label = np.where(joins, prev, label)
+    return axes[label], label.astype(np.int64), axes, ok
+
+
 def tool_axes(cc: FloatArray, normal: FloatArray, piece: IntArray, *, V: FloatArray, F: IntArray,
               tool: ToolConfig, config: AxisConfig = AxisConfig(),
               tilt_limits_deg: tuple[float, float] = (-120.0, 120.0)) -> AxisResult:
@@ -193,14 +395,35 @@ def tool_axes(cc: FloatArray, normal: FloatArray, piece: IntArray, *, V: FloatAr
     piece : (N,) int
         Continuous piece of each point (the axis is smoothed within a piece only).
     V, F : the design surface, for the collision check.
+    config : AxisConfig
+        The mode and its limits (see the module docstring).
     tilt_limits_deg : the machine's tilt axis range; the angle of the axis to +Z must stay
         inside ``max(|lo|, |hi|)``.
+
+    Returns
+    -------
+    AxisResult
+        Use ``AxisResult.select(link)`` for the points to cut, their order and link codes.
     """
     cc = np.asarray(cc, float)
     normal = _unit(np.asarray(normal, float))
+    piece = np.asarray(piece)
     n = len(cc)
+    zmax = np.radians(max(abs(tilt_limits_deg[0]), abs(tilt_limits_deg[1])))
+    patch = order = patch_axes = None
+    cone_lo, cone_hi = 0.0, np.radians(config.max_contact_deg)
     if config.mode == "fixed":
         axis = np.tile(_unit(np.asarray(config.fixed_axis, float)[None]), (n, 1))
+    elif config.mode == "min-rotation":
+        axis = _min_rotation(cc, normal, piece, config, zmax)
+        cone_lo, cone_hi = np.radians(config.min_lead_deg), np.radians(config.max_tilt_deg)
+    elif config.mode == "indexed":
+        axis, patch, patch_axes, _ = _indexed(cc, normal, piece, config, zmax)
+        # Machine patch by patch, each in path order; patches in the order they first occur.
+        first = np.full(len(patch_axes), n, np.int64)
+        np.minimum.at(first, patch, np.arange(n))
+        rank = np.argsort(np.argsort(first))
+        order = np.lexsort((np.arange(n), rank[patch])).astype(np.int64)
     else:
         axis = normal.copy()
         if config.lead_deg or config.tilt_deg:
@@ -213,14 +436,12 @@ def tool_axes(cc: FloatArray, normal: FloatArray, piece: IntArray, *, V: FloatAr
             s = _arc_length(cc, piece)
             axis = _unit(smooth_along(axis, s, piece, config.smooth_mm))
 
-    zmax = np.radians(max(abs(tilt_limits_deg[0]), abs(tilt_limits_deg[1])))
-    contact = np.radians(config.max_contact_deg)
     z = np.array([0.0, 0.0, 1.0])
 
     def admissible(ax: FloatArray, nn: FloatArray) -> BoolArray:
-        ang_n = np.arccos(np.clip(np.sum(ax * nn, axis=1), -1, 1))
+        ang_n = _angle(ax, nn)
         ang_z = np.arccos(np.clip(ax[:, 2], -1, 1))
-        return (ang_n <= contact + 1e-9) & (ang_z <= zmax + 1e-9)
+        return (ang_n <= cone_hi + 1e-9) & (ang_n >= cone_lo - 1e-9) & (ang_z <= zmax + 1e-9)
 
     ok = admissible(axis, normal)
     n_tilted = 0
@@ -228,23 +449,51 @@ def tool_axes(cc: FloatArray, normal: FloatArray, piece: IntArray, *, V: FloatAr
         clear = _Clearance(V, F, tool)
         centre = cc + tool.radius_mm * normal
         bad = ~ok | clear.collides(centre, axis)
-        # Tilt the colliding axes toward +Z (the open side of a part set up facing +Z), then
-        # further, in steps, until the assembly is clear and the contact stays on the ball.
         todo = np.flatnonzero(bad)
+        if config.mode == "indexed" and len(todo):
+            # Another patch's axis may clear it (the path then retracts around it).
+            for k in range(len(patch_axes)):
+                if not len(todo):
+                    break
+                cand = np.tile(patch_axes[k], (len(todo), 1))
+                good = admissible(cand, normal[todo]) & ~clear.collides(centre[todo], cand)
+                axis[todo[good]] = cand[good]
+                patch[todo[good]] = k
+                todo = todo[~good]
+        elif config.mode == "min-rotation" and len(todo):
+            # Swing from the chosen axis toward the normal, then from the normal toward +Z.
+            a0 = axis[todo].copy()
+            steps = [(a0, normal[todo], f) for f in (0.25, 0.5, 0.75, 1.0)]
+            steps += [(normal[todo], np.tile(z, (len(todo), 1)), f) for f in (0.25, 0.5, 0.75, 1.0)]
+            sub = np.arange(len(todo))
+            for a_from, a_to, frac in steps:
+                if not len(sub):
+                    break
+                cand = _unit((1 - frac) * a_from[sub] + frac * a_to[sub])
+                cand = project_to_cone(cand, normal[todo[sub]], cone_lo, cone_hi)
+                good = admissible(cand, normal[todo[sub]]) & ~clear.collides(centre[todo[sub]], cand)
+                axis[todo[sub[good]]] = cand[good]
+                n_tilted += int(good.sum())
+                sub = sub[~good]
+            todo = todo[sub]
+        elif config.mode == "normal":
+            # Tilt the colliding axes toward +Z (the open side of a part set up facing +Z),
+            # then further, in steps, until the assembly is clear and the contact stays on
+            # the ball.
+            for frac in np.linspace(0.1, 1.0, 10):
+                if not len(todo):
+                    break
+                cand = _unit((1 - frac) * axis[todo] + frac * z)
+                good = admissible(cand, normal[todo]) & ~clear.collides(centre[todo], cand)
+                axis[todo[good]] = cand[good]
+                n_tilted += int(good.sum())
+                todo = todo[~good]
         # A fixed (3-axis) program has no freedom: what collides is unreachable.
-        for frac in (np.linspace(0.1, 1.0, 10) if config.mode != "fixed" else ()):
-            if not len(todo):
-                break
-            cand = _unit((1 - frac) * axis[todo] + frac * z)
-            good = admissible(cand, normal[todo]) & ~clear.collides(centre[todo], cand)
-            axis[todo[good]] = cand[good]
-            n_tilted += int(good.sum())
-            todo = todo[~good]
         reachable = np.ones(n, bool)
         reachable[todo] = False
     else:
         reachable = ok
-    tilt = np.degrees(np.arccos(np.clip(np.sum(axis * normal, axis=1), -1, 1)))
+    tilt = np.degrees(_angle(axis, normal))
     return AxisResult(
         axis=axis,
         reachable=reachable,
@@ -252,4 +501,7 @@ def tool_axes(cc: FloatArray, normal: FloatArray, piece: IntArray, *, V: FloatAr
         n_unreachable=int((~reachable).sum()),
         max_tilt_deg=float(tilt[reachable].max()) if reachable.any() else 0.0,
         mode=config.mode,
+        patch=patch,
+        order=order,
+        patch_axes=patch_axes,
     )

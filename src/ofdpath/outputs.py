@@ -28,6 +28,10 @@ class Outputs:
         self._tmp: Path | None = None
 
     def __enter__(self) -> "Outputs":
+        from ofdpath.errors import ConfigError
+
+        if self.out_dir.exists() and not self.out_dir.is_dir():
+            raise ConfigError(f"--out {self.out_dir}: exists and is not a directory")
         parent = self.out_dir.resolve().parent
         parent.mkdir(parents=True, exist_ok=True)
         self._tmp = Path(tempfile.mkdtemp(prefix=f".{self.out_dir.name}.", dir=parent))

@@ -327,7 +327,7 @@ def realise(result: "Plan", toolpath, strategy: str, alpha_deg: float | None, st
             verify: bool) -> Program:
     """Tool axes -> kinematics -> time -> G-code (-> verification) for one toolpath."""
     from ofdpath.gcode import write_program
-    from ofdpath.kinematics import ik
+    from ofdpath.kinematics import ik, refine_path, tool_axis
     from ofdpath.orient import AxisConfig, tool_axes
     from ofdpath.timing import machining_time
 
@@ -336,7 +336,9 @@ def realise(result: "Plan", toolpath, strategy: str, alpha_deg: float | None, st
     tp = toolpath
     with stage("tool_axis"):
         axis_cfg = AxisConfig(mode=config.axis, lead_deg=config.lead_deg, tilt_deg=config.tilt_deg,
-                              collision_check=config.collision_check)
+                              collision_check=config.collision_check,
+                              max_tilt_deg=config.max_tilt_deg, min_lead_deg=config.min_lead_deg,
+                              axis_tol_deg=config.axis_tol_deg)
         piece = np.cumsum(tp.link != 0)
         axes = tool_axes(tp.cc, tp.normal, piece, V=mesh.V, F=mesh.F, tool=config.tool,
                          config=axis_cfg, tilt_limits_deg=tuple(machine.tilt_limits_deg))
@@ -344,21 +346,17 @@ def realise(result: "Plan", toolpath, strategy: str, alpha_deg: float | None, st
         from ofdpath.cutter import lift_clear
 
         lifted = lift_clear(tp.cc + r * tp.normal, axes.axis, result.distance, r)
-        keep = axes.reachable & lifted.ok
-        link = tp.link.copy()
-        dropped = ~keep
-        if dropped.any():
-            # A point left out forces a retract before the next point that is kept.
-            prev_dropped = np.concatenate([[True], dropped[:-1]])
-            link = np.where(prev_dropped & keep, 2, link)
-        sel = np.flatnonzero(keep)
+        import dataclasses
+
+        # Points in cut order; a point left out (unreachable, or no clear lift) forces a
+        # retract before the next one kept, as does every patch change of an indexed program.
+        sel, link = dataclasses.replace(axes, reachable=axes.reachable & lifted.ok).select(tp.link)
         if not len(sel):
             raise ConfigError("no CC point can be reached by the tool without collision "
                               "(check --tool-radius and the tool sizes)")
         cc, normal, axis = tp.cc[sel], tp.normal[sel], axes.axis[sel]
         centre, lift_mm = lifted.centre[sel], lifted.lift_mm[sel]
-        track, link = tp.track[sel], link[sel].astype(np.int8)
-        link[0] = 2
+        track = tp.track[sel]
         from ofdpath.cutter import refine_segments
 
         pos, centre, axis, contact, cnormal = refine_segments(centre, axis, link, result.distance, r)
@@ -377,7 +375,13 @@ def realise(result: "Plan", toolpath, strategy: str, alpha_deg: float | None, st
         lift_mm, track, link = lift_mm[keep], track[keep], link[keep]
     with stage("kinematics"):
         tip = centre - r * axis
-        joints = ik(machine, tip, axis, tool_radius_mm=r)
+        joints = ik(machine, tip, axis, tool_radius_mm=r, axis_tol_deg=axis_cfg.axis_tol_deg, link=link)
+        # Kinematic error: insert points where the joint-linear motion leaves the path.
+        ref = refine_path(machine, joints, link, tool_radius_mm=r, centres=centre, tol_mm=config.kin_tol_mm)
+        joints = ref.joints
+        cc, normal, centre = ref.take(cc), ref.take(normal, unit=True), ref.take(centre)
+        lift_mm, track, link = ref.take(lift_mm), ref.take_int(track), ref.take_link(link)
+        axis = tool_axis(machine, joints)
         # Above this machine Z any table rotation is clear: the part's radius about the pivot,
         # the ball, the approach distance and a clearance.
         pivot = np.asarray(machine.pivot_offset_mm, float)

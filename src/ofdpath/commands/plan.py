@@ -35,8 +35,17 @@ def add_plan_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--max-step", type=float, default=None, metavar="MM",
                    help="longest step between CC points in mm (default: tracks module's)")
     a = p.add_argument_group("tool axis")
-    a.add_argument("--axis", choices=AXIS_MODES, default="normal",
-                   help="tool-axis mode (default: normal, as the paper)")
+    a.add_argument("--axis", choices=AXIS_MODES, default="min-rotation",
+                   help="tool-axis mode: normal (the paper), min-rotation (least machine time "
+                        "inside the tilt cone), fixed (3-axis), indexed (3+2) (default: min-rotation)")
+    a.add_argument("--max-tilt", type=float, default=60.0, metavar="DEG",
+                   help="largest angle between tool axis and normal for min-rotation (default: 60)")
+    a.add_argument("--min-lead", type=float, default=0.0, metavar="DEG",
+                   help="smallest lead so the ball does not cut with its tip (default: 0)")
+    a.add_argument("--axis-tol", type=float, default=1.0, metavar="DEG",
+                   help="axis deviation allowed to keep C steady near A = 0 (default: 1)")
+    a.add_argument("--kin-tol", type=float, default=0.005, metavar="MM",
+                   help="largest ball-centre deviation of the joint-linear motion (default: 0.005)")
     a.add_argument("--lead", type=float, default=0.0, metavar="DEG", help="lead angle (default: 0)")
     a.add_argument("--tilt", type=float, default=0.0, metavar="DEG", help="side tilt angle (default: 0)")
     a.add_argument("--no-collision-check", action="store_true",
@@ -67,6 +76,8 @@ def config_from_args(args: argparse.Namespace):
         angle_deg=args.angle, flatten=args.flatten, ofd=args.ofd, field_size=args.field_size,
         chord_tol_mm=args.chord_tol, max_step_mm=args.max_step, axis=args.axis,
         lead_deg=args.lead, tilt_deg=args.tilt, collision_check=not args.no_collision_check,
+        max_tilt_deg=args.max_tilt, min_lead_deg=args.min_lead, axis_tol_deg=args.axis_tol,
+        kin_tol_mm=args.kin_tol,
         origin=args.origin, inverse_time=args.inverse_time, verify=not args.no_verify,
         verify_samples=args.verify_samples, seed=args.seed,
     )
