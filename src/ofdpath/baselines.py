@@ -1,0 +1,543 @@
+"""The competing strategies of the paper's comparisons, built on :mod:`ofdpath.tracks`.
+
+Every baseline returns a :class:`ofdpath.tracks.Toolpath`; the caller carries it through the
+same tool-axis, kinematics, time and G-code stages as the planned strategies
+(:func:`ofdpath.pipeline.realise`), so a comparison differs only in the tracks.
+
+- ``iso-u`` / ``iso-v``: zigzag along the coordinate lines ``v = const`` / ``u = const`` of the
+  harmonic SQUARE map, spaced by the strip-width rule (:func:`ofdpath.tracks.level_tracks`).
+- ``iso-planar``: the "parallel finishing" of commercial CAM: the surface cut by parallel
+  vertical planes (normal ``(cos θ, sin θ, 0)``), at the best of several angles θ by machining
+  time (eq 2.8). The planes are spaced so that the 3D gap between neighbouring cuts ALONG THE
+  SURFACE stays within the strip width: ``Δc = w · |∇_S φ|`` (``φ = d·x``).
+- ``sfc``: an adaptive Hilbert curve in UV through quadtree cells whose 3D size is about the
+  strip width (after Anotaipaiboon & Makhanov), clipped to the domain and linked.
+- ``offset``: contour-parallel rings, level sets of the distance to the boundary along the
+  surface (edge-graph Dijkstra), spaced by the strip-width rule; our stand-in for NX's
+  "follow periphery".
+
+The level-set baselines (``iso-planar``, ``offset``) share :func:`level_set_tracks`: any
+per-vertex scalar ``φ``, linear on each face, gives tracks as its level sets (exactly the
+mesh/plane intersection for ``φ = d·x``), with levels placed by integrating the density
+``max 1 / (w |∇_S φ|)`` over the range of ``φ``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from ofdpath._types import FloatArray, IntArray
+from ofdpath.errors import ConfigError
+from ofdpath.tracks import (
+    Piece, Toolpath, TrackFamily, TrackSamples, WidthModel, build_toolpath, cut_pieces,
+    decimate, domain_polygon, level_tracks, link_pieces, order_pieces, sample_tracks,
+    track_widths,
+)
+
+__all__ = ["BASELINES", "PLANAR_ANGLES_DEG", "baseline_tracks", "square_map", "iso_tracks",
+           "planar_tracks", "sfc_tracks", "offset_tracks", "level_set_tracks", "hilbert_curve",
+           "adaptive_hilbert",
+           "face_gradients", "boundary_distance"]
+
+BASELINES = ("iso-u", "iso-v", "iso-planar", "sfc", "offset")
+PLANAR_ANGLES_DEG = (0.0, 45.0, 90.0, 135.0)
+
+# Share of the strip width the level spacing uses (the level-set baselines have no
+# bisection check, so the margin is a little larger than tracks' 0.995).
+_SAFETY = 0.95
+# Smallest surface gradient of a level-set scalar that the spacing honours (a wall within
+# about 11 degrees of facing the planes is cut at the spacing of this gradient).
+_MIN_GRADIENT = 0.2
+
+WidthFn = Callable[[FloatArray], FloatArray]
+
+
+# ----------------------------------------------------------------------------------------------
+# Entry point
+# ----------------------------------------------------------------------------------------------
+
+def baseline_tracks(result, strategy: str, *, width_fn: WidthFn | None = None) -> Toolpath:
+    """Tracks of baseline ``strategy`` on a planned surface.
+
+    Parameters
+    ----------
+    result : pipeline.Plan
+        After :func:`ofdpath.pipeline.analyse` (mesh, config, smap, curvature, flattening).
+    strategy : one of :data:`BASELINES`.
+    width_fn : ``kappa (k,) -> w (k,)`` mm, override of the strip width (the repair loop passes
+        a multiple of :func:`ofdpath.ofd.strip_width`).
+
+    Returns
+    -------
+    Toolpath
+        ``meta["angle_deg"]`` holds the chosen plane angle for ``iso-planar``.
+    """
+    if strategy not in BASELINES:
+        raise ConfigError(f"--strategy: expected one of {', '.join(BASELINES)}, got {strategy!r}")
+    cfg = result.config
+    width = WidthModel(cfg.tool, result.curvature, result.mesh.F, width_fn=width_fn)
+    kw = dict(chord_tol_mm=cfg.chord_tol_mm, max_step_mm=cfg.max_step_mm)
+    if strategy in ("iso-u", "iso-v"):
+        return iso_tracks(square_map(result), width, along=strategy[-1], **kw)
+    if strategy == "sfc":
+        return sfc_tracks(result.smap, width, **kw)
+    if strategy == "offset":
+        phi = boundary_distance(result.mesh.V, result.mesh.F, result.mesh.boundary_loops)
+        return offset_tracks(result.smap, width, phi, **kw)
+    # iso-planar: the user's angle when planning this strategy alone, else the fastest angle.
+    if cfg.strategy == "iso-planar" and cfg.angle_deg is not None:
+        angles = (float(cfg.angle_deg),)
+    else:
+        cache = _cache(result)
+        angles = (cache["planar_angle"],) if "planar_angle" in cache else PLANAR_ANGLES_DEG
+    best = None
+    if len(angles) == 1:
+        return planar_tracks(result.smap, width, angles[0], **kw)
+    from ofdpath.pipeline import _Stages, realise
+
+    for a in angles:
+        tp = planar_tracks(result.smap, width, a, **kw)
+        t = realise(result, tp, "iso-planar", a, _Stages({}, None), verify=False).timing.time_s
+        if best is None or t < best[0]:
+            best = (t, a, tp)
+    _cache(result)["planar_angle"] = best[1]
+    return best[2]
+
+
+def _cache(result) -> dict:
+    c = getattr(result, "_baseline_cache", None)
+    if c is None:
+        c = {}
+        result._baseline_cache = c
+    return c
+
+
+def square_map(result):
+    """The harmonic square map of the plan's mesh (the plan's own when it is square).
+
+    Computed once and cached on ``result``.
+    """
+    if getattr(result.flattening, "boundary", None) == "square":
+        return result.smap
+    cache = _cache(result)
+    if "square_smap" not in cache:
+        from ofdpath.flatten import SurfaceMap, harmonic
+
+        m = result.mesh
+        fl = harmonic(m.V, m.F, m.boundary_loops[0], boundary="square")
+        cache["square_smap"] = SurfaceMap(m.V, m.F, fl.uv, m.vertex_normals, loops=m.boundary_loops)
+    return cache["square_smap"]
+
+
+# ----------------------------------------------------------------------------------------------
+# Shared assembly
+# ----------------------------------------------------------------------------------------------
+
+def _defaults(width: WidthModel, max_step_mm: float | None) -> tuple[float, float, float]:
+    """(max step, dense sampling step, longest fed link), mm — as :func:`tracks.plan_tracks`."""
+    wflat = width.flat
+    max_step = float(max_step_mm) if max_step_mm is not None else min(2.0, 2.0 * wflat)
+    return max_step, min(max_step, wflat) / 4.0, 2.0 * wflat
+
+
+def _finish(smap, order: list[Piece], width: WidthModel, *, strategy: str, chord_tol_mm: float,
+            max_step_mm: float, link_max_mm: float, **meta) -> Toolpath:
+    """Thin pieces to CC points, fill their widths, link them and pack the toolpath."""
+    order = [p.take(decimate(p.P, chord_tol_mm=chord_tol_mm, max_step_mm=max_step_mm))
+             for p in order]
+    if order:
+        cat = lambda name: np.concatenate([getattr(p, name) for p in order])  # noqa: E731
+        w = track_widths(smap, width, cat("face"), cat("bary"), cat("normal"), cat("tangent"))
+        w = np.where(np.isfinite(w), w, width.flat)
+        for p, wp in zip(order, np.split(w, np.cumsum([len(p.face) for p in order])[:-1])):
+            p.width = wp
+    arrays = link_pieces(smap, order, width=width, link_max_mm=link_max_mm, step_mm=max_step_mm)
+    return build_toolpath(arrays, strategy, **meta)
+
+
+def _unit(v: FloatArray) -> FloatArray:
+    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    return v / np.where(n > 0, n, 1.0)
+
+
+def _polyline_tangents(P: FloatArray) -> FloatArray:
+    """Unit tangents of a polyline ``(k, 3)`` (central differences, one-sided at the ends)."""
+    d = np.empty_like(P)
+    if len(P) < 2:
+        return np.zeros_like(P)
+    d[1:-1] = P[2:] - P[:-2]
+    d[0] = P[1] - P[0]
+    d[-1] = P[-1] - P[-2]
+    return _unit(d)
+
+
+# ----------------------------------------------------------------------------------------------
+# iso-u / iso-v
+# ----------------------------------------------------------------------------------------------
+
+def iso_tracks(smap, width: WidthModel, *, along: str, chord_tol_mm: float = 0.005,
+               max_step_mm: float | None = None) -> Toolpath:
+    """Zigzag along the coordinate lines of a square map ``smap`` (UV domain ``[0, 1]^2``).
+
+    ``along="u"``: tracks are the lines ``v = s`` (they run along ``u``); ``along="v"``: the
+    lines ``u = s``. Levels follow the strip-width rule of :func:`tracks.level_tracks`.
+    """
+    if along not in ("u", "v"):
+        raise ConfigError(f"iso tracks: along must be 'u' or 'v', got {along!r}")
+    if along == "u":
+        def fn(s, t):
+            s, t = np.broadcast_arrays(np.asarray(s, float), np.asarray(t, float))
+            return np.stack([t, s], axis=-1)
+    else:
+        def fn(s, t):
+            s, t = np.broadcast_arrays(np.asarray(s, float), np.asarray(t, float))
+            return np.stack([s, t], axis=-1)
+    fam = TrackFamily(fn=fn, closed=False, name=f"iso-{along}")
+    max_step, dense, link_max = _defaults(width, max_step_mm)
+    coarse = min(max_step, width.flat) / 2.0
+    A = level_tracks(smap, fam, width, step_mm=coarse)
+    B = sample_tracks(smap, fam, A.s, step_mm=dense)
+    per = cut_pieces(B, closed=False)
+    order = order_pieces(per, link_max_mm=link_max, domain=domain_polygon(smap), smap=smap)
+    return _finish(smap, order, width, strategy=f"iso-{along}", chord_tol_mm=chord_tol_mm,
+                   max_step_mm=max_step, link_max_mm=link_max, levels=np.asarray(A.s),
+                   uv_map="square")
+
+
+# ----------------------------------------------------------------------------------------------
+# Level sets of a per-vertex scalar (iso-planar, offset)
+# ----------------------------------------------------------------------------------------------
+
+def face_gradients(V: FloatArray, F: IntArray, phi: FloatArray) -> FloatArray:
+    """Surface gradient of the piecewise-linear ``phi (n,)``: ``(m, 3)``, units of phi per mm."""
+    P = V[F]
+    E = np.stack([P[:, 1] - P[:, 0], P[:, 2] - P[:, 0]], axis=2)          # (m, 3, 2)
+    df = np.stack([phi[F[:, 1]] - phi[F[:, 0]], phi[F[:, 2]] - phi[F[:, 0]]], axis=1)
+    G = np.einsum("mki,mkj->mij", E, E)
+    det = G[:, 0, 0] * G[:, 1, 1] - G[:, 0, 1] * G[:, 1, 0]
+    det = np.where(np.abs(det) > 1e-300, det, np.inf)
+    Ginv = np.stack([np.stack([G[:, 1, 1], -G[:, 0, 1]], -1),
+                     np.stack([-G[:, 1, 0], G[:, 0, 0]], -1)], 1) / det[:, None, None]
+    return np.einsum("mki,mij,mj->mk", E, Ginv, df)
+
+
+def boundary_distance(V: FloatArray, F: IntArray, loops: list[IntArray]) -> FloatArray:
+    """Distance (mm) of every vertex to the mesh boundary along the edge graph (Dijkstra)."""
+    import scipy.sparse as sp
+    from scipy.sparse.csgraph import dijkstra
+
+    e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    e = np.unique(np.sort(e, axis=1), axis=0)
+    L = np.linalg.norm(V[e[:, 0]] - V[e[:, 1]], axis=1)
+    n = len(V)
+    G = sp.coo_matrix((L, (e[:, 0], e[:, 1])), shape=(n, n)).tocsr()
+    src = np.unique(np.concatenate([np.asarray(lp, np.int64) for lp in loops]))
+    d = dijkstra(G, directed=False, indices=src, min_only=True)
+    return np.where(np.isfinite(d), d, 0.0)
+
+
+def _levels_from_density(phi_v: FloatArray, F: IntArray, q_f: FloatArray, *, bin_width: float,
+                         safety: float, margin: float) -> FloatArray:
+    """Levels of ``phi`` so that ``∫ q dφ`` between neighbours is ``safety``.
+
+    ``q_f (m,)`` is the needed number of tracks per unit ``phi`` on each face; every bin of
+    ``phi`` takes the maximum over the faces whose range of ``phi`` meets it (and its two
+    neighbouring bins). The first level lies ``margin`` (in units of ``∫ q``) above the lowest
+    value of ``phi`` and the last at most ``margin`` below the highest; the steps are equal.
+    """
+    lo, hi = float(np.min(phi_v)), float(np.max(phi_v))
+    if hi - lo <= 0:
+        return np.array([lo])
+    fmin, fmax = phi_v[F].min(axis=1), phi_v[F].max(axis=1)
+    bin_width = max(bin_width, (hi - lo) / 1_000_000)
+    while True:
+        nb = int(np.ceil((hi - lo) / bin_width))
+        b0 = np.clip(((fmin - lo) / bin_width).astype(np.int64), 0, nb - 1)
+        b1 = np.clip(((fmax - lo) / bin_width).astype(np.int64), 0, nb - 1)
+        cnt = b1 - b0 + 1
+        if cnt.sum() <= 20_000_000:
+            break
+        bin_width *= 2.0
+    edges = lo + bin_width * np.arange(nb + 1)
+    face = np.repeat(np.arange(len(F)), cnt)
+    bins = b0[face] + (np.arange(cnt.sum()) - np.repeat(np.cumsum(cnt) - cnt, cnt))
+    q = np.zeros(nb)
+    np.maximum.at(q, bins, q_f[face])
+    q = np.maximum(q, np.maximum(np.r_[0.0, q[:-1]], np.r_[q[1:], 0.0]))
+    N = np.concatenate([[0.0], np.cumsum(q * bin_width)])
+    total = float(N[-1])
+    # Equal steps, centred: both ends at most half a strip (in units of ∫ q) from the extremes
+    # of phi, which are a point or a boundary (the first and the last track cover them).
+    n = int(np.ceil(max(total - 2.0 * margin, 0.0) / safety)) + 1
+    targets = 0.5 * (total - (n - 1) * safety) + safety * np.arange(n)
+    levels = np.interp(targets, N, edges)
+    return np.clip(levels, lo + 1e-9 * (hi - lo), hi - 1e-9 * (hi - lo))
+
+
+def _contours(smap, phi: FloatArray, levels: FloatArray) -> list[list[FloatArray]]:
+    """Level-set polylines of ``phi`` in UV, one list per level (closed ones repeat the start)."""
+    import matplotlib.tri as mtri
+    from matplotlib.figure import Figure
+
+    tri = mtri.Triangulation(smap.UV[:, 0], smap.UV[:, 1], smap.F)
+    ax = Figure().add_subplot()
+    cs = ax.tricontour(tri, phi, levels=np.asarray(levels, float))
+    out = []
+    for path in cs.get_paths():
+        verts = np.asarray(path.vertices, float)
+        codes = path.codes
+        if codes is None:
+            codes = np.full(len(verts), 2, np.uint8)
+            codes[:1] = 1
+        # MOVETO (1) starts a polyline; CLOSEPOLY (79) closes it onto its start.
+        start = np.flatnonzero(codes == 1)
+        polys = []
+        for a, b in zip(start, np.append(start[1:], len(verts))):
+            seg = verts[a:b].copy()
+            if codes[b - 1] == 79:
+                seg[-1] = seg[0]
+            if len(seg) >= 2:
+                polys.append(seg)
+        out.append(polys)
+    while len(out) < len(levels):
+        out.append([])
+    return out
+
+
+def _pieces_from_polylines(smap, polys: list[list[FloatArray]]) -> list[list[Piece]]:
+    """UV polylines -> :class:`tracks.Piece` per track (one batch through ``locate``)."""
+    flat = [(k, p) for k, ps in enumerate(polys) for p in ps]
+    if not flat:
+        raise ConfigError("tracks: no level set meets the surface domain")
+    uv = np.concatenate([p for _, p in flat])
+    face, bary = smap.locate(uv)
+    miss = face < 0
+    if miss.any():
+        uv[miss], face[miss], bary[miss] = smap.nearest_inside(uv[miss])
+    P = smap.point_at(face, bary)
+    nrm = smap.normals_at(face, bary)
+    cuts = np.cumsum([len(p) for _, p in flat])[:-1]
+    per: list[list[Piece]] = [[] for _ in polys]
+    for (k, p), sl in zip(flat, np.split(np.arange(len(uv)), cuts)):
+        Pk = P[sl]
+        closed = len(sl) > 3 and np.allclose(p[0], p[-1], atol=1e-12)
+        seg = np.linalg.norm(np.diff(Pk, axis=0), axis=1)
+        keep = np.concatenate([[True], seg > 1e-9])        # drop repeated points
+        if closed:
+            keep[-1] = True
+        sl, Pk = sl[keep], Pk[keep]
+        if len(sl) < 2:
+            continue
+        tan = _polyline_tangents(Pk)
+        per[k].append(Piece(k, 0.0, uv[sl], Pk, face[sl], bary[sl], nrm[sl],
+                            np.full(len(sl), np.nan), tan, bool(closed)))
+    return per
+
+
+def level_set_tracks(smap, width: WidthModel, phi: FloatArray, *, strategy: str,
+                     chord_tol_mm: float = 0.005, max_step_mm: float | None = None,
+                     safety: float = _SAFETY, min_gradient: float = _MIN_GRADIENT,
+                     **meta) -> Toolpath:
+    """Tracks as level sets of a per-vertex scalar ``phi (n,)`` of ``smap``'s mesh.
+
+    Across a level set the surface distance between the levels ``c`` and ``c + Δc`` is
+    ``Δc / |∇_S φ|``; with the strip width ``w`` across the track (eq 2.1, curvature along
+    ``∇_S φ``) the density of tracks is ``q = 1 / (w |∇_S φ|)`` per unit ``φ``. Levels are equal
+    steps of ``∫ q dφ`` (the maximum of ``q`` over each thin band of ``φ``), the first and
+    the last half a strip inside the range of ``φ``. ``min_gradient`` caps the density where
+    ``|∇_S φ|`` vanishes.
+    """
+    phi = np.asarray(phi, float)
+    V, F = smap.V, smap.F
+    g = face_gradients(V, F, phi)
+    gn = np.linalg.norm(g, axis=1)
+    centre = np.full((len(F), 3), 1.0 / 3.0)
+    fid = np.arange(len(F))
+    nrm = smap.normals_at(fid, centre)
+    tangent = _unit(np.cross(nrm, g))                   # along the level set
+    ok = gn > 1e-12
+    wf = np.full(len(F), width.flat)
+    if ok.any():
+        wf[ok] = track_widths(smap, width, fid[ok], centre[ok], nrm[ok], tangent[ok])
+    # Surface gap between levels c and c + dc: dc / |grad phi|; it must stay within w. Where
+    # the gradient vanishes (a wall facing the planes, a ridge of the distance) the density is
+    # capped at 1 / (_MIN_GRADIENT w).
+    qf = 1.0 / (np.where(np.isfinite(wf), wf, width.flat) * np.maximum(gn, min_gradient))
+    wpos = wf[ok & np.isfinite(wf)]
+    wlo = float(np.percentile(wpos, 1)) if len(wpos) else width.flat
+    # Bins about a quarter strip wide (in phi) where the levels are densest.
+    band = 0.25 * wlo * max(float(np.percentile(gn[ok], 1)) if ok.any() else 1.0, min_gradient)
+    levels = _levels_from_density(phi, F, qf, bin_width=band, safety=safety,
+                                  margin=0.5 * safety)
+    per = _pieces_from_polylines(smap, _contours(smap, phi, levels))
+    max_step, _, link_max = _defaults(width, max_step_mm)
+    order = order_pieces(per, link_max_mm=link_max, domain=domain_polygon(smap), smap=smap)
+    return _finish(smap, order, width, strategy=strategy, chord_tol_mm=chord_tol_mm,
+                   max_step_mm=max_step, link_max_mm=link_max, levels=levels, **meta)
+
+
+def planar_tracks(smap, width: WidthModel, angle_deg: float, *, chord_tol_mm: float = 0.005,
+                  max_step_mm: float | None = None) -> Toolpath:
+    """Parallel vertical planes with normal ``(cos θ, sin θ, 0)``, ``θ = angle_deg``.
+
+    The tracks are the intersections of the mesh with the planes (level sets of ``d·x``, linear
+    on each face, so every CC point lies in its plane to rounding).
+    """
+    a = np.radians(float(angle_deg))
+    d = np.array([np.cos(a), np.sin(a), 0.0])
+    return level_set_tracks(smap, width, smap.V @ d, strategy="iso-planar",
+                            chord_tol_mm=chord_tol_mm, max_step_mm=max_step_mm,
+                            angle_deg=float(angle_deg), plane_normal=d)
+
+
+def offset_tracks(smap, width: WidthModel, phi: FloatArray, *, chord_tol_mm: float = 0.005,
+                  max_step_mm: float | None = None) -> Toolpath:
+    """Contour-parallel rings: level sets of the distance ``phi (n,)`` to the boundary, mm.
+
+    A distance has a unit gradient; where its linear interpolation says less, the faces straddle
+    the medial axis (the rings' corners), which the spacing ignores (``min_gradient=1``).
+    """
+    return level_set_tracks(smap, width, phi, strategy="offset", chord_tol_mm=chord_tol_mm,
+                            max_step_mm=max_step_mm, min_gradient=1.0)
+
+
+# ----------------------------------------------------------------------------------------------
+# Space-filling curve
+# ----------------------------------------------------------------------------------------------
+
+def hilbert_curve(order: int) -> IntArray:
+    """Cells ``(4**order, 2)`` int64 ``(i, j)`` of the Hilbert curve on a ``2**order`` square grid.
+
+    Consecutive cells share an edge; every cell is visited once (vectorised over the curve,
+    one loop per bit of the order).
+    """
+    if not 0 <= order <= 15:
+        raise ConfigError(f"hilbert curve: order must be in 0..15, got {order!r}")
+    n = 1 << order
+    d = np.arange(n * n, dtype=np.int64)
+    x = np.zeros_like(d)
+    y = np.zeros_like(d)
+    t = d.copy()
+    s = 1
+    while s < n:
+        rx = 1 & (t // 2)
+        ry = 1 & (t ^ rx)
+        # Rotate the quadrant.
+        flip = (ry == 0) & (rx == 1)
+        x = np.where(flip, s - 1 - x, x)
+        y = np.where(flip, s - 1 - y, y)
+        swap = ry == 0
+        x, y = np.where(swap, y, x), np.where(swap, x, y)
+        x += s * rx
+        y += s * ry
+        t //= 4
+        s *= 2
+    return np.column_stack([x, y])
+
+
+def adaptive_hilbert(level_req: FloatArray, order: int) -> tuple[FloatArray, IntArray]:
+    """Leaves of a quadtree in Hilbert order, each refined to its required level.
+
+    Parameters
+    ----------
+    level_req : (4**order,) int — the level a leaf covering each finest cell (in Hilbert
+        order) must reach at least (0 = the whole square, ``order`` = the finest cells).
+    order : the finest level.
+
+    Returns
+    -------
+    centre : (k, 2) float — leaf centres in finest-cell units, in curve order.
+    level : (k,) int — the level of each leaf.
+
+    A block of level ``l`` is an aligned run of ``4**(order - l)`` finest cells of the Hilbert
+    order (the curve fills one quadtree square before the next), so the quadtree is built on
+    the 1D order with one reshape per level. Consecutive leaves share an edge.
+    """
+    cells = hilbert_curve(order)
+    n = len(cells)
+    req = np.asarray(level_req, np.int64).reshape(n)
+    starts, levels = [], []
+    open_ = np.ones(1, bool)                    # blocks of the previous level not yet leaves
+    for lev in range(order + 1):
+        size = 4 ** (order - lev)
+        need = req.reshape(-1, size).max(axis=1)
+        parent_open = np.repeat(open_, 4) if lev else open_
+        leaf = parent_open & ((need <= lev) | (lev == order))
+        starts.append(np.flatnonzero(leaf) * size)
+        levels.append(np.full(int(leaf.sum()), lev))
+        open_ = parent_open & ~leaf
+    start = np.concatenate(starts)
+    level = np.concatenate(levels)
+    idx = np.argsort(start, kind="stable")
+    start, level = start[idx], level[idx]
+    side = 2.0 ** (order - level)
+    # The first cell of a block is one of its corner cells; the block's origin is the lower
+    # corner of the aligned square of that side containing it.
+    origin = np.floor(cells[start] / side[:, None]) * side[:, None]
+    return origin + 0.5 * side[:, None], level
+
+
+def sfc_tracks(smap, width: WidthModel, *, chord_tol_mm: float = 0.005,
+               max_step_mm: float | None = None, quantile: float = 1.0,
+               max_order: int = 10) -> Toolpath:
+    """An adaptive Hilbert curve in UV: quadtree cells whose 3D size is about the strip width.
+
+    Per face the largest UV cell whose 3D size stays within the strip width is
+    ``h = w_min / σ_max`` (the narrower strip width of the two UV axis directions over the
+    largest stretch of the UV -> 3D map, mm per UV unit). The finest level is that of the
+    ``quantile`` percentile of ``h``; every finest cell asks for the level of ``h`` at its
+    centre (cells off the domain ask for nothing), the quadtree leaves are visited in Hilbert
+    order (:func:`adaptive_hilbert`, after Anotaipaiboon & Makhanov's adaptive SFC), and the
+    polyline through their centres is clipped to the domain and linked.
+    """
+    F = smap.F
+    J = smap.jacobians_inv                                   # (m, 3, 2), mm per UV unit
+    sv = np.linalg.svd(J, compute_uv=False)[:, 0]
+    centre = np.full((len(F), 3), 1.0 / 3.0)
+    fid = np.arange(len(F))
+    nrm = smap.normals_at(fid, centre)
+    # The curve runs both ways: the narrower of the widths along the two UV axes.
+    wmin = np.full(len(F), np.inf)
+    for k in range(2):
+        wk = track_widths(smap, width, fid, centre, nrm, _unit(J[:, :, k]))
+        wmin = np.fmin(wmin, wk)
+    wmin = np.where(np.isfinite(wmin), wmin, width.flat)
+    good = sv > 0
+    hf = np.where(good, _SAFETY * wmin / np.where(good, sv, 1.0), np.inf)
+    h = float(np.percentile(hf[good], quantile))
+    lo = smap.UV.min(axis=0)
+    span = float(np.max(smap.UV.max(axis=0) - lo))
+    order = int(np.clip(np.ceil(np.log2(max(span / max(h, 1e-12), 1.0))), 1, max_order))
+    n = 1 << order
+    cells = hilbert_curve(order)
+    _, cf, _, cin = smap.to_3d(lo + (cells + 0.5) * (span / n))
+    need = np.zeros(len(cells), np.int64)
+    hc = hf[cf[cin]]
+    need[cin] = np.clip(np.ceil(np.log2(span / np.maximum(hc, 1e-12))), 0, order).astype(np.int64)
+    c_cells, level = adaptive_hilbert(need, order)
+    c = lo + c_cells * (span / n)
+    max_step, dense, link_max = _defaults(width, max_step_mm)
+    # Dense samples along the polyline through the leaf centres (about `dense` mm apart).
+    seg_uv = np.linalg.norm(np.diff(c, axis=0), axis=1)
+    smax = float(np.percentile(sv[good], 98))
+    sub = np.clip(np.ceil(seg_uv * smax / dense), 1, 256).astype(np.int64)
+    i = np.repeat(np.arange(len(c) - 1), sub)
+    f = (np.arange(sub.sum()) - np.repeat(np.cumsum(sub) - sub, sub)) / np.repeat(sub, sub)
+    uv = np.concatenate([c[i] + f[:, None] * (c[i + 1] - c[i]), c[-1:]])
+    P, face, bary, inside = smap.to_3d(uv)
+    nr = np.full_like(P, np.nan)
+    if inside.any():
+        nr[inside] = smap.normals_at(face[inside], bary[inside])
+    fwd = np.concatenate([P[1:] - P[:-1], np.full((1, 3), np.nan)])
+    bwd = np.concatenate([np.full((1, 3), np.nan), P[1:] - P[:-1]])
+    tan = np.where(np.isfinite(fwd).all(1, keepdims=True), fwd, bwd)
+    tan = _unit(np.nan_to_num(tan))
+    A = TrackSamples(s=np.array([0.0]), t=np.linspace(0, 1, len(uv)), uv=uv[None], P=P[None],
+                     face=face[None], bary=bary[None], inside=inside[None], normal=nr[None],
+                     tangent=tan[None], width=np.full((1, len(uv)), np.nan))
+    per = cut_pieces(A, closed=False)
+    return _finish(smap, per[0], width, strategy="sfc", chord_tol_mm=chord_tol_mm,
+                   max_step_mm=max_step, link_max_mm=link_max, hilbert_order=order,
+                   cell_uv=span / n, leaf_levels=np.bincount(level, minlength=order + 1))
