@@ -99,7 +99,8 @@ def baseline_tracks(result, strategy: str, *, width_fn: WidthFn | None = None) -
 
     for a in angles:
         tp = planar_tracks(result.smap, width, a, **kw)
-        t = realise(result, tp, "iso-planar", a, _Stages({}, None), verify=False).timing.time_s
+        t = realise(result, tp, "iso-planar", a, _Stages({}, None), verify=False,
+                    quick=True).timing.time_s
         if best is None or t < best[0]:
             best = (t, a, tp)
     _cache(result)["planar_angle"] = best[1]

@@ -324,8 +324,12 @@ def make_tracks(result: "Plan", strategy: str, alpha_deg: float | None, *, width
 
 
 def realise(result: "Plan", toolpath, strategy: str, alpha_deg: float | None, stage: "_Stages", *,
-            verify: bool) -> Program:
-    """Tool axes -> kinematics -> time -> G-code (-> verification) for one toolpath."""
+            verify: bool, quick: bool = False) -> Program:
+    """Tool axes -> cutter location -> kinematics -> time -> G-code (-> verification).
+
+    ``quick=True`` ranks a candidate only: no collision check, no refinement of centre
+    segments and no G-code; the time (eq 2.8) is then an estimate of the full program's.
+    """
     from ofdpath.gcode import write_program
     from ofdpath.kinematics import ik, refine_path, tool_axis
     from ofdpath.orient import AxisConfig, tool_axes
@@ -336,7 +340,7 @@ def realise(result: "Plan", toolpath, strategy: str, alpha_deg: float | None, st
     tp = toolpath
     with stage("tool_axis"):
         axis_cfg = AxisConfig(mode=config.axis, lead_deg=config.lead_deg, tilt_deg=config.tilt_deg,
-                              collision_check=config.collision_check,
+                              collision_check=config.collision_check and not quick,
                               max_tilt_deg=config.max_tilt_deg, min_lead_deg=config.min_lead_deg,
                               axis_tol_deg=config.axis_tol_deg)
         piece = np.cumsum(tp.link != 0)
@@ -359,13 +363,21 @@ def realise(result: "Plan", toolpath, strategy: str, alpha_deg: float | None, st
         track = tp.track[sel]
         from ofdpath.cutter import refine_segments
 
-        pos, centre, axis, contact, cnormal = refine_segments(centre, axis, link, result.distance, r)
+        if quick:
+            pos = np.arange(len(centre), dtype=float)
+            contact, cnormal = cc, normal
+        else:
+            pos, centre, axis, contact, cnormal = refine_segments(centre, axis, link,
+                                                                  result.distance, r)
         inserted = pos != np.floor(pos)
         prev_i, next_i = np.floor(pos).astype(np.int64), np.ceil(pos).astype(np.int64)
-        cc = np.where(inserted[:, None], contact, cc[prev_i])
-        normal = np.where(inserted[:, None], cnormal, normal[prev_i])
-        lift_mm = np.where(inserted, np.linalg.norm(centre - (contact + r * cnormal), axis=1) + 1e-9,
+        lift_mm = np.where(inserted, np.linalg.norm(centre - (contact + r * cnormal), axis=1),
                            lift_mm[prev_i])
+        # Where the ball was lifted (or a point inserted) the contact is no longer the planned
+        # CC point but the closest point of the surface to the ball centre.
+        moved = inserted | (lift_mm > 0)
+        cc = np.where(moved[:, None], contact, cc[prev_i])
+        normal = np.where(moved[:, None], cnormal, normal[prev_i])
         track = track[prev_i]
         link = np.where(inserted, link[next_i], link[prev_i]).astype(np.int8)
         # Consecutive coincident centres (a lift that met the previous one) are one point.
@@ -387,13 +399,21 @@ def realise(result: "Plan", toolpath, strategy: str, alpha_deg: float | None, st
         pivot = np.asarray(machine.pivot_offset_mm, float)
         safe_z = float(np.linalg.norm(mesh.V - pivot, axis=1).max() + pivot[2]) + 2 * r + 2.0 + 10.0
     with stage("time"):
-        # l_k between CC points (eq 2.8); where the contact stands still while the lifted ball
-        # moves (groove rims), the ball-centre step is the path length.
+        # l_k between CC points (eq 2.8); where the ball is lifted out of a groove its contact
+        # jumps between the rims or stands still, and the ball-centre step is the path length.
         l_cc = np.linalg.norm(np.diff(cc, axis=0), axis=1)
         l_c = np.linalg.norm(np.diff(centre, axis=0), axis=1)
-        length = np.where(l_cc > 0.05 * l_c, l_cc, l_c)
+        big = lift_mm > 0.05 * r
+        lifted_seg = big[1:] | big[:-1]
+        length = np.where(lifted_seg | (l_cc <= 0.05 * l_c), l_c, l_cc)
         timing = machining_time(machine, cc, joints, config.tool.feed_mm_s, link, safe_z_mm=safe_z,
                                 length_mm=length)
+    text = ""
+    if quick:
+        return Program(strategy=strategy, alpha_deg=alpha_deg, toolpath=tp, axes=axes, cc=cc,
+                       normal=normal, axis=axis, track=track, link=link, joints=joints,
+                       timing=timing, program=text, safe_z_mm=safe_z, centre=centre,
+                       lift_mm=lift_mm, n_dropped=int(len(tp.cc) - len(sel)))
     with stage("gcode"):
         comments = [f"ofdpath plan: {mesh.path}",
                     f"strategy {strategy}" + (f" at {alpha_deg:.2f} deg" if alpha_deg is not None else ""),
@@ -428,7 +448,8 @@ def _adopt(result: "Plan", prog: Program) -> None:
 
 def auto_candidates(result: "Plan") -> list[tuple[str, float | None]]:
     """Strategies ``auto`` weighs: the detected pattern's (or the nearest template's when none
-    matched), and zigzag along and across the field's dominant orientation."""
+    matched), zigzag along and across the field's dominant orientation, and every baseline
+    (so that auto is never slower than a strategy the tool could have planned)."""
     det = result.detection
     alpha = det.alpha_deg if det.alpha_deg is not None else field_angle_deg(result.field)
     if det.pattern in PATTERN_STRATEGY:
@@ -443,8 +464,14 @@ def auto_candidates(result: "Plan") -> list[tuple[str, float | None]]:
     for a in (alpha, alpha + 90.0):
         if ("zigzag", wrap(a)) not in cands:
             cands.append(("zigzag", wrap(a)))
+    from ofdpath.baselines import BASELINES
+
+    cands += [(b, None) for b in BASELINES]
     return cands
 
+
+# Candidates whose quick estimate is within this factor of the fastest are planned in full.
+QUICK_MARGIN = 1.2
 
 # Repairs when the simulation finds the scallop bar missed: tighten the spacing by these
 # factors of the strip width, in turn.
@@ -487,13 +514,36 @@ def plan(mesh, config: PlanConfig = PlanConfig(), *, progress: ProgressFn | None
             a = det.alpha_deg if det.alpha_deg is not None else field_angle_deg(result.field)
         cands = [(config.strategy, a)]
 
-    programs = []
-    for strategy, alpha in cands:
+    if len(cands) == 1:
+        strategy, alpha = cands[0]
         with stage("tracks"):
             tp = make_tracks(result, strategy, alpha)
-        programs.append(realise(result, tp, strategy, alpha, stage, verify=False))
-    best = min(programs, key=lambda p: p.timing.time_s)
-    result.candidates = [p.row() | {"chosen": p is best} for p in programs] if len(programs) > 1 else []
+        best = realise(result, tp, strategy, alpha, stage, verify=False)
+    else:
+        # Rank every candidate by a quick estimate, then carry those within QUICK_MARGIN of the
+        # fastest estimate through the full stages (collisions, centre-segment refinement,
+        # kinematic error) and keep the fastest program.
+        quick = []
+        for strategy, alpha in cands:
+            with stage("tracks"):
+                tp = make_tracks(result, strategy, alpha)
+            quick.append((realise(result, tp, strategy, alpha, stage, verify=False, quick=True), tp))
+        order = sorted(range(len(quick)), key=lambda i: quick[i][0].timing.time_s)
+        t_best = quick[order[0]][0].timing.time_s
+        finalists = [i for i in order if quick[i][0].timing.time_s <= QUICK_MARGIN * t_best][:4]
+        full = {i: realise(result, quick[i][1], quick[i][0].strategy, quick[i][0].alpha_deg, stage,
+                           verify=False) for i in finalists}
+        bi = min(full, key=lambda i: full[i].timing.time_s)
+        best = full[bi]
+        result.candidates = []
+        for i, (qp, _) in enumerate(quick):
+            row = (full[i] if i in full else qp).row()
+            row["estimate"] = i not in full
+            row["chosen"] = i == bi
+            if i not in full:
+                for k in ("max_scallop_mm", "scallop_ok_fraction", "max_gouge_mm"):
+                    row.pop(k, None)
+            result.candidates.append(row)
 
     if config.verify:
         from ofdpath.verify import verify_program
