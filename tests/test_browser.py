@@ -302,7 +302,7 @@ def test_synthetic_report_renders(browser, tmp_path):
 
 
 def test_demo_report_renders(browser, tmp_path):
-    """The report of the real pipeline on the built-in surface (skipped if the pipeline fails)."""
+    """The report of the real pipeline on the built-in surface."""
     from ofdpath.mesh import from_arrays
     from ofdpath.pipeline import plan
     from ofdpath.config import PlanConfig
@@ -310,10 +310,7 @@ def test_demo_report_renders(browser, tmp_path):
     from ofdpath.surfaces import demo_surface
 
     V, F = demo_surface()
-    try:
-        result = plan(from_arrays(V, F, name="<demo>"), PlanConfig(verify_samples=20_000))
-    except Exception as exc:  # noqa: BLE001 - the pipeline is tested elsewhere
-        pytest.skip(f"pipeline not working yet: {type(exc).__name__}: {exc}")
+    result = plan(from_arrays(V, F, name="<demo>"), PlanConfig(verify_samples=20_000))
     path = write_report_files(result, tmp_path)
     _check_page(browser, path)
     text = browser.evaluate("document.body.innerText")
@@ -332,10 +329,7 @@ def test_cli_demo_report_renders(browser, tmp_path):
     proc = subprocess.run([sys.executable, "-m", "ofdpath", "demo", "--out", str(out),
                            "--verify-samples", "20000", "--quiet"],
                           capture_output=True, text=True, timeout=300)
-    if proc.returncode != 0:
-        pytest.skip(f"ofdpath demo failed (rc {proc.returncode}): {proc.stderr.strip()[-300:]}")
-    if not (out / "report.html").exists():
-        pytest.skip("ofdpath demo does not write report.html yet "
-                    "(commands.plan.write_plan_outputs does not call write_report_files)")
+    assert proc.returncode == 0, proc.stderr.strip()[-300:]
+    assert (out / "report.html").exists()
     assert proc.stderr == ""  # --quiet: no progress output
     _check_page(browser, out / "report.html")

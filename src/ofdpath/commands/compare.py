@@ -198,7 +198,7 @@ def run(args: argparse.Namespace) -> int:
             best = min(rows[1:], key=lambda r: r["time_s"])
             ratio = rows[0]["time_s"] / best["time_s"]
             print(f"auto / fastest baseline ({best['strategy']}): {ratio:.3f} "
-                  f"(SPEC §5: at most 1.02)")
+                  f"(quality bar: at most 1.02)")
         print(f"written   {out_dir}/compare.json, compare.md, compare.png, surface.stl, "
               + ", ".join(f"{r['strategy']}.nc" for r in rows))
     return 0

@@ -13,7 +13,7 @@ from ofdpath.errors import ConfigError
 def register(subparsers) -> None:
     p = subparsers.add_parser(
         "detect", help="classify an orientation field (.npz) by moment invariants",
-        description="Classify an orientation field (SPEC §3 .npz) as curl, star, spiral, shear "
+        description="Classify an orientation field (.npz with arrays vx, vy, optional mask) as curl, star, spiral, shear "
                     "or none, with the shear angle alpha (degrees).")
     p.add_argument("field", metavar="FIELD.npz", help="orientation field file")
     p.add_argument("--json", action="store_true", help="print the result as JSON")

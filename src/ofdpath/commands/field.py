@@ -13,7 +13,7 @@ def register(subparsers) -> None:
     from ofdpath.config import FLATTEN_METHODS, OFD_MODES
 
     p = subparsers.add_parser(
-        "field", help="orientation field of a mesh in the parameter plane (SPEC §3 .npz)",
+        "field", help="orientation field of a mesh in the parameter plane (.npz with arrays vx, vy, optional mask)",
         description="Optimal feed directions (paper eq 2.1-2.2) pushed into the harmonic "
                     "parameter plane and rasterised as an orientation field (.npz: vx, vy, "
                     "mask, weight, extent).",

@@ -16,7 +16,7 @@ def register(subparsers) -> None:
                     "boundary loops, what intake repaired, the curvature range and the quality "
                     "of the harmonic flattening.")
     p.add_argument("mesh", metavar="MESH", help="triangle mesh (STL, OBJ, PLY, OFF)")
-    p.add_argument("--json", action="store_true", help="print the SPEC §3 JSON instead of text")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON instead of text")
     p.add_argument("--out", default=None, metavar="DIR",
                    help="also write inspect.png (the surface and its UV layout) into DIR")
     add_mesh_options(p)

@@ -33,7 +33,7 @@ def add_plan_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--chord-tol", type=float, default=0.005, metavar="MM",
                    help="chordal tolerance between CC points in mm (default: 0.005)")
     g.add_argument("--max-step", type=float, default=None, metavar="MM",
-                   help="longest step between CC points in mm (default: tracks module's)")
+                   help="longest step between CC points in mm (default: min(2, 2 sqrt(8 h r)))")
     a = p.add_argument_group("tool axis")
     a.add_argument("--axis", choices=AXIS_MODES, default="min-rotation",
                    help="tool-axis mode: normal (the paper), min-rotation (least machine time "
@@ -57,11 +57,11 @@ def add_plan_options(p: argparse.ArgumentParser) -> None:
     o.add_argument("--no-verify", action="store_true", help="skip the cut simulation")
     o.add_argument("--verify-samples", type=int, default=200_000, metavar="N",
                    help="surface samples of the cut simulation (default: 200000)")
-    o.add_argument("--seed", type=int, default=0, help="random seed of the simulation samples")
+    o.add_argument("--seed", type=int, default=0, help="random seed of the simulation samples (default: 0)")
     o.add_argument("--out", default="out/plan", metavar="DIR", help="output directory (default: out/plan)")
     o.add_argument("--json", action="store_true", help="print plan.json instead of a summary")
     o.add_argument("--save-field", metavar="FIELD.npz", default=None,
-                   help="also write the orientation field (SPEC format) to FIELD.npz")
+                   help="also write the orientation field (arrays vx, vy, mask) to FIELD.npz")
     o.add_argument("--quiet", action="store_true", help="no progress output")
     o.add_argument("--config", metavar="FILE.toml", default=None,
                    help="TOML file with any of these options (keys as option names); the command "
@@ -109,15 +109,24 @@ def write_plan_outputs(result, out_dir: str | Path, *, progress=None) -> Path:
 def print_summary(result, out_dir: Path) -> None:
     s = result.summary()
     tp = s["toolpath"]
-    print(f"pattern   {s['pattern']['name']}  (alpha {s['pattern']['alpha_deg']})")
-    print(f"strategy  {s['strategy']} at {s['strategy_angle_deg']} deg")
+    pat = s["pattern"]
+    extra = ""
+    if pat["alpha_deg"] is not None:
+        extra = f" at alpha {pat['alpha_deg']:.1f} deg"
+    elif pat["name"] == "none":
+        near = min(pat["distances"], key=pat["distances"].get)
+        extra = f" (nearest template {near} at distance {pat['distances'][near]:.3f} > threshold)"
+    print(f"pattern   {pat['name']}{extra}")
+    ang = s["strategy_angle_deg"]
+    print(f"strategy  {s['strategy']}" + (f" at {ang:.1f} deg" if ang is not None else "")
+          + (f" (fastest of {len(s['candidates'])} candidates)" if s["candidates"] else ""))
     print(f"toolpath  {tp['n_cc']} CC points, {tp['n_tracks']} tracks, {tp['length_mm']:.1f} mm")
     print(f"time      {tp['time_s']:.1f} s (eq 2.8), {tp['time_accel_s']:.1f} s with accelerations")
     v = s.get("verify")
     if v:
         print(f"verify    max scallop {v['max_scallop_mm']:.4f} mm, ok {100 * v['scallop_ok_fraction']:.2f} %, "
               f"max gouge {v['max_gouge_mm']:.4f} mm, reachable {100 * v['reachable_fraction']:.1f} %")
-    print(f"written   {out_dir}/toolpath.nc, plan.json, cc.csv, surface.stl, report.html")
+    print(f"written   {out_dir}/: toolpath.nc, plan.json, cc.csv, surface.stl, report.html and PNG plots")
 
 
 def execute(args: argparse.Namespace, mesh) -> int:

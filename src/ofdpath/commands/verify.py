@@ -83,8 +83,13 @@ def format_summary(res, args: argparse.Namespace) -> str:
         f"  gouge: max {res.max_gouge_mm:.4f} mm, {100 * res.gouge_fraction:.3f} % of the samples "
         "deeper than 0.01 mm",
         f"  rapid contacts: {res.rapid_contacts}; tilt-limit violations: {res.a_limit_violations}",
-        f"  verdict: {'PASS' if res.passed else 'FAIL'} (SPEC §5)",
+        f"  verdict: {'PASS' if res.passed else 'FAIL'} (scallop <= h on >= 99.5 % of the reachable "
+        f"samples, no gouge deeper than 0.01 mm)",
     ]
+    if res.reachable_fraction < 0.995:
+        lines.append(f"  note: {100 * (1 - res.reachable_fraction):.1f} % of the surface cannot be "
+                     f"reached by a {res.radius_mm:g} mm ball from any direction (grooves, tight "
+                     "corners): left uncut, shown grey in scallop.png")
     if args.out is not None:
         lines.append(f"  wrote {Path(args.out) / 'verify.json'}, {Path(args.out) / 'scallop.png'}")
     return "\n".join(lines)

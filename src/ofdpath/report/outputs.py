@@ -18,7 +18,7 @@ import numpy as np
 #: (section of the page, caption) per PNG file name, in page order.
 CAPTIONS: dict[str, tuple[str, str]] = {
     "toolpath_feed.png": ("Toolpath", "toolpath coloured by feed (UV and 3D)"),
-    "tracks.png": ("Toolpath", "tracks in cut order (UV and 3D)"),
+    "tracks.png": ("Toolpath", "planned tracks in cut order (UV and 3D), before cutter location"),
     "feed.png": ("Toolpath", "feed along the path (eq 2.8)"),
     "field_uv.png": ("Orientation field and pattern detection", "orientation field in UV"),
     "detection.png": ("Orientation field and pattern detection", "pattern detection map"),
@@ -90,7 +90,8 @@ def _plot_jobs(result, where) -> list[tuple[str, Callable[[], Any]]]:
     def tracks():
         from ofdpath.report.plot_tracks import plot_tracks
 
-        plot_tracks(result.toolpath, result.smap, where("tracks.png"))
+        plot_tracks(result.toolpath, result.smap, where("tracks.png"),
+                    title="planned tracks, before cutter location and kinematic refinement")
 
     def field():
         from ofdpath.report.plot_field import plot_all

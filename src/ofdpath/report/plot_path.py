@@ -80,7 +80,10 @@ def plot_toolpath_feed(cc: FloatArray, link: np.ndarray, feed_mm_s: FloatArray, 
     ax0.remove()
     cut_f = feed[link == 0] if (link == 0).any() else feed
     lo, hi = (float(np.nanmin(cut_f)), float(np.nanmax(cut_f))) if len(cut_f) else (0.0, 1.0)
-    norm = mpl.colors.Normalize(vmin=lo, vmax=hi if hi > lo else lo + 1e-9)
+    if hi - lo < 0.01 * max(abs(hi), 1.0):
+        # A constant feed: a readable bar around it instead of a 1e-9 wide one.
+        lo, hi = lo - 1.0, hi + 1.0
+    norm = mpl.colors.Normalize(vmin=lo, vmax=hi)
     cmap = mpl.colormaps["viridis"]
     panels = []
     if two:
@@ -121,7 +124,9 @@ def plot_toolpath_feed(cc: FloatArray, link: np.ndarray, feed_mm_s: FloatArray, 
     ax3.set_zlabel("z (mm)")
     ax3.set_title(f"3D: {len(cc):,} CC points", fontsize=9)
     sm = mpl.cm.ScalarMappable(norm=norm, cmap=cmap)
-    fig.colorbar(sm, ax=[ax3] + panels, shrink=0.7, label="feed (mm/s)")
+    cb = fig.colorbar(sm, ax=[ax3] + panels, shrink=0.7, pad=0.12, label="feed (mm/s)")
+    cb.formatter.set_useOffset(False)
+    cb.update_ticks()
     if title:
         fig.suptitle(title, fontsize=10)
     return _save_no_tight(fig, path)
