@@ -28,10 +28,7 @@ class Outputs:
         self._tmp: Path | None = None
 
     def __enter__(self) -> "Outputs":
-        from ofdpath.errors import ConfigError
-
-        if self.out_dir.exists() and not self.out_dir.is_dir():
-            raise ConfigError(f"--out {self.out_dir}: exists and is not a directory")
+        check_out_dir(self.out_dir)
         parent = self.out_dir.resolve().parent
         parent.mkdir(parents=True, exist_ok=True)
         self._tmp = Path(tempfile.mkdtemp(prefix=f".{self.out_dir.name}.", dir=parent))
@@ -57,6 +54,20 @@ class Outputs:
         finally:
             shutil.rmtree(self._tmp, ignore_errors=True)
             self._tmp = None
+
+
+def check_out_dir(out_dir: str | os.PathLike) -> None:
+    """Refuse an output directory that cannot be one, before any work is done."""
+    from ofdpath.errors import ConfigError
+
+    p = Path(out_dir)
+    if p.exists() and not p.is_dir():
+        raise ConfigError(f"--out {p}: exists and is not a directory")
+    anc = p.resolve().parent
+    while not anc.exists():
+        anc = anc.parent
+    if not anc.is_dir() or not os.access(anc, os.W_OK):
+        raise ConfigError(f"--out {p}: cannot create a directory under {anc}")
 
 
 def atomic_write_text(path: str | os.PathLike, text: str) -> None:

@@ -291,6 +291,9 @@ class Program:
             "max_gouge_mm": v.get("max_gouge_mm"),
             "lifted_points": int(np.sum(self.lift_mm > 0)),
             "dropped_points": self.n_dropped,
+            "axis_mode": self.axes.mode,
+            "max_tilt_deg": _r(self.axes.max_tilt_deg, 2),
+            "rotary_travel_deg": _r(float(np.abs(np.diff(self.joints[:, 3:], axis=0)).sum()), 1),
         }
 
 
@@ -324,7 +327,7 @@ def make_tracks(result: "Plan", strategy: str, alpha_deg: float | None, *, width
 
 
 def realise(result: "Plan", toolpath, strategy: str, alpha_deg: float | None, stage: "_Stages", *,
-            verify: bool, quick: bool = False) -> Program:
+            verify: bool, quick: bool = False, axis_mode: str | None = None) -> Program:
     """Tool axes -> cutter location -> kinematics -> time -> G-code (-> verification).
 
     ``quick=True`` ranks a candidate only: no collision check, no refinement of centre
@@ -339,7 +342,8 @@ def realise(result: "Plan", toolpath, strategy: str, alpha_deg: float | None, st
     r = config.tool.radius_mm
     tp = toolpath
     with stage("tool_axis"):
-        axis_cfg = AxisConfig(mode=config.axis, lead_deg=config.lead_deg, tilt_deg=config.tilt_deg,
+        axis_cfg = AxisConfig(mode=axis_mode or config.axis, lead_deg=config.lead_deg,
+                              tilt_deg=config.tilt_deg,
                               collision_check=config.collision_check and not quick,
                               max_tilt_deg=config.max_tilt_deg, min_lead_deg=config.min_lead_deg,
                               axis_tol_deg=config.axis_tol_deg)
@@ -545,6 +549,20 @@ def plan(mesh, config: PlanConfig = PlanConfig(), *, progress: ProgressFn | None
                     row.pop(k, None)
             result.candidates.append(row)
 
+    if config.strategy == "auto" and config.axis == "min-rotation":
+        # auto also weighs the other multi-axis modes on the chosen tracks (3-axis "fixed"
+        # is left to an explicit --axis: it leaves steep walls unreachable).
+        others = [realise(result, best.toolpath, best.strategy, best.alpha_deg, stage,
+                          verify=False, axis_mode=m) for m in ("normal", "indexed")]
+        for o in others:
+            result.candidates.append(o.row() | {"estimate": False, "chosen": False})
+        fastest = min([best] + others, key=lambda p: p.timing.time_s)
+        if fastest is not best:
+            for c in result.candidates:
+                c["chosen"] = (c["strategy"] == fastest.strategy and c["axis_mode"] == fastest.axes.mode
+                               and c["time_s"] == _r(fastest.timing.time_s, 2))
+            best = fastest
+
     if config.verify:
         from ofdpath.verify import verify_program
 
@@ -561,7 +579,8 @@ def plan(mesh, config: PlanConfig = PlanConfig(), *, progress: ProgressFn | None
                 f"{factor:g} x the strip width")
             with stage("tracks"):
                 tp = make_tracks(result, best.strategy, best.alpha_deg, width_factor=factor)
-            best = realise(result, tp, best.strategy, best.alpha_deg, stage, verify=True)
+            best = realise(result, tp, best.strategy, best.alpha_deg, stage, verify=True,
+                           axis_mode=best.axes.mode)
             best.width_factor = factor
     _adopt(result, best)
     return result

@@ -58,7 +58,20 @@ def run_baseline(result, strategy: str, *, verify: bool, timings: dict | None = 
     return prog, notes
 
 
-def compare(mesh, config, strategies, *, progress=None) -> tuple:
+def run_axis_mode(result, mode: str, *, verify: bool, timings: dict | None = None):
+    """Auto's own tracks with another tool-axis mode (``normal``, ``fixed``, ``indexed``)."""
+    from ofdpath.pipeline import _Stages, realise
+
+    auto = result.chosen
+    stage = _Stages(timings if timings is not None else {}, None)
+    return realise(result, auto.toolpath, auto.strategy, auto.alpha_deg, stage, verify=verify,
+                   axis_mode=mode)
+
+
+AXIS_ROWS = ("normal", "min-rotation", "fixed", "indexed")
+
+
+def compare(mesh, config, strategies, *, progress=None, axis_modes=AXIS_ROWS) -> tuple:
     """Plan ``mesh`` (auto unless ``config.strategy``) and run every baseline in ``strategies``.
 
     Returns
@@ -86,11 +99,24 @@ def compare(mesh, config, strategies, *, progress=None) -> tuple:
         walls.append(time.perf_counter() - t0)
         stage_times.append(tm)
         notes.append(nt)
+    names = ["auto"] + list(strategies)
+    for mode in axis_modes:
+        if mode == auto.axes.mode:
+            continue
+        if progress:
+            progress(f"axis {mode}")
+        t0 = time.perf_counter()
+        tm = {}
+        progs.append(run_axis_mode(result, mode, verify=config.verify, timings=tm))
+        walls.append(time.perf_counter() - t0)
+        stage_times.append(tm)
+        notes.append([])
+        names.append(f"auto-axis-{mode}")
     rows = []
     for i, (p, wall, tm, nt) in enumerate(zip(progs, walls, stage_times, notes)):
         row = p.row()
-        row["strategy"] = "auto" if i == 0 else p.strategy
-        if i == 0:
+        row["strategy"] = names[i]
+        if i == 0 or names[i].startswith("auto-axis-"):
             row["auto_strategy"] = p.strategy
         rows.append(row)
     # From the times as written, so that the file is consistent with itself (as the paper's).
@@ -110,9 +136,9 @@ def compare(mesh, config, strategies, *, progress=None) -> tuple:
 
 def table_markdown(rows: list[dict]) -> str:
     """The compare rows as a markdown table."""
-    head = ("| strategy | n_cc | length mm | time s (eq 2.8) | time s (accel) | max scallop mm "
-            "| scallop ok % | max gouge mm | improvement % |")
-    lines = [head, "|" + "---|" * 9]
+    head = ("| strategy | axis | n_cc | length mm | time s (eq 2.8) | time s (accel) | max scallop mm "
+            "| scallop ok % | max gouge mm | max tilt deg | rotary travel deg | improvement % |")
+    lines = [head, "|" + "---|" * 12]
 
     def f(v, fmt):
         return "–" if v is None else format(v, fmt)
@@ -121,9 +147,11 @@ def table_markdown(rows: list[dict]) -> str:
         name = r["strategy"] + (f" ({r['auto_strategy']})" if r.get("auto_strategy") else "")
         ok = r.get("scallop_ok_fraction")
         lines.append(
-            f"| {name} | {r['n_cc']} | {f(r['length_mm'], '.1f')} | {f(r['time_s'], '.1f')} | "
+            f"| {name} | {r.get('axis_mode', '–')} | {r['n_cc']} | {f(r['length_mm'], '.1f')} | "
+            f"{f(r['time_s'], '.1f')} | "
             f"{f(r.get('time_accel_s'), '.1f')} | {f(r['max_scallop_mm'], '.3f')} | "
             f"{f(None if ok is None else 100 * ok, '.2f')} | {f(r['max_gouge_mm'], '.3f')} | "
+            f"{f(r.get('max_tilt_deg'), '.1f')} | {f(r.get('rotary_travel_deg'), '.0f')} | "
             f"{f(r['improvement_pct'], '.1f')} |")
     return "\n".join(lines) + "\n"
 
@@ -163,6 +191,9 @@ def write_compare_outputs(result, progs, rows, out_dir) -> Path:
         write_stl(result.mesh, out.path("surface.stl"))
         out.path("compare.json").write_text(json.dumps(rows, indent=2) + "\n")
         out.path("compare.md").write_text(table_markdown(rows))
+        from ofdpath.report.outputs import write_compare_report
+
+        write_compare_report(rows, out, plan=result, title=f"ofdpath compare: {result.mesh.path}")
         plot_times(rows, out.path("compare.png"))
     return out_dir
 
@@ -177,6 +208,9 @@ def run(args: argparse.Namespace) -> int:
     if bad:
         raise ConfigError(f"--strategies: unknown {bad[0]!r} (choose from {', '.join(BASELINES)})")
     config = config_from_args(args)
+    from ofdpath.outputs import check_out_dir
+
+    check_out_dir(args.out)
     if args.mesh == "demo" and not Path(args.mesh).exists():
         from ofdpath.mesh import from_arrays
         from ofdpath.surfaces import demo_surface
@@ -186,7 +220,8 @@ def run(args: argparse.Namespace) -> int:
                            scale=args.scale, fit_mm=args.fit, tool_side=args.tool_side)
     else:
         mesh = load_mesh_from_args(args, args.mesh)
-    result, progs, rows = compare(mesh, config, strategies, progress=progress_printer(args))
+    result, progs, rows = compare(mesh, config, strategies, progress=progress_printer(args),
+                                  axis_modes=tuple(args.axis_modes))
     out_dir = write_compare_outputs(result, progs, rows, args.out)
     if args.json:
         print(json.dumps(rows, indent=2))
@@ -195,7 +230,8 @@ def run(args: argparse.Namespace) -> int:
               + (f" at {result.alpha_deg:.2f} deg" if result.alpha_deg is not None else ""))
         print(table_markdown(rows), end="")
         if len(rows) > 1:
-            best = min(rows[1:], key=lambda r: r["time_s"])
+            base = [r for r in rows[1:] if not r["strategy"].startswith("auto-axis-")]
+            best = min(base or rows[1:], key=lambda r: r["time_s"])
             ratio = rows[0]["time_s"] / best["time_s"]
             print(f"auto / fastest baseline ({best['strategy']}): {ratio:.3f} "
                   f"(quality bar: at most 1.02)")
@@ -217,5 +253,9 @@ def register(sub) -> None:
                         "built-in demo surface of `ofdpath demo`")
     p.add_argument("--strategies", nargs="+", default=list(BASELINES), metavar="NAME",
                    help=f"baselines to compare ({', '.join(BASELINES)}; default: all)")
+    p.add_argument("--axis-modes", nargs="*", default=list(AXIS_ROWS), metavar="MODE",
+                   choices=list(AXIS_ROWS),
+                   help="tool-axis modes to add as rows on auto's tracks (default: all of "
+                        f"{', '.join(AXIS_ROWS)}; none with an empty list)")
     add_plan_options(p)
     p.set_defaults(func=run, out="out/compare")

@@ -133,9 +133,11 @@ def execute(args: argparse.Namespace, mesh) -> int:
     """Plan ``mesh`` with the options of ``args``, write the outputs and print the summary."""
     from ofdpath.pipeline import plan
 
+    from ofdpath.outputs import check_out_dir
     from ofdpath.progress import progress_from_args
 
     config = config_from_args(args)
+    check_out_dir(args.out)
     with progress_from_args(args) as progress:
         result = plan(mesh, config, progress=progress)
         result.intake_options = {k: getattr(args, k) for k in
