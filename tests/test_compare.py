@@ -47,7 +47,12 @@ def test_compare_writes_every_file(compared):
 def test_compare_rows_and_improvement(compared):
     _, out = compared
     rows = json.loads((out / "compare.json").read_text())
-    assert [r["strategy"] for r in rows] == ["auto"] + STRATS
+    axis_rows = [f"auto-axis-{m}" for m in ("normal", "fixed", "indexed")]
+    assert [r["strategy"] for r in rows] == ["auto"] + STRATS + axis_rows
+    assert rows[0]["axis_mode"] == "min-rotation"
+    assert [r["axis_mode"] for r in rows[-3:]] == ["normal", "fixed", "indexed"]
+    # The axis rows cut auto's own tracks: same strategy, only the axis differs.
+    assert {r["auto_strategy"] for r in rows[-3:]} == {rows[0]["auto_strategy"]}
     for r in rows:
         assert set(ROW_KEYS) <= set(r)
         assert r["n_cc"] > 0 and r["length_mm"] > 0 and r["time_s"] > 0
@@ -76,7 +81,7 @@ def test_table_markdown_dashes_missing_values():
            "max_scallop_mm": None, "scallop_ok_fraction": None, "max_gouge_mm": None,
            "improvement_pct": 5.0}
     md = table_markdown([row])
-    assert "| iso-u | 3 | 1.0 | 2.0 | – | – | – | – | 5.0 |" in md
+    assert "| iso-u | – | 3 | 1.0 | 2.0 | – | – | – | – | – | – | 5.0 |" in md
 
 
 @pytest.mark.parametrize("argv", [
