@@ -1,9 +1,9 @@
 """Tool-axis modes compared: machine time (eq 2.8 and with accelerations), verifier gouge and
-scallop, max tilt from the normal, rotary travel, inserted points against the kinematic error.
+scallop, max tilt from the normal, rotary travel.
 
-Runs the pipeline's stages after the tracks exactly as ``pipeline.plan`` does with the
-tool-axis edits of issue 9 (select -> ik with axis_tol -> refine_path -> time -> G-code ->
-verify), for every axis mode, on the demo surface and, when present, on the shared meshes:
+Runs ``pipeline.realise`` (tool axes -> cutter location -> kinematics with the kinematic-error
+refinement -> time -> G-code -> verify) on the tracks of an auto plan, for every axis mode, on
+the demo surface and, when present, on the shared meshes:
 
     .venv/bin/python bench/bench_axis.py [--samples 200000] [--only demo|19|nefertiti]
 """
@@ -23,80 +23,32 @@ DATA = Path("/work/shared/data")
 
 def stages_after_tracks(plan_result, mode: str, *, axis_kw: dict | None = None, samples: int = 200_000,
                         verify: bool = True) -> dict:
-    """``pipeline.realise`` with the issue-9 edits, for one axis mode; figures as a dict.
+    """``pipeline.realise`` of the plan's tracks with one axis mode; figures as a dict.
 
-    Mirrors realise step by step: tool axes -> select (order, retracts) -> lift clear ->
-    cutter refine -> ik with the axis tolerance -> refine_path (kinematic error) -> time ->
-    G-code -> verify.
+    ``axis_kw`` overrides axis fields of the plan's config (e.g. ``max_tilt_deg``).
     """
-    from ofdpath.cutter import lift_clear, refine_segments
-    from ofdpath.gcode import write_program
-    from ofdpath.kinematics import ik, refine_path, tool_axis
-    from ofdpath.orient import AxisConfig, tool_axes
-    from ofdpath.timing import machining_time
-    from ofdpath.verify import verify_program
+    from ofdpath.pipeline import _Stages, realise
 
     res = plan_result
-    cfg = res.config
-    machine, mesh, tp = res.machine, res.mesh, res.toolpath
-    r = cfg.tool.radius_mm
-    acfg = AxisConfig(mode=mode, lead_deg=cfg.lead_deg, tilt_deg=cfg.tilt_deg,
-                      collision_check=cfg.collision_check, **(axis_kw or {}))
-    t0 = time.perf_counter()
-    piece = np.cumsum(tp.link != 0)
-    axes = tool_axes(tp.cc, tp.normal, piece, V=mesh.V, F=mesh.F, tool=cfg.tool, config=acfg,
-                     tilt_limits_deg=tuple(machine.tilt_limits_deg))
-    t_axis = time.perf_counter() - t0
-    lifted = lift_clear(tp.cc + r * tp.normal, axes.axis, res.distance, r)
-    axes = dataclasses.replace(axes, reachable=axes.reachable & lifted.ok)
-    sel, link = axes.select(tp.link)
-    cc, normal, axis = tp.cc[sel], tp.normal[sel], axes.axis[sel]
-    centre, track = lifted.centre[sel], tp.track[sel]
-    pos, centre, axis, contact, cnormal = refine_segments(centre, axis, link, res.distance, r)
-    inserted = pos != np.floor(pos)
-    prev_i, next_i = np.floor(pos).astype(np.int64), np.ceil(pos).astype(np.int64)
-    cc = np.where(inserted[:, None], contact, cc[prev_i])
-    normal = np.where(inserted[:, None], cnormal, normal[prev_i])
-    track = track[prev_i]
-    link = np.where(inserted, link[next_i], link[prev_i]).astype(np.int8)
-    step = np.linalg.norm(np.diff(centre, axis=0), axis=1)
-    keep = np.concatenate([[True], (step > 1e-6) | (link[1:] == 2)])
-    cc, normal, axis, centre, track, link = (cc[keep], normal[keep], axis[keep], centre[keep],
-                                             track[keep], link[keep])
-    t0 = time.perf_counter()
-    joints = ik(machine, centre - r * axis, axis, tool_radius_mm=r,
-                axis_tol_deg=acfg.axis_tol_deg, link=link)
-    ref = refine_path(machine, joints, link, tool_radius_mm=r, centres=centre)
-    joints = ref.joints
-    cc, normal, centre = ref.take(cc), ref.take(normal, unit=True), ref.take(centre)
-    track, link = ref.take_int(track), ref.take_link(link)
-    axis = tool_axis(machine, joints)
-    t_kin = time.perf_counter() - t0
-    pivot = np.asarray(machine.pivot_offset_mm, float)
-    safe_z = float(np.linalg.norm(mesh.V - pivot, axis=1).max() + pivot[2]) + 2 * r + 12.0
-    l_cc = np.linalg.norm(np.diff(cc, axis=0), axis=1)
-    l_c = np.linalg.norm(np.diff(centre, axis=0), axis=1)
-    length = np.where(l_cc > 0.05 * l_c, l_cc, l_c)
-    try:
-        timing = machining_time(machine, cc, joints, cfg.tool.feed_mm_s, link, safe_z_mm=safe_z,
-                                length_mm=length)
-    except TypeError:  # an older timing module without length_mm
-        timing = machining_time(machine, cc, joints, cfg.tool.feed_mm_s, link, safe_z_mm=safe_z)
-    feed_in = np.concatenate([[cfg.tool.feed_mm_s], timing.feed_mm_s])
-    program = write_program(joints, feed_in, link, machine=machine, safe_z_mm=safe_z)
+    cfg = dataclasses.replace(res.config, verify_samples=samples, **(axis_kw or {}))
+    res = dataclasses.replace(res, config=cfg)
+    timings: dict = {}
+    prog = realise(res, res.toolpath, res.strategy, res.alpha_deg, _Stages(timings, None),
+                   verify=verify, axis_mode=mode)
+    j, normal, axis = prog.joints, prog.normal, prog.axis
     out = {
-        "mode": mode, "n_cc": int(len(cc)), "inserted": ref.n_inserted,
-        "unreachable": int(len(tp.cc) - len(sel)), "retracts": int(np.sum(link == 2)),
-        "time_s": timing.time_s, "time_accel_s": timing.time_accel_s,
+        "mode": mode, "n_cc": int(len(prog.cc)),
+        "unreachable": prog.n_dropped, "retracts": int(np.sum(prog.link == 2)),
+        "time_s": prog.timing.time_s, "time_accel_s": prog.timing.time_accel_s,
         "max_tilt_deg": float(np.degrees(np.arccos(np.clip(np.sum(axis * normal, 1), -1, 1))).max()),
-        "max_abs_a_deg": float(np.abs(joints[:, 3]).max()),
-        "a_travel_deg": float(np.abs(np.diff(joints[:, 3])).sum()),
-        "c_travel_deg": float(np.abs(np.diff(joints[:, 4])).sum()),
-        "kin_dev_mm": ref.max_dev_mm, "t_axis_s": t_axis, "t_kin_s": t_kin,
-        "program": program,
+        "max_abs_a_deg": float(np.abs(j[:, 3]).max()),
+        "a_travel_deg": float(np.abs(np.diff(j[:, 3])).sum()),
+        "c_travel_deg": float(np.abs(np.diff(j[:, 4])).sum()),
+        "t_axis_s": timings.get("tool_axis", 0.0), "t_kin_s": timings.get("kinematics", 0.0),
+        "program": prog.program,
     }
     if verify:
-        v = verify_program(mesh, program, tool=cfg.tool, machine=machine, samples=samples, seed=0)
+        v = prog.verify
         out.update(max_gouge_mm=v.max_gouge_mm, max_scallop_mm=v.max_scallop_mm,
                    scallop_ok=v.scallop_ok_fraction, reachable=v.reachable_fraction)
     return out
@@ -136,8 +88,8 @@ def main(argv=None) -> int:
                     help="min-rotation max tilt(s) from the normal, deg (each one a row)")
     args = ap.parse_args(argv)
     cols = ("mode", "time_s", "time_accel_s", "max_gouge_mm", "max_scallop_mm", "scallop_ok",
-            "max_tilt_deg", "max_abs_a_deg", "a_travel_deg", "c_travel_deg", "inserted",
-            "kin_dev_mm", "unreachable", "retracts", "t_axis_s", "t_kin_s")
+            "max_tilt_deg", "max_abs_a_deg", "a_travel_deg", "c_travel_deg",
+            "unreachable", "retracts", "t_axis_s", "t_kin_s")
     for name, mesh, kw in _meshes(args.only):
         tool = dataclasses.replace(ToolConfig(), **kw.get("tool", {}))
         t0 = time.perf_counter()
