@@ -55,6 +55,7 @@ class Plan:
     notes: list = dc_field(default_factory=list)
     intake_options: dict = dc_field(default_factory=dict)
     chosen: Any = None
+    regions: list = dc_field(default_factory=list)
     _distance: Any = None
 
     @property
@@ -91,8 +92,13 @@ class Plan:
             "strategy": self.strategy,
             "strategy_angle_deg": _r(self.alpha_deg),
             "candidates": self.candidates,
-            "regions": [{"id": 0, "pattern": det.pattern, "strategy": self.strategy,
-                         "faces": int(len(m.F))}],
+            "regions": ([{"id": i, **_jsonable(r)} for i, r in enumerate(self.toolpath.meta["regions"])]
+                        if self.strategy == "regions" else
+                        [{"id": 0, "pattern": det.pattern, "strategy": self.strategy,
+                          "faces": int(len(m.F))}]),
+            "regions_found": [{"pattern": r.pattern, "strategy": r.strategy,
+                               "area_frac": _r(r.area_frac, 3), "alpha_deg": _r(r.alpha_deg, 2)}
+                              for r in self.regions],
             "flatten": {
                 "method": self.flattening.method,
                 "boundary": self.flattening.boundary,
@@ -248,6 +254,10 @@ def analyse(mesh, config: PlanConfig, machine, stage: _Stages, plan: Plan) -> No
         plan.field = rasterise(plan.smap, plan.feed, size=config.field_size)
     with stage("detect"):
         plan.detection = detect(plan.field.vx, plan.field.vy, plan.field.mask, with_map=True)
+    with stage("regions"):
+        from ofdpath.regions import segment
+
+        plan.regions = segment(plan.field, plan.detection)
 
 
 @dataclass
@@ -316,6 +326,11 @@ def make_tracks(result: "Plan", strategy: str, alpha_deg: float | None, *, width
         def width_fn(kappa):
             return width_factor * strip_width(kappa, tool=config.tool)
 
+    if strategy == "regions":
+        from ofdpath.regions import plan_regions, segment
+
+        regions = result.regions or segment(result.field, result.detection)
+        return plan_regions(result, regions, width_fn=width_fn)
     if strategy in TRACK_STRATEGIES:
         return plan_tracks(result.smap, strategy=strategy, tool=config.tool, curv=result.curvature,
                            centre_uv=_centre_uv(result), alpha_deg=float(alpha_deg or 0.0),
@@ -471,6 +486,9 @@ def auto_candidates(result: "Plan") -> list[tuple[str, float | None]]:
     from ofdpath.baselines import BASELINES
 
     cands += [(b, None) for b in BASELINES]
+    if len(result.regions) >= 2:
+        # Several patterns: each region machined with its own strategy.
+        cands.append(("regions", None))
     return cands
 
 
