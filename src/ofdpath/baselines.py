@@ -229,10 +229,12 @@ def boundary_distance(V: FloatArray, F: IntArray, loops: list[IntArray]) -> Floa
     import scipy.sparse as sp
     from scipy.sparse.csgraph import dijkstra
 
-    e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
-    e = np.unique(np.sort(e, axis=1), axis=0)
-    L = np.linalg.norm(V[e[:, 0]] - V[e[:, 1]], axis=1)
+    e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]).astype(np.int64)
     n = len(V)
+    # Unique undirected edges, in (min, max) lexicographic order, through one integer key.
+    key = np.unique(np.minimum(e[:, 0], e[:, 1]) * n + np.maximum(e[:, 0], e[:, 1]))
+    e = np.column_stack([key // n, key % n])
+    L = np.linalg.norm(V[e[:, 0]] - V[e[:, 1]], axis=1)
     G = sp.coo_matrix((L, (e[:, 0], e[:, 1])), shape=(n, n)).tocsr()
     src = np.unique(np.concatenate([np.asarray(lp, np.int64) for lp in loops]))
     d = dijkstra(G, directed=False, indices=src, min_only=True)
@@ -337,6 +339,18 @@ def _pieces_from_polylines(smap, polys: list[list[FloatArray]]) -> list[list[Pie
     return per
 
 
+def _face_centres(smap) -> tuple[IntArray, FloatArray, FloatArray]:
+    """Every face of ``smap`` with its centroid's barycentrics and unit normal (cached on the
+    map: each level-set candidate asks for them again)."""
+    got = getattr(smap, "_baseline_face_centres", None)
+    if got is None or len(got[0]) != len(smap.F):
+        fid = np.arange(len(smap.F))
+        centre = np.full((len(smap.F), 3), 1.0 / 3.0)
+        got = (fid, centre, smap.normals_at(fid, centre))
+        smap._baseline_face_centres = got
+    return got
+
+
 def level_set_tracks(smap, width: WidthModel, phi: FloatArray, *, strategy: str,
                      chord_tol_mm: float = 0.005, max_step_mm: float | None = None,
                      safety: float = _SAFETY, min_gradient: float = _MIN_GRADIENT,
@@ -354,9 +368,7 @@ def level_set_tracks(smap, width: WidthModel, phi: FloatArray, *, strategy: str,
     V, F = smap.V, smap.F
     g = face_gradients(V, F, phi)
     gn = np.linalg.norm(g, axis=1)
-    centre = np.full((len(F), 3), 1.0 / 3.0)
-    fid = np.arange(len(F))
-    nrm = smap.normals_at(fid, centre)
+    fid, centre, nrm = _face_centres(smap)
     tangent = _unit(np.cross(nrm, g))                   # along the level set
     ok = gn > 1e-12
     wf = np.full(len(F), width.flat)
@@ -495,10 +507,12 @@ def sfc_tracks(smap, width: WidthModel, *, chord_tol_mm: float = 0.005,
     """
     F = smap.F
     J = smap.jacobians_inv                                   # (m, 3, 2), mm per UV unit
-    sv = np.linalg.svd(J, compute_uv=False)[:, 0]
-    centre = np.full((len(F), 3), 1.0 / 3.0)
-    fid = np.arange(len(F))
-    nrm = smap.normals_at(fid, centre)
+    # Largest singular value of each 3x2 J: closed form from the 2x2 Gram matrix J^T J.
+    ga = np.einsum("mk,mk->m", J[:, :, 0], J[:, :, 0])
+    gb = np.einsum("mk,mk->m", J[:, :, 0], J[:, :, 1])
+    gc = np.einsum("mk,mk->m", J[:, :, 1], J[:, :, 1])
+    sv = np.sqrt(np.maximum(0.5 * (ga + gc) + np.hypot(0.5 * (ga - gc), gb), 0.0))
+    fid, centre, nrm = _face_centres(smap)
     # The curve runs both ways: the narrower of the widths along the two UV axes.
     wmin = np.full(len(F), np.inf)
     for k in range(2):

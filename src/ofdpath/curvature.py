@@ -574,6 +574,11 @@ def interpolate(curv: Curvature, F: IntArray, face: IntArray, bary: FloatArray,
     ok = face >= 0
     if not ok.any():
         return out
+    kern = _interp_kernel() if k >= _NUMBA_MIN else None
+    if kern is not None:
+        kern(F, np.ascontiguousarray(face), np.ascontiguousarray(bary), np.ascontiguousarray(t),
+             _c(curv.normal), _c(curv.k1), _c(curv.k2), _c(curv.d1), _c(curv.d2), out)
+        return out
     fi = F[face[ok]]
     b = bary[ok]
     nrm = curv.normal
@@ -590,3 +595,74 @@ def interpolate(curv: Curvature, F: IntArray, face: IntArray, bary: FloatArray,
         acc += b[:, j] * kj
     out[ok] = acc
     return out
+
+
+# ----------------------------------------------------------------------------- compiled path
+# The same arithmetic as the numpy path of :func:`interpolate`, one pass per point (numba,
+# compiled on first use and cached on disk); used from _NUMBA_MIN points, where the numpy
+# temporaries dominate (the level-set baselines ask for every face of a 1M-triangle mesh).
+
+_NUMBA_MIN = 20000
+_KERNELS: list = []
+
+
+def _c(a):
+    return np.ascontiguousarray(a, dtype=np.float64)
+
+
+def _interp_py(F, face, bary, t, nrm, k1, k2, d1, d2, out):  # pragma: no cover - numba
+    for i in _prange(face.shape[0]):
+        f = face[i]
+        if f < 0:
+            continue
+        b0, b1, b2 = bary[i, 0], bary[i, 1], bary[i, 2]
+        v0, v1, v2 = F[f, 0], F[f, 1], F[f, 2]
+        nx = b0 * nrm[v0, 0] + b1 * nrm[v1, 0] + b2 * nrm[v2, 0]
+        ny = b0 * nrm[v0, 1] + b1 * nrm[v1, 1] + b2 * nrm[v2, 1]
+        nz = b0 * nrm[v0, 2] + b1 * nrm[v1, 2] + b2 * nrm[v2, 2]
+        ln = max(np.sqrt(nx * nx + ny * ny + nz * nz), 1e-300)
+        nx, ny, nz = nx / ln, ny / ln, nz / ln
+        tx, ty, tz = t[i, 0], t[i, 1], t[i, 2]
+        tn = tx * nx + ty * ny + tz * nz
+        tx, ty, tz = tx - tn * nx, ty - tn * ny, tz - tn * nz
+        acc = 0.0
+        for j in range(3):
+            v = F[f, j]
+            bj = bary[i, j]
+            mx, my, mz = nrm[v, 0], nrm[v, 1], nrm[v, 2]
+            # Rotate t from the point's tangent plane into the corner's (Rodrigues).
+            kx = ny * mz - nz * my
+            ky = nz * mx - nx * mz
+            kz = nx * my - ny * mx
+            c = nx * mx + ny * my + nz * mz
+            sk = (kx * tx + ky * ty + kz * tz) / max(1.0 + c, 1e-12)
+            ux = c * tx + (ky * tz - kz * ty) + sk * kx
+            uy = c * ty + (kz * tx - kx * tz) + sk * ky
+            uz = c * tz + (kx * ty - ky * tx) + sk * kz
+            a = ux * d1[v, 0] + uy * d1[v, 1] + uz * d1[v, 2]
+            b = ux * d2[v, 0] + uy * d2[v, 1] + uz * d2[v, 2]
+            q = a * a + b * b
+            un = abs(ux * mx + uy * my + uz * mz)
+            if q <= 1e-24 * max(un * un, 1e-300):
+                acc += bj * np.nan
+            else:
+                acc += bj * ((k1[v] * a * a + k2[v] * b * b) / q)
+        out[i] = acc
+
+
+_prange = range
+
+
+def _interp_kernel():
+    """The compiled point kernel of :func:`interpolate`, or None without numba."""
+    global _prange
+    if _KERNELS:
+        return _KERNELS[0]
+    try:
+        import numba
+    except ImportError:  # pragma: no cover - numba is a dependency
+        _KERNELS.append(None)
+        return None
+    _prange = numba.prange
+    _KERNELS.append(numba.njit(cache=True, parallel=True)(_interp_py))
+    return _KERNELS[0]

@@ -113,14 +113,20 @@ def refine_segments(centre: FloatArray, axis: FloatArray, link, dist, radius_mm:
     link = np.asarray(link)
     pos = np.arange(len(centre), dtype=float)
     fed = np.concatenate([[False], link[1:] != 2])   # segment i-1 -> i is fed
+    f = np.linspace(0, 1, probes + 2)[1:-1]
+    # Closest probe distance of every segment; only segments made by the last insertions are
+    # probed again (the others have not moved).
+    seg_d = np.full(max(len(centre) - 1, 0), np.inf)
+    stale = np.ones(len(seg_d), bool)
     for _ in range(rounds):
         if len(centre) < 2:
             break
-        a, b = centre[:-1], centre[1:]
-        f = np.linspace(0, 1, probes + 2)[1:-1]
-        P = a[:, None] + f[None, :, None] * (b - a)[:, None]
-        d = dist.distance(P.reshape(-1, 3)).reshape(len(a), probes)
-        bad = np.flatnonzero(fed[1:] & (d.min(axis=1) < radius_mm - tol_mm))
+        idx = np.flatnonzero(stale)
+        if len(idx):
+            a, b = centre[idx], centre[idx + 1]
+            P = a[:, None] + f[None, :, None] * (b - a)[:, None]
+            seg_d[idx] = dist.distance(P.reshape(-1, 3)).reshape(len(idx), probes).min(axis=1)
+        bad = np.flatnonzero(fed[1:] & (seg_d < radius_mm - tol_mm))
         if not len(bad):
             break
         mid = 0.5 * (centre[bad] + centre[bad + 1])
@@ -132,6 +138,12 @@ def refine_segments(centre: FloatArray, axis: FloatArray, link, dist, radius_mm:
         axis = np.insert(axis, ins, ax, axis=0)
         pos = np.insert(pos, ins, 0.5 * (pos[bad] + pos[bad + 1]))
         fed = np.insert(fed, ins, True)
+        # Segment `bad` became two: (bad -> mid) and (mid -> bad + 1), both to be probed.
+        seg_d = np.insert(seg_d, ins, np.inf)
+        out = ins + np.arange(len(ins))              # the second halves in the new order
+        stale = np.zeros(len(seg_d), bool)
+        stale[out] = True
+        stale[out - 1] = True
     _, _, contact = dist.closest(centre)
     normal = centre - contact
     normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-12)

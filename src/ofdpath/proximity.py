@@ -1,15 +1,62 @@
 """Exact closest-point distances to a triangle mesh (libigl's AABB tree), shared by the
-cutter-location and verification stages."""
+cutter-location and verification stages.
+
+Acceleration structures of a mesh (the AABB tree here, the ray intersector of the collision
+check in :mod:`ofdpath.orient`) take about a second each to build at a million triangles and
+every candidate strategy of ``auto`` asks for them again; :func:`mesh_cached` keeps the last
+few per mesh (the same ``V`` and ``F`` array objects, unchanged), so they are built once per
+plan.
+"""
 
 from __future__ import annotations
+
+from collections import OrderedDict
+from typing import Any, Callable
 
 import numpy as np
 
 from ofdpath._types import FloatArray, IntArray
 
+_CACHE: "OrderedDict[tuple, tuple]" = OrderedDict()
+_CACHE_SIZE = 6
+
+
+def _fingerprint(A: np.ndarray) -> tuple:
+    """Cheap content check of an array (shape, dtype and a strided sample of its bytes)."""
+    flat = A.reshape(-1)
+    step = max(1, len(flat) // 4096)
+    return (A.shape, A.dtype.str, hash(np.ascontiguousarray(flat[::step]).tobytes()),
+            hash(np.ascontiguousarray(flat[-8:]).tobytes()))
+
+
+def mesh_cached(kind: str, V: np.ndarray, F: np.ndarray, build: Callable[[], Any]) -> Any:
+    """The object ``build()`` made for this mesh before (same array objects, same content), or
+    a new one, kept for later calls.
+
+    Parameters
+    ----------
+    kind : str, what is cached (one entry per kind and mesh).
+    V, F : the mesh arrays; identity and a content fingerprint decide a hit.
+    build : callable without arguments that builds the object.
+    """
+    key = (kind, id(V), id(F))
+    fp = (_fingerprint(V), _fingerprint(F))
+    hit = _CACHE.get(key)
+    if hit is not None and hit[0] is V and hit[1] is F and hit[2] == fp:
+        _CACHE.move_to_end(key)
+        return hit[3]
+    obj = build()
+    _CACHE[key] = (V, F, fp, obj)
+    _CACHE.move_to_end(key)
+    while len(_CACHE) > _CACHE_SIZE:
+        _CACHE.popitem(last=False)
+    return obj
+
 
 class MeshDistance:
     """Closest-point queries against ``V (n, 3), F (m, 3)``.
+
+    The AABB tree is shared by every ``MeshDistance`` of the same (unchanged) arrays.
 
     >>> from ofdpath.surfaces import plane
     >>> V, F = plane(10.0, 5)
@@ -18,13 +65,17 @@ class MeshDistance:
     """
 
     def __init__(self, V: FloatArray, F: IntArray) -> None:
-        import igl
-
         self.V = np.ascontiguousarray(V, dtype=np.float64)
         self.F = np.ascontiguousarray(F, dtype=np.int64)
-        self.tree = igl.AABB()
+        self.tree = mesh_cached("aabb", self.V, self.F, self._build)
+
+    def _build(self):
+        import igl
+
+        tree = igl.AABB()
         # libigl's AABB must be built on 3-D vertices (2-D input aborts the process).
-        self.tree.init(self.V, self.F)
+        tree.init(self.V, self.F)
+        return tree
 
     def closest(self, Q: FloatArray) -> tuple[FloatArray, IntArray, FloatArray]:
         """``(distance (k,), face (k,), closest point (k, 3))`` for query points ``Q (k, 3)``."""

@@ -141,10 +141,20 @@ def surface_samples(V: FloatArray, F: IntArray, N: FloatArray, n: int, *,
 
 def boundary_edges(F: IntArray) -> IntArray:
     """Edges used by exactly one face, ``(k, 2)`` int64 vertex indices."""
+    F = np.asarray(F, np.int64)
     E = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
-    Es = np.sort(E, axis=1)
-    _, inv, cnt = np.unique(Es, axis=0, return_inverse=True, return_counts=True)
-    return E[cnt[inv.ravel()] == 1].astype(np.int64)
+    if len(E) == 0:
+        return E.reshape(0, 2)
+    # One integer key per undirected edge (a 1-D sort, far faster than unique rows).
+    n = int(E.max()) + 1
+    key = np.minimum(E[:, 0], E[:, 1]) * n + np.maximum(E[:, 0], E[:, 1])
+    order = np.argsort(key, kind="stable")
+    ks = key[order]
+    new = np.r_[True, ks[1:] != ks[:-1]]
+    last = np.r_[ks[1:] != ks[:-1], True]
+    single = np.zeros(len(E), bool)
+    single[order[new & last]] = True
+    return E[single]
 
 
 def boundary_distance(V: FloatArray, F: IntArray, P: FloatArray, *, upper_mm: float,
