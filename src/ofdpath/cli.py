@@ -16,7 +16,7 @@ from ofdpath import __version__
 from ofdpath.errors import OfdpathError
 
 # Order of appearance in `ofdpath --help`.
-COMMANDS = ["demo", "plan", "compare", "field", "detect", "detect_bench", "verify", "inspect"]
+COMMANDS = ["demo", "plan", "batch", "compare", "field", "detect", "detect_bench", "verify", "inspect"]
 
 
 def add_mesh_options(p: argparse.ArgumentParser) -> None:

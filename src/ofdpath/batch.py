@@ -1,0 +1,388 @@
+"""Plan many parts with identical settings in worker processes (``ofdpath batch``).
+
+Every part goes through the same intake and :func:`ofdpath.pipeline.plan` as ``ofdpath plan``
+and is written by the same writer into ``DIR/<part>/``. Parts run in a pool of ``spawn``
+worker processes, each limited to one BLAS / OpenMP / numba thread so that ``jobs`` workers
+do not oversubscribe the cores. A part that fails is one row of the result (status
+``bad-input`` or ``internal-error`` with a one-line message); it never stops the others and
+leaves no output directory of its own.
+
+>>> names = part_names([Path("a/crown.stl"), Path("b/crown.stl"), Path("b/molar.off")])
+>>> names
+['crown', 'crown-2', 'molar']
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+import shutil
+import time
+from collections.abc import Callable, Mapping, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterator
+
+from ofdpath.config import PlanConfig
+from ofdpath.errors import ConfigError, OfdpathError
+
+#: File suffixes taken from a directory or a glob (case-insensitive).
+MESH_SUFFIXES = (".stl", ".obj", ".ply", ".off")
+
+STATUS_OK = "ok"
+STATUS_BAD_INPUT = "bad-input"
+STATUS_INTERNAL = "internal-error"
+STATUSES = (STATUS_OK, STATUS_BAD_INPUT, STATUS_INTERNAL)
+
+#: Columns of batch.csv and keys of every row of batch.json (in this order).
+ROW_KEYS = ("part", "mesh", "status", "message", "pattern", "strategy", "n_cc", "length_mm",
+            "time_s", "max_scallop_mm", "scallop_ok_fraction", "max_gouge_mm",
+            "reachable_fraction", "wall_s")
+
+#: Thread-pool sizes pinned to 1 in every worker (read by the libraries at import time).
+WORKER_THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
+                     "NUMBA_NUM_THREADS")
+
+# load_mesh keyword -> the option name recorded in plan.json's params.intake (as `plan` does).
+_INTAKE_NAMES = {"units": "units", "scale": "scale", "fit_mm": "fit", "tool_side": "tool_side",
+                 "largest_component": "largest_component", "fill_holes": "fill_holes"}
+
+WriteFn = Callable[[Any, Path], Any]
+DoneFn = Callable[[dict, int, int], None]
+
+
+def default_jobs() -> int:
+    """Number of cores this process may run on."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def _has_glob(s: str) -> bool:
+    return any(c in s for c in "*?[")
+
+
+def _is_mesh_file(p: Path) -> bool:
+    return p.is_file() and p.suffix.lower() in MESH_SUFFIXES
+
+
+def expand_inputs(items: Sequence[str | os.PathLike]) -> list[Path]:
+    """Mesh files named by files, directories and glob patterns, in the order given.
+
+    Parameters
+    ----------
+    items : sequence of str or PathLike
+        A file is taken as is (a missing or unreadable one becomes a ``bad-input`` row later);
+        a directory gives every ``.stl/.obj/.ply/.off`` directly inside it (not recursive, so
+        an output directory inside it is never picked up); a pattern with ``* ? [`` gives the
+        mesh files it matches (``**`` recurses). Each group is sorted by name; a file named
+        twice is kept once.
+
+    Returns
+    -------
+    list of Path
+
+    Raises
+    ------
+    ConfigError
+        No item given, or a directory or pattern that holds no mesh file.
+    """
+    import glob
+
+    if not items:
+        raise ConfigError("MESH: give at least one mesh file, directory or glob pattern")
+    found: list[Path] = []
+    for item in items:
+        s = os.fspath(item)
+        p = Path(s)
+        if p.is_dir():
+            group = sorted(q for q in p.iterdir() if _is_mesh_file(q))
+            if not group:
+                raise ConfigError(f"{s}: no {'/'.join(MESH_SUFFIXES)} file in this directory")
+        elif not p.exists() and _has_glob(s):
+            group = sorted(q for q in map(Path, glob.glob(s, recursive=True)) if _is_mesh_file(q))
+            if not group:
+                raise ConfigError(f"{s}: no {'/'.join(MESH_SUFFIXES)} file matches this pattern")
+        else:
+            group = [p]
+        found.extend(group)
+    seen: set[Path] = set()
+    out = []
+    for p in found:
+        key = p.resolve()
+        if key not in seen:
+            seen.add(key)
+            out.append(p)
+    return out
+
+
+def part_names(paths: Sequence[Path]) -> list[str]:
+    """Output directory name of each part: the file stem, ``stem-2``, ``stem-3`` ... on clashes."""
+    taken: set[str] = set()
+    names = []
+    for p in paths:
+        stem = Path(p).stem or "part"
+        name, k = stem, 1
+        while name.lower() in taken:
+            k += 1
+            name = f"{stem}-{k}"
+        taken.add(name.lower())
+        names.append(name)
+    return names
+
+
+@dataclass(frozen=True)
+class PartTask:
+    """One part of a batch, sent to a worker (everything in it pickles)."""
+
+    path: str
+    name: str
+    out_dir: str
+    config: PlanConfig
+    load_options: dict
+    write: WriteFn
+
+
+@dataclass
+class BatchResult:
+    """Rows of a finished batch (input order) and its wall time.
+
+    Attributes
+    ----------
+    rows : list of dict, keys :data:`ROW_KEYS`; figures are None for a failed part
+    wall_s : float, wall time of the whole batch in s
+    jobs : int, worker processes used
+    params : dict, the settings every part was planned with
+    """
+
+    rows: list[dict]
+    wall_s: float
+    jobs: int
+    params: dict = field(default_factory=dict)
+
+    @property
+    def counts(self) -> dict[str, int]:
+        return {s: sum(r["status"] == s for r in self.rows) for s in STATUSES}
+
+    @property
+    def parts_per_hour(self) -> float:
+        """Parts planned successfully per hour of wall time."""
+        n = self.counts[STATUS_OK]
+        return 3600.0 * n / self.wall_s if self.wall_s > 0 else 0.0
+
+    @property
+    def exit_code(self) -> int:
+        """0 all parts planned, 1 any internal error, else 2 if any part had bad input."""
+        c = self.counts
+        if c[STATUS_INTERNAL]:
+            return 1
+        return 2 if c[STATUS_BAD_INPUT] else 0
+
+    def to_json(self) -> dict:
+        return {"version": 1, "jobs": self.jobs, "wall_s": round(self.wall_s, 3),
+                "parts_per_hour": round(self.parts_per_hour, 2), "counts": self.counts,
+                "params": self.params, "parts": self.rows}
+
+
+def summary_row(summary: Mapping) -> dict:
+    """The figures of one part's ``plan.json`` that go into its batch row."""
+    tp = summary["toolpath"]
+    v = summary.get("verify") or {}
+    return {"pattern": summary["pattern"]["name"], "strategy": summary["strategy"],
+            "n_cc": tp["n_cc"], "length_mm": tp["length_mm"], "time_s": tp["time_s"],
+            "max_scallop_mm": v.get("max_scallop_mm"),
+            "scallop_ok_fraction": v.get("scallop_ok_fraction"),
+            "max_gouge_mm": v.get("max_gouge_mm"),
+            "reachable_fraction": v.get("reachable_fraction")}
+
+
+def _one_line(exc: BaseException) -> str:
+    text = str(exc).strip()
+    return text.splitlines()[0] if text else type(exc).__name__
+
+
+def _remove_leftovers(out_dir: Path, existed: bool) -> None:
+    """Remove what a failed part left: its new directory and any staging directory."""
+    if not existed:
+        shutil.rmtree(out_dir, ignore_errors=True)
+    prefix = f".{out_dir.name}."
+    for tmp in out_dir.parent.glob(prefix + "*"):
+        # Outputs stages in mkdtemp(prefix=".<name>."): a random tail without dots, so a
+        # part named "<name>.v2" never loses its staging directory to this one.
+        if tmp.is_dir() and "." not in tmp.name[len(prefix):]:
+            shutil.rmtree(tmp, ignore_errors=True)
+
+
+def plan_part(task: PartTask) -> dict:
+    """Load, plan and write one part; never raises for a bad part (runs in a worker).
+
+    Returns
+    -------
+    dict
+        The batch row (keys :data:`ROW_KEYS`).
+    """
+    t0 = time.perf_counter()
+    row: dict = dict.fromkeys(ROW_KEYS)
+    row.update(part=task.name, mesh=task.path, message="")
+    out_dir = Path(task.out_dir)
+    existed = out_dir.exists()
+    try:
+        from ofdpath.mesh import load_mesh
+        from ofdpath.pipeline import plan
+
+        mesh = load_mesh(task.path, **task.load_options)
+        result = plan(mesh, task.config)
+        result.intake_options = {_INTAKE_NAMES.get(k, k): v for k, v in task.load_options.items()}
+        task.write(result, out_dir)
+        row.update(summary_row(result.summary()), status=STATUS_OK)
+    except OfdpathError as exc:
+        msg = _one_line(exc)
+        if Path(task.path).name not in msg:
+            msg = f"{task.path}: {msg}"
+        row.update(status=STATUS_BAD_INPUT, message=msg)
+    except Exception as exc:  # a bug: reported in the row, the batch goes on
+        row.update(status=STATUS_INTERNAL, message=f"{task.path}: {type(exc).__name__}: {_one_line(exc)}")
+    if row["status"] != STATUS_OK:
+        _remove_leftovers(out_dir, existed)
+    row["wall_s"] = round(time.perf_counter() - t0, 3)
+    return row
+
+
+def _init_worker() -> None:
+    # The environment was set before the worker started (spawn copies it); set it again for
+    # anything the worker itself starts.
+    for k in WORKER_THREAD_ENV:
+        os.environ[k] = "1"
+
+
+@contextmanager
+def worker_pool(jobs: int) -> Iterator[ProcessPoolExecutor]:
+    """A ``spawn`` process pool whose workers each use one BLAS / OpenMP / numba thread.
+
+    The thread limits must be in the environment before a worker imports numpy, so they are
+    set in this process's environment for the life of the pool (``spawn`` starts every worker
+    as a fresh interpreter with a copy of it) and restored afterwards.
+    """
+    import multiprocessing as mp
+
+    saved = {k: os.environ.get(k) for k in WORKER_THREAD_ENV}
+    os.environ.update({k: "1" for k in WORKER_THREAD_ENV})
+    try:
+        with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn"),
+                                 initializer=_init_worker) as pool:
+            yield pool
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+def run_batch(paths: Sequence[str | os.PathLike], out_dir: str | os.PathLike,
+              config: PlanConfig = PlanConfig(), *, write: WriteFn,
+              load_options: Mapping[str, Any] | None = None, jobs: int | None = None,
+              on_done: DoneFn | None = None) -> BatchResult:
+    """Plan every mesh of ``paths`` with ``config`` in ``jobs`` worker processes.
+
+    Parameters
+    ----------
+    paths : sequence of mesh files (see :func:`expand_inputs` for directories and globs)
+    out_dir : the batch directory; part ``k`` is written to ``out_dir / part_names(paths)[k]``
+    config : the settings of every part
+    write : ``write(result, part_dir)``, a module-level function (it is pickled to the
+        workers); the CLI passes :func:`ofdpath.commands.plan.write_plan_outputs` so that
+        every part directory is exactly what ``ofdpath plan`` writes
+    load_options : keywords of :func:`ofdpath.mesh.load_mesh` (units, scale, fit_mm, ...)
+    jobs : worker processes (default :func:`default_jobs`), never more than there are parts
+    on_done : ``on_done(row, n_done, n_total)`` in this process as each part finishes
+
+    Returns
+    -------
+    BatchResult
+        Rows in the order of ``paths``.
+
+    Raises
+    ------
+    ConfigError
+        ``jobs`` < 1, or ``out_dir`` is a file.
+    MachineError
+        ``config.machine`` cannot be loaded (checked once, before any part starts).
+    """
+    from ofdpath.kinematics import load_machine
+
+    if jobs is not None and jobs < 1:
+        raise ConfigError(f"--jobs {jobs}: must be at least 1")
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"--out {out}: exists and is not a directory")
+    load_machine(config.machine)
+    paths = [Path(p) for p in paths]
+    names = part_names(paths)
+    opts = dict(load_options or {})
+    tasks = [PartTask(path=str(p), name=n, out_dir=str(out / n), config=config,
+                      load_options=opts, write=write) for p, n in zip(paths, names)]
+    params = {**config.to_dict(), "intake": {_INTAKE_NAMES.get(k, k): v for k, v in opts.items()}}
+    n_jobs = max(1, min(jobs or default_jobs(), len(tasks)))
+    rows: list[dict | None] = [None] * len(tasks)
+    t0 = time.perf_counter()
+    if tasks:
+        out.mkdir(parents=True, exist_ok=True)
+
+        def size(i: int) -> int:
+            try:
+                return paths[i].stat().st_size
+            except OSError:
+                return 0
+
+        # Largest files first: the long parts start early and the pool drains evenly.
+        order = sorted(range(len(tasks)), key=lambda i: -size(i))
+        with worker_pool(n_jobs) as pool:
+            futures = {pool.submit(plan_part, tasks[i]): i for i in order}
+            for done, fut in enumerate(as_completed(futures), start=1):
+                i = futures[fut]
+                try:
+                    rows[i] = fut.result()
+                except BrokenProcessPool as exc:
+                    rows[i] = _failed_row(tasks[i], f"worker process died ({_one_line(exc)})")
+                    _remove_leftovers(Path(tasks[i].out_dir), existed=False)
+                except Exception as exc:  # e.g. a result that does not pickle
+                    rows[i] = _failed_row(tasks[i], f"{type(exc).__name__}: {_one_line(exc)}")
+                if on_done is not None:
+                    on_done(rows[i], done, len(tasks))
+    return BatchResult(rows=[r for r in rows if r is not None], wall_s=time.perf_counter() - t0,
+                       jobs=n_jobs, params=params)
+
+
+def _failed_row(task: PartTask, message: str) -> dict:
+    row: dict = dict.fromkeys(ROW_KEYS)
+    row.update(part=task.name, mesh=task.path, status=STATUS_INTERNAL,
+               message=f"{task.path}: {message}")
+    return row
+
+
+def batch_csv(rows: Sequence[Mapping]) -> str:
+    """batch.csv text: header :data:`ROW_KEYS`, one line per part, empty cells for None."""
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=ROW_KEYS, extrasaction="ignore", lineterminator="\n")
+    w.writeheader()
+    for r in rows:
+        w.writerow({k: ("" if r.get(k) is None else r.get(k)) for k in ROW_KEYS})
+    return buf.getvalue()
+
+
+def write_batch_files(result: BatchResult, out_dir: str | os.PathLike) -> tuple[Path, Path]:
+    """Write ``batch.json`` and ``batch.csv`` into ``out_dir`` (each through a temporary name)."""
+    from ofdpath.outputs import atomic_write_text
+
+    out = Path(out_dir)
+    j, c = out / "batch.json", out / "batch.csv"
+    atomic_write_text(j, json.dumps(result.to_json(), indent=2, default=str) + "\n")
+    atomic_write_text(c, batch_csv(result.rows))
+    return j, c

@@ -1,0 +1,177 @@
+"""`ofdpath batch`: many parts in worker processes, each exactly as `ofdpath plan` writes it."""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import io
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import ofdpath.cli as cli
+from ofdpath import surfaces
+from ofdpath.batch import (STATUS_BAD_INPUT, STATUS_INTERNAL, STATUS_OK, WORKER_THREAD_ENV,
+                           expand_inputs, part_names, run_batch, worker_pool)
+from ofdpath.commands.plan import write_plan_outputs
+from ofdpath.config import PlanConfig
+from ofdpath.errors import ConfigError
+from ofdpath.mesh import from_arrays, write_stl
+
+FAST = ["--verify-samples", "5000", "--quiet"]
+
+
+def _main(argv: list[str]) -> tuple[int, str, str]:
+    """Run the CLI in this process; (exit code, stdout, stderr)."""
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        rc = cli.main(argv)
+    return rc, out.getvalue(), err.getvalue()
+
+
+def _write(path: Path, V, F) -> Path:
+    write_stl(from_arrays(V, F, name=path.name), path)
+    return path
+
+
+@pytest.fixture(scope="module")
+def parts(tmp_path_factory) -> dict[str, Path]:
+    d = tmp_path_factory.mktemp("parts")
+    V, F = surfaces.sphere_cap(30.0, 35.0, 10)
+    cap = _write(d / "cap.stl", V, F)
+    V, F = surfaces.cylinder_patch(15.0, 30.0, 50.0, n_around=21, n_along=21)
+    cyl = _write(d / "cyl.stl", V, F)
+    V, F = surfaces.height_field(lambda x, y: 3 * np.sin(x / 8) * np.cos(y / 10),
+                                 (-20, 20), (-15, 15), 21, 17)
+    wave = _write(d / "wave.stl", V, F)
+    return {"cap": cap, "cyl": cyl, "wave": wave}
+
+
+@pytest.fixture(scope="module")
+def batch3(parts, tmp_path_factory):
+    out = tmp_path_factory.mktemp("batch") / "run"
+    rc, stdout, stderr = _main(["batch", *map(str, parts.values()), "--out", str(out),
+                                "--jobs", "2", "--verify-samples", "5000"])
+    return rc, stdout, stderr, out
+
+
+def test_batch_writes_every_part_like_plan(batch3, parts):
+    rc, stdout, stderr, out = batch3
+    assert rc == 0, stderr
+    for name in parts:
+        for f in ("toolpath.nc", "plan.json", "cc.csv", "surface.stl", "report.html"):
+            assert (out / name / f).is_file(), (name, f)
+        assert (out / name / "toolpath.nc").read_text().rstrip().endswith("M30")
+    doc = json.loads((out / "batch.json").read_text())
+    rows = doc["parts"]
+    assert [r["part"] for r in rows] == list(parts)          # input order, whatever finished first
+    assert all(r["status"] == STATUS_OK and r["message"] == "" for r in rows)
+    assert doc["counts"] == {"ok": 3, "bad-input": 0, "internal-error": 0}
+    assert doc["jobs"] == 2
+    for r in rows:
+        s = json.loads((out / r["part"] / "plan.json").read_text())
+        assert r["n_cc"] == s["toolpath"]["n_cc"] > 0
+        assert r["time_s"] == s["toolpath"]["time_s"] > 0
+        assert r["max_scallop_mm"] == s["verify"]["max_scallop_mm"]
+        assert 0.0 <= r["scallop_ok_fraction"] <= 1.0 and r["wall_s"] > 0
+    with open(out / "batch.csv", newline="") as fh:
+        table = list(csv.DictReader(fh))
+    assert [t["part"] for t in table] == list(parts)
+    assert [int(t["n_cc"]) for t in table] == [r["n_cc"] for r in rows]
+    # A progress line per finished part, and the throughput in the final table.
+    assert sum(line.startswith("[") for line in stderr.splitlines()) == 3
+    assert "parts per hour" in stdout
+    # No staging directory left behind.
+    assert not [p for p in out.iterdir() if p.name.startswith(".")]
+
+
+def test_batch_part_equals_plan(batch3, parts, tmp_path):
+    _, _, _, out = batch3
+    rc, _, err = _main(["plan", str(parts["cyl"]), "--out", str(tmp_path / "plan"), *FAST])
+    assert rc == 0, err
+    single = json.loads((tmp_path / "plan" / "plan.json").read_text())
+    inbatch = json.loads((out / "cyl" / "plan.json").read_text())
+    row = next(r for r in json.loads((out / "batch.json").read_text())["parts"] if r["part"] == "cyl")
+    for key in ("n_cc", "n_tracks", "time_s", "length_mm"):
+        assert inbatch["toolpath"][key] == single["toolpath"][key], key
+    assert row["n_cc"] == single["toolpath"]["n_cc"]
+    assert row["time_s"] == single["toolpath"]["time_s"]
+    assert inbatch["strategy"] == single["strategy"]
+    assert inbatch["params"] == single["params"]             # same settings, same intake record
+
+
+def test_bad_part_does_not_stop_the_batch(parts, tmp_path):
+    # A closed octahedron: intake refuses it (ofdpath machines open surfaces).
+    V = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], float) * 10
+    F = np.array([[0, 2, 4], [2, 1, 4], [1, 3, 4], [3, 0, 4],
+                  [2, 0, 5], [1, 2, 5], [3, 1, 5], [0, 3, 5]])
+    closed = tmp_path / "closed.stl"
+    facets = "".join("facet normal 0 0 0\nouter loop\n" + "".join(f"vertex {x} {y} {z}\n" for x, y, z in V[f])
+                     + "endloop\nendfacet\n" for f in F)
+    closed.write_text(f"solid closed\n{facets}endsolid closed\n")
+    out = tmp_path / "run"
+    rc, stdout, stderr = _main(["batch", str(closed), str(parts["cap"]), "--out", str(out),
+                                "--jobs", "2", *FAST])
+    assert rc == 2
+    assert stderr == ""                                       # --quiet: no progress lines
+    rows = {r["part"]: r for r in json.loads((out / "batch.json").read_text())["parts"]}
+    assert rows["cap"]["status"] == STATUS_OK
+    assert (out / "cap" / "toolpath.nc").is_file()
+    bad = rows["closed"]
+    assert bad["status"] == STATUS_BAD_INPUT
+    assert "closed.stl" in bad["message"] and "\n" not in bad["message"]
+    assert bad["n_cc"] is None and bad["time_s"] is None
+    assert not (out / "closed").exists()
+    assert "closed.stl" in stdout                             # the failure is in the final table
+
+
+def _broken_write(result, out_dir):
+    """A writer that leaves a half-written part directory and fails (an internal error)."""
+    Path(out_dir).mkdir(parents=True)
+    (Path(out_dir) / "toolpath.nc").write_text("G21\n")
+    raise RuntimeError("disk on fire")
+
+
+def test_internal_error_leaves_no_directory(parts, tmp_path):
+    out = tmp_path / "run"
+    res = run_batch([parts["cap"]], out, PlanConfig(verify=False), write=_broken_write, jobs=1)
+    (row,) = res.rows
+    assert row["status"] == STATUS_INTERNAL
+    assert "RuntimeError" in row["message"] and "cap.stl" in row["message"]
+    assert res.exit_code == 1
+    assert not (out / "cap").exists()
+
+
+def test_workers_run_single_threaded():
+    before = {k: os.environ.get(k) for k in WORKER_THREAD_ENV}
+    with worker_pool(1) as pool:
+        got = [pool.submit(os.getenv, k).result() for k in WORKER_THREAD_ENV]
+    assert got == ["1"] * len(WORKER_THREAD_ENV)
+    assert {k: os.environ.get(k) for k in WORKER_THREAD_ENV} == before   # restored here
+
+
+def test_expand_inputs(tmp_path):
+    a, b = tmp_path / "a", tmp_path / "b"
+    a.mkdir(), b.mkdir()
+    for p in (a / "crown.stl", a / "molar.OFF", a / "notes.txt", b / "crown.obj", b / "inlay.ply"):
+        p.write_text("x")
+    (a / "sub").mkdir()
+    (a / "sub" / "deep.stl").write_text("x")
+    got = expand_inputs([str(a), str(b / "*.obj"), str(a / "crown.stl"), str(tmp_path / "missing.stl")])
+    assert got == [a / "crown.stl", a / "molar.OFF", b / "crown.obj", tmp_path / "missing.stl"]
+    assert part_names(got) == ["crown", "molar", "crown-2", "missing"]
+    with pytest.raises(ConfigError, match="nothing"):
+        expand_inputs([str(tmp_path / "nothing*.stl")])
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    with pytest.raises(ConfigError, match="empty"):
+        expand_inputs([str(empty)])
+
+
+def test_bad_jobs_is_bad_input(parts, tmp_path):
+    rc, _, err = _main(["batch", str(parts["cap"]), "--out", str(tmp_path / "o"), "--jobs", "0"])
+    assert rc == 2 and "--jobs" in err
+    assert not (tmp_path / "o").exists()
