@@ -113,3 +113,43 @@ def test_unreadable_machine_file_exits_2(tmp_path, capsys):
     err = capsys.readouterr().err
     assert rc == 2
     assert "m.toml" in err and len(err.strip().splitlines()) == 1
+
+
+def test_slack_widens_spacing_while_the_simulation_meets_the_bar():
+    """Iso-planar keeps the gap between neighbouring planes within 0.95 x the narrowest strip
+    width along them; on a wavy height field nearly every sample ends within h, so plan widens
+    the spacing while the simulation still meets the bar, and writes the faster program."""
+    from ofdpath.pipeline import SCALLOP_OK_BAR, WIDEN_FACTORS
+    from ofdpath.surfaces import height_field
+
+    V, F = height_field(lambda x, y: 8 * np.sin(x / 9) * np.cos(y / 13), (0, 50), (0, 50), 81, 81)
+    mesh = from_arrays(V, F, name="wave")
+    res = plan(mesh, PlanConfig(strategy="iso-planar", verify_samples=20000))
+    s = res.summary()
+    assert s["toolpath"]["spacing_factor"] in WIDEN_FACTORS
+    assert any(n.startswith("slack:") for n in res.notes)
+    assert res.verify.scallop_ok_fraction >= SCALLOP_OK_BAR
+    assert res.verify.max_gouge_mm <= 0.01
+    base = plan(mesh, PlanConfig(strategy="iso-planar", verify=False))
+    assert res.timing.time_s < base.timing.time_s
+    assert len(np.unique(res.track)) < len(np.unique(base.track))
+
+
+def test_plane_keeps_the_strip_width():
+    """On a plane eq 2.1 is exact: 5 % wider planes leave more than h on over 0.5 % of the
+    samples, so the widening is tried and refused."""
+    from ofdpath.surfaces import plane
+
+    V, F = plane(40.0, 41)
+    res = plan(from_arrays(V, F, name="plane"), PlanConfig(strategy="iso-planar", verify_samples=20000))
+    assert res.verify.scallop_ok_fraction == 1.0
+    assert res.summary()["toolpath"]["spacing_factor"] == 1.0
+    assert not any(n.startswith("slack:") for n in res.notes)
+
+
+def test_no_widening_without_clear_slack():
+    # The demo zigzag sits at eq 2.1's width: about 0.4 % of samples are above h, no slack.
+    V, F = demo_surface()
+    res = plan(from_arrays(V, F, name="demo"), PlanConfig(strategy="zigzag", verify_samples=20000))
+    assert res.summary()["toolpath"]["spacing_factor"] == 1.0
+    assert not any(n.startswith("slack:") for n in res.notes)

@@ -129,6 +129,7 @@ class Plan:
                 "feed_mean_mm_s": _r(tp.feed_mean_mm_s, 3),
                 "retracts": int(np.sum(self.link == 2)),
                 "safe_z_mm": _r(self.safe_z_mm, 3),
+                "spacing_factor": _r(getattr(self.chosen, "width_factor", 1.0), 3),
             },
             "verify": self.verify.to_json() if self.verify is not None else None,
             "timings_s": {k: round(v, 3) for k, v in self.timings_s.items()},
@@ -454,6 +455,58 @@ def realise(result: "Plan", toolpath, strategy: str, alpha_deg: float | None, st
     return prog
 
 
+def _meets_bars(v) -> bool:
+    return v.scallop_ok_fraction >= SCALLOP_OK_BAR and v.max_gouge_mm <= GOUGE_BAR_MM
+
+
+def settle_spacing(result: "Plan", prog: Program, stage: "_Stages", *,
+                   label: str = "") -> tuple[Program, list[str]]:
+    """Bring a verified program's spacing to what the simulation says it may be.
+
+    Where the scallop bar is missed the tracks are planned again tightened by
+    :data:`REPAIR_FACTORS` in turn until it is met; where the program has clear slack
+    (:data:`WIDEN_FROM_OK` of the samples within h) the spacing is widened by
+    :data:`WIDEN_FACTORS` in turn while both bars still hold and the program gets faster.
+    Returns the program to keep and the notes that say what was done (each prefixed by
+    ``label``).
+    """
+    notes: list[str] = []
+
+    def again(factor: float) -> Program:
+        with stage("tracks"):
+            tp = make_tracks(result, prog.strategy, prog.alpha_deg, width_factor=factor)
+        angle = prog.alpha_deg if prog.alpha_deg is not None else tp.meta.get("angle_deg")
+        out = realise(result, tp, prog.strategy, angle, stage, verify=True,
+                      axis_mode=prog.axes.mode)
+        out.width_factor = factor
+        return out
+
+    for factor in REPAIR_FACTORS:
+        v = prog.verify
+        if v.scallop_ok_fraction >= SCALLOP_OK_BAR:
+            break
+        notes.append(
+            f"{label}repair: {100 * v.scallop_ok_fraction:.2f} % of reachable samples within the "
+            f"scallop height (bar {100 * SCALLOP_OK_BAR:.1f} %): spacing tightened to "
+            f"{factor:g} x the strip width")
+        prog = again(factor)
+    v = prog.verify
+    if prog.width_factor != 1.0 or v.scallop_ok_fraction < WIDEN_FROM_OK or not _meets_bars(v):
+        return prog, notes
+    for factor in WIDEN_FACTORS:
+        trial = again(factor)
+        tv = trial.verify
+        if not _meets_bars(tv) or trial.timing.time_s >= prog.timing.time_s:
+            break
+        notes.append(
+            f"{label}slack: {100 * v.scallop_ok_fraction:.2f} % of reachable samples within the "
+            f"scallop height; spacing widened to {factor:g} x the strip width: "
+            f"{100 * tv.scallop_ok_fraction:.2f} % within h, {prog.timing.time_s:.1f} s -> "
+            f"{trial.timing.time_s:.1f} s")
+        prog, v = trial, tv
+    return prog, notes
+
+
 def _adopt(result: "Plan", prog: Program) -> None:
     result.strategy, result.alpha_deg = prog.strategy, prog.alpha_deg
     result.toolpath, result.axes = prog.toolpath, prog.axes
@@ -498,6 +551,11 @@ QUICK_MARGIN = 1.2
 # Repairs when the simulation finds the scallop bar missed: tighten the spacing by these
 # factors of the strip width, in turn.
 REPAIR_FACTORS = (0.9, 0.8, 0.7)
+# Where the simulation finds clear slack (nearly every sample within h) the spacing is widened
+# by these factors in turn while the simulated program still meets both bars: eq 2.1 and the
+# strategies' safety margins are conservative on some surfaces, and the bar is the simulation.
+WIDEN_FACTORS = (1.05, 1.1)
+WIDEN_FROM_OK = 0.999
 SCALLOP_OK_BAR = 0.995
 GOUGE_BAR_MM = 0.01
 
@@ -587,18 +645,7 @@ def plan(mesh, config: PlanConfig = PlanConfig(), *, progress: ProgressFn | None
         with stage("verify"):
             best.verify = verify_program(mesh, best.program, tool=config.tool, machine=machine,
                                          samples=config.verify_samples, seed=config.seed)
-        for factor in REPAIR_FACTORS:
-            v = best.verify
-            if v.scallop_ok_fraction >= SCALLOP_OK_BAR:
-                break
-            result.notes.append(
-                f"repair: {100 * v.scallop_ok_fraction:.2f} % of reachable samples within the "
-                f"scallop height (bar {100 * SCALLOP_OK_BAR:.1f} %): spacing tightened to "
-                f"{factor:g} x the strip width")
-            with stage("tracks"):
-                tp = make_tracks(result, best.strategy, best.alpha_deg, width_factor=factor)
-            best = realise(result, tp, best.strategy, best.alpha_deg, stage, verify=True,
-                           axis_mode=best.axes.mode)
-            best.width_factor = factor
+        best, notes = settle_spacing(result, best, stage)
+        result.notes.extend(notes)
     _adopt(result, best)
     return result

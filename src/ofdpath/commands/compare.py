@@ -37,24 +37,15 @@ def run_baseline(result, strategy: str, *, verify: bool, timings: dict | None = 
     With ``verify`` the program is simulated and, if it misses the scallop bar, planned again
     with the spacing tightened (as ``plan`` does). Returns ``(Program, notes)``.
     """
-    from ofdpath.pipeline import REPAIR_FACTORS, SCALLOP_OK_BAR, _Stages, make_tracks, realise
+    from ofdpath.pipeline import _Stages, make_tracks, realise, settle_spacing
 
     stage = _Stages(timings if timings is not None else {}, None)
     with stage("tracks"):
         tp = make_tracks(result, strategy, None)
-    angle = tp.meta.get("angle_deg")
-    prog = realise(result, tp, strategy, angle, stage, verify=verify)
-    notes = []
+    prog = realise(result, tp, strategy, tp.meta.get("angle_deg"), stage, verify=verify)
+    notes: list[str] = []
     if verify:
-        for factor in REPAIR_FACTORS:
-            if prog.verify.scallop_ok_fraction >= SCALLOP_OK_BAR:
-                break
-            notes.append(f"{strategy}: {100 * prog.verify.scallop_ok_fraction:.2f} % within h, "
-                         f"spacing tightened to {factor:g} x the strip width")
-            with stage("tracks"):
-                tp = make_tracks(result, strategy, None, width_factor=factor)
-            prog = realise(result, tp, strategy, tp.meta.get("angle_deg"), stage, verify=True)
-            prog.width_factor = factor
+        prog, notes = settle_spacing(result, prog, stage, label=f"{strategy}: ")
     return prog, notes
 
 
