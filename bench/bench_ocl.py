@@ -42,7 +42,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_axis import stages_after_tracks, tracks_only  # noqa: E402
+from bench_axis import stages_after_tracks  # noqa: E402
 
 DATA = Path("/work/shared/data")
 FINE_STRIP_FACTOR = 0.25  # the finest stepover tried, in flat strip widths sqrt(8 h r)
@@ -532,22 +532,10 @@ def bench_surface(name: str, mesh, *, samples: int, sampling: float | None) -> d
     from ofdpath.config import PlanConfig, ToolConfig
     from ofdpath.orient import AXIS_MODES
     from ofdpath.pipeline import GOUGE_BAR_MM, SCALLOP_OK_BAR, plan
-    from ofdpath.verify import verify_program
-
     t_start = time.perf_counter()
     tool = ToolConfig()  # r 2 mm, h 0.1 mm, F0 35 mm/s
-    # auto's pick: plan() with the default config is plan(verify=False) followed by this
-    # verification (and, only if it misses the bar, a repair: then plan() is run in full).
-    base = tracks_only(mesh, tool=tool, verify_samples=samples)
-    v = verify_program(base.mesh, base.program, tool=tool, machine=base.machine,
-                       samples=samples, seed=base.config.seed)
-    if v.scallop_ok_fraction >= SCALLOP_OK_BAR:
-        auto = base
-        auto.verify = auto.chosen.verify = v
-    else:
-        _log(f"  {name}: auto's program misses the bar ({100 * v.scallop_ok_fraction:.2f} %): "
-             "plan() with repairs")
-        auto = plan(mesh, PlanConfig(tool=tool, verify_samples=samples))
+    # auto's pick: plan() in full with the default config (verification, repair or widening).
+    auto = plan(mesh, PlanConfig(tool=tool, verify_samples=samples))
     t_auto = time.perf_counter() - t_start
     rows = [{"row": f"auto ({auto.strategy})", "axis": auto.axes.mode, "n points": len(auto.cc),
              "length mm": auto.timing.length_mm, "time s (eq 2.8)": auto.timing.time_s,
