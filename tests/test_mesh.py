@@ -169,6 +169,29 @@ def test_bad_files_one_line_naming_file(tmp_path, name, content, pattern):
 def test_missing_file(tmp_path):
     with pytest.raises(MeshError, match=r"^nothere\.stl: file not found"):
         load_mesh(tmp_path / "nothere.stl")
+    # A missing path is missing whatever its name says (a mistyped directory, no extension).
+    with pytest.raises(MeshError, match=r"^parts: file not found"):
+        load_mesh(tmp_path / "parts")
+    with pytest.raises(MeshError, match=r"^d: not a regular file"):
+        (tmp_path / "d").mkdir()
+        load_mesh(tmp_path / "d")
+
+
+def test_closed_stdout_ends_quietly(monkeypatch, capsys):
+    """`ofdpath ... | head`: a reader that goes away is not an internal error."""
+    import ofdpath.cli as cli
+
+    class Gone:
+        def write(self, s):
+            raise BrokenPipeError(32, "Broken pipe")
+
+        def flush(self):
+            pass
+
+    monkeypatch.setattr("sys.stdout", Gone())
+    rc = cli.main(["detect-bench", "--samples", "1", "--sigma", "0.2", "--size", "32"])
+    assert rc == 141
+    assert "internal error" not in capsys.readouterr().err
 
 
 def test_truncated_binary_stl(tmp_path):

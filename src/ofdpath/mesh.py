@@ -342,13 +342,13 @@ _STL_DTYPE = np.dtype([("normal", "<f4", (3,)), ("v", "<f4", (3, 3)), ("attr", "
 
 def _read(p: Path, name: str) -> tuple[FloatArray, IntArray, str]:
     ext = p.suffix.lower()
-    if ext not in FORMATS:
-        raise MeshError(f"{name}: unknown mesh format {ext or '(no extension)'!r}; "
-                        f"expected one of {', '.join(FORMATS)}")
     if not p.exists():
         raise MeshError(f"{name}: file not found")
     if not p.is_file():
         raise MeshError(f"{name}: not a regular file")
+    if ext not in FORMATS:
+        raise MeshError(f"{name}: unknown mesh format {ext or '(no extension)'!r}; "
+                        f"expected one of {', '.join(FORMATS)}")
     try:
         data = p.read_bytes()
     except OSError as exc:
