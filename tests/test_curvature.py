@@ -422,3 +422,29 @@ def test_unused_vertex_and_degenerate_face():
 
 def test_docstring_examples():
     assert doctest.testmod(curvature).failed == 0
+
+
+def test_compiled_fit_equals_numpy_fit(monkeypatch):
+    """The compiled quadric fits (used from _NUMBA_MIN vertices) give the numpy path's result:
+    a jittered wavy grid, so both the fitted and the borrowed normals (valence-4 vertices)
+    are exercised."""
+    import ofdpath.curvature as C
+    from ofdpath.surfaces import grid_faces
+
+    rng = np.random.default_rng(3)
+    n = 90
+    x = np.linspace(0, 60, n)
+    X, Y = np.meshgrid(x, x)
+    Z = 0.01 * (Y - 30) ** 2 + 2 * np.sin(X / 9) + 0.3 * np.sin(X * Y / 200)
+    V = np.column_stack([X.ravel() + rng.normal(0, 0.05, X.size), Y.ravel(), Z.ravel()])
+    F = grid_faces(n, n).astype(np.int64)
+    monkeypatch.setattr(C, "_NUMBA_MIN", 10**12)
+    a = C.principal_curvature(V, F)
+    monkeypatch.setattr(C, "_NUMBA_MIN", 1)
+    b = C.principal_curvature(V, F)
+    for k in ("k1", "k2", "normal", "d1", "d2"):
+        da, db = getattr(a, k), getattr(b, k)
+        if k in ("d1", "d2"):   # a direction's sign is arbitrary
+            assert np.allclose(np.abs(np.sum(da * db, axis=-1)), 1.0, atol=1e-9)
+        else:
+            assert np.allclose(da, db, rtol=0, atol=1e-10), k

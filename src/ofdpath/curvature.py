@@ -203,6 +203,24 @@ def _fitted_normals3(Vt, fc: _Faces, N0):
     local = [fc.e[2], fc.e[0], fc.e[1]]
     lens = [fc.l2[2], fc.l2[0], fc.l2[1]]
     cnt = np.bincount(F.ravel(), minlength=n)
+    kern = _fit_kernel() if n >= _NUMBA_MIN else None
+    if kern is not None:
+        sol = np.zeros((5, n))
+        h = np.zeros(n)
+        kern(np.ascontiguousarray(F), Vt, N0, u0, v0, cnt, h, sol)
+        ok = cnt >= 5
+    else:
+        h, sol, ok = _fit_numpy(n, pairs, local, lens, cnt, u0, v0, N0)
+    ok &= sol[0] ** 2 + sol[1] ** 2 < 0.25  # tilt < ~27 deg, else distrust the fit
+    N = np.where(ok, _unit3(N0 - sol[0] * u0 - sol[1] * v0), N0)
+    few = ~ok & (cnt > 0)
+    if few.any():
+        N = _borrow_normals(Vt, F, N0, u0, v0, h, sol, ok, few, N)
+    return N
+
+
+def _fit_numpy(n, pairs, local, lens, cnt, u0, v0, N0):
+    """Quadric fits of every 1-ring with numpy: ``(h, sol (5, n), ok)``."""
     h = np.zeros(n)
     for (i, _), l2 in zip(pairs, lens):  # three half-edges per face
         h += np.bincount(i, weights=np.sqrt(l2), minlength=n)
@@ -240,18 +258,19 @@ def _fitted_normals3(Vt, fc: _Faces, N0):
     sol = np.zeros((5, n))  # g1 g2 a b c per vertex
     # A tiny ridge keeps nearly collinear neighbourhoods solvable (M is O(1) by the scaling).
     sol[:, ok] = np.linalg.solve(M[ok] + 1e-9 * np.eye(5), r[ok, :, None])[:, :, 0].T
-    ok &= sol[0] ** 2 + sol[1] ** 2 < 0.25  # tilt < ~27 deg, else distrust the fit
-    N = np.where(ok, _unit3(N0 - sol[0] * u0 - sol[1] * v0), N0)
-    few = ~ok & (cnt > 0)
-    if few.any():
-        N = _borrow_normals(Vt, F, N0, u0, v0, h, sol, ok, few, N)
-    return N
+    return h, sol, ok
 
 
 def _borrow_normals(Vt, F, N0, u0, v0, h, sol, ok, few, N):
     """Normals of vertices with too few neighbours (valence-4 vertices of grids, boundary
     corners) from the quadrics fitted at their well-fitted neighbours, averaged."""
     n = Vt.shape[1]
+    kern = _borrow_kernel() if n >= _NUMBA_MIN else None
+    if kern is not None:
+        acc = np.zeros((3, n))
+        kern(np.ascontiguousarray(F), Vt, N0, u0, v0, h, np.ascontiguousarray(sol), ok, few, acc)
+        got = few & (_dot3(acc, acc) > 0)
+        return np.where(got, _unit3(acc), N)
     # Outgoing half-edges i -> j: each interior neighbour once.
     i = F.ravel()
     j = F[:, [1, 2, 0]].ravel()
@@ -666,3 +685,160 @@ def _interp_kernel():
     _prange = numba.prange
     _KERNELS.append(numba.njit(cache=True, parallel=True)(_interp_py))
     return _KERNELS[0]
+
+
+# The quadric fits of :func:`_fitted_normals3` in one compiled pass (same arithmetic as
+# :func:`_fit_numpy`): the 17 moment sums per vertex are scattered from the half-edges in one
+# loop and each 5 x 5 system is solved in place by Gaussian elimination with partial pivoting
+# (numpy's batched solve and 51 bincounts dominate the curvature stage at a million faces).
+
+def _fit_py(F, Vt, N0, u0, v0, cnt, h, sol):  # pragma: no cover - compiled by numba
+    n = Vt.shape[1]
+    m = F.shape[0]
+    for f in range(m):
+        for k in range(3):
+            i = F[f, k]
+            j = F[f, (k + 1) % 3]
+            dx = Vt[0, j] - Vt[0, i]
+            dy = Vt[1, j] - Vt[1, i]
+            dz = Vt[2, j] - Vt[2, i]
+            h[i] += np.sqrt(dx * dx + dy * dy + dz * dz)
+    for i in range(n):
+        if cnt[i] > 0:
+            h[i] = h[i] / cnt[i]
+        else:
+            h[i] = 1.0
+        if not h[i] > 0.0:
+            h[i] = 1.0
+    mom = np.zeros((n, 17))
+    for f in range(m):
+        for k in range(3):
+            i = F[f, k]
+            j = F[f, (k + 1) % 3]
+            s = 1.0 / h[i]
+            dx = (Vt[0, j] - Vt[0, i]) * s
+            dy = (Vt[1, j] - Vt[1, i]) * s
+            dz = (Vt[2, j] - Vt[2, i]) * s
+            x = dx * u0[0, i] + dy * u0[1, i] + dz * u0[2, i]
+            y = dx * v0[0, i] + dy * v0[1, i] + dz * v0[2, i]
+            z = dx * N0[0, i] + dy * N0[1, i] + dz * N0[2, i]
+            x2 = x * x
+            xy = x * y
+            y2 = y * y
+            x3 = x2 * x
+            y3 = y2 * y
+            mom[i, 0] += x2
+            mom[i, 1] += xy
+            mom[i, 2] += y2
+            mom[i, 3] += x3
+            mom[i, 4] += x2 * y
+            mom[i, 5] += x * y2
+            mom[i, 6] += y3
+            mom[i, 7] += x2 * x2
+            mom[i, 8] += x3 * y
+            mom[i, 9] += x2 * y2
+            mom[i, 10] += x * y3
+            mom[i, 11] += y2 * y2
+            mom[i, 12] += x * z
+            mom[i, 13] += y * z
+            mom[i, 14] += x2 * z
+            mom[i, 15] += xy * z
+            mom[i, 16] += y2 * z
+    # Rows of the normal equations as indices into the moments (as _fit_numpy lays them out).
+    idx = np.array([[0, 1, 3, 4, 5],
+                    [1, 2, 4, 5, 6],
+                    [3, 4, 7, 8, 9],
+                    [4, 5, 8, 9, 10],
+                    [5, 6, 9, 10, 11]])
+    A = np.empty((5, 6))
+    for i in range(n):
+        if cnt[i] < 5:
+            continue
+        for p in range(5):
+            for q in range(5):
+                A[p, q] = mom[i, idx[p, q]]
+            A[p, p] += 1e-9
+            A[p, 5] = mom[i, 12 + p]
+        singular = False
+        for c in range(5):
+            piv = c
+            best = abs(A[c, c])
+            for r in range(c + 1, 5):
+                if abs(A[r, c]) > best:
+                    best = abs(A[r, c])
+                    piv = r
+            if best == 0.0:
+                singular = True
+                break
+            if piv != c:
+                for q in range(c, 6):
+                    t = A[c, q]
+                    A[c, q] = A[piv, q]
+                    A[piv, q] = t
+            for r in range(c + 1, 5):
+                fac = A[r, c] / A[c, c]
+                for q in range(c, 6):
+                    A[r, q] -= fac * A[c, q]
+        if singular:
+            continue
+        for c in range(4, -1, -1):
+            acc = A[c, 5]
+            for q in range(c + 1, 5):
+                acc -= A[c, q] * sol[q, i]
+            sol[c, i] = acc / A[c, c]
+
+
+_FIT_KERNELS: list = []
+
+
+def _fit_kernel():
+    """The compiled :func:`_fit_py`, or None without numba."""
+    if _FIT_KERNELS:
+        return _FIT_KERNELS[0]
+    try:
+        import numba
+    except ImportError:  # pragma: no cover - numba is a dependency
+        _FIT_KERNELS.append(None)
+        return None
+    _FIT_KERNELS.append(numba.njit(cache=True)(_fit_py))
+    return _FIT_KERNELS[0]
+
+
+def _borrow_py(F, Vt, N0, u0, v0, h, sol, ok, few, acc):  # pragma: no cover - numba
+    """The compiled loop of :func:`_borrow_normals` (same arithmetic as its numpy path)."""
+    for f in range(F.shape[0]):
+        for k in range(3):
+            i = F[f, k]
+            j = F[f, (k + 1) % 3]
+            if not (few[i] and ok[j]):
+                continue
+            dx = (Vt[0, i] - Vt[0, j]) / h[j]
+            dy = (Vt[1, i] - Vt[1, j]) / h[j]
+            dz = (Vt[2, i] - Vt[2, j]) / h[j]
+            x = dx * u0[0, j] + dy * u0[1, j] + dz * u0[2, j]
+            y = dx * v0[0, j] + dy * v0[1, j] + dz * v0[2, j]
+            gx = sol[0, j] + 2.0 * sol[2, j] * x + sol[3, j] * y
+            gy = sol[1, j] + sol[3, j] * x + 2.0 * sol[4, j] * y
+            nx = N0[0, j] - gx * u0[0, j] - gy * v0[0, j]
+            ny = N0[1, j] - gx * u0[1, j] - gy * v0[1, j]
+            nz = N0[2, j] - gx * u0[2, j] - gy * v0[2, j]
+            ln = max(np.sqrt(nx * nx + ny * ny + nz * nz), _TINY)
+            acc[0, i] += nx / ln
+            acc[1, i] += ny / ln
+            acc[2, i] += nz / ln
+
+
+_BORROW_KERNELS: list = []
+
+
+def _borrow_kernel():
+    """The compiled :func:`_borrow_py`, or None without numba."""
+    if _BORROW_KERNELS:
+        return _BORROW_KERNELS[0]
+    try:
+        import numba
+    except ImportError:  # pragma: no cover - numba is a dependency
+        _BORROW_KERNELS.append(None)
+        return None
+    _BORROW_KERNELS.append(numba.njit(cache=True)(_borrow_py))
+    return _BORROW_KERNELS[0]
