@@ -622,7 +622,6 @@ def interpolate(curv: Curvature, F: IntArray, face: IntArray, bary: FloatArray,
 # temporaries dominate (the level-set baselines ask for every face of a 1M-triangle mesh).
 
 _NUMBA_MIN = 20000
-_KERNELS: list = []
 
 
 def _c(a):
@@ -672,19 +671,29 @@ def _interp_py(F, face, bary, t, nrm, k1, k2, d1, d2, out):  # pragma: no cover 
 _prange = range
 
 
+_COMPILED: dict = {}
+
+
+def _compiled(fn, *, parallel: bool = False):
+    """``fn`` compiled by numba (once per process, cached on disk), or None without numba.
+
+    With ``parallel`` the loops written over ``_prange`` run on every core."""
+    global _prange
+    if fn.__name__ not in _COMPILED:
+        try:
+            import numba
+        except ImportError:  # pragma: no cover - numba is a dependency
+            _COMPILED[fn.__name__] = None
+        else:
+            if parallel:
+                _prange = numba.prange
+            _COMPILED[fn.__name__] = numba.njit(cache=True, parallel=parallel)(fn)
+    return _COMPILED[fn.__name__]
+
+
 def _interp_kernel():
     """The compiled point kernel of :func:`interpolate`, or None without numba."""
-    global _prange
-    if _KERNELS:
-        return _KERNELS[0]
-    try:
-        import numba
-    except ImportError:  # pragma: no cover - numba is a dependency
-        _KERNELS.append(None)
-        return None
-    _prange = numba.prange
-    _KERNELS.append(numba.njit(cache=True, parallel=True)(_interp_py))
-    return _KERNELS[0]
+    return _compiled(_interp_py, parallel=True)
 
 
 # The quadric fits of :func:`_fitted_normals3` in one compiled pass (same arithmetic as
@@ -788,20 +797,9 @@ def _fit_py(F, Vt, N0, u0, v0, cnt, h, sol):  # pragma: no cover - compiled by n
             sol[c, i] = acc / A[c, c]
 
 
-_FIT_KERNELS: list = []
-
-
 def _fit_kernel():
     """The compiled :func:`_fit_py`, or None without numba."""
-    if _FIT_KERNELS:
-        return _FIT_KERNELS[0]
-    try:
-        import numba
-    except ImportError:  # pragma: no cover - numba is a dependency
-        _FIT_KERNELS.append(None)
-        return None
-    _FIT_KERNELS.append(numba.njit(cache=True)(_fit_py))
-    return _FIT_KERNELS[0]
+    return _compiled(_fit_py)
 
 
 def _borrow_py(F, Vt, N0, u0, v0, h, sol, ok, few, acc):  # pragma: no cover - numba
@@ -828,17 +826,6 @@ def _borrow_py(F, Vt, N0, u0, v0, h, sol, ok, few, acc):  # pragma: no cover - n
             acc[2, i] += nz / ln
 
 
-_BORROW_KERNELS: list = []
-
-
 def _borrow_kernel():
     """The compiled :func:`_borrow_py`, or None without numba."""
-    if _BORROW_KERNELS:
-        return _BORROW_KERNELS[0]
-    try:
-        import numba
-    except ImportError:  # pragma: no cover - numba is a dependency
-        _BORROW_KERNELS.append(None)
-        return None
-    _BORROW_KERNELS.append(numba.njit(cache=True)(_borrow_py))
-    return _BORROW_KERNELS[0]
+    return _compiled(_borrow_py)
