@@ -14,7 +14,7 @@ from typing import Any, Callable
 import numpy as np
 
 from ofdpath.config import PlanConfig
-from ofdpath.errors import ConfigError
+from ofdpath.errors import ConfigError, MachineError
 
 # Detected pattern -> track strategy (SPEC §1).
 PATTERN_STRATEGY = {"curl": "contour", "spiral": "spiral", "star": "radial", "shear": "zigzag"}
@@ -407,7 +407,13 @@ def realise(result: "Plan", toolpath, strategy: str, alpha_deg: float | None, st
         lift_mm, track, link = lift_mm[keep], track[keep], link[keep]
     with stage("kinematics"):
         tip = centre - r * axis
-        joints = ik(machine, tip, axis, tool_radius_mm=r, axis_tol_deg=axis_cfg.axis_tol_deg, link=link)
+        try:
+            joints = ik(machine, tip, axis, tool_radius_mm=r, axis_tol_deg=axis_cfg.axis_tol_deg,
+                        link=link)
+        except MachineError as exc:
+            # A surface that wraps past the table's tilt range: say which part and what to try.
+            raise MachineError(f"{mesh.name}: {strategy} toolpath: {exc} (the surface wraps past "
+                               "the tilt range; try another --tool-side)") from None
         # Kinematic error: insert points where the joint-linear motion leaves the path.
         ref = refine_path(machine, joints, link, tool_radius_mm=r, centres=centre, tol_mm=config.kin_tol_mm)
         joints = ref.joints
