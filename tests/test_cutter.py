@@ -41,3 +41,47 @@ def test_unclearable_points_are_reported():
     c0 = np.array([[0.0, 0.0, 2.0]])
     res = lift_clear(c0, np.array([[0.0, 0.0, 1.0]]), d, 2.0, max_lift_mm=0.01)
     assert not res.ok[0]
+
+
+def test_clamp_to_cone_keeps_azimuth_and_leaves_axes_inside_alone():
+    import doctest
+
+    import ofdpath.cutter as cutter
+    from ofdpath.cutter import clamp_to_cone
+
+    assert doctest.testmod(cutter).failed == 0
+    rng = np.random.default_rng(1)
+    a = rng.normal(size=(500, 3))
+    a /= np.linalg.norm(a, axis=1, keepdims=True)
+    out = clamp_to_cone(a, 120.0)
+    ang = np.degrees(np.arccos(np.clip(out[:, 2], -1, 1)))
+    assert ang.max() <= 120.0 + 1e-9
+    assert np.allclose(np.linalg.norm(out, axis=1), 1.0)
+    inside = np.degrees(np.arccos(np.clip(a[:, 2], -1, 1))) <= 120.0
+    assert np.array_equal(out[inside], a[inside])
+    # Outside: the same azimuth, on the cone's rim.
+    az_in = np.arctan2(a[~inside, 1], a[~inside, 0])
+    az_out = np.arctan2(out[~inside, 1], out[~inside, 0])
+    assert np.allclose(np.angle(np.exp(1j * (az_in - az_out))), 0.0, atol=1e-9)
+    assert np.allclose(ang[~inside], 120.0)
+
+
+def test_inserted_midpoint_between_steep_axes_stays_in_the_tilt_range():
+    """Two axes 120 deg from +Z on opposite sides average to straight down; the point that
+    refine_segments inserts between them must still be one the table can tilt to."""
+    from ofdpath.cutter import refine_segments
+
+    V, F = cylinder_patch(10.0, 40.0, 80.0, n_around=81, n_along=11)
+    dist = MeshDistance(V, F)
+    # Two centres on the outside of the convex cylinder whose chord dips into it.
+    t = np.radians([-50.0, 50.0])
+    centre = np.column_stack([np.zeros(2), 12.0 * np.sin(t), 12.0 * np.cos(t)])
+    s = np.sin(np.radians(120.0))
+    axis = np.array([[0.0, -s, -0.5], [0.0, s, -0.5]])
+    pos, c, ax, _, _ = refine_segments(centre, axis, np.array([2, 0]), dist, 2.0,
+                                       max_tilt_from_z_deg=120.0)
+    assert len(c) > 2                                  # a midpoint was inserted
+    ang = np.degrees(np.arccos(np.clip(ax[:, 2], -1, 1)))
+    assert ang.max() <= 120.0 + 1e-9
+    _, _, ax_free, _, _ = refine_segments(centre, axis, np.array([2, 0]), dist, 2.0)
+    assert np.degrees(np.arccos(np.clip(ax_free[:, 2], -1, 1))).max() > 170.0   # without the limit

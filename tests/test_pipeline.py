@@ -153,3 +153,31 @@ def test_no_widening_without_clear_slack():
     res = plan(from_arrays(V, F, name="demo"), PlanConfig(strategy="zigzag", verify_samples=20000))
     assert res.summary()["toolpath"]["spacing_factor"] == 1.0
     assert not any(n.startswith("slack:") for n in res.notes)
+
+
+def test_a_gouging_program_is_never_written(tmp_path, capsys, monkeypatch):
+    """If the simulation finds the final program cutting into the part, plan writes nothing
+    and says so in one line (exit 2)."""
+    import dataclasses
+
+    import trimesh
+
+    import ofdpath.verify as verify
+
+    real = verify.verify_program
+
+    def gouging(*a, **k):
+        return dataclasses.replace(real(*a, **k), max_gouge_mm=0.5, gouge_fraction=0.02,
+                                   rapid_contacts=3)
+
+    monkeypatch.setattr(verify, "verify_program", gouging)
+    V, F = sphere_cap(radius=30, n_rings=10)
+    src = tmp_path / "cap.stl"
+    trimesh.Trimesh(V, F, process=False).export(src)
+    out = tmp_path / "out"
+    rc = main(["plan", str(src), "--out", str(out), "--verify-samples", "5000", "--quiet"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and not out.exists()
+    assert len(err) == 1
+    assert "cap.stl" in err[0] and "gouges 0.500 mm" in err[0] and "3 rapid moves" in err[0]
+    assert "nothing written" in err[0]

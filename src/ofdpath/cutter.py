@@ -90,15 +90,39 @@ def lift_clear(centre: FloatArray, axis: FloatArray, dist, radius_mm: float, *,
     return Lift(centre=centre, lift_mm=lift, ok=ok)
 
 
+def clamp_to_cone(axis: FloatArray, max_angle_deg: float) -> FloatArray:
+    """Unit axes tilted back toward +Z where their angle to +Z exceeds ``max_angle_deg``
+    (azimuth kept; an axis pointing straight down takes azimuth +X).
+
+    >>> clamp_to_cone(np.array([[0.0, 0.0, -1.0], [0.0, 1.0, 0.0]]), 60.0).round(6).tolist()
+    [[0.866025, 0.0, 0.5], [0.0, 0.866025, 0.5]]
+    """
+    axis = np.asarray(axis, float)
+    cz = np.cos(np.radians(max_angle_deg))
+    over = axis[:, 2] < cz
+    if not over.any():
+        return axis
+    out = axis.copy()
+    h = axis[over, :2]
+    hn = np.linalg.norm(h, axis=1, keepdims=True)
+    h = np.where(hn > 1e-12, h / np.maximum(hn, 1e-12), np.array([1.0, 0.0]))
+    sz = np.sqrt(max(1.0 - cz * cz, 0.0))
+    out[over] = np.column_stack([sz * h, np.full(len(h), cz)])
+    return out
+
+
 def refine_segments(centre: FloatArray, axis: FloatArray, link, dist, radius_mm: float, *,
-                    tol_mm: float = 0.002, rounds: int = 8, probes: int = 3):
+                    tol_mm: float = 0.002, rounds: int = 8, probes: int = 3,
+                    max_tilt_from_z_deg: float | None = None):
     """Insert lifted points into ball-centre segments that would cut into the surface.
 
     Between two clear centres the straight move can still dip below the offset surface (over
     a convex ridge, or across a groove rim). Every fed segment (``link`` 0 or 1 at its end) is
     probed at ``probes`` interior points; a segment that comes closer than
     ``radius_mm - tol_mm`` gets its midpoint inserted, lifted clear by :func:`lift_clear`;
-    repeated for a few rounds, all segments of a round at once.
+    repeated for a few rounds, all segments of a round at once. An inserted point takes the
+    mean of its neighbours' axes, tilted back inside ``max_tilt_from_z_deg`` of +Z (the
+    machine's tilt range) where the mean of two steep axes would leave it.
 
     Returns
     -------
@@ -132,6 +156,8 @@ def refine_segments(centre: FloatArray, axis: FloatArray, link, dist, radius_mm:
         mid = 0.5 * (centre[bad] + centre[bad + 1])
         ax = axis[bad] + axis[bad + 1]
         ax /= np.maximum(np.linalg.norm(ax, axis=1, keepdims=True), 1e-12)
+        if max_tilt_from_z_deg is not None:
+            ax = clamp_to_cone(ax, max_tilt_from_z_deg)
         lifted = lift_clear(mid, ax, dist, radius_mm, tol_mm=0.5 * tol_mm)
         ins = bad + 1
         centre = np.insert(centre, ins, lifted.centre, axis=0)

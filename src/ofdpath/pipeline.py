@@ -14,7 +14,7 @@ from typing import Any, Callable
 import numpy as np
 
 from ofdpath.config import PlanConfig
-from ofdpath.errors import ConfigError, MachineError
+from ofdpath.errors import ConfigError, MachineError, MeshError
 
 # Detected pattern -> track strategy (SPEC §1).
 PATTERN_STRATEGY = {"curl": "contour", "spiral": "spiral", "star": "radial", "shear": "zigzag"}
@@ -387,8 +387,9 @@ def realise(result: "Plan", toolpath, strategy: str, alpha_deg: float | None, st
             pos = np.arange(len(centre), dtype=float)
             contact, cnormal = cc, normal
         else:
-            pos, centre, axis, contact, cnormal = refine_segments(centre, axis, link,
-                                                                  result.distance, r)
+            zmax = max(abs(float(a)) for a in machine.tilt_limits_deg)
+            pos, centre, axis, contact, cnormal = refine_segments(
+                centre, axis, link, result.distance, r, max_tilt_from_z_deg=zmax)
         inserted = pos != np.floor(pos)
         prev_i, next_i = np.floor(pos).astype(np.int64), np.ceil(pos).astype(np.int64)
         lift_mm = np.where(inserted, np.linalg.norm(centre - (contact + r * cnormal), axis=1),
@@ -653,5 +654,15 @@ def plan(mesh, config: PlanConfig = PlanConfig(), *, progress: ProgressFn | None
                                          samples=config.verify_samples, seed=config.seed)
         best, notes = settle_spacing(result, best, stage)
         result.notes.extend(notes)
+        v = best.verify
+        if v.max_gouge_mm > GOUGE_BAR_MM or v.rapid_contacts:
+            # Never hand out a program the simulation finds cutting into the part.
+            what = [f"gouges {v.max_gouge_mm:.3f} mm (bar {GOUGE_BAR_MM:g} mm) on "
+                    f"{100 * v.gouge_fraction:.2f} % of the surface"] if v.max_gouge_mm > GOUGE_BAR_MM else []
+            if v.rapid_contacts:
+                what.append(f"{v.rapid_contacts} rapid moves touch the part")
+            raise MeshError(f"{mesh.name}: the simulated {best.strategy} program "
+                            f"{' and '.join(what)}: nothing written (parts of the surface face "
+                            "away from the tool; try another --tool-side)")
     _adopt(result, best)
     return result
