@@ -15,6 +15,7 @@ import numpy as np
 
 from ofdpath.config import PlanConfig
 from ofdpath.errors import ConfigError, MachineError, MeshError
+from ofdpath.verify import GOUGE_BAR_MM, SCALLOP_OK_BAR  # the quality bar, kept with the simulation
 
 # Detected pattern -> track strategy (SPEC §1).
 PATTERN_STRATEGY = {"curl": "contour", "spiral": "spiral", "star": "radial", "shear": "zigzag"}
@@ -462,10 +463,6 @@ def realise(result: "Plan", toolpath, strategy: str, alpha_deg: float | None, st
     return prog
 
 
-def _meets_bars(v) -> bool:
-    return v.scallop_ok_fraction >= SCALLOP_OK_BAR and v.max_gouge_mm <= GOUGE_BAR_MM
-
-
 def settle_spacing(result: "Plan", prog: Program, stage: "_Stages", *,
                    label: str = "") -> tuple[Program, list[str]]:
     """Bring a verified program's spacing to what the simulation says it may be.
@@ -498,12 +495,12 @@ def settle_spacing(result: "Plan", prog: Program, stage: "_Stages", *,
             f"{factor:g} x the strip width")
         prog = again(factor)
     v = prog.verify
-    if prog.width_factor != 1.0 or v.scallop_ok_fraction < WIDEN_FROM_OK or not _meets_bars(v):
+    if prog.width_factor != 1.0 or v.scallop_ok_fraction < WIDEN_FROM_OK or not v.passed:
         return prog, notes
     for factor in WIDEN_FACTORS:
         trial = again(factor)
         tv = trial.verify
-        if not _meets_bars(tv) or trial.timing.time_s >= prog.timing.time_s:
+        if not tv.passed or trial.timing.time_s >= prog.timing.time_s:
             break
         notes.append(
             f"{label}slack: {100 * v.scallop_ok_fraction:.2f} % of reachable samples within the "
@@ -563,8 +560,6 @@ REPAIR_FACTORS = (0.9, 0.8, 0.7)
 # strategies' safety margins are conservative on some surfaces, and the bar is the simulation.
 WIDEN_FACTORS = (1.05, 1.1)
 WIDEN_FROM_OK = 0.999
-SCALLOP_OK_BAR = 0.995
-GOUGE_BAR_MM = 0.01
 
 
 def plan(mesh, config: PlanConfig = PlanConfig(), *, progress: ProgressFn | None = None) -> Plan:

@@ -36,6 +36,12 @@ from ofdpath.errors import ConfigError, ProgramError
 REACH_EPS = 1e-3
 
 
+#: The quality bar of every program (SPEC §5): share of the reachable samples within h, and
+#: the deepest cut below the design surface that counts as no gouge.
+SCALLOP_OK_BAR = 0.995
+GOUGE_BAR_MM = 0.01
+
+
 @dataclass
 class VerifyResult:
     """Outcome of one verification; :meth:`to_json` gives the ``verify.json`` keys (SPEC §3).
@@ -83,8 +89,9 @@ class VerifyResult:
 
     @property
     def passed(self) -> bool:
-        """SPEC §5: scallop <= h on >= 99.5 % of reachable samples, no gouge > 0.01 mm."""
-        return (self.scallop_ok_fraction >= 0.995 and self.max_gouge_mm <= 0.01
+        """SPEC §5: scallop <= h on >= :data:`SCALLOP_OK_BAR` of the reachable samples, no gouge
+        > :data:`GOUGE_BAR_MM`, no rapid touching the part, no tilt past the limits."""
+        return (self.scallop_ok_fraction >= SCALLOP_OK_BAR and self.max_gouge_mm <= GOUGE_BAR_MM
                 and self.rapid_contacts == 0 and self.a_limit_violations == 0)
 
 

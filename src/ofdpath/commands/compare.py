@@ -24,13 +24,6 @@ def improvement_pct(t_row: float, t_auto: float) -> float:
     return 100.0 * (t_row - t_auto) / t_row if t_row > 0 else 0.0
 
 
-def _meets_bar(prog) -> bool:
-    from ofdpath.pipeline import GOUGE_BAR_MM, SCALLOP_OK_BAR
-
-    v = prog.verify
-    return v is None or (v.scallop_ok_fraction >= SCALLOP_OK_BAR and v.max_gouge_mm <= GOUGE_BAR_MM)
-
-
 def run_baseline(result, strategy: str, *, verify: bool, timings: dict | None = None):
     """One baseline through :func:`pipeline.make_tracks` and :func:`pipeline.realise`.
 
@@ -118,7 +111,7 @@ def compare(mesh, config, strategies, *, progress=None, axis_modes=AXIS_ROWS) ->
         v = p.verify.to_json() if p.verify is not None else {}
         row["reachable_fraction"] = v.get("reachable_fraction")
         row["width_factor"] = p.width_factor
-        row["ok"] = bool(_meets_bar(p))
+        row["ok"] = p.verify is None or p.verify.passed
         row["wall_s"] = round(wall, 3)
         row["stages_s"] = {k: round(v, 3) for k, v in tm.items()}
         row["notes"] = nt
