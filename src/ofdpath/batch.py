@@ -48,10 +48,6 @@ ROW_KEYS = ("part", "mesh", "status", "message", "pattern", "strategy", "n_cc", 
 WORKER_THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
                      "NUMBA_NUM_THREADS")
 
-# load_mesh keyword -> the option name recorded in plan.json's params.intake (as `plan` does).
-_INTAKE_NAMES = {"units": "units", "scale": "scale", "fit_mm": "fit", "tool_side": "tool_side",
-                 "largest_component": "largest_component", "fill_holes": "fill_holes"}
-
 WriteFn = Callable[[Any, Path], Any]
 DoneFn = Callable[[dict, int, int], None]
 
@@ -202,6 +198,13 @@ def summary_row(summary: Mapping) -> dict:
             "reachable_fraction": v.get("reachable_fraction")}
 
 
+def _intake_record(load_options: Mapping[str, Any]) -> dict:
+    """The intake options as plan.json records them (by command-line option name)."""
+    from ofdpath.mesh import INTAKE_OPTIONS
+
+    return {INTAKE_OPTIONS.get(k, k): v for k, v in load_options.items()}
+
+
 def _one_line(exc: BaseException) -> str:
     text = str(exc).strip()
     return text.splitlines()[0] if text else type(exc).__name__
@@ -238,7 +241,7 @@ def plan_part(task: PartTask) -> dict:
 
         mesh = load_mesh(task.path, **task.load_options)
         result = plan(mesh, task.config)
-        result.intake_options = {_INTAKE_NAMES.get(k, k): v for k, v in task.load_options.items()}
+        result.intake_options = _intake_record(task.load_options)
         task.write(result, out_dir)
         row.update(summary_row(result.summary()), status=STATUS_OK)
     except OfdpathError as exc:
@@ -328,7 +331,7 @@ def run_batch(paths: Sequence[str | os.PathLike], out_dir: str | os.PathLike,
     opts = dict(load_options or {})
     tasks = [PartTask(path=str(p), name=n, out_dir=str(out / n), config=config,
                       load_options=opts, write=write) for p, n in zip(paths, names)]
-    params = {**config.to_dict(), "intake": {_INTAKE_NAMES.get(k, k): v for k, v in opts.items()}}
+    params = {**config.to_dict(), "intake": _intake_record(opts)}
     n_jobs = max(1, min(jobs or default_jobs(), len(tasks)))
     rows: list[dict | None] = [None] * len(tasks)
     t0 = time.perf_counter()

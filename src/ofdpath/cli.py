@@ -62,19 +62,18 @@ def tool_config(args: argparse.Namespace):
     return ToolConfig(radius_mm=args.tool_radius, scallop_mm=args.scallop, feed_mm_s=args.feed)
 
 
+def intake_kwargs(args: argparse.Namespace) -> dict:
+    """Keywords of :func:`ofdpath.mesh.load_mesh` from the intake options of ``args``."""
+    from ofdpath.mesh import INTAKE_OPTIONS
+
+    return {kw: getattr(args, dest) for kw, dest in INTAKE_OPTIONS.items()}
+
+
 def load_mesh_from_args(args: argparse.Namespace, path: str):
     """Load and validate a mesh with the intake options of ``args``."""
     from ofdpath.mesh import load_mesh
 
-    return load_mesh(
-        path,
-        units=args.units,
-        scale=args.scale,
-        fit_mm=args.fit,
-        tool_side=args.tool_side,
-        largest_component=args.largest_component,
-        fill_holes=args.fill_holes,
-    )
+    return load_mesh(path, **intake_kwargs(args))
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -66,6 +66,10 @@ WELD_BITS = 21
 EDGE_ON_RATIO = 0.02
 #: Below this ratio of net to total projected area the surface wraps around: orient outward.
 WRAP_RATIO = 0.25
+#: Intake keywords of :func:`load_mesh` and the command-line option (argparse ``dest``) of each,
+#: as plan.json records them under ``params.intake``.
+INTAKE_OPTIONS = {"units": "units", "scale": "scale", "fit_mm": "fit", "tool_side": "tool_side",
+                  "largest_component": "largest_component", "fill_holes": "fill_holes"}
 
 
 # --------------------------------------------------------------------------- the Mesh

@@ -31,13 +31,6 @@ def _retarget_plan_options(p: argparse.ArgumentParser) -> None:
     p.set_defaults(out=DEFAULT_OUT)
 
 
-def load_options_from_args(args: argparse.Namespace) -> dict:
-    """Keywords of :func:`ofdpath.mesh.load_mesh` from the intake options (as `plan` uses them)."""
-    return {"units": args.units, "scale": args.scale, "fit_mm": args.fit,
-            "tool_side": args.tool_side, "largest_component": args.largest_component,
-            "fill_holes": args.fill_holes}
-
-
 def _fmt(v, spec: str) -> str:
     return "-" if v is None else format(v, spec)
 
@@ -89,6 +82,7 @@ def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from ofdpath.batch import expand_inputs, run_batch, write_batch_files
+    from ofdpath.cli import intake_kwargs
 
     if args.save_field:
         raise ConfigError("--save-field: one field file cannot hold a batch; "
@@ -103,7 +97,7 @@ def run(args: argparse.Namespace) -> int:
         print(progress_line(row, done, total), file=sys.stderr, flush=True)
 
     result = run_batch(paths, args.out, config, write=write_plan_outputs,
-                       load_options=load_options_from_args(args), jobs=args.jobs,
+                       load_options=intake_kwargs(args), jobs=args.jobs,
                        on_done=None if quiet else on_done)
     write_batch_files(result, args.out)
     if args.json:

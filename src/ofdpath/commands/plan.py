@@ -133,6 +133,7 @@ def execute(args: argparse.Namespace, mesh) -> int:
     """Plan ``mesh`` with the options of ``args``, write the outputs and print the summary."""
     from ofdpath.pipeline import plan
 
+    from ofdpath.mesh import INTAKE_OPTIONS
     from ofdpath.outputs import check_out_dir
     from ofdpath.progress import progress_from_args
 
@@ -140,8 +141,7 @@ def execute(args: argparse.Namespace, mesh) -> int:
     check_out_dir(args.out)
     with progress_from_args(args) as progress:
         result = plan(mesh, config, progress=progress)
-        result.intake_options = {k: getattr(args, k) for k in
-                                 ("units", "scale", "fit", "tool_side", "largest_component", "fill_holes")}
+        result.intake_options = {dest: getattr(args, dest) for dest in INTAKE_OPTIONS.values()}
         out_dir = write_plan_outputs(result, args.out, progress=progress)
     if args.save_field:
         from ofdpath.field import save
