@@ -39,6 +39,7 @@ def stages_after_tracks(plan_result, mode: str, *, axis_kw: dict | None = None, 
     out = {
         "mode": mode, "n_cc": int(len(prog.cc)),
         "unreachable": prog.n_dropped, "retracts": int(np.sum(prog.link == 2)),
+        "length_mm": prog.timing.length_mm,
         "time_s": prog.timing.time_s, "time_accel_s": prog.timing.time_accel_s,
         "max_tilt_deg": float(np.degrees(np.arccos(np.clip(np.sum(axis * normal, 1), -1, 1))).max()),
         "max_abs_a_deg": float(np.abs(j[:, 3]).max()),
@@ -50,7 +51,8 @@ def stages_after_tracks(plan_result, mode: str, *, axis_kw: dict | None = None, 
     if verify:
         v = prog.verify
         out.update(max_gouge_mm=v.max_gouge_mm, max_scallop_mm=v.max_scallop_mm,
-                   scallop_ok=v.scallop_ok_fraction, reachable=v.reachable_fraction)
+                   scallop_ok=v.scallop_ok_fraction, reachable=v.reachable_fraction,
+                   uncut=v.uncut_fraction)
     return out
 
 

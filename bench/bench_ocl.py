@@ -36,7 +36,6 @@ import argparse
 import math
 import sys
 import time
-from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -286,26 +285,6 @@ def zigzag_cl(dropper: TiledDropCutter, bbox, *, along: str, n_lines: int, step_
 
 # --------------------------------------------------------------------------- our stages
 
-@contextmanager
-def _capture_realise(store: list):
-    """Keep the ``Program`` of every ``pipeline.realise`` call (``stages_after_tracks``
-    returns figures only; the length comes from the program's timing)."""
-    import ofdpath.pipeline as pl
-
-    orig = pl.realise
-
-    def wrapped(*a, **kw):
-        prog = orig(*a, **kw)
-        store.append(prog)
-        return prog
-
-    pl.realise = wrapped
-    try:
-        yield
-    finally:
-        pl.realise = orig
-
-
 def _vertex_normal_at(mesh, face, point):
     """Vertex normals of ``mesh`` interpolated at points on faces (barycentric)."""
     V, F, N = mesh.V, mesh.F, mesh.vertex_normals
@@ -544,16 +523,14 @@ def bench_surface(name: str, mesh, *, samples: int, sampling: float | None) -> d
     _log(f"  {name}: auto = {auto.strategy} / {auto.axes.mode}, {auto.timing.time_s:.1f} s "
          f"({t_auto:.1f} s wall)")
     for mode in AXIS_MODES:
-        progs: list = []
         t0 = time.perf_counter()
-        with _capture_realise(progs):
-            fig = stages_after_tracks(auto, mode, samples=samples)
+        fig = stages_after_tracks(auto, mode, samples=samples)
         rows.append({"row": f"auto's tracks ({auto.strategy})", "axis": mode,
-                     "n points": fig["n_cc"], "length mm": progs[-1].timing.length_mm,
+                     "n points": fig["n_cc"], "length mm": fig["length_mm"],
                      "time s (eq 2.8)": fig["time_s"], "time s (accel)": fig["time_accel_s"],
                      **_named({k: fig[k] for k in ("max_scallop_mm", "scallop_ok", "max_gouge_mm",
                                                    "reachable")}),
-                     "uncut %": progs[-1].verify.uncut_fraction})
+                     "uncut %": fig["uncut"]})
         _log(f"  {name}: {mode} {fig['time_s']:.1f} s ({time.perf_counter() - t0:.1f} s wall)")
     t_modes = time.perf_counter() - t_start - t_auto
 
