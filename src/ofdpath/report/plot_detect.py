@@ -42,8 +42,14 @@ def plot_detection(vx, vy, mask, det, path: str | Path, *, title: str | None = N
     fig, ax = new_figure(7.0, 6.4)
     names = ("none",) + PATTERNS
     cmap = ListedColormap([_COLOURS[n] for n in names])
+    # Window centres whose window holds too little of the domain are not classified at all:
+    # drawn apart from "none" (no template near enough).
+    unclassified = None
     if det.map_pattern is not None:
         img = det.map_pattern.astype(float) + 1.0          # -1..3 -> 0..4
+        if det.map_distance is not None:
+            unclassified = m & np.all(np.isnan(det.map_distance), axis=-1)
+            img = np.where(unclassified, np.nan, img)
         img = np.where(m, img, np.nan)
         ax.imshow(img, cmap=cmap, vmin=-0.5, vmax=len(names) - 0.5, origin="lower",
                   interpolation="nearest", alpha=0.55, extent=(-0.5, w - 0.5, -0.5, h - 0.5))
@@ -75,6 +81,9 @@ def plot_detection(vx, vy, mask, det, path: str | Path, *, title: str | None = N
         extra = f", β = {det.beta_deg:.1f}°"
     dtxt = "  ".join(f"{k} {v:.3f}" for k, v in det.distances.items())
     ax.set_title(title or f"pattern: {det.pattern}{extra}\n{dtxt}", fontsize=10)
-    ax.legend(handles=[Patch(color=_COLOURS[n], label=n) for n in names], loc="upper right",
-              fontsize=8, framealpha=0.85)
+    handles = [Patch(color=_COLOURS[n], label=n) for n in names]
+    if unclassified is not None and unclassified.any():
+        handles.append(Patch(facecolor="white", edgecolor="#999999",
+                             label="not classified (window mostly outside)"))
+    ax.legend(handles=handles, loc="upper right", fontsize=8, framealpha=0.85)
     return save_figure(fig, path)
