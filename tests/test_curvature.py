@@ -436,8 +436,14 @@ def test_compiled_fit_equals_numpy_fit(monkeypatch):
     x = np.linspace(0, 60, n)
     X, Y = np.meshgrid(x, x)
     Z = 0.01 * (Y - 30) ** 2 + 2 * np.sin(X / 9) + 0.3 * np.sin(X * Y / 200)
-    V = np.column_stack([X.ravel() + rng.normal(0, 0.05, X.size), Y.ravel(), Z.ravel()])
+    V = np.column_stack([X.ravel() + rng.normal(0, 0.25, X.size), Y.ravel(), Z.ravel()])
     F = grid_faces(n, n).astype(np.int64)
+    # Zero-area faces (collapsed, collinear) weigh nothing in either path.
+    V = np.vstack([V, [[70.0, 0.0, 0.0], [71.0, 0.0, 0.0], [72.0, 0.0, 0.0]]])
+    F = np.vstack([F, [[0, 0, 1], [len(V) - 3, len(V) - 2, len(V) - 1]]])
+    P = V[F]
+    cosines = np.einsum("mij,mij->mi", np.roll(P, -1, 1) - P, np.roll(P, -2, 1) - P)
+    assert (cosines < 0).any()   # obtuse corners: the Voronoi areas' other branch
     monkeypatch.setattr(C, "_NUMBA_MIN", 10**12)
     a = C.principal_curvature(V, F)
     monkeypatch.setattr(C, "_NUMBA_MIN", 1)

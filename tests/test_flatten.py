@@ -452,3 +452,48 @@ def test_surface_map_rejects_bad_uv():
     V, F, loop = fan_that_flips()
     with pytest.raises(MeshError, match="UV"):
         fl.SurfaceMap(V, F, np.zeros((3, 2)))
+
+
+def _jittered_disk(n: int = 40, seed: int = 5):
+    """A wavy grid with jittered vertices in shuffled order: obtuse corners, negative
+    cotangent weights and rows in no particular order."""
+    rng = np.random.default_rng(seed)
+    x = np.linspace(0.0, 30.0, n)
+    X, Y = np.meshgrid(x, x)
+    Z = 2.0 * np.sin(X / 7.0) * np.cos(Y / 5.0)
+    V = np.column_stack([X.ravel(), Y.ravel(), Z.ravel()])
+    V[:, :2] += rng.uniform(-0.3, 0.3, (len(V), 2)) * (x[1] - x[0])
+    F = grid_faces(n, n).astype(np.int64)
+    perm = rng.permutation(len(V))
+    inv = np.argsort(perm)
+    return V[perm], inv[F]
+
+
+def test_compiled_cotan_system_equals_sliced_laplacian(monkeypatch):
+    """The directly assembled Dirichlet system is the one sliced out of cotan_laplacian, and
+    exactly symmetric (its CSR arrays serve as CSC)."""
+    V, F = _jittered_disk()
+    loop = max(fl.boundary_loops_from_faces(F, len(V)), key=len)
+    fixed_uv = fl.boundary_positions(V, loop)
+    free = np.setdiff1d(np.arange(len(V)), loop)
+    A0, r0 = fl._dirichlet_system(fl.cotan_laplacian(V, F), loop, fixed_uv, free)
+    assert (fl.cotan_laplacian(V, F).data > 0).sum() > len(V)   # some negative weights
+    monkeypatch.setattr(fl, "_NUMBA_MIN", 1)
+    A, r = fl.cotan_system(V, F, loop, fixed_uv, free)
+    assert A.shape == A0.shape and A.nnz == A0.nnz
+    assert abs(A - A0).max() <= 1e-12 * abs(A0).max()
+    assert np.abs(r - r0).max() <= 1e-12 * np.abs(r0).max()
+    assert abs(A - A.T).max() == 0.0
+    X, _ = fl._solve_spd(A, r, "auto")
+    X0, _ = fl._solve_spd(A0, r0, "scipy")
+    assert np.abs(X - X0).max() < 1e-9
+
+
+def test_compiled_angle_distortion_equals_numpy(monkeypatch):
+    V, F = _jittered_disk()
+    loop = max(fl.boundary_loops_from_faces(F, len(V)), key=len)
+    uv = fl.harmonic(V, F, loop).uv
+    a = fl.angle_distortion_p95(V, F, uv)
+    monkeypatch.setattr(fl, "_NUMBA_MIN", 1)
+    b = fl.angle_distortion_p95(V, F, uv)
+    assert a > 0.5 and abs(a - b) < 1e-9

@@ -399,6 +399,27 @@ def principal_curvature(V: FloatArray, F: IntArray, N: FloatArray | None = None,
         if N is not None:
             Nt = np.where(_dot3(Nt, Ng) < 0.0, -Nt, Nt)
 
+    up, vp = _frame3(Nt)
+    kern = _tensor_kernel() if n >= _NUMBA_MIN else None
+    if kern is not None:
+        wsum, E, Fm, G = np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n)
+        kern(np.ascontiguousarray(F), Vt, Nt, up, vp, wsum, E, Fm, G)
+    else:
+        wsum, E, Fm, G = _tensors_numpy(fc, Nt, up, vp, n)
+    inv = 1.0 / np.maximum(wsum, _TINY)
+    E *= inv
+    Fm *= inv
+    G *= inv
+
+    if smooth:
+        E, Fm, G = _smooth_tensors(F, up, vp, wsum, E, Fm, G, smooth)
+
+    return _eigen(E, Fm, G, up, vp, Nt)
+
+
+def _tensors_numpy(fc: _Faces, Nt, up, vp, n):
+    """Corner-area weighted sums of the face tensors in each vertex frame (up, vp):
+    ``(wsum, E, F, G)``, each (n,)."""
     c0, c1, c2 = fc.cols
     n0, n1, n2 = Nt[:, c0], Nt[:, c1], Nt[:, c2]
     fn = fc.fn_raw / np.maximum(fc.dbl_area, _TINY)
@@ -428,7 +449,6 @@ def principal_curvature(V: FloatArray, F: IntArray, N: FloatArray | None = None,
 
     # Rotate each face frame into its corners' tangent planes and read the tensor in the
     # vertex frame (up, vp): with fu' the rotated fu, up = cos(phi) fu' - sin(phi) fv'.
-    up, vp = _frame3(Nt)
     W = _corner_areas(fc)
     wsum = np.zeros(n)
     E = np.zeros(n)
@@ -447,15 +467,7 @@ def principal_curvature(V: FloatArray, F: IntArray, N: FloatArray | None = None,
         E += np.bincount(cj, weights=w * te, minlength=n)
         Fm += np.bincount(cj, weights=w * tf, minlength=n)
         G += np.bincount(cj, weights=w * tg, minlength=n)
-    inv = 1.0 / np.maximum(wsum, _TINY)
-    E *= inv
-    Fm *= inv
-    G *= inv
-
-    if smooth:
-        E, Fm, G = _smooth_tensors(F, up, vp, wsum, E, Fm, G, smooth)
-
-    return _eigen(E, Fm, G, up, vp, Nt)
+    return wsum, E, Fm, G
 
 
 def _solve_sym3(m00, m01, m02, m11, m12, m22, r0, r1, r2):
@@ -829,3 +841,131 @@ def _borrow_py(F, Vt, N0, u0, v0, h, sol, ok, few, acc):  # pragma: no cover - n
 def _borrow_kernel():
     """The compiled :func:`_borrow_py`, or None without numba."""
     return _compiled(_borrow_py)
+
+
+# The face tensors of :func:`principal_curvature` in one compiled pass over the faces (same
+# arithmetic as :func:`_tensors_numpy` and :func:`_corner_areas`): at a million faces the
+# numpy version spends its time on some hundred (3, m) temporaries.
+
+def _tensor_py(F, Vt, Nt, up, vp, wsum, E, Fm, G):  # pragma: no cover - compiled by numba
+    p = np.empty((3, 3))
+    e = np.empty((3, 3))
+    nv = np.empty((3, 3))
+    l2 = np.empty(3)
+    cot = np.empty(3)
+    W = np.empty(3)
+    for f in range(F.shape[0]):
+        for k in range(3):
+            for d in range(3):
+                p[k, d] = Vt[d, F[f, k]]
+                nv[k, d] = Nt[d, F[f, k]]
+        for d in range(3):  # e_i is the edge opposite corner i
+            e[0, d] = p[2, d] - p[1, d]
+            e[1, d] = p[0, d] - p[2, d]
+            e[2, d] = p[1, d] - p[0, d]
+        for k in range(3):
+            l2[k] = e[k, 0] * e[k, 0] + e[k, 1] * e[k, 1] + e[k, 2] * e[k, 2]
+        # fn_raw = e2 x (-e1)
+        fx = -(e[2, 1] * e[1, 2] - e[2, 2] * e[1, 1])
+        fy = -(e[2, 2] * e[1, 0] - e[2, 0] * e[1, 2])
+        fz = -(e[2, 0] * e[1, 1] - e[2, 1] * e[1, 0])
+        dbl = np.sqrt(fx * fx + fy * fy + fz * fz)
+        degenerate = dbl <= 1e-12 * (l2[0] + l2[1] + l2[2])
+        s = max(dbl, _TINY)
+        fx, fy, fz = fx / s, fy / s, fz / s
+        sx = nv[0, 0] + nv[1, 0] + nv[2, 0]
+        sy = nv[0, 1] + nv[1, 1] + nv[2, 1]
+        sz = nv[0, 2] + nv[1, 2] + nv[2, 2]
+        if fx * sx + fy * sy + fz * sz < 0.0:
+            fx, fy, fz = -fx, -fy, -fz
+        s = max(np.sqrt(l2[0]), _TINY)
+        ux, uy, uz = e[0, 0] / s, e[0, 1] / s, e[0, 2] / s
+        vx = fy * uz - fz * uy
+        vy = fz * ux - fx * uz
+        vz = fx * uy - fy * ux
+        m00 = 0.0
+        m01 = 0.0
+        m11 = 0.0
+        m22 = 0.0
+        r0 = 0.0
+        r1 = 0.0
+        r2 = 0.0
+        for k in range(3):  # edge e_k and the normal change along it
+            a_, b_ = (k + 1) % 3, (k + 2) % 3   # e0: n2 - n1, e1: n0 - n2, e2: n1 - n0
+            dnx = nv[b_, 0] - nv[a_, 0]
+            dny = nv[b_, 1] - nv[a_, 1]
+            dnz = nv[b_, 2] - nv[a_, 2]
+            x = e[k, 0] * ux + e[k, 1] * uy + e[k, 2] * uz
+            y = e[k, 0] * vx + e[k, 1] * vy + e[k, 2] * vz
+            da = dnx * ux + dny * uy + dnz * uz
+            db = dnx * vx + dny * vy + dnz * vz
+            xx, xy, yy = x * x, x * y, y * y
+            m00 += xx
+            m01 += xy
+            m11 += xx + yy
+            m22 += yy
+            r0 += x * da
+            r1 += y * da + x * db
+            r2 += y * db
+        m12 = m01
+        m02 = 0.0
+        c00 = m11 * m22 - m12 * m12
+        c01 = m02 * m12 - m01 * m22
+        c02 = m01 * m12 - m02 * m11
+        c11 = m00 * m22 - m02 * m02
+        c12 = m01 * m02 - m00 * m12
+        c22 = m00 * m11 - m01 * m01
+        det = m00 * c00 + m01 * c01 + m02 * c02
+        scale = max(max(m00, m11), max(m22, _TINY)) ** 3
+        if degenerate or not abs(det) > 1e-14 * scale:
+            qa = 0.0
+            qb = 0.0
+            qc = 0.0
+        else:
+            inv = 1.0 / det
+            qa = -((c00 * r0 + c01 * r1 + c02 * r2) * inv)
+            qb = -((c01 * r0 + c11 * r1 + c12 * r2) * inv)
+            qc = -((c02 * r0 + c12 * r1 + c22 * r2) * inv)
+        # Mixed Voronoi areas of the corners (Meyer et al.).
+        den = 1.0 if degenerate else dbl
+        cot[0] = -(e[1, 0] * e[2, 0] + e[1, 1] * e[2, 1] + e[1, 2] * e[2, 2]) / den
+        cot[1] = -(e[2, 0] * e[0, 0] + e[2, 1] * e[0, 1] + e[2, 2] * e[0, 2]) / den
+        cot[2] = -(e[0, 0] * e[1, 0] + e[0, 1] * e[1, 1] + e[0, 2] * e[1, 2]) / den
+        if degenerate:
+            W[0] = 0.0
+            W[1] = 0.0
+            W[2] = 0.0
+        elif cot[0] < 0.0 or cot[1] < 0.0 or cot[2] < 0.0:
+            quarter = 0.125 * dbl
+            for k in range(3):
+                W[k] = 2.0 * quarter if cot[k] < 0.0 else quarter
+        else:
+            W[0] = (l2[1] * cot[1] + l2[2] * cot[2]) / 8.0
+            W[1] = (l2[2] * cot[2] + l2[0] * cot[0]) / 8.0
+            W[2] = (l2[0] * cot[0] + l2[1] * cot[1]) / 8.0
+        for j in range(3):  # rotate fu into corner j's tangent plane, read the tensor there
+            i = F[f, j]
+            mx, my, mz = nv[j, 0], nv[j, 1], nv[j, 2]
+            kx = fy * mz - fz * my
+            ky = fz * mx - fx * mz
+            kz = fx * my - fy * mx
+            c = fx * mx + fy * my + fz * mz
+            sk = (kx * ux + ky * uy + kz * uz) / max(1.0 + c, 1e-12)
+            rx = c * ux + (ky * uz - kz * uy) + sk * kx
+            ry = c * uy + (kz * ux - kx * uz) + sk * ky
+            rz = c * uz + (kx * uy - ky * ux) + sk * kz
+            cs = up[0, i] * rx + up[1, i] * ry + up[2, i] * rz
+            sn = vp[0, i] * rx + vp[1, i] * ry + vp[2, i] * rz
+            te = cs * (qa * cs - qb * sn) - sn * (qb * cs - qc * sn)
+            tf = sn * (qa * cs - qb * sn) + cs * (qb * cs - qc * sn)
+            tg = sn * (qa * sn + qb * cs) + cs * (qb * sn + qc * cs)
+            w = W[j]
+            wsum[i] += w
+            E[i] += w * te
+            Fm[i] += w * tf
+            G[i] += w * tg
+
+
+def _tensor_kernel():
+    """The compiled :func:`_tensor_py`, or None without numba."""
+    return _compiled(_tensor_py)

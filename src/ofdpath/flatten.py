@@ -188,7 +188,13 @@ def angle_distortion_p95(V: FloatArray, F: IntArray, UV: FloatArray) -> float:
     """95th percentile of |3D angle - UV angle| over all triangle corners, degrees."""
     if len(F) == 0:
         return 0.0
-    d = np.abs(corner_angles(V, F) - corner_angles(UV, F))
+    kern = _flat_kernels() if len(F) >= _NUMBA_MIN else None
+    if kern is not None:
+        d = np.empty((len(F), 3))
+        kern[1](np.ascontiguousarray(V, dtype=np.float64), np.ascontiguousarray(F),
+                np.ascontiguousarray(UV, dtype=np.float64), d)
+    else:
+        d = np.abs(corner_angles(V, F) - corner_angles(UV, F))
     return float(np.degrees(np.percentile(d, 95)))
 
 
@@ -328,12 +334,46 @@ def _good(A: sp.csr_matrix, X: FloatArray, B: FloatArray) -> bool:
     return bool(r <= 1e-8 * scale)
 
 
-def _solve_dirichlet(L: sp.csr_matrix, fixed: IntArray, fixed_uv: FloatArray, free: IntArray,
-                     *, symmetric: bool, solver: str) -> tuple[FloatArray, str]:
-    """Solve L[free, free] X = -L[free, fixed] @ fixed_uv."""
+def _dirichlet_system(L: sp.csr_matrix, fixed: IntArray, fixed_uv: FloatArray,
+                      free: IntArray) -> tuple[sp.csr_matrix, FloatArray]:
+    """``L[free, free]`` and ``-L[free, fixed] @ fixed_uv``."""
     Lc = L.tocsc()
     A = Lc[:, free].tocsr()[free]
     rhs = -(Lc[:, fixed].tocsr()[free] @ fixed_uv)
+    return A, rhs
+
+
+def cotan_system(V: FloatArray, F: IntArray, fixed: IntArray, fixed_uv: FloatArray,
+                 free: IntArray) -> tuple[sp.csr_matrix, FloatArray]:
+    """The Dirichlet problem of :func:`cotan_laplacian` on the ``free`` vertices.
+
+    Returns ``A = L[free, free]`` (sparse, symmetric) and
+    ``rhs = -L[free, fixed] @ fixed_uv``, the same as extracting them from the full matrix.
+    From _NUMBA_MIN faces they are assembled directly, face by face (compiled), without the
+    full matrix or the sparse slicing, which took most of the flattening time apart from the
+    solve at a million faces.
+    """
+    kern = _flat_kernels() if len(F) >= _NUMBA_MIN else None
+    if kern is None:
+        return _dirichlet_system(cotan_laplacian(V, F), fixed, fixed_uv, free)
+    n = len(V)
+    slot = np.full(n, -1, dtype=np.int64)
+    slot[free] = np.arange(len(free))
+    vals = np.zeros((n, fixed_uv.shape[1]))
+    vals[fixed] = fixed_uv
+    indptr, indices, data, rhs = kern[0](np.ascontiguousarray(V, dtype=np.float64),
+                                         np.ascontiguousarray(F, dtype=np.int64), slot,
+                                         len(free), vals)
+    # Every entry sums its faces in face order, so A is exactly symmetric: the CSR arrays are
+    # also its CSC arrays (what the Cholesky solvers take), no conversion needed.
+    A = sp.csc_matrix((data, indices, indptr), shape=(len(free), len(free)))
+    A.has_sorted_indices = True
+    return A, rhs
+
+
+def _solve_dirichlet(A: sp.csr_matrix, rhs: FloatArray, *, symmetric: bool,
+                     solver: str) -> tuple[FloatArray, str]:
+    """Solve A X = rhs (the free block of a Laplacian and its boundary terms)."""
     if symmetric:
         X, name = _solve_spd(A, rhs, solver)
     else:
@@ -347,12 +387,9 @@ def _solve_dirichlet(L: sp.csr_matrix, fixed: IntArray, fixed_uv: FloatArray, fr
 
 def _check_reaches_loop(F: IntArray, n: int, loop: IntArray) -> None:
     """Raise MeshError when a connected part of the mesh does not touch the outer loop."""
-    from scipy.sparse.csgraph import connected_components
+    from ofdpath.graph import components
 
-    a = F.ravel()
-    b = np.roll(F, -1, axis=1).ravel()
-    g = sp.csr_matrix((np.ones(len(a), dtype=np.int8), (a, b)), shape=(n, n))
-    ncomp, lab = connected_components(g, directed=False)
+    ncomp, lab = components(F.ravel(), np.roll(F, -1, axis=1).ravel(), n)
     if ncomp == 1:
         return
     used = np.zeros(ncomp, dtype=bool)
@@ -442,19 +479,20 @@ def harmonic(V: FloatArray, F: IntArray, outer_loop: IntArray, *, boundary: str 
     uv = np.zeros((n, 2))
     uv[loop] = fixed_uv
 
-    def solve(L, symmetric):
+    def solve(system, symmetric):
         if len(free) == 0:
             return uv.copy(), "none"
-        X, name = _solve_dirichlet(L, loop, fixed_uv, free, symmetric=symmetric, solver=solver)
+        X, name = _solve_dirichlet(*system(), symmetric=symmetric, solver=solver)
         out = uv.copy()
         out[free] = X
         return out, name
 
-    uv_c, name = solve(cotan_laplacian(V, F), True)
+    uv_c, name = solve(lambda: cotan_system(V, F, loop, fixed_uv, free), True)
     flipped = int(np.count_nonzero(signed_areas_2d(uv_c, F) < 0))
     method, fallback, final = "harmonic-cotan", False, uv_c
     if flipped:
-        uv_m, name = solve(meanvalue_laplacian(V, F), False)
+        uv_m, name = solve(lambda: _dirichlet_system(meanvalue_laplacian(V, F), loop, fixed_uv,
+                                                     free), False)
         flipped = int(np.count_nonzero(signed_areas_2d(uv_m, F) < 0))
         method, fallback, final = "harmonic-meanvalue", True, uv_m
     return Flattening(uv=final, method=method, boundary=boundary, flipped=flipped,
@@ -1017,3 +1055,143 @@ def _numba_kernels():
     loc = numba.njit(cache=True, parallel=True)(_locate_py)
     _KERNELS.append((fill, loc))
     return _KERNELS[0]
+
+
+# ----------------------------------------------------------------------------- compiled
+# Assembly of the cotangent Dirichlet system and the corner-angle distortion in one pass over
+# the faces each (numba, cached on disk); used from _NUMBA_MIN faces. Same arithmetic as
+# cotan_laplacian / _dirichlet_system and corner_angles.
+
+_NUMBA_MIN = 20000
+
+
+def _cotan_system_py(V, F, slot, nfree, vals):  # pragma: no cover - compiled by numba
+    m = F.shape[0]
+    d = vals.shape[1]
+    w = np.empty((m, 3))
+    for f in range(m):
+        i0, i1, i2 = F[f, 0], F[f, 1], F[f, 2]
+        e0x, e0y, e0z = V[i2, 0] - V[i1, 0], V[i2, 1] - V[i1, 1], V[i2, 2] - V[i1, 2]
+        e1x, e1y, e1z = V[i0, 0] - V[i2, 0], V[i0, 1] - V[i2, 1], V[i0, 2] - V[i2, 2]
+        e2x, e2y, e2z = V[i1, 0] - V[i0, 0], V[i1, 1] - V[i0, 1], V[i1, 2] - V[i0, 2]
+        l0 = e0x * e0x + e0y * e0y + e0z * e0z
+        l1 = e1x * e1x + e1y * e1y + e1z * e1z
+        l2 = e2x * e2x + e2y * e2y + e2z * e2z
+        cx = e1y * e2z - e1z * e2y
+        cy = e1z * e2x - e1x * e2z
+        cz = e1x * e2y - e1y * e2x
+        twice_area = np.sqrt(cx * cx + cy * cy + cz * cz)
+        floor = 1e-10 * np.sqrt(max(max(l0 * l1, l1 * l2), l2 * l0)) + 1e-300
+        inv = 0.5 / max(twice_area, floor)
+        w[f, 0] = -(e1x * e2x + e1y * e2y + e1z * e2z) * inv
+        w[f, 1] = -(e2x * e0x + e2y * e0y + e2z * e0z) * inv
+        w[f, 2] = -(e0x * e1x + e0y * e1y + e0z * e1z) * inv
+    # Entries per free row (duplicates included), the diagonal and the boundary terms.
+    cnt = np.zeros(nfree, dtype=np.int64)
+    diag = np.zeros(nfree)
+    rhs = np.zeros((nfree, d))
+    for f in range(m):
+        for c in range(3):
+            a, b = F[f, (c + 1) % 3], F[f, (c + 2) % 3]
+            for t in range(2):
+                r, q = (a, b) if t == 0 else (b, a)
+                sr = slot[r]
+                if sr < 0:
+                    continue
+                diag[sr] += w[f, c]
+                if slot[q] >= 0:
+                    cnt[sr] += 1
+                else:
+                    for k in range(d):
+                        rhs[sr, k] += w[f, c] * vals[q, k]
+    start = np.empty(nfree + 1, dtype=np.int64)
+    start[0] = 0
+    for r in range(nfree):
+        start[r + 1] = start[r] + cnt[r] + 1
+    cols = np.empty(start[nfree], dtype=np.int64)
+    data = np.empty(start[nfree])
+    fill = np.zeros(nfree, dtype=np.int64)
+    for f in range(m):
+        for c in range(3):
+            a, b = F[f, (c + 1) % 3], F[f, (c + 2) % 3]
+            for t in range(2):
+                r, q = (a, b) if t == 0 else (b, a)
+                sr, sq = slot[r], slot[q]
+                if sr < 0 or sq < 0:
+                    continue
+                fill[sr] += 1
+                pos = start[sr] + fill[sr]
+                cols[pos] = sq
+                data[pos] = -w[f, c]
+    # Each row: the diagonal, then a stable insertion sort by column and the duplicates summed.
+    out_cnt = np.zeros(nfree, dtype=np.int64)
+    for r in range(nfree):
+        lo, hi = start[r], start[r + 1]
+        cols[lo] = r
+        data[lo] = diag[r]
+        for p in range(lo + 1, hi):
+            cp, vp = cols[p], data[p]
+            j = p - 1
+            while j >= lo and cols[j] > cp:
+                cols[j + 1] = cols[j]
+                data[j + 1] = data[j]
+                j -= 1
+            cols[j + 1] = cp
+            data[j + 1] = vp
+        k = lo
+        for p in range(lo + 1, hi):
+            if cols[p] == cols[k]:
+                data[k] += data[p]
+            else:
+                k += 1
+                cols[k] = cols[p]
+                data[k] = data[p]
+        out_cnt[r] = k - lo + 1
+    indptr = np.empty(nfree + 1, dtype=np.int32)
+    indptr[0] = 0
+    for r in range(nfree):
+        indptr[r + 1] = indptr[r] + out_cnt[r]
+    indices = np.empty(indptr[nfree], dtype=np.int32)
+    values = np.empty(indptr[nfree])
+    for r in range(nfree):
+        for p in range(out_cnt[r]):
+            indices[indptr[r] + p] = cols[start[r] + p]
+            values[indptr[r] + p] = data[start[r] + p]
+    return indptr, indices, values, rhs
+
+
+def _angle(ax, ay, az, bx, by, bz):  # pragma: no cover - compiled by numba
+    cx = ay * bz - az * by
+    cy = az * bx - ax * bz
+    cz = ax * by - ay * bx
+    return np.arctan2(np.sqrt(cx * cx + cy * cy + cz * cz), ax * bx + ay * by + az * bz)
+
+
+def _angle_diff_py(V, F, UV, out):  # pragma: no cover - compiled by numba
+    for f in range(F.shape[0]):
+        for c in range(3):
+            i, j, k = F[f, c], F[f, (c + 1) % 3], F[f, (c + 2) % 3]
+            a3 = _angle_jit(V[j, 0] - V[i, 0], V[j, 1] - V[i, 1], V[j, 2] - V[i, 2],
+                            V[k, 0] - V[i, 0], V[k, 1] - V[i, 1], V[k, 2] - V[i, 2])
+            a2 = _angle_jit(UV[j, 0] - UV[i, 0], UV[j, 1] - UV[i, 1], 0.0,
+                            UV[k, 0] - UV[i, 0], UV[k, 1] - UV[i, 1], 0.0)
+            out[f, c] = abs(a3 - a2)
+
+
+_angle_jit = _angle
+_FLAT: list = []
+
+
+def _flat_kernels():
+    """(cotan_system, angle_diff) compiled with numba, or None when numba is not importable."""
+    global _angle_jit
+    if not _FLAT:
+        try:
+            import numba
+        except ImportError:  # pragma: no cover - numba is a dependency
+            _FLAT.append(None)
+        else:
+            _angle_jit = numba.njit(cache=True, inline="always")(_angle)
+            _FLAT.append((numba.njit(cache=True)(_cotan_system_py),
+                          numba.njit(cache=True)(_angle_diff_py)))
+    return _FLAT[0]

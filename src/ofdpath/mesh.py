@@ -41,6 +41,7 @@ from typing import Any
 
 import numpy as np
 
+from ofdpath import graph
 from ofdpath._types import BoolArray, FloatArray, IntArray
 from ofdpath.errors import ConfigError, MeshError
 
@@ -631,22 +632,8 @@ def _sorted_rows(F: IntArray) -> IntArray:
 
 
 def _group(key: IntArray) -> tuple[IntArray, IntArray]:
-    """Group equal keys: ``(inverse, first)``.
-
-    ``inverse[i]`` is the group of ``key[i]``; groups are numbered in the order of their first
-    occurrence, and ``first[g]`` is the index of that occurrence (so ``key[first]`` are the
-    distinct keys in file order, and no duplicates gives the identity).
-    """
-    if len(key) == 0:
-        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
-    _, first, inverse = np.unique(key, return_index=True, return_inverse=True)
-    if len(first) == len(key):
-        return np.arange(len(key)), np.arange(len(key))
-    # np.unique numbers groups by key; renumber them by first occurrence.
-    rank_order = np.argsort(first)
-    rank = np.empty(len(first), dtype=np.int64)
-    rank[rank_order] = np.arange(len(first))
-    return rank[inverse.ravel()], first[rank_order]
+    """Group equal keys: ``(inverse, first)``, numbered by first occurrence (:func:`graph.group`)."""
+    return graph.group(key)
 
 
 def _row_keys(A: IntArray) -> IntArray:
@@ -701,24 +688,19 @@ class _Topology:
         a = F.ravel()
         b = F[:, [1, 2, 0]].ravel()
         lo, hi = np.minimum(a, b), np.maximum(a, b)
-        key = lo * np.int64(n) + hi
-        order = np.argsort(key)
-        ks = key[order]
-        new = np.empty(len(ks), dtype=bool)
-        new[0] = True
-        np.not_equal(ks[1:], ks[:-1], out=new[1:])
-        start = np.flatnonzero(new)
-        counts = np.diff(np.r_[start, len(ks)])
-        grp = np.cumsum(new) - 1  # edge of each sorted half-edge
-        self.edges = np.column_stack([lo[order[start]], hi[order[start]]])
+        grp, first = graph.group(lo * np.int64(n) + hi)   # edge of each half-edge
+        counts = np.bincount(grp, minlength=len(first))
+        self.edges = np.column_stack([lo[first], hi[first]])
         self.counts = counts
-        two = start[counts == 2]
-        self.pair = np.column_stack([order[two], order[two + 1]])
-        # Every half-edge on an edge with 2+ faces, with the first half-edge of its edge.
-        later = ~new
-        later &= counts[grp] >= 2
-        self.joined = np.column_stack([order[start[grp[later]]], order[later]])
-        self.boundary_halfedges = order[start[counts == 1]]
+        # Every half-edge after the first on its edge (so on an edge with 2+ faces), with the
+        # first half-edge of its edge.
+        later = np.flatnonzero(np.arange(len(grp)) != first[grp])
+        self.joined = np.column_stack([first[grp[later]], later])
+        second = np.empty(len(first), dtype=np.int64)
+        second[grp[later]] = later          # well defined where an edge has exactly two
+        two = np.flatnonzero(counts == 2)
+        self.pair = np.column_stack([first[two], second[two]])
+        self.boundary_halfedges = first[counts == 1]
         self.start_v = a
         self.end_v = b
 
@@ -754,9 +736,6 @@ def _split_pinches(V: FloatArray, F: IntArray, Forig: IntArray,
     n_split : number of vertices added by splitting
     n_pinch : number of pinch vertices present in the file itself
     """
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
     m = len(F)
     if len(topo.joined) == 0:  # no shared edge at all: every vertex of every face is its own fan
         h1 = h2 = np.zeros(0, dtype=np.int64)
@@ -768,8 +747,7 @@ def _split_pinches(V: FloatArray, F: IntArray, Forig: IntArray,
     same = topo.start_v[h1] == topo.start_v[h2]  # inconsistent winding across this edge
     u = np.r_[s1, e1]
     v = np.r_[np.where(same, s2, e2), np.where(same, e2, s2)]
-    g = coo_matrix((np.ones(len(u), dtype=np.int8), (u, v)), shape=(3 * m, 3 * m))
-    n_fan, lab = connected_components(g, directed=False)
+    n_fan, lab = graph.components(u, v, 3 * m)
     if n_fan == len(V):
         return F, V, 0, 0
     corner_v = F.ravel()
@@ -798,12 +776,8 @@ def _split_pinches(V: FloatArray, F: IntArray, Forig: IntArray,
 
 def _count_components(F: IntArray, topo: _Topology) -> int:
     """Connected components of faces joined across any shared edge."""
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
     f1, f2 = topo.joined[:, 0] // 3, topo.joined[:, 1] // 3
-    g = coo_matrix((np.ones(len(f1), dtype=np.int8), (f1, f2)), shape=(len(F), len(F)))
-    return int(connected_components(g, directed=False)[0])
+    return graph.components(f1, f2, len(F))[0]
 
 
 def _components_and_winding(F: IntArray, topo: _Topology) -> tuple[IntArray, BoolArray, bool]:
@@ -820,20 +794,15 @@ def _components_and_winding(F: IntArray, topo: _Topology) -> tuple[IntArray, Boo
     flip : (m,) bool faces to reverse
     orientable : bool
     """
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
     m = len(F)
     f1, f2 = topo.pair[:, 0] // 3, topo.pair[:, 1] // 3
     same = topo.start_v[topo.pair[:, 0]] == topo.start_v[topo.pair[:, 1]]
     if not same.any():
-        g = coo_matrix((np.ones(len(f1), dtype=np.int8), (f1, f2)), shape=(m, m))
-        _, comp = connected_components(g, directed=False)
-        return comp.astype(np.int64), np.zeros(m, dtype=bool), True
+        _, comp = graph.components(f1, f2, m)
+        return comp, np.zeros(m, dtype=bool), True
     u = np.r_[f1, f1 + m]
     v = np.r_[np.where(same, f2 + m, f2), np.where(same, f2, f2 + m)]
-    g = coo_matrix((np.ones(len(u), dtype=np.int8), (u, v)), shape=(2 * m, 2 * m))
-    _, lab = connected_components(g, directed=False)
+    _, lab = graph.components(u, v, 2 * m)
     lp, lm = lab[:m], lab[m:]
     if (lp == lm).any():
         return np.zeros(m, dtype=np.int64), np.zeros(m, dtype=bool), False
@@ -863,11 +832,7 @@ def _boundary_loops(V: FloatArray, F: IntArray, topo: _Topology) -> list[IntArra
     ia, ib = inv[: len(a)], inv[len(a):]
     nxt = np.arange(k)
     nxt[ia] = ib
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
-    g = coo_matrix((np.ones(k, dtype=np.int8), (ia, ib)), shape=(k, k))
-    n_loop, lab = connected_components(g, directed=False)
+    n_loop, lab = graph.components(ia, ib, k)
     # List ranking by pointer jumping: cut each cycle before its smallest vertex and count
     # the steps to the cut.
     start = np.full(n_loop, k, dtype=np.int64)
