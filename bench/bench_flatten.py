@@ -5,7 +5,9 @@ Run: ``.venv/bin/python bench/bench_flatten.py [--sizes 200000 1000000] [--point
 Table 1 compares solvers on the same interior system L_II X = -L_IB U_B (two right-hand sides)
 of a height-field grid and of a sphere cap (Delaunay, irregular vertex order): scipy ``spsolve``
 (SuperLU), cholespy (CHOLMOD), libigl ``min_quad_with_fixed`` on the reduced system (Eigen's
-sparse Cholesky) and libigl ``harmonic`` (which builds its own Laplacian). Table 2 times
+sparse Cholesky), libigl ``harmonic`` (which builds its own Laplacian) and ours,
+``ofdpath.cholesky`` (nested dissection + multifrontal, what ``harmonic`` uses from 20k
+unknowns; its numba kernels are loaded once before timing). Table 2 times
 ``harmonic`` + ``SurfaceMap`` build + ``locate`` of random UV points.
 """
 
@@ -18,6 +20,7 @@ import time
 import numpy as np
 import scipy.sparse.linalg as spla
 
+from ofdpath import cholesky
 from ofdpath import flatten as fl
 from ofdpath.surfaces import height_field, sphere_cap
 
@@ -45,6 +48,12 @@ def cap_mesh(n_tri: int):
     return V, F, fl.boundary_loops_from_faces(F)[0]
 
 
+def _tiny():
+    import scipy.sparse as sp
+
+    return sp.csr_matrix(np.eye(3) * 2.0), np.zeros((3, 3))
+
+
 def solver_table(sizes):
     import igl
     from cholespy import CholeskySolverD, MatrixType
@@ -53,7 +62,8 @@ def solver_table(sizes):
     print("(a shared machine: CPU time is the steadier figure)")
     print(f"{'mesh':>5} {'triangles':>10} {'unknowns':>9} | {'laplacian':>11} | "
           f"{'scipy spsolve':>13} | {'cholespy':>11} | {'libigl mqwf':>11} | "
-          f"{'igl.harmonic':>12} | {'max |dx|':>8}")
+          f"{'igl.harmonic':>12} | {'multifrontal':>12} | {'max |dx|':>8}")
+    cholesky.factor(*_tiny())   # numba: compile or load the cache, not part of any row
     for m in sizes:
         for kind, build in (("grid", grid_mesh), ("cap", cap_mesh)):
             V, F, loop = build(m)
@@ -77,12 +87,14 @@ def solver_table(sizes):
             x_mq, w_mq, c_mq = timed(igl.min_quad_with_fixed, A.tocsc(), -b,
                                      np.zeros(0, dtype=np.int64), np.zeros((0, 2)), pd=True)
             z_h, w_h, c_h = timed(igl.harmonic, V, F, loop, ub, 1)
+            x_mf, w_mf, c_mf = timed(lambda: cholesky.factor(A, V[free]).solve(b))
             dx = max(np.abs(x_ch - x_sp).max(), np.abs(x_mq - x_sp).max(),
-                     np.abs(z_h[free] - x_sp).max())
+                     np.abs(z_h[free] - x_sp).max(), np.abs(x_mf - x_sp).max())
             cell = "{:>5.2f}/{:<5.2f}"
             print(f"{kind:>5} {len(F):>10} {len(free):>9} | {cell.format(w_lap, c_lap):>11} | "
                   f"{cell.format(w_sp, c_sp):>13} | {cell.format(w_ch, c_ch):>11} | "
-                  f"{cell.format(w_mq, c_mq):>11} | {cell.format(w_h, c_h):>12} | {dx:>8.1e}",
+                  f"{cell.format(w_mq, c_mq):>11} | {cell.format(w_h, c_h):>12} | "
+                  f"{cell.format(w_mf, c_mf):>12} | {dx:>8.1e}",
                   flush=True)
 
 

@@ -26,7 +26,10 @@ from ofdpath._types import BoolArray, FloatArray, IntArray
 from ofdpath.errors import ConfigError, MeshError
 
 BOUNDARIES = ("circle", "square")
-SOLVERS = ("auto", "libigl", "cholespy", "scipy")
+SOLVERS = ("auto", "multifrontal", "libigl", "cholespy", "scipy")
+# From this many unknowns "auto" starts with our multifrontal Cholesky (bench/bench_flatten.py:
+# below it libigl is as fast and its factorisation has no numba start-up).
+MULTIFRONTAL_MIN = 20000
 
 
 @dataclass(frozen=True)
@@ -48,7 +51,8 @@ class Flattening:
     angle_distortion_p95 : float
         95th percentile over all triangle corners of |3D angle - UV angle|, degrees.
     solver : str
-        Linear solver that produced ``uv``: ``"libigl"``, ``"cholespy"``, ``"scipy-superlu"``
+        Linear solver that produced ``uv``: ``"multifrontal"``, ``"libigl"``, ``"cholespy"``,
+        ``"scipy-superlu"``
         (cotangent weights) or ``"scipy-splu"`` (mean-value weights, not symmetric).
     """
 
@@ -291,14 +295,27 @@ def boundary_positions(V: FloatArray, loop: IntArray, *, boundary: str = "circle
 # ----------------------------------------------------------------------------- solvers
 
 
-def _solve_spd(A: sp.csr_matrix, B: FloatArray, solver: str) -> tuple[FloatArray, str]:
+def _solve_spd(A: sp.spmatrix, B: FloatArray, solver: str,
+               P: FloatArray | None = None) -> tuple[FloatArray, str]:
     """Solve A X = B for a symmetric positive definite A.
 
-    ``auto`` tries libigl (Eigen's sparse Cholesky), then cholespy (CHOLMOD), then SuperLU: that
-    order follows bench/bench_flatten.py, where libigl needed the least time at 200k and 1M
-    triangles. A result that is not finite or leaves a large residual goes to the next solver.
+    ``auto`` tries, in the order of bench/bench_flatten.py's figures: from MULTIFRONTAL_MIN
+    unknowns with positions ``P``, our nested-dissection multifrontal Cholesky
+    (:mod:`ofdpath.cholesky`); then libigl (Eigen's simplicial Cholesky), cholespy (CHOLMOD)
+    and SuperLU. A result that is not finite or leaves a large residual goes to the next
+    solver.
     """
     B = np.ascontiguousarray(B, dtype=np.float64)
+    if P is not None and (solver == "multifrontal" or
+                          (solver == "auto" and A.shape[0] >= MULTIFRONTAL_MIN)):
+        try:
+            from ofdpath import cholesky
+
+            X = cholesky.factor(A, P).solve(B)
+            if X.shape == B.shape and _good(A, X, B):
+                return X, "multifrontal"
+        except (ImportError, np.linalg.LinAlgError):
+            pass
     if solver in ("auto", "libigl"):
         try:
             import igl
@@ -372,10 +389,11 @@ def cotan_system(V: FloatArray, F: IntArray, fixed: IntArray, fixed_uv: FloatArr
 
 
 def _solve_dirichlet(A: sp.csr_matrix, rhs: FloatArray, *, symmetric: bool,
-                     solver: str) -> tuple[FloatArray, str]:
-    """Solve A X = rhs (the free block of a Laplacian and its boundary terms)."""
+                     solver: str, P: FloatArray | None = None) -> tuple[FloatArray, str]:
+    """Solve A X = rhs (the free block of a Laplacian and its boundary terms); ``P`` are the
+    free vertices' positions (for the multifrontal solver's dissection)."""
     if symmetric:
-        X, name = _solve_spd(A, rhs, solver)
+        X, name = _solve_spd(A, rhs, solver, P)
     else:
         X = spla.splu(A.tocsc()).solve(rhs)
         name = "scipy-splu"
@@ -420,8 +438,10 @@ def harmonic(V: FloatArray, F: IntArray, outer_loop: IntArray, *, boundary: str 
         vertices are fixed by arc length onto the unit circle (``loop[0]`` at angle 0) or the unit
         square [0, 1]^2. Other boundary loops (holes) stay free (natural boundary).
     boundary : ``"circle"`` or ``"square"``
-    solver : ``"auto"`` (libigl, then cholespy, then SuperLU), ``"libigl"``, ``"cholespy"`` or
-        ``"scipy"``; a named solver that fails falls back to SuperLU.
+    solver : ``"auto"`` (the multifrontal Cholesky of :mod:`ofdpath.cholesky` from
+        MULTIFRONTAL_MIN free vertices, else libigl; then cholespy, then SuperLU),
+        ``"multifrontal"``, ``"libigl"``, ``"cholespy"`` or ``"scipy"``; a named solver that
+        fails falls back to the next in that order.
 
     Returns
     -------
@@ -482,7 +502,7 @@ def harmonic(V: FloatArray, F: IntArray, outer_loop: IntArray, *, boundary: str 
     def solve(system, symmetric):
         if len(free) == 0:
             return uv.copy(), "none"
-        X, name = _solve_dirichlet(*system(), symmetric=symmetric, solver=solver)
+        X, name = _solve_dirichlet(*system(), symmetric=symmetric, solver=solver, P=V[free])
         out = uv.copy()
         out[free] = X
         return out, name
