@@ -203,7 +203,27 @@ def _dissect_py(P, indptr, indices, leaf):  # pragma: no cover - compiled by num
         for i in range(size):
             vals[i] = P[perm[lo + i], axis]
         mid = size // 2
-        med = np.partition(vals, mid)[mid]
+        # The median by selection (Hoare), in place on vals; np.partition compiles for seconds.
+        left, rgt = 0, size - 1
+        while left < rgt:
+            pivot = vals[(left + rgt) // 2]
+            i, j = left, rgt
+            while i <= j:
+                while vals[i] < pivot:
+                    i += 1
+                while vals[j] > pivot:
+                    j -= 1
+                if i <= j:
+                    vals[i], vals[j] = vals[j], vals[i]
+                    i += 1
+                    j -= 1
+            if mid <= j:
+                rgt = j
+            elif mid >= i:
+                left = i
+            else:
+                break
+        med = vals[mid]
         # The mid points below the median (ties at it filled in input order) go left.
         nb = 0
         for i in range(size):
@@ -287,7 +307,29 @@ def _symbolic_py(order, kids, kid_ptr, lo, hi, indptr, indices, n):  # pragma: n
                     mark[r] = k
                     scratch[cnt] = r
                     cnt += 1
-        rows = np.sort(scratch[:cnt])
+        # Heap sort of scratch[:cnt] (np.sort would add seconds of compilation).
+        for root0 in range(cnt // 2 - 1, -1, -1):
+            root = root0
+            while 2 * root + 1 < cnt:
+                ch = 2 * root + 1
+                if ch + 1 < cnt and scratch[ch + 1] > scratch[ch]:
+                    ch += 1
+                if scratch[root] >= scratch[ch]:
+                    break
+                scratch[root], scratch[ch] = scratch[ch], scratch[root]
+                root = ch
+        for end in range(cnt - 1, 0, -1):
+            scratch[0], scratch[end] = scratch[end], scratch[0]
+            root = 0
+            while 2 * root + 1 < end:
+                ch = 2 * root + 1
+                if ch + 1 < end and scratch[ch + 1] > scratch[ch]:
+                    ch += 1
+                if scratch[root] >= scratch[ch]:
+                    break
+                scratch[root], scratch[ch] = scratch[ch], scratch[root]
+                root = ch
+        rows = scratch[:cnt]
         if w + cnt > upd.shape[0]:
             grown = np.empty(2 * (w + cnt), dtype=np.int64)
             grown[:w] = upd[:w]
