@@ -65,9 +65,17 @@ def test_compare_rows_and_improvement(compared):
         # The formula on the times as written, rounded to 0.01 %.
         assert r["improvement_pct"] == pytest.approx(want, abs=0.0051)
     md = (out / "compare.md").read_text()
-    assert md.count("\n") == len(rows) + 2
+    table = [ln for ln in md.splitlines() if ln.startswith("|")]
+    assert len(table) == len(rows) + 2
     for r in rows:
         assert f"| {r['strategy']}" in md
+    # One lower bound for the surface; no row (auto included) beats it.
+    floor = rows[0]["time_floor_s"]
+    assert floor > 0 and all(r["time_floor_s"] == floor for r in rows)
+    for r in rows:
+        assert 0 < r["floor_ratio"] <= 1.0
+        assert r["floor_ratio"] == pytest.approx(floor / r["time_s"], abs=1e-4)
+    assert f"Lower bound of the cutting time on this surface: {floor:.1f} s" in md
 
 
 def test_improvement_formula():

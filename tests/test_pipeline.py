@@ -145,6 +145,15 @@ def test_plane_keeps_the_strip_width():
     assert res.verify.scallop_ok_fraction == 1.0
     assert res.summary()["toolpath"]["spacing_factor"] == 1.0
     assert not any(n.startswith("slack:") for n in res.notes)
+    # The time floor is exact on a plane: area / sqrt(8 h r) / F0; the program's cutting
+    # time stays above it (its tracks are at most one strip width apart) and near it.
+    t = res.config.tool
+    area = float(res.mesh.face_areas.sum())
+    floor = area / np.sqrt(8 * t.scallop_mm * t.radius_mm) / t.feed_mm_s
+    assert abs(res.time_floor_s - floor) < 1e-9 * floor
+    tp = res.summary()["toolpath"]
+    assert floor <= tp["cut_time_s"] < 1.25 * floor
+    assert tp["floor_ratio"] == round(floor / tp["time_s"], 4)
 
 
 def test_no_widening_without_clear_slack():

@@ -58,6 +58,7 @@ class Plan:
     chosen: Any = None
     regions: list = dc_field(default_factory=list)
     _distance: Any = None
+    _floor: Any = None
 
     @property
     def distance(self):
@@ -67,6 +68,16 @@ class Plan:
 
             self._distance = MeshDistance(self.mesh.V, self.mesh.F)
         return self._distance
+
+    @property
+    def time_floor_s(self) -> float:
+        """Lower bound of the cutting time of any program on this surface
+        (:func:`timing.time_floor` of the feed field), s."""
+        if self._floor is None:
+            from ofdpath.timing import time_floor
+
+            self._floor = time_floor(self.mesh.V, self.mesh.F, self.feed.mrr)
+        return self._floor
 
     def summary(self) -> dict:
         det = self.detection
@@ -131,6 +142,8 @@ class Plan:
                 "retracts": int(np.sum(self.link == 2)),
                 "safe_z_mm": _r(self.safe_z_mm, 3),
                 "spacing_factor": _r(getattr(self.chosen, "width_factor", 1.0), 3),
+                "time_floor_s": _r(self.time_floor_s, 3),
+                "floor_ratio": _r(self.time_floor_s / tp.time_s if tp.time_s else None, 4),
             },
             "verify": self.verify.to_json() if self.verify is not None else None,
             "timings_s": {k: round(v, 3) for k, v in self.timings_s.items()},

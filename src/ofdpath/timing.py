@@ -346,3 +346,34 @@ def _accel_times(machine: Machine, j: np.ndarray, length: np.ndarray, feed: np.n
         tt = trapezoid_time(np.abs(dj[still]), machine.vmax, am)
         ta[still] = np.nan_to_num(tt, nan=0.0).max(axis=1)
     return ta
+
+
+def time_floor(V: FloatArray, F: IntArray, mrr_mm2_s: FloatArray) -> float:
+    """A lower bound of the cutting time of any finishing program on the surface, seconds.
+
+    Each vertex owns a third of its faces' area ``a_v``; at best it is cut at the largest
+    removal rate any feed direction offers there, ``MRR*_v = w(f*) F(f*)`` (eq 2.1-2.2: the
+    OFD maximises it), so no toolpath whose tracks keep within eq 2.1's strip width removes
+    the surface faster: ``T >= sum_v a_v / MRR*_v``. Links, retracts and rapids come on top.
+    Vertices where the ball does not fit (MRR NaN) are left out, as the programs leave them.
+
+    Parameters
+    ----------
+    V : (n, 3) float64, mm
+    F : (m, 3) int64
+    mrr_mm2_s : (n,) float64, the feed field's ``mrr`` (mm^2/s)
+
+    Examples
+    --------
+    >>> from ofdpath.surfaces import plane
+    >>> V, F = plane(10.0, 11)                 # 10 x 10 mm
+    >>> round(time_floor(V, F, np.full(len(V), 2.0)), 9)   # 100 mm^2 at 2 mm^2/s
+    50.0
+    """
+    V = np.asarray(V, dtype=np.float64)
+    F = np.asarray(F, dtype=np.int64)
+    mrr = np.asarray(mrr_mm2_s, dtype=np.float64)
+    a = 0.5 * np.linalg.norm(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]), axis=1)
+    area_v = np.bincount(F.ravel(), weights=np.repeat(a / 3.0, 3), minlength=len(V))
+    ok = np.isfinite(mrr) & (mrr > 0)
+    return float(np.sum(area_v[ok] / mrr[ok]))

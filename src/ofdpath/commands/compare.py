@@ -112,6 +112,8 @@ def compare(mesh, config, strategies, *, progress=None, axis_modes=AXIS_ROWS) ->
         row["reachable_fraction"] = v.get("reachable_fraction")
         row["width_factor"] = p.width_factor
         row["ok"] = p.verify is None or p.verify.passed
+        row["time_floor_s"] = round(result.time_floor_s, 3)
+        row["floor_ratio"] = round(result.time_floor_s / row["time_s"], 4) if row["time_s"] else None
         row["wall_s"] = round(wall, 3)
         row["stages_s"] = {k: round(v, 3) for k, v in tm.items()}
         row["notes"] = nt
@@ -137,6 +139,14 @@ def table_markdown(rows: list[dict]) -> str:
             f"{f(None if ok is None else 100 * ok, '.2f')} | {f(r['max_gouge_mm'], '.3f')} | "
             f"{f(r.get('max_tilt_deg'), '.1f')} | {f(r.get('rotary_travel_deg'), '.0f')} | "
             f"{f(r['improvement_pct'], '.1f')} |")
+    floor = rows[0].get("time_floor_s") if rows else None
+    if floor:
+        lines += ["", f"Lower bound of the cutting time on this surface: {floor:.1f} s (every point "
+                  "cut at its largest removal rate with eq 2.1's strip width, eq 2.2; links "
+                  "excluded). A program keeping that width improves on a row by at most "
+                  "100 (1 - bound / time) %: "
+                  + ", ".join(f"{r['strategy']} {100 * (1 - floor / r['time_s']):.1f} %"
+                              for r in rows if r['time_s']) + "."]
     return "\n".join(lines) + "\n"
 
 
