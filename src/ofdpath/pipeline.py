@@ -571,7 +571,9 @@ REPAIR_FACTORS = (0.9, 0.8, 0.7)
 # Where the simulation finds clear slack (nearly every sample within h) the spacing is widened
 # by these factors in turn while the simulated program still meets both bars: eq 2.1 and the
 # strategies' safety margins are conservative on some surfaces, and the bar is the simulation.
-WIDEN_FACTORS = (1.05, 1.1)
+# The steps stop at the first that misses a bar or is no faster (on the crown 19.stl the SFC
+# still meets the bar at 1.3 x and not at 1.35 x).
+WIDEN_FACTORS = (1.05, 1.1, 1.2, 1.3, 1.4, 1.5)
 WIDEN_FROM_OK = 0.999
 
 
