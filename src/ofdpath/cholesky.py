@@ -279,6 +279,21 @@ def _dissect_py(P, indptr, indices, leaf):  # pragma: no cover - compiled by num
     return perm, nodes, count
 
 
+def _sift(a, root, end):  # pragma: no cover - compiled by numba
+    """Sift a[root] down the max-heap a[:end]."""
+    while 2 * root + 1 < end:
+        ch = 2 * root + 1
+        if ch + 1 < end and a[ch + 1] > a[ch]:
+            ch += 1
+        if a[root] >= a[ch]:
+            return
+        a[root], a[ch] = a[ch], a[root]
+        root = ch
+
+
+_sift_jit = _sift
+
+
 def _symbolic_py(order, kids, kid_ptr, lo, hi, indptr, indices, n):  # pragma: no cover
     """Update rows of every node: its own columns' rows past it, and its children's."""
     K = lo.shape[0]
@@ -308,27 +323,11 @@ def _symbolic_py(order, kids, kid_ptr, lo, hi, indptr, indices, n):  # pragma: n
                     scratch[cnt] = r
                     cnt += 1
         # Heap sort of scratch[:cnt] (np.sort would add seconds of compilation).
-        for root0 in range(cnt // 2 - 1, -1, -1):
-            root = root0
-            while 2 * root + 1 < cnt:
-                ch = 2 * root + 1
-                if ch + 1 < cnt and scratch[ch + 1] > scratch[ch]:
-                    ch += 1
-                if scratch[root] >= scratch[ch]:
-                    break
-                scratch[root], scratch[ch] = scratch[ch], scratch[root]
-                root = ch
+        for root in range(cnt // 2 - 1, -1, -1):
+            _sift_jit(scratch, root, cnt)
         for end in range(cnt - 1, 0, -1):
             scratch[0], scratch[end] = scratch[end], scratch[0]
-            root = 0
-            while 2 * root + 1 < end:
-                ch = 2 * root + 1
-                if ch + 1 < end and scratch[ch + 1] > scratch[ch]:
-                    ch += 1
-                if scratch[root] >= scratch[ch]:
-                    break
-                scratch[root], scratch[ch] = scratch[ch], scratch[root]
-                root = ch
+            _sift_jit(scratch, 0, end)
         rows = scratch[:cnt]
         if w + cnt > upd.shape[0]:
             grown = np.empty(2 * (w + cnt), dtype=np.int64)
@@ -420,9 +419,11 @@ _KERNELS: list = []
 
 def _kernels():
     """(dissect, symbolic, assemble, solve, extend_add) compiled with numba."""
+    global _sift_jit
     if not _KERNELS:
         import numba
 
+        _sift_jit = numba.njit(cache=True, inline="always")(_sift)
         jit = numba.njit(cache=True)
         _KERNELS.append((jit(_dissect_py), jit(_symbolic_py), jit(_assemble_py),
                          jit(_solve_py), jit(_extend_add_py)))

@@ -661,14 +661,7 @@ def _interp_py(F, face, bary, t, nrm, k1, k2, d1, d2, out):  # pragma: no cover 
             bj = bary[i, j]
             mx, my, mz = nrm[v, 0], nrm[v, 1], nrm[v, 2]
             # Rotate t from the point's tangent plane into the corner's (Rodrigues).
-            kx = ny * mz - nz * my
-            ky = nz * mx - nx * mz
-            kz = nx * my - ny * mx
-            c = nx * mx + ny * my + nz * mz
-            sk = (kx * tx + ky * ty + kz * tz) / max(1.0 + c, 1e-12)
-            ux = c * tx + (ky * tz - kz * ty) + sk * kx
-            uy = c * ty + (kz * tx - kx * tz) + sk * ky
-            uz = c * tz + (kx * ty - ky * tx) + sk * kz
+            ux, uy, uz = _rodrigues_jit(nx, ny, nz, mx, my, mz, tx, ty, tz)
             a = ux * d1[v, 0] + uy * d1[v, 1] + uz * d1[v, 2]
             b = ux * d2[v, 0] + uy * d2[v, 1] + uz * d2[v, 2]
             q = a * a + b * b
@@ -683,6 +676,19 @@ def _interp_py(F, face, bary, t, nrm, k1, k2, d1, d2, out):  # pragma: no cover 
 _prange = range
 
 
+def _rodrigues(ax, ay, az, bx, by, bz, x, y, z):  # pragma: no cover - compiled by numba
+    """(x, y, z) under the smallest rotation taking unit a onto unit b (as :func:`_rotate3`)."""
+    kx = ay * bz - az * by
+    ky = az * bx - ax * bz
+    kz = ax * by - ay * bx
+    c = ax * bx + ay * by + az * bz
+    s = (kx * x + ky * y + kz * z) / max(1.0 + c, 1e-12)
+    return (c * x + (ky * z - kz * y) + s * kx,
+            c * y + (kz * x - kx * z) + s * ky,
+            c * z + (kx * y - ky * x) + s * kz)
+
+
+_rodrigues_jit = _rodrigues
 _COMPILED: dict = {}
 
 
@@ -690,13 +696,15 @@ def _compiled(fn, *, parallel: bool = False):
     """``fn`` compiled by numba (once per process, cached on disk), or None without numba.
 
     With ``parallel`` the loops written over ``_prange`` run on every core."""
-    global _prange
+    global _prange, _rodrigues_jit
     if fn.__name__ not in _COMPILED:
         try:
             import numba
         except ImportError:  # pragma: no cover - numba is a dependency
             _COMPILED[fn.__name__] = None
         else:
+            if _rodrigues_jit is _rodrigues:   # the kernels' shared helper, inlined
+                _rodrigues_jit = numba.njit(cache=True, inline="always")(_rodrigues)
             if parallel:
                 _prange = numba.prange
             _COMPILED[fn.__name__] = numba.njit(cache=True, parallel=parallel)(fn)
@@ -945,15 +953,7 @@ def _tensor_py(F, Vt, Nt, up, vp, wsum, E, Fm, G):  # pragma: no cover - compile
             W[2] = (l2[0] * cot[0] + l2[1] * cot[1]) / 8.0
         for j in range(3):  # rotate fu into corner j's tangent plane, read the tensor there
             i = F[f, j]
-            mx, my, mz = nv[j, 0], nv[j, 1], nv[j, 2]
-            kx = fy * mz - fz * my
-            ky = fz * mx - fx * mz
-            kz = fx * my - fy * mx
-            c = fx * mx + fy * my + fz * mz
-            sk = (kx * ux + ky * uy + kz * uz) / max(1.0 + c, 1e-12)
-            rx = c * ux + (ky * uz - kz * uy) + sk * kx
-            ry = c * uy + (kz * ux - kx * uz) + sk * ky
-            rz = c * uz + (kx * uy - ky * ux) + sk * kz
+            rx, ry, rz = _rodrigues_jit(fx, fy, fz, nv[j, 0], nv[j, 1], nv[j, 2], ux, uy, uz)
             cs = up[0, i] * rx + up[1, i] * ry + up[2, i] * rz
             sn = vp[0, i] * rx + vp[1, i] * ry + vp[2, i] * rz
             te = cs * (qa * cs - qb * sn) - sn * (qb * cs - qc * sn)
