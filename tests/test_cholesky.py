@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import scipy.sparse as sp
@@ -34,9 +36,10 @@ def _grid(n, seed=0):
 def _check_tree(A, perm, nodes):
     n = A.shape[0]
     assert np.array_equal(np.sort(perm), np.arange(n))
-    lo, hi, par = nodes[:, 1], nodes[:, 2], nodes[:, 3]
-    # Own ranges tile 0..n-1; a node's subtree range holds its children's.
-    order = np.argsort(lo)
+    lo, hi, par, depth = nodes[:, 1], nodes[:, 2], nodes[:, 3], nodes[:, 4]
+    assert (depth[par[par >= 0]] + 1 == depth[par >= 0]).all()
+    # Own ranges tile 0..n-1 (empty ones where a cut's halves do not touch).
+    order = np.lexsort((hi, lo))
     assert lo[order][0] == 0 and hi[order][-1] == n
     assert np.array_equal(lo[order][1:], hi[order][:-1])
     owner = np.repeat(np.arange(len(nodes))[order], (hi - lo)[order])
@@ -102,3 +105,45 @@ def test_harmonic_with_multifrontal_equals_libigl():
     b = flatten.harmonic(V, F, loop, solver="libigl")
     assert (a.solver, b.solver) == ("multifrontal", "libigl")
     assert np.abs(a.uv - b.uv).max() < 1e-10
+
+
+DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+if not DATA.exists():
+    DATA = Path("/work/shared/data")
+
+
+@pytest.mark.parametrize("name", ["19.stl", "beetle.off", "camelhead.off", "inspired_mesh.obj",
+                                  "nefertiti.off"])
+def test_every_shared_disk_flattens_alike_with_both_solvers(name):
+    """Holes (beetle), irregular scans (19.stl, nefertiti): the multifrontal map is libigl's."""
+    from ofdpath.mesh import load_mesh
+
+    path = DATA / name
+    if not path.exists():
+        pytest.skip("shared data not present")
+    m = load_mesh(path, largest_component=True)
+    a = flatten.harmonic(m.V, m.F, m.boundary_loops[0], solver="multifrontal")
+    b = flatten.harmonic(m.V, m.F, m.boundary_loops[0], solver="libigl")
+    assert a.solver == ("multifrontal" if a.method == "harmonic-cotan" else "scipy-splu")
+    assert np.abs(a.uv - b.uv).max() < 1e-9
+
+
+def test_u_shaped_strip_with_cuts_whose_halves_do_not_touch():
+    """A U: the cut across its arms leaves the two arm ends unconnected, an empty separator
+    directly before its parent's (the order of the two must still be child first)."""
+    nx, ny = 90, 31
+    x, y = np.meshgrid(np.linspace(0, 90, nx), np.linspace(0, 30, ny))
+    V = np.column_stack([x.ravel(), y.ravel(), 0.02 * x.ravel() ** 1.5 / 10])
+    F = grid_faces(nx, ny).astype(np.int64)
+    c = V[F].mean(axis=1)
+    F = F[~((c[:, 0] > 15) & (np.abs(c[:, 1] - 15) < 6))]          # the slot between the arms
+    used = np.unique(F)
+    remap = np.full(len(V), -1)
+    remap[used] = np.arange(len(used))
+    V, F = V[used], remap[F]
+    A, b, P = _system(V, F)
+    perm, nodes = cholesky.dissect(A, P, leaf=8)
+    _check_tree(A, perm, nodes)
+    assert ((nodes[:, 2] == nodes[:, 1]) & (nodes[:, 3] >= 0)).any()   # an empty separator
+    X = cholesky.factor(A, P, leaf=8).solve(b)
+    assert np.abs(X - spla.spsolve(A.tocsc(), b)).max() < 1e-10

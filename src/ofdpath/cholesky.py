@@ -103,7 +103,9 @@ def factor(A: sp.spmatrix, P: FloatArray, *, leaf: int = LEAF) -> Factor:
                              np.ascontiguousarray(L.data, dtype=np.float64))
     K = len(nodes)
     lo, hi, parent = (np.ascontiguousarray(nodes[:, i]) for i in (1, 2, 3))
-    order = np.argsort(lo, kind="stable")        # own ranges ascending: children first
+    # Children before parents: own ranges ascending, and among equal starts (a cut whose two
+    # halves do not touch has an empty separator) the deeper node first.
+    order = np.lexsort((-nodes[:, 4], lo))
     kid_order = np.argsort(parent, kind="stable")
     kid_ptr = np.searchsorted(parent[kid_order], np.arange(K + 1))   # children of k: kids[kid_ptr[k]:kid_ptr[k+1]]
     kids = kid_order.astype(np.int64)
@@ -148,15 +150,16 @@ def factor(A: sp.spmatrix, P: FloatArray, *, leaf: int = LEAF) -> Factor:
 def dissect(A: sp.spmatrix, P: FloatArray, *, leaf: int = LEAF) -> tuple[IntArray, IntArray]:
     """Nested-dissection ordering of the graph of ``A`` by bisecting the points ``P``.
 
-    Returns ``perm`` (pivot order: original index of each pivot) and ``nodes`` (k, 4) rows
-    ``(range_start, own_start, own_end, parent)``: node ``i`` owns pivots
-    ``own_start..own_end - 1`` (its separator, or all of a leaf), and its subtree covers
-    ``range_start..own_end - 1``; parent -1 at the root.
+    Returns ``perm`` (pivot order: original index of each pivot) and ``nodes`` (k, 5) rows
+    ``(range_start, own_start, own_end, parent, depth)``: node ``i`` owns pivots
+    ``own_start..own_end - 1`` (its separator, or all of a leaf; empty where the two halves of
+    a cut do not touch), and its subtree covers ``range_start..own_end - 1``; parent -1 and
+    depth 0 at the root.
     """
     A = sp.csr_matrix(A)
     n = A.shape[0]
     if n == 0:
-        return np.zeros(0, dtype=np.int64), np.zeros((0, 4), dtype=np.int64)
+        return np.zeros(0, dtype=np.int64), np.zeros((0, 5), dtype=np.int64)
     kern = _kernels()[0]
     P = np.ascontiguousarray(P, dtype=np.float64).reshape(n, -1)
     if P.shape[1] < 3:
@@ -170,7 +173,7 @@ def _dissect_py(P, indptr, indices, leaf):  # pragma: no cover - compiled by num
     n = P.shape[0]
     perm = np.arange(n)
     cap = 8 * (n // leaf) + 64
-    nodes = np.empty((cap, 4), dtype=np.int64)
+    nodes = np.empty((cap, 5), dtype=np.int64)
     stack = np.empty((cap, 3), dtype=np.int64)
     tag = np.full(n, -1, dtype=np.int64)
     right = np.zeros(n, dtype=np.bool_)
@@ -185,6 +188,7 @@ def _dissect_py(P, indptr, indices, leaf):  # pragma: no cover - compiled by num
         k = count
         count += 1
         nodes[k, 0], nodes[k, 2], nodes[k, 3] = lo, hi, par
+        nodes[k, 4] = 0 if par < 0 else nodes[par, 4] + 1
         size = hi - lo
         if size <= leaf:
             nodes[k, 1] = lo
