@@ -403,3 +403,39 @@ def test_boundary_distance_face_filter_changes_nothing():
     fast = boundary_distance(V, F, P, upper_mm=R, face=face)
     np.testing.assert_array_equal(full, fast)
     assert 0.1 < np.mean(full < R) < 0.9
+
+
+def _sheet(z0: float, up: bool):
+    V, F = plane(20.0, 21)
+    V = V + [0.0, 0.0, z0]
+    if not up:
+        F = F[:, ::-1]
+    return V, F, np.tile([0.0, 0.0, 1.0 if up else -1.0], (len(V), 1))
+
+
+def _two_sheets(gap: float):
+    """A wall ``gap`` thick: the machined face at z = 0 and its far side at z = -gap (facing
+    down), as the two sides of a thin ear or fin."""
+    Vt, Ft, Nt = _sheet(0.0, True)
+    Vb, Fb, Nb = _sheet(-gap, False)
+    return np.vstack([Vt, Vb]), np.vstack([Ft, Fb + len(Vt)]), np.vstack([Nt, Nb])
+
+
+def test_ball_behind_a_thin_wall_is_no_gouge(machine):
+    """Cutting the top of a 0.6 mm wall: the ball lies within r/2 above the far side's
+    samples but outside the part; no gouge. The same program 0.05 mm deep gouges 0.05 mm."""
+    V, F, N = _two_sheets(0.6)
+    J, rapid, _ = zigzag(1.0)
+    res = verify_moves(V, F, N, J, rapid, tool=TOOL, machine=machine, samples=40000)
+    assert res.max_gouge_mm < 1e-6 and res.gouge_fraction == 0.0
+    top = res.counted & (res.points[:, 2] > -0.3)
+    exact = R - math.sqrt(R * R - 0.25)
+    assert res.residual[top].max() == pytest.approx(exact, rel=0.05)
+    J, rapid, _ = zigzag(1.0, z=-0.05)
+    deep = verify_moves(V, F, N, J, rapid, tool=TOOL, machine=machine, samples=40000)
+    assert deep.max_gouge_mm == pytest.approx(0.05, abs=0.005)
+    bottom = deep.counted & (deep.points[:, 2] < -0.3)
+    assert np.all(~np.isfinite(deep.residual[bottom]) | (deep.residual[bottom] >= -1e-9))
+    from ofdpath.verify import wall_thickness
+    t = wall_thickness(V, F, deep.points[:50], deep.normals[:50], upper_mm=2.0)
+    assert np.allclose(t, 0.6, atol=1e-6)

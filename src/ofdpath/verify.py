@@ -449,6 +449,70 @@ def residual_heights(P: FloatArray, normals: FloatArray, A: FloatArray, B: Float
     return out
 
 
+def wall_thickness(V: FloatArray, F: IntArray, P: FloatArray, normals: FloatArray, *,
+                   upper_mm: float) -> FloatArray:
+    """Thickness of the part below each sample: the distance along ``-n`` to the next
+    crossing of the surface (the far side of a thin wall or sheet), at most ``upper_mm``."""
+    from ofdpath.proximity import mesh_cached
+
+    def build():
+        import trimesh
+
+        mesh = trimesh.Trimesh(V, F, process=False)
+        mesh.ray._scene
+        return mesh
+
+    mesh = mesh_cached("embree", np.asarray(V, float), np.asarray(F, np.int64), build)
+    out = np.full(len(P), float(upper_mm))
+    if len(P) == 0:
+        return out
+    start = 1e-4 * max(1.0, float(upper_mm))
+    origins = P - start * normals
+    loc, idx, _ = mesh.ray.intersects_location(origins, -normals, multiple_hits=False)
+    if len(idx):
+        d = np.sum((loc - origins[idx]) * -normals[idx], axis=1) + start
+        out[idx] = np.minimum(out[idx], d)
+    return out
+
+
+def _thin_walls(V, F, P, Nrm, A, B, residual, *, radius_mm, t_low, t_mid, hmax, gouge_tol_mm):
+    """Re-measure the samples that read as gouged where the part is thinner than the window.
+
+    Below a sample the part ends at the far side of its wall; the search window goes down to
+    half the wall's thickness, since the material beyond belongs to the other side's samples.
+    On a thin sheet (the ears of a head) the ball cutting one face sits within r/2 behind the
+    other, which the fixed window read as a gouge of r/2 there.
+    """
+    flag = np.flatnonzero(np.isfinite(residual) & (residual < -gouge_tol_mm))
+    if not len(flag) or not len(A):
+        return residual
+    tau = wall_thickness(V, F, P[flag], Nrm[flag], upper_mm=-2.0 * t_low)
+    thin = tau < -2.0 * t_low
+    if not thin.any():
+        return residual
+    ft = flag[thin]
+    floor = np.floor(0.5 * tau[thin] / 0.005) * 0.005   # 5 um bins, each at most that shallow
+    from scipy.spatial import cKDTree
+
+    mid = 0.5 * (A + B)
+    half = 0.5 * float(np.linalg.norm(B - A, axis=1).max())
+    near = cKDTree(mid).query_ball_point(P[ft] + 0.5 * (t_low + t_mid) * Nrm[ft],
+                                         radius_mm + 0.5 * (t_mid - t_low) + half + 1e-6)
+    sub = np.unique(np.concatenate([np.asarray(n, np.int64) for n in near]))
+    A, B = A[sub], B[sub]
+    out = residual.copy()
+    for b in np.unique(floor):
+        g = ft[floor == b]
+        res = residual_heights(P[g], Nrm[g], A, B, radius_mm=radius_mm, t_min_mm=-float(b),
+                               t_max_mm=t_mid)
+        miss = np.isinf(res)
+        if miss.any() and hmax > t_mid:
+            res[miss] = residual_heights(P[g][miss], Nrm[g][miss], A, B, radius_mm=radius_mm,
+                                         t_min_mm=t_mid, t_max_mm=hmax)
+        out[g] = res
+    return out
+
+
 # --------------------------------------------------------------------------- verification
 
 
@@ -478,8 +542,9 @@ def verify_moves(V: FloatArray, F: IntArray, N: FloatArray, joints: FloatArray,
         Depth below the surface that counts as a gouge (and as a rapid contact).
     max_height_mm : float, optional
         Height above a sample beyond which it counts as uncut (default: r). Below the surface
-        the search goes down to r/2: a sample cut deeper counts as a gouge of r/2 there (the
-        exact depth of such gouges comes from the ball centres, ``max_gouge_mm``).
+        the search goes down to r/2, or half the wall's thickness where the part is thinner
+        (:func:`wall_thickness`): a sample cut deeper counts as a gouge of that depth there
+        (the exact depth of such gouges comes from the ball centres, ``max_gouge_mm``).
 
     Returns
     -------
@@ -553,6 +618,8 @@ def verify_moves(V: FloatArray, F: IntArray, N: FloatArray, joints: FloatArray,
     if len(miss) and hmax > t_mid:
         residual[miss] = residual_heights(P[miss], Nrm[miss], A, B, radius_mm=r,
                                           t_min_mm=t_mid, t_max_mm=hmax)
+    residual = _thin_walls(V, F, P, Nrm, A, B, residual, radius_mm=r, t_low=t_low,
+                           t_mid=t_mid, hmax=hmax, gouge_tol_mm=gouge_tol_mm)
     t0 = lap("residual", t0)
 
     rapid_contacts = _rapid_contacts(tree, machine, joints, rapid, tool=tool, tol_mm=tol_mm,
