@@ -90,7 +90,8 @@ COMPARE = [{"strategy": s, "n_cc": 100 * (i + 1), "length_mm": 10.0 * (i + 1), "
 SUMMARY = {"version": 1, "mesh": {"path": "part.stl", "vertices": 1600, "faces": 3042, "bbox_mm": [100, 100, 6]},
            "machine": "haas-vf2tr", "pattern": {"name": "shear", "alpha_deg": 12.5,
                                                 "distances": {"curl": 1.0, "star": 1.1, "spiral": 0.9, "shear": 0.02}},
-           "strategy": "zigzag", "toolpath": {"n_cc": 1000, "n_tracks": 10, "length_mm": 900.0, "time_s": 30.0},
+           "strategy": "zigzag", "toolpath": {"n_cc": 1000, "n_tracks": 10, "length_mm": 900.0, "time_s": 30.0,
+                                            "time_floor_s": 24.0, "floor_ratio": 0.8},
            "verify": {"max_scallop_mm": 0.098, "scallop_ok_fraction": 0.999, "samples": 1000},
            "params": {"tool": {"radius_mm": 2.0, "scallop_mm": 0.1, "feed_mm_s": 35.0},
                       "strategy": "auto", "angle_deg": None, "intake": {"units": "mm"}},
@@ -140,6 +141,8 @@ def test_tables_list_what_they_should(page):
     assert ver["max_scallop_mm"] == "0.098"
     assert "shear" in "".join(sum(tags.tables["pattern"], []))
     assert [r[1] for r in tags.tables["candidates"][1:]] == ["30", "-60"]
+    summary = {r[0]: r[1] for r in tags.tables["summary"][1:]}
+    assert summary["lower bound of the cutting time s (floor / time)"] == "24.0 (0.8)"
     details = {r[0]: r[1] for r in tags.tables["details"][1:]}
     assert details["flatten.method"] == "harmonic" and details["tool_axis.unreachable_points"] == "0"
 

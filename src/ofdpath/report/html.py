@@ -391,7 +391,9 @@ def _summary_rows(summary: Mapping) -> list[dict]:
             ("cut / link / rapid time s",
              "{} / {} / {}".format(tp.get("cut_time_s"), tp.get("link_time_s"), tp.get("rapid_time_s"))
              if "cut_time_s" in tp else None),
-            ("mean feed mm/s", tp.get("feed_mean_mm_s"))]
+            ("mean feed mm/s", tp.get("feed_mean_mm_s")),
+            ("lower bound of the cutting time s (floor / time)",
+             f"{tp['time_floor_s']} ({tp.get('floor_ratio')})" if tp.get("time_floor_s") else None)]
     return [{"item": k, "value": v} for k, v in rows if v is not None]
 
 
