@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
+from ofdpath import _jit
 from ofdpath._types import FloatArray, IntArray
 
 LEAF = 24   # unknowns per leaf of the dissection tree (bench/bench_flatten.py: 16-32 fastest)
@@ -418,17 +419,10 @@ def _solve_py(order, lo, hi, upd, ustart, ulen, off11, off21, L11, L21, Y):  # p
                 Y[a + j, q] /= d
 
 
-_KERNELS: list = []
-
-
 def _kernels():
     """(dissect, symbolic, assemble, solve, extend_add) compiled with numba."""
-    global _sift_jit
-    if not _KERNELS:
-        import numba
-
-        _sift_jit = numba.njit(cache=True, inline="always")(_sift)
-        jit = numba.njit(cache=True)
-        _KERNELS.append((jit(_dissect_py), jit(_symbolic_py), jit(_assemble_py),
-                         jit(_solve_py), jit(_extend_add_py)))
-    return _KERNELS[0]
+    k = _jit.compiled(globals(), ("_dissect_py", "_symbolic_py", "_assemble_py", "_solve_py",
+                                  "_extend_add_py"), helpers={"_sift_jit": "_sift"})
+    if k is None:  # pragma: no cover - numba is a dependency
+        raise ImportError("the multifrontal Cholesky needs numba")
+    return k

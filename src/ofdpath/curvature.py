@@ -29,6 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ofdpath import _jit
 from ofdpath._types import FloatArray, IntArray
 from ofdpath.errors import MeshError
 
@@ -470,8 +471,11 @@ def _tensors_numpy(fc: _Faces, Nt, up, vp, n):
     return wsum, E, Fm, G
 
 
-def _solve_sym3(m00, m01, m02, m11, m12, m22, r0, r1, r2):
-    """Solve symmetric 3x3 systems by cofactors, elementwise over arrays."""
+def _cofactor_solve(m00, m01, m02, m11, m12, m22, r0, r1, r2):
+    """``det * x`` and ``det`` of the symmetric 3x3 system M x = r, by cofactors.
+
+    Plain arithmetic, so it serves arrays (numpy path) and scalars (the compiled kernel).
+    """
     c00 = m11 * m22 - m12 * m12
     c01 = m02 * m12 - m01 * m22
     c02 = m01 * m12 - m02 * m11
@@ -479,14 +483,18 @@ def _solve_sym3(m00, m01, m02, m11, m12, m22, r0, r1, r2):
     c12 = m01 * m02 - m00 * m12
     c22 = m00 * m11 - m01 * m01
     det = m00 * c00 + m01 * c01 + m02 * c02
+    return (c00 * r0 + c01 * r1 + c02 * r2, c01 * r0 + c11 * r1 + c12 * r2,
+            c02 * r0 + c12 * r1 + c22 * r2, det)
+
+
+def _solve_sym3(m00, m01, m02, m11, m12, m22, r0, r1, r2):
+    """Solve symmetric 3x3 systems by cofactors, elementwise over arrays."""
+    n0, n1, n2, det = _cofactor_solve(m00, m01, m02, m11, m12, m22, r0, r1, r2)
     # Degenerate (zero-area) faces get a zero tensor; their corner weight is zero anyway.
     scale = np.maximum(np.maximum(m00, m11), np.maximum(m22, _TINY)) ** 3
     ok = np.abs(det) > 1e-14 * scale
     inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
-    x0 = (c00 * r0 + c01 * r1 + c02 * r2) * inv
-    x1 = (c01 * r0 + c11 * r1 + c12 * r2) * inv
-    x2 = (c02 * r0 + c12 * r1 + c22 * r2) * inv
-    return x0, x1, x2
+    return n0 * inv, n1 * inv, n2 * inv
 
 
 def _smooth_tensors(F, up, vp, wsum, E, Fm, G, passes):
@@ -633,7 +641,7 @@ def interpolate(curv: Curvature, F: IntArray, face: IntArray, bary: FloatArray,
 # compiled on first use and cached on disk); used from _NUMBA_MIN points, where the numpy
 # temporaries dominate (the level-set baselines ask for every face of a 1M-triangle mesh).
 
-_NUMBA_MIN = 20000
+_NUMBA_MIN = _jit.NUMBA_MIN
 
 
 def _c(a):
@@ -689,26 +697,17 @@ def _rodrigues(ax, ay, az, bx, by, bz, x, y, z):  # pragma: no cover - compiled 
 
 
 _rodrigues_jit = _rodrigues
-_COMPILED: dict = {}
+_cofactor_jit = _cofactor_solve
+_HELPERS = {"_rodrigues_jit": "_rodrigues", "_cofactor_jit": "_cofactor_solve"}
 
 
 def _compiled(fn, *, parallel: bool = False):
-    """``fn`` compiled by numba (once per process, cached on disk), or None without numba.
+    """``fn`` compiled by numba (:func:`ofdpath._jit.compiled`), or None without numba.
 
     With ``parallel`` the loops written over ``_prange`` run on every core."""
-    global _prange, _rodrigues_jit
-    if fn.__name__ not in _COMPILED:
-        try:
-            import numba
-        except ImportError:  # pragma: no cover - numba is a dependency
-            _COMPILED[fn.__name__] = None
-        else:
-            if _rodrigues_jit is _rodrigues:   # the kernels' shared helper, inlined
-                _rodrigues_jit = numba.njit(cache=True, inline="always")(_rodrigues)
-            if parallel:
-                _prange = numba.prange
-            _COMPILED[fn.__name__] = numba.njit(cache=True, parallel=parallel)(fn)
-    return _COMPILED[fn.__name__]
+    k = _jit.compiled(globals(), (fn.__name__,), helpers=_HELPERS,
+                      parallel=(fn.__name__,) if parallel else (), prange="_prange")
+    return None if k is None else k[0]
 
 
 def _interp_kernel():
@@ -915,15 +914,7 @@ def _tensor_py(F, Vt, Nt, up, vp, wsum, E, Fm, G):  # pragma: no cover - compile
             r0 += x * da
             r1 += y * da + x * db
             r2 += y * db
-        m12 = m01
-        m02 = 0.0
-        c00 = m11 * m22 - m12 * m12
-        c01 = m02 * m12 - m01 * m22
-        c02 = m01 * m12 - m02 * m11
-        c11 = m00 * m22 - m02 * m02
-        c12 = m01 * m02 - m00 * m12
-        c22 = m00 * m11 - m01 * m01
-        det = m00 * c00 + m01 * c01 + m02 * c02
+        n0, n1, n2, det = _cofactor_jit(m00, m01, 0.0, m11, m01, m22, r0, r1, r2)
         scale = max(max(m00, m11), max(m22, _TINY)) ** 3
         if degenerate or not abs(det) > 1e-14 * scale:
             qa = 0.0
@@ -931,9 +922,9 @@ def _tensor_py(F, Vt, Nt, up, vp, wsum, E, Fm, G):  # pragma: no cover - compile
             qc = 0.0
         else:
             inv = 1.0 / det
-            qa = -((c00 * r0 + c01 * r1 + c02 * r2) * inv)
-            qb = -((c01 * r0 + c11 * r1 + c12 * r2) * inv)
-            qc = -((c02 * r0 + c12 * r1 + c22 * r2) * inv)
+            qa = -(n0 * inv)
+            qb = -(n1 * inv)
+            qc = -(n2 * inv)
         # Mixed Voronoi areas of the corners (Meyer et al.).
         den = 1.0 if degenerate else dbl
         cot[0] = -(e[1, 0] * e[2, 0] + e[1, 1] * e[2, 1] + e[1, 2] * e[2, 2]) / den

@@ -22,6 +22,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
+from ofdpath import _jit
 from ofdpath._types import BoolArray, FloatArray, IntArray
 from ofdpath.errors import ConfigError, MeshError
 
@@ -1057,24 +1058,12 @@ def _locate_py(p, lo, h, nx, ny, cell_start, cell_faces, coef, tol, face_out, ba
 
 
 _prange = range
-_KERNELS: list = []
 
 
 def _numba_kernels():
     """(grid_fill, locate) compiled with numba, or None when numba is not importable."""
-    global _prange
-    if _KERNELS:
-        return _KERNELS[0]
-    try:
-        import numba
-    except ImportError:  # pragma: no cover - numba is a dependency, numpy path stays correct
-        _KERNELS.append(None)
-        return None
-    _prange = numba.prange
-    fill = numba.njit(cache=True)(_grid_fill_py)
-    loc = numba.njit(cache=True, parallel=True)(_locate_py)
-    _KERNELS.append((fill, loc))
-    return _KERNELS[0]
+    return _jit.compiled(globals(), ("_grid_fill_py", "_locate_py"), parallel=("_locate_py",),
+                         prange="_prange")
 
 
 # ----------------------------------------------------------------------------- compiled
@@ -1082,7 +1071,7 @@ def _numba_kernels():
 # the faces each (numba, cached on disk); used from _NUMBA_MIN faces. Same arithmetic as
 # cotan_laplacian / _dirichlet_system and corner_angles.
 
-_NUMBA_MIN = 20000
+_NUMBA_MIN = _jit.NUMBA_MIN
 
 
 def _cotan_system_py(V, F, slot, nfree, vals):  # pragma: no cover - compiled by numba
@@ -1199,19 +1188,9 @@ def _angle_diff_py(V, F, UV, out):  # pragma: no cover - compiled by numba
 
 
 _angle_jit = _angle
-_FLAT: list = []
 
 
 def _flat_kernels():
     """(cotan_system, angle_diff) compiled with numba, or None when numba is not importable."""
-    global _angle_jit
-    if not _FLAT:
-        try:
-            import numba
-        except ImportError:  # pragma: no cover - numba is a dependency
-            _FLAT.append(None)
-        else:
-            _angle_jit = numba.njit(cache=True, inline="always")(_angle)
-            _FLAT.append((numba.njit(cache=True)(_cotan_system_py),
-                          numba.njit(cache=True)(_angle_diff_py)))
-    return _FLAT[0]
+    return _jit.compiled(globals(), ("_cotan_system_py", "_angle_diff_py"),
+                         helpers={"_angle_jit": "_angle"})

@@ -12,9 +12,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from ofdpath import _jit
 from ofdpath._types import IntArray
 
-NUMBA_MIN = 20000
+NUMBA_MIN = _jit.NUMBA_MIN
 
 
 def group(key: IntArray) -> tuple[IntArray, IntArray]:
@@ -135,17 +136,6 @@ def _components_py(u, v, n, lab):  # pragma: no cover - compiled by numba
     return count
 
 
-_KERNELS: list = []
-
-
 def _kernels():
     """(group, components) compiled with numba, or None when numba is not importable."""
-    if not _KERNELS:
-        try:
-            import numba
-        except ImportError:  # pragma: no cover - numba is a dependency
-            _KERNELS.append(None)
-        else:
-            _KERNELS.append((numba.njit(cache=True)(_group_py),
-                             numba.njit(cache=True)(_components_py)))
-    return _KERNELS[0]
+    return _jit.compiled(globals(), ("_group_py", "_components_py"))

@@ -230,21 +230,11 @@ class _Clearance:
     N_RIM = 6
 
     def __init__(self, V: FloatArray, F: IntArray, tool: ToolConfig) -> None:
-        from ofdpath.proximity import mesh_cached
-
-        V = np.asarray(V, float)
-        F = np.asarray(F, np.int64)
-
-        def build():
-            import trimesh
-
-            mesh = trimesh.Trimesh(V, F, process=False)
-            mesh.ray._scene  # build the Embree scene now, once per mesh
-            return mesh
+        from ofdpath.proximity import ray_mesh
 
         # The mesh and its Embree scene are built once per mesh and shared by every call
         # (each candidate strategy of a plan checks its own axes against the same part).
-        self.mesh = mesh_cached("embree", V, F, build)
+        self.mesh = ray_mesh(V, F)
         self.tool = tool
         self.bbox_diag = float(np.linalg.norm(np.ptp(self.mesh.vertices, axis=0)))
 

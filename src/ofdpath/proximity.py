@@ -53,6 +53,23 @@ def mesh_cached(kind: str, V: np.ndarray, F: np.ndarray, build: Callable[[], Any
     return obj
 
 
+def ray_mesh(V: FloatArray, F: IntArray):
+    """The mesh as a ``trimesh.Trimesh`` with its Embree ray scene built, once per mesh
+    (:func:`mesh_cached`): the shank clearance and the wall thickness of the verification cast
+    their rays against the same scene."""
+    V = np.asarray(V, float)
+    F = np.asarray(F, np.int64)
+
+    def build():
+        import trimesh
+
+        mesh = trimesh.Trimesh(V, F, process=False)
+        mesh.ray._scene  # build the Embree scene now
+        return mesh
+
+    return mesh_cached("embree", V, F, build)
+
+
 class MeshDistance:
     """Closest-point queries against ``V (n, 3), F (m, 3)``.
 

@@ -29,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+from ofdpath import _jit
 from ofdpath._types import BoolArray, FloatArray, IntArray
 from ofdpath.errors import ConfigError, ProgramError
 
@@ -385,20 +386,10 @@ def _residual_py(P, Nn, A, B, M, order, ukeys, starts, origin, cs, reach, r, tmi
         out[i] = best
 
 
-_KERNEL = None
-
-
 def _kernel():
     """The numba-compiled ray-capsule kernel (compiled once per process, cached on disk)."""
-    global _KERNEL, _entry_py, _inside_py, prange
-    if _KERNEL is None:
-        import numba
-
-        prange = numba.prange
-        _entry_py = numba.njit(cache=True)(_entry_py)
-        _inside_py = numba.njit(cache=True)(_inside_py)
-        _KERNEL = numba.njit(parallel=True, cache=True)(_residual_py)
-    return _KERNEL
+    return _jit.compiled(globals(), ("_residual_py",), parallel=("_residual_py",),
+                         helpers={"_entry_py": "_entry_py", "_inside_py": "_inside_py"})[0]
 
 
 def residual_heights(P: FloatArray, normals: FloatArray, A: FloatArray, B: FloatArray, *,
@@ -453,16 +444,9 @@ def wall_thickness(V: FloatArray, F: IntArray, P: FloatArray, normals: FloatArra
                    upper_mm: float) -> FloatArray:
     """Thickness of the part below each sample: the distance along ``-n`` to the next
     crossing of the surface (the far side of a thin wall or sheet), at most ``upper_mm``."""
-    from ofdpath.proximity import mesh_cached
+    from ofdpath.proximity import ray_mesh
 
-    def build():
-        import trimesh
-
-        mesh = trimesh.Trimesh(V, F, process=False)
-        mesh.ray._scene
-        return mesh
-
-    mesh = mesh_cached("embree", np.asarray(V, float), np.asarray(F, np.int64), build)
+    mesh = ray_mesh(V, F)
     out = np.full(len(P), float(upper_mm))
     if len(P) == 0:
         return out

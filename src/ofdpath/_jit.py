@@ -1,0 +1,48 @@
+"""The one loader of the compiled (numba) kernels of every module.
+
+Kernels are plain Python functions in their modules, so importing a module never imports
+numba and each kernel reads like the numpy path it mirrors. :func:`compiled` compiles them
+on first use (cached on disk). Helpers a kernel calls are referenced in the kernel through an
+alias (``_rodrigues_jit`` for ``_rodrigues``, ...) that is rebound to the compiled, inlined
+helper first; a parallel kernel's loop variable ``prange`` (or the module's own name for it)
+is rebound to numba's. Without numba it returns None and the callers keep their numpy path.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Mapping, Sequence
+
+#: From this many elements (faces, vertices, points, keys) the modules use their compiled
+#: kernels; below it numpy is as fast and no numba start-up is paid.
+NUMBA_MIN = 20000
+
+_DONE: dict[tuple[str, tuple[str, ...]], Any] = {}
+
+
+def compiled(g: dict, names: Sequence[str], *, helpers: Mapping[str, str] | None = None,
+             parallel: Sequence[str] = (), prange: str = "prange") -> tuple | None:
+    """The functions ``g[name]`` of a module's globals ``g``, compiled once per process.
+
+    Parameters
+    ----------
+    g : the module's ``globals()``
+    names : kernels to compile, returned in this order
+    helpers : ``{alias: function name}``; ``g[alias]`` becomes the compiled, inlined helper
+    parallel : the kernels among ``names`` whose loops over ``g[prange]`` run on every core
+    prange : the module's name of the parallel range
+    """
+    key = (g["__name__"], tuple(names))
+    if key not in _DONE:
+        try:
+            import numba
+        except ImportError:  # pragma: no cover - numba is a dependency
+            _DONE[key] = None
+        else:
+            for alias, source in (helpers or {}).items():
+                if not hasattr(g[alias], "py_func"):
+                    g[alias] = numba.njit(cache=True, inline="always")(g[source])
+            if parallel:
+                g[prange] = numba.prange
+            _DONE[key] = tuple(numba.njit(cache=True, parallel=n in parallel)(g[n])
+                               for n in names)
+    return _DONE[key]
