@@ -266,6 +266,14 @@ def test_ray_capsule_entry_matches_brute_force():
     assert (np.isfinite(got) == fin).mean() > 0.99  # grazing rays may differ by a grid step
     both = fin & np.isfinite(got)
     assert np.abs(got[both] - want[both]).max() <= (t[1] - t[0]) + 1e-9
+    # A window floor per sample gives what each sample's own floor gives alone.
+    lows = rng.uniform(-1.0, 0.0, m)
+    per = residual_heights(P, Nrm, A, B, radius_mm=r, t_min_mm=lows, t_max_mm=tmax)
+    one = np.array([residual_heights(P[i:i + 1], Nrm[i:i + 1], A, B, radius_mm=r,
+                                     t_min_mm=float(lows[i]), t_max_mm=tmax)[0]
+                    for i in range(m)])
+    np.testing.assert_array_equal(per, one)
+    assert not np.array_equal(per, got)
 
 
 def test_samples_are_area_uniform_and_on_the_surface():

@@ -343,23 +343,24 @@ def _inside_py(qx, qy, qz, ax, ay, az, bx, by, bz, r2):
 def _residual_py(P, Nn, A, B, M, order, ukeys, starts, origin, cs, reach, r, tmin, tmax,
                  out):
     # For each sample, the lowest entry t of its normal line into any capsule, over the
-    # window [tmin, tmax]; candidates come from the 27 hash cells around the window midpoint.
+    # window [tmin[i], tmax]; candidates come from the 27 hash cells around the window midpoint.
     r2 = r * r
     reach2 = reach * reach
-    tc = 0.5 * (tmin + tmax)
     W = np.int64(1 << 20)
     OFF = np.int64(1 << 19)
     nk = ukeys.shape[0]
     for i in prange(P.shape[0]):
         px, py, pz = P[i, 0], P[i, 1], P[i, 2]
         nx, ny, nz = Nn[i, 0], Nn[i, 1], Nn[i, 2]
+        lo = tmin[i]
+        tc = 0.5 * (lo + tmax)
         # Candidates: piece midpoints within reach of the window's midpoint.
         mx, my, mz = px + tc * nx, py + tc * ny, pz + tc * nz
         ci = np.int64(math.floor((mx - origin[0]) / cs))
         cj = np.int64(math.floor((my - origin[1]) / cs))
         ck = np.int64(math.floor((mz - origin[2]) / cs))
         best = np.inf
-        qx, qy, qz = px + tmin * nx, py + tmin * ny, pz + tmin * nz
+        qx, qy, qz = px + lo * nx, py + lo * ny, pz + lo * nz
         for di in range(-1, 2):
             for dj in range(-1, 2):
                 for dk in range(-1, 2):
@@ -376,11 +377,11 @@ def _residual_py(P, Nn, A, B, M, order, ukeys, starts, origin, cs, reach, r, tmi
                                       B[s, 0], B[s, 1], B[s, 2], r2)
                         if t > tmax or t >= best:
                             continue
-                        if t < tmin:
+                        if t < lo:
                             # Entered below the window: counts only if still inside there.
                             if _inside_py(qx, qy, qz, A[s, 0], A[s, 1], A[s, 2],
                                           B[s, 0], B[s, 1], B[s, 2], r2):
-                                best = tmin
+                                best = lo
                         else:
                             best = t
         out[i] = best
@@ -393,7 +394,8 @@ def _kernel():
 
 
 def residual_heights(P: FloatArray, normals: FloatArray, A: FloatArray, B: FloatArray, *,
-                     radius_mm: float, t_min_mm: float, t_max_mm: float) -> FloatArray:
+                     radius_mm: float, t_min_mm: float | FloatArray,
+                     t_max_mm: float) -> FloatArray:
     """Signed height where each sample's normal line first enters the swept capsules.
 
     Parameters
@@ -401,8 +403,9 @@ def residual_heights(P: FloatArray, normals: FloatArray, A: FloatArray, B: Float
     P, normals : (m, 3) float, samples and unit normals
     A, B : (k, 3) float, capsule axis segments (ball-centre pieces), radius ``radius_mm``;
         pieces should be shorter than about ``radius_mm`` for a fast candidate search
-    t_min_mm, t_max_mm : the window along the normal; an entry below ``t_min_mm`` counts as
-        ``t_min_mm`` when the capsule still contains that point, one above ``t_max_mm`` is ignored
+    t_min_mm, t_max_mm : the window along the normal (``t_min_mm`` one value or one per
+        sample); an entry below ``t_min_mm`` counts as ``t_min_mm`` when the capsule still
+        contains that point, one above ``t_max_mm`` is ignored
 
     Returns
     -------
@@ -414,6 +417,8 @@ def residual_heights(P: FloatArray, normals: FloatArray, A: FloatArray, B: Float
         return out
     A = np.ascontiguousarray(A, float)
     B = np.ascontiguousarray(B, float)
+    t_lo = np.ascontiguousarray(np.broadcast_to(np.asarray(t_min_mm, float), (m,)))
+    t_min_mm = float(t_lo.min())    # the widest window sizes the hash cells
     mid = 0.5 * (A + B)
     half = 0.5 * float(np.linalg.norm(B - A, axis=1).max())
     # A capsule that meets the window (the normal segment t_min..t_max) has its piece
@@ -435,8 +440,7 @@ def residual_heights(P: FloatArray, normals: FloatArray, A: FloatArray, B: Float
     kern = _kernel()
     kern(np.ascontiguousarray(P, float), np.ascontiguousarray(normals, float), A, B,
          np.ascontiguousarray(mid), order, ukeys.astype(np.int64), starts, origin.astype(float),
-         float(cs), float(reach), float(radius_mm),
-         float(t_min_mm), float(t_max_mm), out)
+         float(cs), float(reach), float(radius_mm), t_lo, float(t_max_mm), out)
     return out
 
 
@@ -474,26 +478,15 @@ def _thin_walls(V, F, P, Nrm, A, B, residual, *, radius_mm, t_low, t_mid, hmax, 
     thin = tau < -2.0 * t_low
     if not thin.any():
         return residual
-    ft = flag[thin]
-    floor = np.floor(0.5 * tau[thin] / 0.005) * 0.005   # 5 um bins, each at most that shallow
-    from scipy.spatial import cKDTree
-
-    mid = 0.5 * (A + B)
-    half = 0.5 * float(np.linalg.norm(B - A, axis=1).max())
-    near = cKDTree(mid).query_ball_point(P[ft] + 0.5 * (t_low + t_mid) * Nrm[ft],
-                                         radius_mm + 0.5 * (t_mid - t_low) + half + 1e-6)
-    sub = np.unique(np.concatenate([np.asarray(n, np.int64) for n in near]))
-    A, B = A[sub], B[sub]
+    g = flag[thin]
+    res = residual_heights(P[g], Nrm[g], A, B, radius_mm=radius_mm, t_min_mm=-0.5 * tau[thin],
+                           t_max_mm=t_mid)
+    miss = np.isinf(res)
+    if miss.any() and hmax > t_mid:
+        res[miss] = residual_heights(P[g][miss], Nrm[g][miss], A, B, radius_mm=radius_mm,
+                                     t_min_mm=t_mid, t_max_mm=hmax)
     out = residual.copy()
-    for b in np.unique(floor):
-        g = ft[floor == b]
-        res = residual_heights(P[g], Nrm[g], A, B, radius_mm=radius_mm, t_min_mm=-float(b),
-                               t_max_mm=t_mid)
-        miss = np.isinf(res)
-        if miss.any() and hmax > t_mid:
-            res[miss] = residual_heights(P[g][miss], Nrm[g][miss], A, B, radius_mm=radius_mm,
-                                         t_min_mm=t_mid, t_max_mm=hmax)
-        out[g] = res
+    out[g] = res
     return out
 
 
