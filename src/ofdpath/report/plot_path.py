@@ -80,7 +80,8 @@ def plot_toolpath_feed(cc: FloatArray, link: np.ndarray, feed_mm_s: FloatArray, 
     ax0.remove()
     cut_f = feed[link == 0] if (link == 0).any() else feed
     lo, hi = (float(np.nanmin(cut_f)), float(np.nanmax(cut_f))) if len(cut_f) else (0.0, 1.0)
-    if hi - lo < 0.01 * max(abs(hi), 1.0):
+    constant = hi - lo < 0.01 * max(abs(hi), 1.0)
+    if constant:
         # A constant feed: a readable bar around it instead of a 1e-9 wide one.
         lo, hi = lo - 1.0, hi + 1.0
     norm = mpl.colors.Normalize(vmin=lo, vmax=hi)
@@ -122,7 +123,9 @@ def plot_toolpath_feed(cc: FloatArray, link: np.ndarray, feed_mm_s: FloatArray, 
     ax3.set_xlabel("x (mm)")
     ax3.set_ylabel("y (mm)")
     ax3.set_zlabel("z (mm)")
-    ax3.set_title(f"3D: {len(cc):,} CC points", fontsize=9)
+    ax3.set_title(f"3D: {len(cc):,} CC points"
+                  + (f"; feed {0.5 * (lo + hi):.4g} mm/s on every cut segment" if constant else ""),
+                  fontsize=9)
     sm = mpl.cm.ScalarMappable(norm=norm, cmap=cmap)
     cb = fig.colorbar(sm, ax=[ax3] + panels, shrink=0.7, pad=0.12, label="feed (mm/s)")
     cb.formatter.set_useOffset(False)
