@@ -85,3 +85,54 @@ def test_inserted_midpoint_between_steep_axes_stays_in_the_tilt_range():
     assert ang.max() <= 120.0 + 1e-9
     _, _, ax_free, _, _ = refine_segments(centre, axis, np.array([2, 0]), dist, 2.0)
     assert np.degrees(np.arccos(np.clip(ax_free[:, 2], -1, 1))).max() > 170.0   # without the limit
+
+
+def _floor_and_lip(lip_z: float = 4.5):
+    """A floor z = 0 and, above its x < 0 half, an overhanging lip (a plate at ``lip_z`` whose
+    faces look down at the floor)."""
+    from ofdpath.surfaces import height_field
+
+    V0, F0 = plane(20.0, 41)
+    V1, F1 = height_field(lambda x, y: 0.0 * x + lip_z, (-10.0, 0.0), (-10.0, 10.0), 21, 41)
+    return np.vstack([V0, V1]), np.vstack([F0, F1[:, ::-1] + len(V0)])
+
+
+def test_push_clear_moves_out_along_the_gradient_and_never_through_the_surface():
+    from ofdpath.cutter import push_clear
+
+    V, F = plane(40.0, 21)
+    d = MeshDistance(V, F)
+    p = np.array([[1.0, 2.0, 0.5], [3.0, -1.0, 2.5], [0.0, 0.0, -0.5]])
+    res = push_clear(p, d, 2.0, tol_mm=0.001)
+    # Inside the offset: straight up to r; already clear: untouched; behind the plane: refused.
+    assert res.ok.tolist() == [True, True, False]
+    assert np.allclose(res.centre[0], [1.0, 2.0, 2.0005])
+    assert np.allclose(res.lift_mm[:2], [1.5005, 0.0])
+    assert np.array_equal(res.centre[1:], p[1:])
+    # Between the floor and the lip (4.5 mm apart, ball 2 mm): pushed into the gap, clear of both.
+    V, F = _floor_and_lip()
+    d = MeshDistance(V, F)
+    res = push_clear(np.array([[-5.0, 0.0, 3.8]]), d, 2.0, tol_mm=0.001)
+    assert res.ok[0] and d.distance(res.centre)[0] >= 2.0 - 0.001
+    assert 2.0 <= res.centre[0, 2] <= 2.5 and abs(res.centre[0, 0] + 5.0) < 1e-9
+
+
+def test_refined_chords_climbing_out_from_under_a_lip_clear_the_lip():
+    """A ball under an overhang and one beyond it, with vertical axes: lifting inserted points
+    up the axis runs them into the lip round after round; every fed chord of the refined path
+    must stay clear (probed densely here)."""
+    from ofdpath.cutter import refine_segments
+
+    V, F = _floor_and_lip()
+    dist = MeshDistance(V, F)
+    r = 2.0
+    centre = np.array([[-3.0, 0.0, 2.0], [3.0, 0.0, 6.6]])
+    assert dist.distance(centre).min() >= r - 1e-9
+    axis = np.tile([0.0, 0.0, 1.0], (2, 1))
+    pos, c, ax, contact, normal = refine_segments(centre, axis, np.array([2, 0]), dist, r)
+    assert len(c) > 2 and np.all(np.diff(pos) > 0)
+    f = np.linspace(0.0, 1.0, 201)
+    chords = c[:-1, None] + f[None, :, None] * (c[1:] - c[:-1])[:, None]
+    assert dist.distance(chords.reshape(-1, 3)).min() >= r - 0.004
+    # The contacts are on the surface and the centres r along their normals.
+    assert np.allclose(np.linalg.norm(c - contact, axis=1).min(), r, atol=0.004)

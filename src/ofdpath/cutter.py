@@ -90,6 +90,50 @@ def lift_clear(centre: FloatArray, axis: FloatArray, dist, radius_mm: float, *,
     return Lift(centre=centre, lift_mm=lift, ok=ok)
 
 
+def push_clear(point: FloatArray, dist, radius_mm: float, *, tol_mm: float = 0.001,
+               iters: int = 12) -> Lift:
+    """Move every point closer than ``radius_mm - tol_mm`` to the mesh out to the offset
+    surface along the distance gradient, i.e. to the nearest clear ball centre.
+
+    Each round puts a bad point at ``r + tol/2`` from its closest surface point, along the line
+    from that point; in a concave corner the rounds alternate between the walls and settle
+    where the ball touches both. A point on the far side of its closest face (behind the
+    design surface, or pushed there) fails: only the tool side is clear. Unlike
+    :func:`lift_clear` this follows no tool axis, so a ball under a lip or beside a step comes
+    out sideways, the shortest way, instead of up through the lip.
+
+    Returns a :class:`Lift` whose ``lift_mm`` is the distance moved.
+    """
+    P0 = np.asarray(point, float).reshape(-1, 3)
+    P = P0.copy()
+    V, F = dist.V, dist.F
+    target = radius_mm - tol_mm
+    ok = np.ones(len(P), bool)
+    todo = np.flatnonzero(dist.distance(P) < target)
+    for _ in range(iters):
+        if not len(todo):
+            break
+        d, face, C = dist.closest(P[todo])
+        bad = d < target
+        todo, d, face, C = todo[bad], d[bad], face[bad], C[bad]
+        if not len(todo):
+            break
+        tri = V[F[face]]
+        nf = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        nf /= np.maximum(np.linalg.norm(nf, axis=1, keepdims=True), 1e-300)
+        u = P[todo] - C
+        side = np.sum(u * nf, axis=1)
+        behind = side < -1e-9 * max(radius_mm, 1.0)
+        ok[todo[behind]] = False
+        u = np.where((d > 1e-9 * radius_mm)[:, None], u / np.maximum(d, 1e-300)[:, None], nf)
+        P[todo] = C + (radius_mm + 0.5 * tol_mm) * u
+        todo = todo[~behind]
+    if len(todo):
+        ok[todo[dist.distance(P[todo]) < target]] = False
+    P = np.where(ok[:, None], P, P0)
+    return Lift(centre=P, lift_mm=np.where(ok, np.linalg.norm(P - P0, axis=1), 0.0), ok=ok)
+
+
 def clamp_to_cone(axis: FloatArray, max_angle_deg: float) -> FloatArray:
     """Unit axes tilted back toward +Z where their angle to +Z exceeds ``max_angle_deg``
     (azimuth kept; an axis pointing straight down takes azimuth +X).
@@ -112,14 +156,17 @@ def clamp_to_cone(axis: FloatArray, max_angle_deg: float) -> FloatArray:
 
 
 def refine_segments(centre: FloatArray, axis: FloatArray, link, dist, radius_mm: float, *,
-                    tol_mm: float = 0.002, rounds: int = 8, probes: int = 3,
+                    tol_mm: float = 0.002, rounds: int = 16, probes: int = 3,
+                    probe_step_mm: float | None = None,
                     max_tilt_from_z_deg: float | None = None):
     """Insert lifted points into ball-centre segments that would cut into the surface.
 
     Between two clear centres the straight move can still dip below the offset surface (over
-    a convex ridge, or across a groove rim). Every fed segment (``link`` 0 or 1 at its end) is
-    probed at ``probes`` interior points; a segment that comes closer than
-    ``radius_mm - tol_mm`` gets its midpoint inserted, lifted clear by :func:`lift_clear`;
+    a convex ridge, across a groove rim, or climbing out from under a lip). Every fed segment
+    (``link`` 0 or 1 at its end) is probed at ``probes`` interior points, or more where it is
+    long (at most ``probe_step_mm`` apart, default r/8); a segment that comes closer than
+    ``radius_mm - tol_mm`` gets its midpoint inserted, moved clear by :func:`lift_clear` along
+    the axis or by :func:`push_clear` along the distance gradient, whichever moves it less;
     repeated for a few rounds, all segments of a round at once. An inserted point takes the
     mean of its neighbours' axes, tilted back inside ``max_tilt_from_z_deg`` of +Z (the
     machine's tilt range) where the mean of two steep axes would leave it.
@@ -136,8 +183,8 @@ def refine_segments(centre: FloatArray, axis: FloatArray, link, dist, radius_mm:
     axis = np.asarray(axis, float)
     link = np.asarray(link)
     pos = np.arange(len(centre), dtype=float)
+    step = 0.125 * radius_mm if probe_step_mm is None else float(probe_step_mm)
     fed = np.concatenate([[False], link[1:] != 2])   # segment i-1 -> i is fed
-    f = np.linspace(0, 1, probes + 2)[1:-1]
     # Closest probe distance of every segment; only segments made by the last insertions are
     # probed again (the others have not moved).
     seg_d = np.full(max(len(centre) - 1, 0), np.inf)
@@ -148,8 +195,14 @@ def refine_segments(centre: FloatArray, axis: FloatArray, link, dist, radius_mm:
         idx = np.flatnonzero(stale)
         if len(idx):
             a, b = centre[idx], centre[idx + 1]
-            P = a[:, None] + f[None, :, None] * (b - a)[:, None]
-            seg_d[idx] = dist.distance(P.reshape(-1, 3)).reshape(len(idx), probes).min(axis=1)
+            # ``probes`` interior points, more on long segments: at most ``probe_step`` apart.
+            k = np.maximum(probes, np.ceil(np.linalg.norm(b - a, axis=1) / step) - 1)
+            k = k.astype(np.int64)
+            seg = np.repeat(np.arange(len(idx)), k)
+            j = np.arange(len(seg)) - np.repeat(np.cumsum(k) - k, k)
+            f = (j + 1.0) / (k[seg] + 1.0)
+            P = a[seg] + f[:, None] * (b - a)[seg]
+            seg_d[idx] = np.minimum.reduceat(dist.distance(P), np.cumsum(k) - k)
         bad = np.flatnonzero(fed[1:] & (seg_d < radius_mm - tol_mm))
         if not len(bad):
             break
@@ -159,8 +212,13 @@ def refine_segments(centre: FloatArray, axis: FloatArray, link, dist, radius_mm:
         if max_tilt_from_z_deg is not None:
             ax = clamp_to_cone(ax, max_tilt_from_z_deg)
         lifted = lift_clear(mid, ax, dist, radius_mm, tol_mm=0.5 * tol_mm)
+        pushed = push_clear(mid, dist, radius_mm, tol_mm=0.5 * tol_mm)
+        # The nearer clear centre of the two: up the axis (over a ridge), or out along the
+        # distance gradient (round a lip or a step edge the axis would run into).
+        take = pushed.ok & (~lifted.ok | (pushed.lift_mm < lifted.lift_mm))
+        new_centre = np.where(take[:, None], pushed.centre, lifted.centre)
         ins = bad + 1
-        centre = np.insert(centre, ins, lifted.centre, axis=0)
+        centre = np.insert(centre, ins, new_centre, axis=0)
         axis = np.insert(axis, ins, ax, axis=0)
         pos = np.insert(pos, ins, 0.5 * (pos[bad] + pos[bad + 1]))
         fed = np.insert(fed, ins, True)
