@@ -136,3 +136,50 @@ def test_refined_chords_climbing_out_from_under_a_lip_clear_the_lip():
     assert dist.distance(chords.reshape(-1, 3)).min() >= r - 0.004
     # The contacts are on the surface and the centres r along their normals.
     assert np.allclose(np.linalg.norm(c - contact, axis=1).min(), r, atol=0.004)
+
+
+def test_a_retract_under_an_overhang_turns_the_tool_until_its_line_is_clear():
+    """A ball on the floor under a lip 8 mm up: straight up the vertical axis the retract (and
+    the plunge, reversed) would run into the lip. The point must get a turned copy whose line
+    clears the part, reached by turning in place; points in the open are left alone."""
+    from ofdpath.cutter import clear_retracts, ray_clear
+
+    V, F = _floor_and_lip(8.0)
+    dist = MeshDistance(V, F)
+    r = 2.0
+    box = (V.min(axis=0), V.max(axis=0))
+    z = np.array([0.0, 0.0, 1.0])
+    # Two pieces: one in the open (x > 2), one ending under the lip; each starts with a retract.
+    centre = np.array([[5.0, 0.0, 2.0], [6.0, 0.0, 2.0], [-3.0, 0.0, 2.0], [-5.0, 0.0, 2.0]])
+    axis = np.tile(z, (4, 1))
+    normal = np.tile(z, (4, 1))
+    link = np.array([2, 0, 2, 0])
+    ok0 = ray_clear(centre, axis, dist, r, box=box)
+    assert ok0.tolist() == [True, True, False, False]
+    src, ax, lk, turned, n_left = clear_retracts(centre, axis, normal, link, dist, r, box=box,
+                                                 max_tilt_from_z_deg=120.0)
+    assert n_left == 0
+    # The lip piece arrives on a turned copy of its first point and leaves from one of its last.
+    assert src.tolist() == [0, 1, 2, 2, 3, 3]
+    assert lk.tolist() == [2, 0, 2, 1, 0, 1]
+    assert turned.tolist() == [False, False, True, False, False, True]
+    assert np.array_equal(ax[~turned], axis[src[~turned]])
+    assert ray_clear(centre[src], ax, dist, r, box=box)[turned].all()
+    # The turned axes stay inside the tilt range and keep the contact on the ball.
+    assert np.all(ax[turned] @ z >= np.cos(np.radians(85.0)) - 1e-12)
+    # Nothing to turn in the open: the arrays come back as they were.
+    src2, ax2, lk2, turned2, _ = clear_retracts(centre[:2], axis[:2], normal[:2], link[:2], dist,
+                                                r, box=box, max_tilt_from_z_deg=120.0)
+    assert src2.tolist() == [0, 1] and not turned2.any() and np.array_equal(lk2, link[:2])
+
+
+def test_ray_clear_finds_a_wall_beside_the_line_but_not_one_beyond_the_ball():
+    from ofdpath.cutter import ray_clear
+
+    V, F = _floor_and_lip(8.0)
+    dist = MeshDistance(V, F)
+    box = (V.min(axis=0), V.max(axis=0))
+    up = np.array([[0.0, 0.0, 1.0]])
+    # 2.1 mm beside the lip's edge the ball passes it; 1.9 mm beside, it grazes it.
+    assert ray_clear(np.array([[2.1, 0.0, 2.0]]), up, dist, 2.0, box=box)[0]
+    assert not ray_clear(np.array([[1.9, 0.0, 2.0]]), up, dist, 2.0, box=box)[0]

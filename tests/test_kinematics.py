@@ -485,3 +485,28 @@ def test_axis_tol_never_pushes_tilt_past_its_limit():
     assert np.abs(j[:, 3]).max() <= 120.0
     _, a2 = K.fk(m, j)
     assert np.degrees(np.arccos(np.clip((a2 * axis).sum(1), -1, 1))).max() <= 1.0 + 1e-6
+
+
+def test_axis_tol_leaves_exact_points_exact():
+    """The axis tolerance bends a wavering path's axes; points marked exact keep theirs
+    (retract ends whose line was checked clear), and the ball centre stays exact everywhere."""
+    m = _machine()
+    n = 400
+    s = np.linspace(0.0, 40.0, n)
+    az = np.radians(4.0 * np.sin(s))            # azimuth wavering by +-4 deg at a 20 deg tilt
+    t = np.radians(20.0)
+    axis = np.column_stack([np.sin(t) * np.cos(az), np.sin(t) * np.sin(az), np.full(n, np.cos(t))])
+    tip = np.column_stack([s, np.zeros(n), np.zeros(n)])
+    r = 2.0
+    pin = np.zeros(n, bool)
+    pin[[0, 57, 200, n - 1]] = True
+    free = K.ik(m, tip, axis, tool_radius_mm=r, axis_tol_deg=1.0)
+    j = K.ik(m, tip, axis, tool_radius_mm=r, axis_tol_deg=1.0, exact=pin)
+    for joints in (free, j):
+        t2, a2 = K.fk(m, joints)
+        np.testing.assert_allclose(t2 + r * a2, tip + r * axis, atol=1e-9)
+    err_free = np.degrees(np.arccos(np.clip((K.fk(m, free)[1] * axis).sum(1), -1, 1)))
+    err = np.degrees(np.arccos(np.clip((K.fk(m, j)[1] * axis).sum(1), -1, 1)))
+    assert err_free[pin].max() > 0.2            # unpinned, the tolerance is used there
+    assert err[pin].max() < 1e-6
+    assert err.max() <= 1.0 + 1e-6

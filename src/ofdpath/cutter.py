@@ -232,3 +232,156 @@ def refine_segments(centre: FloatArray, axis: FloatArray, link, dist, radius_mm:
     normal = centre - contact
     normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-12)
     return pos, centre, axis, contact, normal
+
+
+def _fibonacci_sphere(n: int) -> FloatArray:
+    """``n`` unit vectors spread evenly over the sphere."""
+    k = np.arange(n) + 0.5
+    z = 1.0 - 2.0 * k / n
+    phi = k * np.pi * (3.0 - np.sqrt(5.0))
+    s = np.sqrt(np.maximum(1.0 - z * z, 0.0))
+    return np.column_stack([s * np.cos(phi), s * np.sin(phi), z])
+
+
+def ray_clear(centre: FloatArray, axis: FloatArray, dist, radius_mm: float, *,
+              box: tuple[FloatArray, FloatArray], tol_mm: float = 0.004,
+              step_mm: float | None = None) -> BoolArray:
+    """True where the ball moved from ``centre`` up its ``axis`` until it has left ``box``
+    (the part's bounding box, lo and hi corners) stays at least ``radius_mm - tol_mm`` from
+    the mesh: the straight retract (and the approach and plunge, reversed) of a table/tilting
+    machine, whose spindle moves along machine Z, i.e. along the tool axis in part
+    coordinates. The ball sweep covers a shank no wider than the ball.
+
+    Sampled every ``step_mm`` (default r/8, which can miss a dip of at most
+    r - sqrt(r^2 - (r/16)^2) = 0.002 r between samples).
+    """
+    c = np.asarray(centre, float).reshape(-1, 3)
+    a = np.asarray(axis, float).reshape(-1, 3)
+    if not len(c):
+        return np.zeros(0, bool)
+    step = 0.125 * radius_mm if step_mm is None else float(step_mm)
+    lo = np.asarray(box[0], float) - radius_mm
+    hi = np.asarray(box[1], float) + radius_mm
+    # Exit parameter of each ray from the inflated box (slab method, the ray starts inside or
+    # below it; a centre outside the box on the far side has exit 0).
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t1 = (lo - c) / a
+        t2 = (hi - c) / a
+    t_exit = np.nan_to_num(np.maximum(t1, t2), nan=np.inf, posinf=np.inf, neginf=-np.inf)
+    t_exit = np.clip(t_exit.min(axis=1), 0.0, None)
+    k = np.ceil(t_exit / step).astype(np.int64) + 1
+    row = np.repeat(np.arange(len(c)), k)
+    j = np.arange(len(row)) - np.repeat(np.cumsum(k) - k, k)
+    t = np.minimum(j * step, t_exit[row])
+    d = dist.distance(c[row] + t[:, None] * a[row])
+    return np.minimum.reduceat(d, np.cumsum(k) - k) >= radius_mm - tol_mm
+
+
+def clear_retracts(centre: FloatArray, axis: FloatArray, normal: FloatArray, link, dist,
+                   radius_mm: float, *, box: tuple[FloatArray, FloatArray],
+                   max_tilt_from_z_deg: float, max_contact_deg: float = 85.0,
+                   collides=None, n_candidates: int = 600, batch: int = 12):
+    """Re-orient the tool where a retract, approach or plunge would run into the part.
+
+    A program leaves a point before every retract (``link == 2`` of the next point, and after
+    the last point) straight up the tool axis, and arrives at a point after one straight down
+    it. Where that line is not clear (:func:`ray_clear`) the point gets a copy of itself with
+    the nearest axis whose line is clear: inside ``max_tilt_from_z_deg`` of +Z (the tilt
+    range), within ``max_contact_deg`` of the contact normal (the ball, not the shank, touches
+    the surface), and, given ``collides(centre, axis) -> bool``, with shank and holder clear at
+    that axis and along the swing to it. The tool then turns in place about the ball centre
+    (a fed move) before it leaves, or after it arrives.
+
+    Returns
+    -------
+    src : (M,) int64 — the input point of every output point (copies repeat it).
+    axis : (M, 3) float — the axes.
+    link : (M,) int8 — the links (an arrival copy takes the retract, the point itself 1).
+    turned : (M,) bool — the points that got a new axis (copies, or points cut alone).
+    n_left : int — retract ends no candidate axis clears (left as they were).
+    """
+    c = np.asarray(centre, float)
+    ax = np.asarray(axis, float)
+    nrm = np.asarray(normal, float)
+    lk = np.asarray(link).astype(np.int8)
+    n = len(c)
+    src = np.arange(n, dtype=np.int64)
+    if n == 0:
+        return src, ax.copy(), lk.copy(), np.zeros(0, bool), 0
+    arrive = np.flatnonzero(lk == 2)
+    depart = np.concatenate([arrive[arrive > 0] - 1, [n - 1]])
+    ends = np.unique(np.concatenate([arrive, depart]))
+    blocked = ends[~ray_clear(c[ends], ax[ends], dist, radius_mm, box=box)]
+    n_left = 0
+    if len(blocked):
+        cand = _fibonacci_sphere(n_candidates)
+        cand = cand[cand[:, 2] >= np.cos(np.radians(max_tilt_from_z_deg)) - 1e-12]
+        cos_contact = np.cos(np.radians(max_contact_deg))
+        # Every blocked end: its admissible candidates, nearest to its own axis first.
+        cos_to_axis = ax[blocked] @ cand.T
+        ok = (nrm[blocked] @ cand.T) >= cos_contact
+        rank = np.argsort(np.where(ok, -cos_to_axis, np.inf), axis=1)
+        n_ok = ok.sum(axis=1)
+        found = np.full(len(blocked), -1, np.int64)
+        for b0 in range(0, cand.shape[0], batch):
+            todo = np.flatnonzero((found < 0) & (n_ok > b0))
+            if not len(todo):
+                break
+            pick = rank[todo, b0:b0 + batch]                      # (t, batch)
+            valid = np.arange(pick.shape[1])[None, :] < (n_ok[todo] - b0)[:, None]
+            rows = np.repeat(todo, pick.shape[1])[valid.ravel()]
+            cidx = pick.ravel()[valid.ravel()]
+            P = c[blocked[rows]]
+            A = cand[cidx]
+            good = ray_clear(P, A, dist, radius_mm, box=box)
+            if collides is not None and good.any():
+                g = np.flatnonzero(good)
+                a0 = ax[blocked[rows[g]]]
+                hit = np.zeros(len(g), bool)
+                for f in (0.0, 0.25, 0.5, 0.75, 1.0):
+                    # The swing from the point's axis to the candidate, the candidate last.
+                    s = a0 if f == 0.0 else (1 - f) * a0 + f * A[g]
+                    s = s / np.maximum(np.linalg.norm(s, axis=1, keepdims=True), 1e-12)
+                    if f > 0.0:
+                        hit |= collides(P[g], s)
+                good[g[hit]] = False
+            # The first good candidate of each row in rank order (a row's candidates are
+            # consecutive and ranked).
+            gi = np.flatnonzero(good)
+            _, first = np.unique(rows[gi], return_index=True)
+            found[rows[gi[first]]] = cidx[gi[first]]
+        n_left = int(np.sum(found < 0))
+        blocked, found = blocked[found >= 0], found[found >= 0]
+    else:
+        found = np.zeros(0, np.int64)
+    if not len(blocked):
+        return src, ax.copy(), lk.copy(), np.zeros(n, bool), n_left
+    fix = np.zeros(n, bool)
+    fix[blocked] = True
+    new_axis = np.zeros((n, 3))
+    new_axis[blocked] = cand[found]
+    is_arr = np.zeros(n, bool)
+    is_arr[arrive] = True
+    is_dep = np.zeros(n, bool)
+    is_dep[depart] = True
+    alone = fix & is_arr & is_dep    # a point cut on its own: it simply takes the new axis
+    before = fix & is_arr & ~alone   # a copy before the point, the retract arrives there
+    after = fix & is_dep & ~alone    # a copy after it, the retract leaves from there
+    count = 1 + before + after
+    out_src = np.repeat(src, count)
+    first = np.cumsum(count) - count
+    out_axis = ax[out_src].copy()
+    out_link = lk[out_src].copy()
+    turned = np.zeros(len(out_src), bool)
+    out_axis[first[alone]] = new_axis[alone]
+    turned[first[alone]] = True
+    b = np.flatnonzero(before)
+    out_axis[first[b]] = new_axis[b]
+    out_link[first[b] + 1] = 1
+    turned[first[b]] = True
+    a = np.flatnonzero(after)
+    last = first[a] + count[a] - 1
+    out_axis[last] = new_axis[a]
+    out_link[last] = 1
+    turned[last] = True
+    return out_src, out_axis, out_link, turned, n_left

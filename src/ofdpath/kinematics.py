@@ -509,7 +509,8 @@ def _unwrap_c(c: np.ndarray, start: float | None = None) -> np.ndarray:
 def ik_checked(machine: Machine, tip: FloatArray, axis: FloatArray, *,
                tool_radius_mm: float = 0.0, singular_cone_deg: float | None = None,
                c_start_deg: float | None = None, axis_tol_deg: float | None = None,
-               link: IntArray | None = None) -> tuple[FloatArray, BoolArray]:
+               link: IntArray | None = None,
+               exact: BoolArray | None = None) -> tuple[FloatArray, BoolArray]:
     """Inverse kinematics of a continuous path, with a reachability mask.
 
     Chooses per point the tilt branch ((tilt, C) or (−tilt, C + 180°)) minimising the total
@@ -543,6 +544,9 @@ def ik_checked(machine: Machine, tip: FloatArray, axis: FloatArray, *,
     link : (N,) int, optional
         Link code per point (0 cut, 1 fed link, 2 retract before the point): C is smoothed
         within each run between retracts only. Used with ``axis_tol_deg``.
+    exact : (N,) bool, optional
+        Points whose axis ``axis_tol_deg`` must not bend (e.g. where the tool leaves or
+        reaches the part along its axis, whose line was checked clear).
 
     Returns
     -------
@@ -572,7 +576,7 @@ def ik_checked(machine: Machine, tip: FloatArray, axis: FloatArray, *,
     if axis_tol_deg is not None and float(axis_tol_deg) > 0 and n > 1:
         lo, hi = machine.tilt_limits_deg
         c_new = _smooth_c(tip, axis, joints[:, 4], float(axis_tol_deg), link,
-                          tilt_max_deg=min(abs(lo), abs(hi)))
+                          tilt_max_deg=min(abs(lo), abs(hi)), exact=exact)
         j = np.empty_like(joints)
         j[:, 3], j[:, 4] = _tilt_for(machine, axis, c_new), c_new
         t_prog = tool_axis(machine, j)
@@ -584,7 +588,8 @@ def ik_checked(machine: Machine, tip: FloatArray, axis: FloatArray, *,
 
 
 def _smooth_c(tip: np.ndarray, axis: np.ndarray, c_des: np.ndarray, tol_deg: float,
-              link: np.ndarray | None, tilt_max_deg: float = 180.0) -> np.ndarray:
+              link: np.ndarray | None, tilt_max_deg: float = 180.0,
+              exact: np.ndarray | None = None) -> np.ndarray:
     """A smooth C path keeping the axis within ``tol_deg`` of the requested one.
 
     With C off by ΔC from the axis' own azimuth C* and the best tilt for that C, the
@@ -597,12 +602,15 @@ def _smooth_c(tip: np.ndarray, axis: np.ndarray, c_des: np.ndarray, tol_deg: flo
     between retracts (``link == 2``) are independent. O(N) per pass, a fixed number of passes.
 
     Beyond 90° from +Z a C off the azimuth raises the tilt (tan(tilt) = |h| cos ΔC / z with
-    z < 0), so there the interval is narrowed to keep |tilt| <= ``tilt_max_deg``.
+    z < 0), so there the interval is narrowed to keep |tilt| <= ``tilt_max_deg``. Points
+    marked ``exact`` keep C = C* (no interval), unless their axis is vertical.
     """
     n = len(c_des)
     hn = np.hypot(axis[:, 0], axis[:, 1])
     sin_tol = math.sin(math.radians(tol_deg))
     free = hn <= sin_tol
+    pinned = np.zeros(n, bool) if exact is None else np.asarray(exact, bool).reshape(-1) & (hn > 1e-9)
+    free &= ~pinned
     if free.all():
         return np.full(n, c_des[0])
     idx = np.arange(n)
@@ -614,6 +622,7 @@ def _smooth_c(tip: np.ndarray, axis: np.ndarray, c_des: np.ndarray, tol_deg: flo
     cd = c_des[src]
     cd = cd[0] + np.concatenate([[0.0], np.cumsum(_wrap(np.diff(cd)))])
     w = np.degrees(np.arcsin(np.clip(sin_tol / np.maximum(hn, 1e-300), 0.0, 1.0)))
+    w[pinned] = 0.0
     below = axis[:, 2] < 0
     if below.any():
         lim = math.radians(tilt_max_deg) - 1e-7
@@ -653,7 +662,8 @@ def _smooth_c(tip: np.ndarray, axis: np.ndarray, c_des: np.ndarray, tol_deg: flo
 
 def ik(machine: Machine, tip: FloatArray, axis: FloatArray, *, tool_radius_mm: float = 0.0,
        singular_cone_deg: float | None = None, c_start_deg: float | None = None,
-       axis_tol_deg: float | None = None, link: IntArray | None = None) -> FloatArray:
+       axis_tol_deg: float | None = None, link: IntArray | None = None,
+       exact: BoolArray | None = None) -> FloatArray:
     """Inverse kinematics of a continuous path; see :func:`ik_checked`.
 
     Returns
@@ -668,7 +678,7 @@ def ik(machine: Machine, tip: FloatArray, axis: FloatArray, *, tool_radius_mm: f
     """
     joints, ok = ik_checked(machine, tip, axis, tool_radius_mm=tool_radius_mm,
                             singular_cone_deg=singular_cone_deg, c_start_deg=c_start_deg,
-                            axis_tol_deg=axis_tol_deg, link=link)
+                            axis_tol_deg=axis_tol_deg, link=link, exact=exact)
     if not ok.all():
         i = int(np.flatnonzero(~ok)[0])
         lo, hi = machine.tilt_limits_deg

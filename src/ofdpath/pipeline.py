@@ -297,6 +297,8 @@ class Program:
     centre: Any = None
     lift_mm: Any = None
     n_dropped: int = 0
+    n_turned: int = 0
+    n_blocked_ends: int = 0
 
     def row(self) -> dict:
         """The compare.json row of this program (without the improvement)."""
@@ -316,6 +318,8 @@ class Program:
             "max_gouge_mm": v.get("max_gouge_mm"),
             "lifted_points": int(np.sum(self.lift_mm > 0)),
             "dropped_points": self.n_dropped,
+            "turned_ends": self.n_turned,
+            "blocked_ends": self.n_blocked_ends,
             "axis_mode": self.axes.mode,
             "max_tilt_deg": _r(self.axes.max_tilt_deg, 2),
             "rotary_travel_deg": _r(float(np.abs(np.diff(self.joints[:, 3:], axis=0)).sum()), 1),
@@ -420,15 +424,47 @@ def realise(result: "Plan", toolpath, strategy: str, alpha_deg: float | None, st
         keep = np.concatenate([[True], (step > 1e-6) | (link[1:] == 2)])
         cc, normal, axis, centre = cc[keep], normal[keep], axis[keep], centre[keep]
         lift_mm, track, link = lift_mm[keep], track[keep], link[keep]
+        if not quick:
+            # Retracts, approaches and plunges run straight along the tool axis: turn the
+            # tool in place where that line would meet the part.
+            from ofdpath.cutter import clear_retracts
+            from ofdpath.orient import _Clearance
+
+            collides = _Clearance(mesh.V, mesh.F, config.tool).collides \
+                if config.collision_check else None
+            src, axis, link, turned, n_blocked = clear_retracts(
+                centre, axis, normal, link, result.distance, r,
+                box=(mesh.V.min(axis=0), mesh.V.max(axis=0)), max_tilt_from_z_deg=zmax,
+                collides=collides)
+            cc, normal, centre = cc[src], normal[src], centre[src]
+            lift_mm, track = lift_mm[src], track[src]
     with stage("kinematics"):
         tip = centre - r * axis
-        try:
-            joints = ik(machine, tip, axis, tool_radius_mm=r, axis_tol_deg=axis_cfg.axis_tol_deg,
-                        link=link)
-        except MachineError as exc:
-            # A surface that wraps past the table's tilt range: say which part and what to try.
-            raise MachineError(f"{mesh.name}: {strategy} toolpath: {exc} (the surface wraps past "
-                               "the tilt range; try another --tool-side)") from None
+        # The axis tolerance of the IK bends axes by up to axis_tol_deg; where the tool leaves
+        # or reaches the part along its axis, a bent line may meet the part although the
+        # planned one is clear. Such ends (and the turned ones) keep their exact axis.
+        exact = np.zeros(len(link), bool) if quick else turned.copy()
+        ends = np.flatnonzero(link == 2)
+        ends = np.unique(np.concatenate([ends, ends[ends > 0] - 1, [len(link) - 1]]))
+        box = (mesh.V.min(axis=0), mesh.V.max(axis=0))
+        for _ in range(3):
+            try:
+                joints = ik(machine, tip, axis, tool_radius_mm=r,
+                            axis_tol_deg=axis_cfg.axis_tol_deg, link=link, exact=exact)
+            except MachineError as exc:
+                # A surface that wraps past the table's tilt range: say which part and what
+                # to try.
+                raise MachineError(f"{mesh.name}: {strategy} toolpath: {exc} (the surface wraps "
+                                   "past the tilt range; try another --tool-side)") from None
+            if quick:
+                break
+            from ofdpath.cutter import ray_clear
+
+            a_end = tool_axis(machine, joints[ends])
+            bent = ends[~exact[ends] & ~ray_clear(centre[ends], a_end, result.distance, r, box=box)]
+            if not len(bent):
+                break
+            exact[bent] = True
         # Kinematic error: insert points where the joint-linear motion leaves the path.
         ref = refine_path(machine, joints, link, tool_radius_mm=r, centres=centre, tol_mm=config.kin_tol_mm)
         joints = ref.joints
@@ -460,13 +496,17 @@ def realise(result: "Plan", toolpath, strategy: str, alpha_deg: float | None, st
                     f"strategy {strategy}" + (f" at {alpha_deg:.2f} deg" if alpha_deg is not None else ""),
                     f"ball r {r:g} mm, scallop {config.tool.scallop_mm:g} mm, "
                     f"F0 {config.tool.feed_mm_s:g} mm/s, machine {machine.name}"]
-        feed_in = np.concatenate([[config.tool.feed_mm_s], timing.feed_mm_s])
+        # A turn of the tool in place (shorter than the program's resolution) is timed by
+        # its rotary axes; its F word is F0, not its length over its time (F0.0).
+        feed_in = np.concatenate([[config.tool.feed_mm_s],
+                                  np.where(length > 1e-3, timing.feed_mm_s, config.tool.feed_mm_s)])
         text = write_program(joints, feed_in, link, machine=machine, safe_z_mm=safe_z,
                              inverse_time=config.inverse_time, comments=comments)
     prog = Program(strategy=strategy, alpha_deg=alpha_deg, toolpath=tp, axes=axes, cc=cc,
                    normal=normal, axis=axis, track=track, link=link, joints=joints, timing=timing,
                    program=text, safe_z_mm=safe_z, centre=centre, lift_mm=lift_mm,
-                   n_dropped=int(len(tp.cc) - len(sel)))
+                   n_dropped=int(len(tp.cc) - len(sel)), n_turned=int(turned.sum()),
+                   n_blocked_ends=n_blocked)
     if verify:
         from ofdpath.verify import verify_program
 
