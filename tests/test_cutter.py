@@ -78,12 +78,12 @@ def test_inserted_midpoint_between_steep_axes_stays_in_the_tilt_range():
     centre = np.column_stack([np.zeros(2), 12.0 * np.sin(t), 12.0 * np.cos(t)])
     s = np.sin(np.radians(120.0))
     axis = np.array([[0.0, -s, -0.5], [0.0, s, -0.5]])
-    pos, c, ax, _, _ = refine_segments(centre, axis, np.array([2, 0]), dist, 2.0,
+    pos, c, ax, _, _, _ = refine_segments(centre, axis, np.array([2, 0]), dist, 2.0,
                                        max_tilt_from_z_deg=120.0)
     assert len(c) > 2                                  # a midpoint was inserted
     ang = np.degrees(np.arccos(np.clip(ax[:, 2], -1, 1)))
     assert ang.max() <= 120.0 + 1e-9
-    _, _, ax_free, _, _ = refine_segments(centre, axis, np.array([2, 0]), dist, 2.0)
+    _, _, ax_free, _, _, _ = refine_segments(centre, axis, np.array([2, 0]), dist, 2.0)
     assert np.degrees(np.arccos(np.clip(ax_free[:, 2], -1, 1))).max() > 170.0   # without the limit
 
 
@@ -129,7 +129,8 @@ def test_refined_chords_climbing_out_from_under_a_lip_clear_the_lip():
     centre = np.array([[-3.0, 0.0, 2.0], [3.0, 0.0, 6.6]])
     assert dist.distance(centre).min() >= r - 1e-9
     axis = np.tile([0.0, 0.0, 1.0], (2, 1))
-    pos, c, ax, contact, normal = refine_segments(centre, axis, np.array([2, 0]), dist, r)
+    pos, c, ax, contact, normal, broken = refine_segments(centre, axis, np.array([2, 0]), dist, r)
+    assert not broken.any()
     assert len(c) > 2 and np.all(np.diff(pos) > 0)
     f = np.linspace(0.0, 1.0, 201)
     chords = c[:-1, None] + f[None, :, None] * (c[1:] - c[:-1])[:, None]

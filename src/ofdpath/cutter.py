@@ -157,7 +157,7 @@ def clamp_to_cone(axis: FloatArray, max_angle_deg: float) -> FloatArray:
 
 def refine_segments(centre: FloatArray, axis: FloatArray, link, dist, radius_mm: float, *,
                     tol_mm: float = 0.002, rounds: int = 16, probes: int = 3,
-                    probe_step_mm: float | None = None,
+                    probe_step_mm: float | None = None, break_tol_mm: float = 0.005,
                     max_tilt_from_z_deg: float | None = None):
     """Insert lifted points into ball-centre segments that would cut into the surface.
 
@@ -178,6 +178,10 @@ def refine_segments(centre: FloatArray, axis: FloatArray, link, dist, radius_mm:
     centre, axis : (M, 3) — the refined centres and unit axes.
     contact, normal : (M, 3) — the contact point on the surface and the unit direction from it
         to the centre (for the input points: the closest point too).
+    broken : (M,) bool — fed segments into these points that no inserted point clears (its
+        midpoint can be moved clear neither way, or it still dips more than ``break_tol_mm``
+        after the last round, e.g. a link across a thin wall): the tool must retract before
+        them instead.
     """
     centre = np.asarray(centre, float)
     axis = np.asarray(axis, float)
@@ -189,6 +193,7 @@ def refine_segments(centre: FloatArray, axis: FloatArray, link, dist, radius_mm:
     # probed again (the others have not moved).
     seg_d = np.full(max(len(centre) - 1, 0), np.inf)
     stale = np.ones(len(seg_d), bool)
+    stuck = np.zeros(len(seg_d), bool)          # segment i -> i+1 cannot be cleared
     for _ in range(rounds):
         if len(centre) < 2:
             break
@@ -203,7 +208,7 @@ def refine_segments(centre: FloatArray, axis: FloatArray, link, dist, radius_mm:
             f = (j + 1.0) / (k[seg] + 1.0)
             P = a[seg] + f[:, None] * (b - a)[seg]
             seg_d[idx] = np.minimum.reduceat(dist.distance(P), np.cumsum(k) - k)
-        bad = np.flatnonzero(fed[1:] & (seg_d < radius_mm - tol_mm))
+        bad = np.flatnonzero(fed[1:] & (seg_d < radius_mm - tol_mm) & ~stuck)
         if not len(bad):
             break
         mid = 0.5 * (centre[bad] + centre[bad + 1])
@@ -217,6 +222,11 @@ def refine_segments(centre: FloatArray, axis: FloatArray, link, dist, radius_mm:
         # distance gradient (round a lip or a step edge the axis would run into).
         take = pushed.ok & (~lifted.ok | (pushed.lift_mm < lifted.lift_mm))
         new_centre = np.where(take[:, None], pushed.centre, lifted.centre)
+        none = ~pushed.ok & ~lifted.ok
+        stuck[bad[none]] = True
+        bad, new_centre, ax = bad[~none], new_centre[~none], ax[~none]
+        if not len(bad):
+            continue
         ins = bad + 1
         centre = np.insert(centre, ins, new_centre, axis=0)
         axis = np.insert(axis, ins, ax, axis=0)
@@ -224,14 +234,24 @@ def refine_segments(centre: FloatArray, axis: FloatArray, link, dist, radius_mm:
         fed = np.insert(fed, ins, True)
         # Segment `bad` became two: (bad -> mid) and (mid -> bad + 1), both to be probed.
         seg_d = np.insert(seg_d, ins, np.inf)
+        stuck = np.insert(stuck, ins, False)
         out = ins + np.arange(len(ins))              # the second halves in the new order
         stale = np.zeros(len(seg_d), bool)
         stale[out] = True
         stale[out - 1] = True
+    # Segments still dipping after the last round (probed once more where they changed).
+    idx = np.flatnonzero(stale & fed[1:])
+    if len(idx):
+        a, b = centre[idx], centre[idx + 1]
+        f = np.linspace(0.0, 1.0, probes + 2)[1:-1]
+        P = a[:, None] + f[None, :, None] * (b - a)[:, None]
+        seg_d[idx] = dist.distance(P.reshape(-1, 3)).reshape(len(idx), probes).min(axis=1)
+    broken = np.zeros(len(centre), bool)
+    broken[1:] = fed[1:] & (stuck | (seg_d < radius_mm - break_tol_mm))
     _, _, contact = dist.closest(centre)
     normal = centre - contact
     normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-12)
-    return pos, centre, axis, contact, normal
+    return pos, centre, axis, contact, normal, broken
 
 
 def _fibonacci_sphere(n: int) -> FloatArray:

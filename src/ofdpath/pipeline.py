@@ -404,9 +404,10 @@ def realise(result: "Plan", toolpath, strategy: str, alpha_deg: float | None, st
         if quick:
             pos = np.arange(len(centre), dtype=float)
             contact, cnormal = cc, normal
+            broken = np.zeros(len(centre), bool)
         else:
             zmax = max(abs(float(a)) for a in machine.tilt_limits_deg)
-            pos, centre, axis, contact, cnormal = refine_segments(
+            pos, centre, axis, contact, cnormal, broken = refine_segments(
                 centre, axis, link, result.distance, r, max_tilt_from_z_deg=zmax)
         inserted = pos != np.floor(pos)
         prev_i, next_i = np.floor(pos).astype(np.int64), np.ceil(pos).astype(np.int64)
@@ -419,6 +420,7 @@ def realise(result: "Plan", toolpath, strategy: str, alpha_deg: float | None, st
         normal = np.where(moved[:, None], cnormal, normal[prev_i])
         track = track[prev_i]
         link = np.where(inserted, link[next_i], link[prev_i]).astype(np.int8)
+        link[broken] = 2      # a fed move nothing clears: retract over it instead
         # Consecutive coincident centres (a lift that met the previous one) are one point.
         step = np.linalg.norm(np.diff(centre, axis=0), axis=1)
         keep = np.concatenate([[True], (step > 1e-6) | (link[1:] == 2)])
@@ -521,7 +523,10 @@ def settle_spacing(result: "Plan", prog: Program, stage: "_Stages", *,
     """Bring a verified program's spacing to what the simulation says it may be.
 
     Where the scallop bar is missed the tracks are planned again tightened by
-    :data:`REPAIR_FACTORS` in turn until it is met; where the program has clear slack
+    :data:`REPAIR_FACTORS` in turn until it is met, or until a step gains too little
+    (:data:`TIGHTEN_MIN_GAIN`); then up to :data:`REST_ROUNDS` rest passes
+    (:func:`ofdpath.repair.with_rest_pass`) visit the samples still above h, each kept only
+    if it helps without gouging. Where the program has clear slack
     (:data:`WIDEN_FROM_OK` of the samples within h) the spacing is widened by
     :data:`WIDEN_FACTORS` in turn while both bars still hold and the program gets faster.
     Returns the program to keep and the notes that say what was done (each prefixed by
@@ -542,13 +547,52 @@ def settle_spacing(result: "Plan", prog: Program, stage: "_Stages", *,
         v = prog.verify
         if v.scallop_ok_fraction >= SCALLOP_OK_BAR:
             break
+        trial = again(factor)
+        gain = trial.verify.scallop_ok_fraction - v.scallop_ok_fraction
+        if gain < TIGHTEN_MIN_GAIN * (SCALLOP_OK_BAR - v.scallop_ok_fraction):
+            notes.append(
+                f"{label}repair: {100 * v.scallop_ok_fraction:.2f} % of reachable samples within "
+                f"the scallop height; spacing {factor:g} x the strip width gave "
+                f"{100 * trial.verify.scallop_ok_fraction:.2f} %: the misses are local, spacing "
+                f"kept at {prog.width_factor:g} x")
+            break
         notes.append(
             f"{label}repair: {100 * v.scallop_ok_fraction:.2f} % of reachable samples within the "
             f"scallop height (bar {100 * SCALLOP_OK_BAR:.1f} %): spacing tightened to "
             f"{factor:g} x the strip width")
-        prog = again(factor)
+        prog = trial
+    rested = False
+    for _ in range(REST_ROUNDS):
+        v = prog.verify
+        if v.scallop_ok_fraction >= SCALLOP_OK_BAR:
+            break
+        from ofdpath.repair import with_rest_pass
+
+        with stage("tracks"):
+            tp = with_rest_pass(result, prog.toolpath, v)
+        if tp is None:
+            break
+        trial = realise(result, tp, prog.strategy, prog.alpha_deg, stage, verify=True,
+                        axis_mode=prog.axes.mode)
+        trial.width_factor = prog.width_factor
+        tv = trial.verify
+        n_rest = tp.meta["rest_points"] - prog.toolpath.meta.get("rest_points", 0)
+        if (tv.scallop_ok_fraction <= v.scallop_ok_fraction
+                or tv.max_gouge_mm > max(GOUGE_BAR_MM, v.max_gouge_mm)
+                or tv.rapid_contacts > v.rapid_contacts):
+            notes.append(f"{label}repair: a rest pass through {n_rest} points gave "
+                         f"{100 * tv.scallop_ok_fraction:.2f} % within h (was "
+                         f"{100 * v.scallop_ok_fraction:.2f} %), gouge {tv.max_gouge_mm:.3f} mm, "
+                         f"{tv.rapid_contacts} rapid contacts: not kept")
+            break
+        notes.append(
+            f"{label}repair: rest pass through {n_rest} points where samples were above h: "
+            f"{100 * v.scallop_ok_fraction:.2f} % -> {100 * tv.scallop_ok_fraction:.2f} % of "
+            f"reachable samples within h, {prog.timing.time_s:.1f} s -> {trial.timing.time_s:.1f} s")
+        prog, rested = trial, True
     v = prog.verify
-    if prog.width_factor != 1.0 or v.scallop_ok_fraction < WIDEN_FROM_OK or not v.passed:
+    if (rested or prog.width_factor != 1.0 or v.scallop_ok_fraction < WIDEN_FROM_OK
+            or not v.passed):
         return prog, notes
     for factor in WIDEN_FACTORS:
         trial = again(factor)
@@ -608,6 +652,11 @@ QUICK_MARGIN = 1.2
 # Repairs when the simulation finds the scallop bar missed: tighten the spacing by these
 # factors of the strip width, in turn.
 REPAIR_FACTORS = (0.9, 0.8, 0.7)
+# A tightening step that closes less than this share of the gap to the bar is not kept: the
+# misses are local (a stretched flattening, points no axis reaches) and rest passes follow.
+TIGHTEN_MIN_GAIN = 0.1
+# Rest passes (ofdpath.repair) through the samples still above h, at most this many.
+REST_ROUNDS = 2
 # Where the simulation finds clear slack (nearly every sample within h) the spacing is widened
 # by these factors in turn while the simulated program still meets both bars: eq 2.1 and the
 # strategies' safety margins are conservative on some surfaces, and the bar is the simulation.

@@ -1,0 +1,114 @@
+"""Rest passes: extra tracks through the surface samples a simulation left above h.
+
+Where the tracks of a strategy leave ridges above the scallop height that a tighter spacing
+everywhere does not remove (a flattening stretched far beyond its average, tracks bent round
+a collision, points dropped where no axis was clear), the repair visits those samples
+directly: the failing samples, thinned to one per cube of half the flat strip width, are put
+in Hilbert order in the parameter plane and cut as short tracks (fed links across small
+gaps, retracts across large ones). The ball then touches each such sample, and a strip of
+half the strip width round it, so the ridge between two passes is cut down.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ofdpath._types import FloatArray, IntArray
+
+#: Hilbert order of the parameter-plane grid that orders the rest points.
+HILBERT_ORDER = 10
+
+
+def _barycentric(P: FloatArray, tri: FloatArray) -> FloatArray:
+    """Barycentric coordinates (k, 3) of points ``P (k, 3)`` in triangles ``tri (k, 3, 3)``
+    (of their projection on the triangle's plane), clipped into the triangle."""
+    a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
+    v0, v1, v2 = b - a, c - a, P - a
+    d00 = np.sum(v0 * v0, axis=1)
+    d01 = np.sum(v0 * v1, axis=1)
+    d11 = np.sum(v1 * v1, axis=1)
+    d20 = np.sum(v2 * v0, axis=1)
+    d21 = np.sum(v2 * v1, axis=1)
+    den = np.maximum(d00 * d11 - d01 * d01, 1e-300)
+    v = (d11 * d20 - d01 * d21) / den
+    w = (d00 * d21 - d01 * d20) / den
+    bary = np.clip(np.column_stack([1.0 - v - w, v, w]), 0.0, 1.0)
+    return bary / bary.sum(axis=1, keepdims=True)
+
+
+def hilbert_rank(uv: FloatArray, order: int = HILBERT_ORDER) -> IntArray:
+    """Position of each point ``uv (k, 2)`` along a Hilbert curve over the points' bounding
+    square (``2**order`` cells a side)."""
+    from ofdpath.baselines import hilbert_curve
+
+    uv = np.asarray(uv, float)
+    lo = uv.min(axis=0)
+    span = max(float(np.ptp(uv, axis=0).max()), 1e-12)
+    n = 1 << order
+    ij = np.clip(((uv - lo) / span * n).astype(np.int64), 0, n - 1)
+    cells = hilbert_curve(order)
+    d_of = np.empty(n * n, np.int64)
+    d_of[cells[:, 0] * n + cells[:, 1]] = np.arange(n * n)
+    return d_of[ij[:, 0] * n + ij[:, 1]]
+
+
+def rest_points(result, verify, *, spacing_mm: float | None = None):
+    """The failing samples of ``verify``, thinned and ordered for a rest pass.
+
+    Returns ``(cc (k, 3), normal (k, 3), uv (k, 2), face (k,))`` in cut order, or None when
+    every reachable counted sample is within h.
+    """
+    h = float(verify.scallop_mm)
+    bad = verify.reachable & verify.counted & ~(verify.residual <= h)
+    if not bad.any():
+        return None
+    s = 0.5 * result.config.tool.flat_strip_mm if spacing_mm is None else float(spacing_mm)
+    P = verify.points[bad]
+    key = np.floor(P / s).astype(np.int64)
+    _, first = np.unique(key, axis=0, return_index=True)
+    P = P[np.sort(first)]
+    _, face, C = result.distance.closest(P)
+    smap = result.smap
+    bary = _barycentric(C, smap.V[smap.F[face]])
+    uv = smap.to_uv(face, bary)
+    normal = smap.normals_at(face, bary)
+    cc = smap.point_at(face, bary)
+    ok = np.isfinite(uv).all(axis=1) & np.isfinite(normal).all(axis=1)
+    cc, normal, uv, face = cc[ok], normal[ok], uv[ok], face[ok]
+    if not len(cc):
+        return None
+    order = np.argsort(hilbert_rank(uv), kind="stable")
+    return cc[order], normal[order], uv[order], face[order]
+
+
+def with_rest_pass(result, toolpath, verify, *, spacing_mm: float | None = None):
+    """``toolpath`` followed by a rest pass through the samples ``verify`` found above h
+    (:func:`rest_points`), or None when there are none.
+
+    Consecutive rest points closer than 2.5 spacings are cut in one track; gaps up to four
+    flat strip widths are crossed by a fed link, longer ones by a retract.
+    """
+    from ofdpath.tracks import Toolpath
+
+    pts = rest_points(result, verify, spacing_mm=spacing_mm)
+    if pts is None:
+        return None
+    cc, normal, uv, face = pts
+    w = result.config.tool.flat_strip_mm
+    s = 0.5 * w if spacing_mm is None else float(spacing_mm)
+    gap = np.linalg.norm(np.diff(cc, axis=0), axis=1)
+    link = np.full(len(cc), 2, np.int8)
+    link[1:] = np.where(gap <= 2.5 * s, 0, np.where(gap <= 4.0 * w, 1, 2))
+    tp = toolpath
+    track = int(tp.track.max()) + 1 + np.cumsum(link != 0) - 1
+    cat = lambda a, b: np.concatenate([np.asarray(a), np.asarray(b)])  # noqa: E731
+    n_rest = len(cc)
+    meta = dict(tp.meta)
+    meta["rest_points"] = int(meta.get("rest_points", 0)) + n_rest
+    return Toolpath(cc=cat(tp.cc, cc), normal=cat(tp.normal, normal), uv=cat(tp.uv, uv),
+                    face=cat(tp.face, face).astype(np.int64),
+                    width_mm=cat(tp.width_mm, np.full(n_rest, w)),
+                    track=cat(tp.track, track).astype(np.int64),
+                    link=cat(tp.link, link).astype(np.int8), strategy=tp.strategy,
+                    n_tracks=int(tp.n_tracks + np.count_nonzero(link != 0)),
+                    length_mm=float(tp.length_mm + gap[link[1:] == 0].sum()), meta=meta)

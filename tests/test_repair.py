@@ -1,0 +1,53 @@
+"""Rest passes through the samples a simulation left above h (ofdpath.repair)."""
+
+import numpy as np
+
+from ofdpath.config import PlanConfig
+from ofdpath.mesh import from_arrays
+from ofdpath.pipeline import SCALLOP_OK_BAR, _Stages, make_tracks, plan, realise
+from ofdpath.repair import hilbert_rank, rest_points, with_rest_pass
+from ofdpath.surfaces import plane
+from ofdpath.verify import verify_program
+
+
+def test_hilbert_rank_keeps_neighbours_close():
+    g = np.stack(np.meshgrid(np.arange(32), np.arange(32), indexing="ij"), -1).reshape(-1, 2)
+    rank = hilbert_rank(g.astype(float), order=5)
+    assert sorted(rank.tolist()) == list(range(32 * 32))
+    step = np.abs(np.diff(g[np.argsort(rank)], axis=0)).sum(axis=1)
+    assert step.max() == 1                        # a Hilbert walk moves one cell at a time
+
+
+def test_a_rest_pass_cuts_down_the_ridges_of_too_wide_tracks():
+    """Planes 1.6 strip widths apart on a flat plate leave ridges above h along every gap; the
+    rest pass through the failing samples (thinned to one per cube of half the strip width)
+    brings the plate within the bar, without gouging, as a second simulation with other
+    samples confirms."""
+    V, F = plane(30.0, 31)
+    res = plan(from_arrays(V, F, name="plate"), PlanConfig(strategy="iso-planar", verify=False))
+    stage = _Stages({}, None)
+    tp = make_tracks(res, "iso-planar", res.alpha_deg, width_factor=1.6)
+    wide = realise(res, tp, "iso-planar", res.alpha_deg, stage, verify=True)
+    v = wide.verify
+    assert v.scallop_ok_fraction < 0.9                      # far below the bar
+    pts = rest_points(res, v)
+    cc, normal, uv, face = pts
+    assert np.allclose(cc[:, 2], 0.0, atol=1e-9) and np.allclose(normal, [0, 0, 1])
+    s = 0.5 * res.config.tool.flat_strip_mm
+    key = np.floor(cc / s).astype(np.int64)
+    assert len(np.unique(key, axis=0)) >= 0.9 * len(cc)    # about one point per cube
+    bad = v.points[v.reachable & v.counted & ~(v.residual <= v.scallop_mm)]
+    assert len(cc) < 0.5 * len(bad)
+    tp2 = with_rest_pass(res, tp, v)
+    assert tp2.n_cc == tp.n_cc + len(cc) and tp2.link[tp.n_cc] == 2
+    assert np.all(np.diff(tp2.track) >= 0) and tp2.meta["rest_points"] == len(cc)
+    fixed = realise(res, tp2, "iso-planar", res.alpha_deg, stage, verify=True)
+    fv = fixed.verify
+    assert fv.scallop_ok_fraction >= SCALLOP_OK_BAR
+    assert fv.max_gouge_mm <= 0.01 and fv.rapid_contacts == 0
+    other = verify_program(res.mesh, fixed.program, tool=res.config.tool, machine=res.machine,
+                           samples=50000, seed=7)
+    assert other.scallop_ok_fraction >= SCALLOP_OK_BAR
+    # Nothing to repair: no rest pass.
+    assert with_rest_pass(res, tp2, fv if fv.scallop_ok_fraction == 1.0 else
+                          type(fv)(**{**fv.__dict__, "residual": np.zeros_like(fv.residual)})) is None
