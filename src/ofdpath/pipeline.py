@@ -524,9 +524,10 @@ def settle_spacing(result: "Plan", prog: Program, stage: "_Stages", *,
 
     Where the scallop bar is missed the tracks are planned again tightened by
     :data:`REPAIR_FACTORS` in turn until it is met, or until a step gains too little
-    (:data:`TIGHTEN_MIN_GAIN`); then up to :data:`REST_ROUNDS` rest passes
-    (:func:`ofdpath.repair.with_rest_pass`) visit the samples still above h, each kept only
-    if it helps without gouging. Where the program has clear slack
+    (:data:`TIGHTEN_MIN_GAIN`); rest passes (:func:`ofdpath.repair.with_rest_pass`, up to
+    :data:`REST_ROUNDS`, each kept only if it helps without gouging) visit the samples still
+    above h, first of all when the bar is missed by at most :data:`REST_FIRST_GAP`. Where the
+    program has clear slack
     (:data:`WIDEN_FROM_OK` of the samples within h) the spacing is widened by
     :data:`WIDEN_FACTORS` in turn while both bars still hold and the program gets faster.
     Returns the program to keep and the notes that say what was done (each prefixed by
@@ -543,10 +544,55 @@ def settle_spacing(result: "Plan", prog: Program, stage: "_Stages", *,
         out.width_factor = factor
         return out
 
-    for factor in REPAIR_FACTORS:
+    def rest_passes(prog: Program) -> tuple[Program, list[str]]:
+        """Up to REST_ROUNDS rest passes on ``prog``, each kept only if it helps."""
+        from ofdpath.repair import with_rest_pass
+
+        out: list[str] = []
+        for _ in range(REST_ROUNDS):
+            v = prog.verify
+            if v.scallop_ok_fraction >= SCALLOP_OK_BAR:
+                break
+            with stage("tracks"):
+                tp = with_rest_pass(result, prog.toolpath, v)
+            if tp is None:
+                break
+            trial = realise(result, tp, prog.strategy, prog.alpha_deg, stage, verify=True,
+                            axis_mode=prog.axes.mode)
+            trial.width_factor = prog.width_factor
+            tv = trial.verify
+            n_rest = tp.meta["rest_points"] - prog.toolpath.meta.get("rest_points", 0)
+            if (tv.scallop_ok_fraction <= v.scallop_ok_fraction
+                    or tv.max_gouge_mm > max(GOUGE_BAR_MM, v.max_gouge_mm)
+                    or tv.rapid_contacts > v.rapid_contacts):
+                out.append(f"{label}repair: a rest pass through {n_rest} points gave "
+                           f"{100 * tv.scallop_ok_fraction:.2f} % within h (was "
+                           f"{100 * v.scallop_ok_fraction:.2f} %), gouge {tv.max_gouge_mm:.3f} "
+                           f"mm, {tv.rapid_contacts} rapid contacts: not kept")
+                break
+            out.append(
+                f"{label}repair: rest pass through {n_rest} points where samples were above h "
+                f"(spacing {prog.width_factor:g} x): {100 * v.scallop_ok_fraction:.2f} % -> "
+                f"{100 * tv.scallop_ok_fraction:.2f} % of reachable samples within h, "
+                f"{prog.timing.time_s:.1f} s -> {trial.timing.time_s:.1f} s")
+            prog = trial
+        return prog, out
+
+    rested = False
+    factors = list(REPAIR_FACTORS)
+    while prog.verify.scallop_ok_fraction < SCALLOP_OK_BAR:
         v = prog.verify
-        if v.scallop_ok_fraction >= SCALLOP_OK_BAR:
+        if SCALLOP_OK_BAR - v.scallop_ok_fraction <= REST_FIRST_GAP:
+            # A few spots miss: rest passes there, if they meet the bar, cost less than
+            # tightening the whole program.
+            fixed, rnotes = rest_passes(prog)
+            if fixed.verify.scallop_ok_fraction >= SCALLOP_OK_BAR:
+                notes.extend(rnotes)
+                prog, rested = fixed, True
+                break
+        if not factors:
             break
+        factor = factors.pop(0)
         trial = again(factor)
         gain = trial.verify.scallop_ok_fraction - v.scallop_ok_fraction
         if gain < TIGHTEN_MIN_GAIN * (SCALLOP_OK_BAR - v.scallop_ok_fraction):
@@ -561,35 +607,11 @@ def settle_spacing(result: "Plan", prog: Program, stage: "_Stages", *,
             f"scallop height (bar {100 * SCALLOP_OK_BAR:.1f} %): spacing tightened to "
             f"{factor:g} x the strip width")
         prog = trial
-    rested = False
-    for _ in range(REST_ROUNDS):
-        v = prog.verify
-        if v.scallop_ok_fraction >= SCALLOP_OK_BAR:
-            break
-        from ofdpath.repair import with_rest_pass
-
-        with stage("tracks"):
-            tp = with_rest_pass(result, prog.toolpath, v)
-        if tp is None:
-            break
-        trial = realise(result, tp, prog.strategy, prog.alpha_deg, stage, verify=True,
-                        axis_mode=prog.axes.mode)
-        trial.width_factor = prog.width_factor
-        tv = trial.verify
-        n_rest = tp.meta["rest_points"] - prog.toolpath.meta.get("rest_points", 0)
-        if (tv.scallop_ok_fraction <= v.scallop_ok_fraction
-                or tv.max_gouge_mm > max(GOUGE_BAR_MM, v.max_gouge_mm)
-                or tv.rapid_contacts > v.rapid_contacts):
-            notes.append(f"{label}repair: a rest pass through {n_rest} points gave "
-                         f"{100 * tv.scallop_ok_fraction:.2f} % within h (was "
-                         f"{100 * v.scallop_ok_fraction:.2f} %), gouge {tv.max_gouge_mm:.3f} mm, "
-                         f"{tv.rapid_contacts} rapid contacts: not kept")
-            break
-        notes.append(
-            f"{label}repair: rest pass through {n_rest} points where samples were above h: "
-            f"{100 * v.scallop_ok_fraction:.2f} % -> {100 * tv.scallop_ok_fraction:.2f} % of "
-            f"reachable samples within h, {prog.timing.time_s:.1f} s -> {trial.timing.time_s:.1f} s")
-        prog, rested = trial, True
+    if not rested and prog.verify.scallop_ok_fraction < SCALLOP_OK_BAR:
+        fixed, rnotes = rest_passes(prog)
+        notes.extend(rnotes)
+        rested = fixed is not prog
+        prog = fixed
     v = prog.verify
     if (rested or prog.width_factor != 1.0 or v.scallop_ok_fraction < WIDEN_FROM_OK
             or not v.passed):
@@ -657,6 +679,8 @@ REPAIR_FACTORS = (0.9, 0.8, 0.7)
 TIGHTEN_MIN_GAIN = 0.1
 # Rest passes (ofdpath.repair) through the samples still above h, at most this many.
 REST_ROUNDS = 2
+# Within this share of samples of the bar, rest passes are tried before any tightening.
+REST_FIRST_GAP = 0.005
 # Where the simulation finds clear slack (nearly every sample within h) the spacing is widened
 # by these factors in turn while the simulated program still meets both bars: eq 2.1 and the
 # strategies' safety margins are conservative on some surfaces, and the bar is the simulation.
