@@ -137,3 +137,29 @@ def test_min_rotation_is_vertical_on_gentle_surface_and_tilts_on_steep_one():
 
 def test_modes_listed():
     assert AXIS_MODES == ("normal", "min-rotation", "fixed", "indexed")
+
+
+@pytest.mark.parametrize("mode", ["min-rotation", "normal"])
+def test_a_point_under_an_overhang_gets_a_clear_axis_off_the_swing_plane(mode):
+    """On the floor under a lip 8 mm up, the preferred axis, the normal and +Z are one and the
+    same vertical line, and it runs into the lip: the swings toward the normal and +Z find
+    nothing. The search of the whole admissible cone must find a tilted axis that clears the
+    shank and holder, within the cone and leaning out from under the lip (+X)."""
+    V0, F0 = plane(60.0, 61)
+    V1, F1 = height_field(lambda x, y: 0.0 * x + 8.0, (-30.0, 0.0), (-30.0, 30.0), 31, 61)
+    V, F = np.vstack([V0, V1]), np.vstack([F0, F1[:, ::-1] + len(V0)])
+    cc = np.array([[-5.0, 0.0, 0.0], [10.0, 0.0, 0.0]])
+    nrm = np.tile([0.0, 0.0, 1.0], (2, 1))
+    res = tool_axes(cc, nrm, np.array([0, 1]), V=V, F=F, tool=TOOL, config=AxisConfig(mode=mode))
+    assert res.reachable.all()
+    assert np.allclose(res.axis[1], [0.0, 0.0, 1.0])          # in the open: left vertical
+    a = res.axis[0]
+    tilt = np.degrees(np.arccos(a[2]))
+    assert a[0] > 0.5 and 20.0 < tilt <= res_cone(mode) + 1e-6
+    from ofdpath.orient import _Clearance
+
+    assert not _Clearance(V, F, TOOL).collides(cc[:1] + TOOL.radius_mm * nrm[:1], a[None])[0]
+
+
+def res_cone(mode):
+    return AxisConfig().max_tilt_deg if mode == "min-rotation" else AxisConfig().max_contact_deg
