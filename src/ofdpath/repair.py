@@ -17,6 +17,10 @@ from ofdpath._types import FloatArray, IntArray
 
 #: Hilbert order of the parameter-plane grid that orders the rest points.
 HILBERT_ORDER = 10
+#: Gaps between rest points up to this many flat strip widths are crossed by a fed link
+#: (lifted clear where it would dip, a retract where nothing clears it), longer ones by a
+#: retract.
+LINK_WIDTHS = 4.0
 
 
 def _barycentric(P: FloatArray, tri: FloatArray) -> FloatArray:
@@ -85,8 +89,8 @@ def with_rest_pass(result, toolpath, verify, *, spacing_mm: float | None = None)
     """``toolpath`` followed by a rest pass through the samples ``verify`` found above h
     (:func:`rest_points`), or None when there are none.
 
-    Consecutive rest points closer than 2.5 spacings are cut in one track; gaps up to four
-    flat strip widths are crossed by a fed link, longer ones by a retract.
+    Consecutive rest points closer than 2.5 spacings are cut in one track; gaps up to
+    :data:`LINK_WIDTHS` flat strip widths are crossed by a fed link, longer ones by a retract.
     """
     from ofdpath.tracks import Toolpath
 
@@ -98,7 +102,7 @@ def with_rest_pass(result, toolpath, verify, *, spacing_mm: float | None = None)
     s = 0.5 * w if spacing_mm is None else float(spacing_mm)
     gap = np.linalg.norm(np.diff(cc, axis=0), axis=1)
     link = np.full(len(cc), 2, np.int8)
-    link[1:] = np.where(gap <= 2.5 * s, 0, np.where(gap <= 4.0 * w, 1, 2))
+    link[1:] = np.where(gap <= 2.5 * s, 0, np.where(gap <= LINK_WIDTHS * w, 1, 2))
     tp = toolpath
     track = int(tp.track.max()) + 1 + np.cumsum(link != 0) - 1
     cat = lambda a, b: np.concatenate([np.asarray(a), np.asarray(b)])  # noqa: E731
