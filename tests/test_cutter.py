@@ -157,9 +157,9 @@ def test_a_retract_under_an_overhang_turns_the_tool_until_its_line_is_clear():
     link = np.array([2, 0, 2, 0])
     ok0 = ray_clear(centre, axis, dist, r, box=box)
     assert ok0.tolist() == [True, True, False, False]
-    src, ax, lk, turned, n_left = clear_retracts(centre, axis, normal, link, dist, r, box=box,
-                                                 max_tilt_from_z_deg=120.0)
-    assert n_left == 0
+    src, ax, lk, turned, left = clear_retracts(centre, axis, normal, link, dist, r, box=box,
+                                               max_tilt_from_z_deg=120.0)
+    assert len(left) == 0
     # The lip piece arrives on a turned copy of its first point and leaves from one of its last.
     assert src.tolist() == [0, 1, 2, 2, 3, 3]
     assert lk.tolist() == [2, 0, 2, 1, 0, 1]
@@ -184,3 +184,21 @@ def test_ray_clear_finds_a_wall_beside_the_line_but_not_one_beyond_the_ball():
     # 2.1 mm beside the lip's edge the ball passes it; 1.9 mm beside, it grazes it.
     assert ray_clear(np.array([[2.1, 0.0, 2.0]]), up, dist, 2.0, box=box)[0]
     assert not ray_clear(np.array([[1.9, 0.0, 2.0]]), up, dist, 2.0, box=box)[0]
+
+
+def test_an_end_no_axis_clears_is_reported():
+    """A ball inside a nearly closed shell (open only straight down, past the tilt range): no
+    retract line is clear, so the point is reported for the caller to leave out."""
+    from ofdpath.cutter import clear_retracts
+    from ofdpath.surfaces import sphere_cap
+
+    V, F = sphere_cap(radius=10.0, half_angle_deg=170.0, n_rings=60, concave=True)
+    V, F = V * [1.0, 1.0, -1.0], F[:, ::-1]      # the opening at the bottom
+    dist = MeshDistance(V, F)
+    c = np.array([[0.0, 0.0, -8.0]])
+    assert dist.distance(c)[0] > 2.0
+    z = np.array([[0.0, 0.0, 1.0]])
+    src, ax, lk, turned, left = clear_retracts(c, z, z, np.array([2]), dist, 2.0,
+                                               box=(V.min(axis=0), V.max(axis=0)),
+                                               max_tilt_from_z_deg=120.0)
+    assert left.tolist() == [0] and not turned.any() and src.tolist() == [0]

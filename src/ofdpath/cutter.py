@@ -318,7 +318,8 @@ def clear_retracts(centre: FloatArray, axis: FloatArray, normal: FloatArray, lin
     axis : (M, 3) float — the axes.
     link : (M,) int8 — the links (an arrival copy takes the retract, the point itself 1).
     turned : (M,) bool — the points that got a new axis (copies, or points cut alone).
-    n_left : int — retract ends no candidate axis clears (left as they were).
+    left : (k,) int64 — input points whose retract line no candidate axis clears (left as
+        they were; the caller drops them).
     """
     c = np.asarray(centre, float)
     ax = np.asarray(axis, float)
@@ -327,12 +328,12 @@ def clear_retracts(centre: FloatArray, axis: FloatArray, normal: FloatArray, lin
     n = len(c)
     src = np.arange(n, dtype=np.int64)
     if n == 0:
-        return src, ax.copy(), lk.copy(), np.zeros(0, bool), 0
+        return src, ax.copy(), lk.copy(), np.zeros(0, bool), np.zeros(0, np.int64)
     arrive = np.flatnonzero(lk == 2)
     depart = np.concatenate([arrive[arrive > 0] - 1, [n - 1]])
     ends = np.unique(np.concatenate([arrive, depart]))
     blocked = ends[~ray_clear(c[ends], ax[ends], dist, radius_mm, box=box)]
-    n_left = 0
+    left = np.zeros(0, np.int64)
     if len(blocked):
         cand = _fibonacci_sphere(n_candidates)
         cand = cand[cand[:, 2] >= np.cos(np.radians(max_tilt_from_z_deg)) - 1e-12]
@@ -370,12 +371,12 @@ def clear_retracts(centre: FloatArray, axis: FloatArray, normal: FloatArray, lin
             gi = np.flatnonzero(good)
             _, first = np.unique(rows[gi], return_index=True)
             found[rows[gi[first]]] = cidx[gi[first]]
-        n_left = int(np.sum(found < 0))
+        left = blocked[found < 0]
         blocked, found = blocked[found >= 0], found[found >= 0]
     else:
         found = np.zeros(0, np.int64)
     if not len(blocked):
-        return src, ax.copy(), lk.copy(), np.zeros(n, bool), n_left
+        return src, ax.copy(), lk.copy(), np.zeros(n, bool), left
     fix = np.zeros(n, bool)
     fix[blocked] = True
     new_axis = np.zeros((n, 3))
@@ -404,4 +405,4 @@ def clear_retracts(centre: FloatArray, axis: FloatArray, normal: FloatArray, lin
     out_axis[last] = new_axis[a]
     out_link[last] = 1
     turned[last] = True
-    return out_src, out_axis, out_link, turned, n_left
+    return out_src, out_axis, out_link, turned, left

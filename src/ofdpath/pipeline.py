@@ -434,10 +434,24 @@ def realise(result: "Plan", toolpath, strategy: str, alpha_deg: float | None, st
 
             collides = _Clearance(mesh.V, mesh.F, config.tool).collides \
                 if config.collision_check else None
-            src, axis, link, turned, n_blocked = clear_retracts(
-                centre, axis, normal, link, result.distance, r,
-                box=(mesh.V.min(axis=0), mesh.V.max(axis=0)), max_tilt_from_z_deg=zmax,
-                collides=collides)
+            n_blocked = 0
+            for attempt in range(4):
+                src, axis2, link2, turned, left = clear_retracts(
+                    centre, axis, normal, link, result.distance, r,
+                    box=(mesh.V.min(axis=0), mesh.V.max(axis=0)), max_tilt_from_z_deg=zmax,
+                    collides=collides)
+                if not len(left) or attempt == 3 or len(left) >= len(centre):
+                    break
+                # An end no axis clears is left out: the tool retracts from (or plunges to)
+                # its neighbour instead, whose line is checked in the next round.
+                n_blocked += len(left)
+                keep = np.ones(len(centre), bool)
+                keep[left] = False
+                after_gap = np.concatenate([[True], ~keep[:-1]])[keep]
+                cc, normal, axis, centre = cc[keep], normal[keep], axis[keep], centre[keep]
+                lift_mm, track, link = lift_mm[keep], track[keep], link[keep]
+                link[after_gap] = 2
+            axis, link = axis2, link2
             cc, normal, centre = cc[src], normal[src], centre[src]
             lift_mm, track = lift_mm[src], track[src]
     with stage("kinematics"):

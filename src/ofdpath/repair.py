@@ -20,7 +20,7 @@ HILBERT_ORDER = 10
 #: Gaps between rest points up to this many flat strip widths are crossed by a fed link
 #: (lifted clear where it would dip, a retract where nothing clears it), longer ones by a
 #: retract.
-LINK_WIDTHS = 4.0
+LINK_WIDTHS = 16.0
 
 
 def _barycentric(P: FloatArray, tri: FloatArray) -> FloatArray:
