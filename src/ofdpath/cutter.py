@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ofdpath._types import BoolArray, FloatArray
+from ofdpath._types import BoolArray, FloatArray, IntArray
 
 
 @dataclass(frozen=True)
@@ -254,13 +254,59 @@ def refine_segments(centre: FloatArray, axis: FloatArray, link, dist, radius_mm:
     return pos, centre, axis, contact, normal, broken
 
 
-def _fibonacci_sphere(n: int) -> FloatArray:
+def fibonacci_sphere(n: int) -> FloatArray:
     """``n`` unit vectors spread evenly over the sphere."""
     k = np.arange(n) + 0.5
     z = 1.0 - 2.0 * k / n
     phi = k * np.pi * (3.0 - np.sqrt(5.0))
     s = np.sqrt(np.maximum(1.0 - z * z, 0.0))
     return np.column_stack([s * np.cos(phi), s * np.sin(phi), z])
+
+
+def nearest_passing(pref: FloatArray, cand: FloatArray, allowed: BoolArray, test, *,
+                    batch: int = 16) -> IntArray:
+    """For each of ``m`` points, the candidate direction nearest its preferred one that is
+    allowed and passes ``test``.
+
+    Parameters
+    ----------
+    pref : (m, 3) unit vectors; cand : (k, 3) unit candidates; allowed : (m, k) bool.
+    test : ``test(rows (q,), cand_idx (q,)) -> (q,) bool``, vectorised over (point,
+        candidate) pairs; it is called on ``batch`` candidates per point at a time, nearest
+        first, and only for points that have not found one yet.
+
+    Returns
+    -------
+    found : (m,) int64 — the candidate index, -1 where none passes.
+    """
+    m = len(pref)
+    found = np.full(m, -1, np.int64)
+    if not m or not len(cand):
+        return found
+    rank = np.argsort(np.where(allowed, -(pref @ cand.T), np.inf), axis=1)
+    n_ok = allowed.sum(axis=1)
+    for b0 in range(0, len(cand), batch):
+        todo = np.flatnonzero((found < 0) & (n_ok > b0))
+        if not len(todo):
+            break
+        pick = rank[todo, b0:b0 + batch]
+        valid = (np.arange(pick.shape[1])[None, :] < (n_ok[todo] - b0)[:, None]).ravel()
+        rows = np.repeat(todo, pick.shape[1])[valid]
+        cidx = pick.ravel()[valid]
+        gi = np.flatnonzero(test(rows, cidx))
+        # The first passing candidate of each row (a row's candidates are consecutive, ranked).
+        _, first = np.unique(rows[gi], return_index=True)
+        found[rows[gi[first]]] = cidx[gi[first]]
+    return found
+
+
+def retract_ends(link) -> tuple[IntArray, IntArray]:
+    """``(arrive, depart)``: the points a retract block plunges to (``link == 2``) and the
+    points the tool retracts from (the one before each of those, and the last point)."""
+    lk = np.asarray(link).reshape(-1)
+    arrive = np.flatnonzero(lk == 2)
+    depart = np.concatenate([arrive[arrive > 0] - 1, [len(lk) - 1]]) if len(lk) else arrive
+    return arrive, depart.astype(np.int64)
 
 
 def ray_clear(centre: FloatArray, axis: FloatArray, dist, radius_mm: float, *,
@@ -329,52 +375,32 @@ def clear_retracts(centre: FloatArray, axis: FloatArray, normal: FloatArray, lin
     src = np.arange(n, dtype=np.int64)
     if n == 0:
         return src, ax.copy(), lk.copy(), np.zeros(0, bool), np.zeros(0, np.int64)
-    arrive = np.flatnonzero(lk == 2)
-    depart = np.concatenate([arrive[arrive > 0] - 1, [n - 1]])
+    arrive, depart = retract_ends(lk)
     ends = np.unique(np.concatenate([arrive, depart]))
     blocked = ends[~ray_clear(c[ends], ax[ends], dist, radius_mm, box=box)]
-    left = np.zeros(0, np.int64)
-    if len(blocked):
-        cand = _fibonacci_sphere(n_candidates)
-        cand = cand[cand[:, 2] >= np.cos(np.radians(max_tilt_from_z_deg)) - 1e-12]
-        cos_contact = np.cos(np.radians(max_contact_deg))
-        # Every blocked end: its admissible candidates, nearest to its own axis first.
-        cos_to_axis = ax[blocked] @ cand.T
-        ok = (nrm[blocked] @ cand.T) >= cos_contact
-        rank = np.argsort(np.where(ok, -cos_to_axis, np.inf), axis=1)
-        n_ok = ok.sum(axis=1)
-        found = np.full(len(blocked), -1, np.int64)
-        for b0 in range(0, cand.shape[0], batch):
-            todo = np.flatnonzero((found < 0) & (n_ok > b0))
-            if not len(todo):
-                break
-            pick = rank[todo, b0:b0 + batch]                      # (t, batch)
-            valid = np.arange(pick.shape[1])[None, :] < (n_ok[todo] - b0)[:, None]
-            rows = np.repeat(todo, pick.shape[1])[valid.ravel()]
-            cidx = pick.ravel()[valid.ravel()]
-            P = c[blocked[rows]]
-            A = cand[cidx]
-            good = ray_clear(P, A, dist, radius_mm, box=box)
-            if collides is not None and good.any():
-                g = np.flatnonzero(good)
-                a0 = ax[blocked[rows[g]]]
-                hit = np.zeros(len(g), bool)
-                for f in (0.0, 0.25, 0.5, 0.75, 1.0):
-                    # The swing from the point's axis to the candidate, the candidate last.
-                    s = a0 if f == 0.0 else (1 - f) * a0 + f * A[g]
-                    s = s / np.maximum(np.linalg.norm(s, axis=1, keepdims=True), 1e-12)
-                    if f > 0.0:
-                        hit |= collides(P[g], s)
-                good[g[hit]] = False
-            # The first good candidate of each row in rank order (a row's candidates are
-            # consecutive and ranked).
-            gi = np.flatnonzero(good)
-            _, first = np.unique(rows[gi], return_index=True)
-            found[rows[gi[first]]] = cidx[gi[first]]
-        left = blocked[found < 0]
-        blocked, found = blocked[found >= 0], found[found >= 0]
-    else:
-        found = np.zeros(0, np.int64)
+    cand = fibonacci_sphere(n_candidates)
+    cand = cand[cand[:, 2] >= np.cos(np.radians(max_tilt_from_z_deg)) - 1e-12]
+    # Admissible: the contact stays on the ball.
+    allowed = (nrm[blocked] @ cand.T) >= np.cos(np.radians(max_contact_deg))
+
+    def test(rows: IntArray, cidx: IntArray) -> BoolArray:
+        P, A = c[blocked[rows]], cand[cidx]
+        good = ray_clear(P, A, dist, radius_mm, box=box)
+        if collides is not None and good.any():
+            g = np.flatnonzero(good)
+            a0 = ax[blocked[rows[g]]]
+            hit = np.zeros(len(g), bool)
+            for f in (0.25, 0.5, 0.75, 1.0):
+                # The swing from the point's axis to the candidate, the candidate last.
+                s_ = (1 - f) * a0 + f * A[g]
+                hit |= collides(P[g], s_ / np.maximum(np.linalg.norm(s_, axis=1, keepdims=True),
+                                                      1e-12))
+            good[g[hit]] = False
+        return good
+
+    found = nearest_passing(ax[blocked], cand, allowed, test, batch=batch)
+    left = blocked[found < 0]
+    blocked, found = blocked[found >= 0], found[found >= 0]
     if not len(blocked):
         return src, ax.copy(), lk.copy(), np.zeros(n, bool), left
     fix = np.zeros(n, bool)

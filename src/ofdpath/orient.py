@@ -386,41 +386,25 @@ def _indexed(cc: FloatArray, normal: FloatArray, piece: IntArray, config: AxisCo
 
 
 def _search_clear(axis: FloatArray, normal: FloatArray, centre: FloatArray, clear: "_Clearance",
-                  admissible, zmax: float, *, n_candidates: int = 800,
-                  batch: int = 16) -> tuple[FloatArray, BoolArray]:
-    """For each point, the admissible axis nearest ``axis`` whose shank and holder clear the
-    part, among ``n_candidates`` directions spread over the sphere (about 7 deg apart).
+                  cone_rad: tuple[float, float], zmax: float, *,
+                  n_candidates: int = 800) -> tuple[FloatArray, BoolArray]:
+    """For each point, the axis nearest ``axis`` within ``cone_rad`` (lo, hi) of its normal
+    and ``zmax`` of +Z whose shank and holder clear the part, among ``n_candidates``
+    directions spread over the sphere (about 7 deg apart).
 
     Returns the axes and a mask of the points where one was found (elsewhere ``axis``).
     """
-    from ofdpath.cutter import _fibonacci_sphere
+    from ofdpath.cutter import fibonacci_sphere, nearest_passing
 
-    cand = _fibonacci_sphere(n_candidates)
+    cand = fibonacci_sphere(n_candidates)
     cand = cand[np.arccos(np.clip(cand[:, 2], -1, 1)) <= zmax + 1e-9]
-    m = len(axis)
+    ang = np.arccos(np.clip(normal @ cand.T, -1.0, 1.0))
+    allowed = (ang >= cone_rad[0] - 1e-9) & (ang <= cone_rad[1] + 1e-9)
+    found = nearest_passing(axis, cand, allowed,
+                            lambda rows, cidx: ~clear.collides(centre[rows], cand[cidx]))
     out = axis.copy()
-    found = np.zeros(m, bool)
-    if not m or not len(cand):
-        return out, found
-    ok = np.zeros((m, len(cand)), bool)
-    for k in range(len(cand)):    # one pass per candidate direction, vectorised over points
-        ok[:, k] = admissible(np.broadcast_to(cand[k], (m, 3)), normal)
-    rank = np.argsort(np.where(ok, -(axis @ cand.T), np.inf), axis=1)
-    n_ok = ok.sum(axis=1)
-    for b0 in range(0, len(cand), batch):
-        todo = np.flatnonzero(~found & (n_ok > b0))
-        if not len(todo):
-            break
-        pick = rank[todo, b0:b0 + batch]
-        valid = (np.arange(pick.shape[1])[None, :] < (n_ok[todo] - b0)[:, None]).ravel()
-        rows = np.repeat(todo, pick.shape[1])[valid]
-        cidx = pick.ravel()[valid]
-        good = ~clear.collides(centre[rows], cand[cidx])
-        gi = np.flatnonzero(good)
-        _, first = np.unique(rows[gi], return_index=True)
-        out[rows[gi[first]]] = cand[cidx[gi[first]]]
-        found[rows[gi[first]]] = True
-    return out, found
+    out[found >= 0] = cand[found[found >= 0]]
+    return out, found >= 0
 
 
 def tool_axes(cc: FloatArray, normal: FloatArray, piece: IntArray, *, V: FloatArray, F: IntArray,
@@ -532,7 +516,7 @@ def tool_axes(cc: FloatArray, normal: FloatArray, piece: IntArray, *, V: FloatAr
             # The swings above try a few axes in the plane of the first choice, the normal
             # and +Z; search the whole admissible cone for what is left.
             axis_t, found = _search_clear(axis[todo], normal[todo], centre[todo], clear,
-                                          admissible, zmax)
+                                          (cone_lo, cone_hi), zmax)
             axis[todo[found]] = axis_t[found]
             n_tilted += int(found.sum())
             todo = todo[~found]

@@ -434,12 +434,12 @@ def realise(result: "Plan", toolpath, strategy: str, alpha_deg: float | None, st
 
             collides = _Clearance(mesh.V, mesh.F, config.tool).collides \
                 if config.collision_check else None
+            box = (mesh.V.min(axis=0), mesh.V.max(axis=0))
             n_blocked = 0
             for attempt in range(4):
                 src, axis2, link2, turned, left = clear_retracts(
-                    centre, axis, normal, link, result.distance, r,
-                    box=(mesh.V.min(axis=0), mesh.V.max(axis=0)), max_tilt_from_z_deg=zmax,
-                    collides=collides)
+                    centre, axis, normal, link, result.distance, r, box=box,
+                    max_tilt_from_z_deg=zmax, collides=collides)
                 if not len(left) or attempt == 3 or len(left) >= len(centre):
                     break
                 # An end no axis clears is left out: the tool retracts from (or plunges to)
@@ -460,9 +460,10 @@ def realise(result: "Plan", toolpath, strategy: str, alpha_deg: float | None, st
         # or reaches the part along its axis, a bent line may meet the part although the
         # planned one is clear. Such ends (and the turned ones) keep their exact axis.
         exact = np.zeros(len(link), bool) if quick else turned.copy()
-        ends = np.flatnonzero(link == 2)
-        ends = np.unique(np.concatenate([ends, ends[ends > 0] - 1, [len(link) - 1]]))
-        box = (mesh.V.min(axis=0), mesh.V.max(axis=0))
+        if not quick:
+            from ofdpath.cutter import ray_clear, retract_ends
+
+            ends = np.unique(np.concatenate(retract_ends(link)))
         for _ in range(3):
             try:
                 joints = ik(machine, tip, axis, tool_radius_mm=r,
@@ -474,8 +475,6 @@ def realise(result: "Plan", toolpath, strategy: str, alpha_deg: float | None, st
                                    "past the tilt range; try another --tool-side)") from None
             if quick:
                 break
-            from ofdpath.cutter import ray_clear
-
             a_end = tool_axis(machine, joints[ends])
             bent = ends[~exact[ends] & ~ray_clear(centre[ends], a_end, result.distance, r, box=box)]
             if not len(bent):
@@ -512,10 +511,11 @@ def realise(result: "Plan", toolpath, strategy: str, alpha_deg: float | None, st
                     f"strategy {strategy}" + (f" at {alpha_deg:.2f} deg" if alpha_deg is not None else ""),
                     f"ball r {r:g} mm, scallop {config.tool.scallop_mm:g} mm, "
                     f"F0 {config.tool.feed_mm_s:g} mm/s, machine {machine.name}"]
-        # A turn of the tool in place (shorter than the program's resolution) is timed by
-        # its rotary axes; its F word is F0, not its length over its time (F0.0).
+        # A turn of the tool in place (its contact moves less than TURN_MM) is timed by its
+        # rotary axes; its F word is F0, not its length over its time (which prints as ~0).
         feed_in = np.concatenate([[config.tool.feed_mm_s],
-                                  np.where(length > 1e-3, timing.feed_mm_s, config.tool.feed_mm_s)])
+                                  np.where(length > TURN_MM, timing.feed_mm_s,
+                                           config.tool.feed_mm_s)])
         text = write_program(joints, feed_in, link, machine=machine, safe_z_mm=safe_z,
                              inverse_time=config.inverse_time, comments=comments)
     prog = Program(strategy=strategy, alpha_deg=alpha_deg, toolpath=tp, axes=axes, cc=cc,
@@ -592,6 +592,16 @@ def settle_spacing(result: "Plan", prog: Program, stage: "_Stages", *,
             prog = trial
         return prog, out
 
+    tried: list[tuple[Program, tuple[Program, list[str]]]] = []
+
+    def rest_once(p: Program) -> tuple[Program, list[str]]:
+        # Rest passes depend on the program only: never run them twice on the same one.
+        for q, out in tried:
+            if q is p:
+                return out
+        tried.append((p, rest_passes(p)))
+        return tried[-1][1]
+
     rested = False
     factors = list(REPAIR_FACTORS)
     while prog.verify.scallop_ok_fraction < SCALLOP_OK_BAR:
@@ -599,7 +609,7 @@ def settle_spacing(result: "Plan", prog: Program, stage: "_Stages", *,
         if SCALLOP_OK_BAR - v.scallop_ok_fraction <= REST_FIRST_GAP:
             # A few spots miss: rest passes there, if they meet the bar, cost less than
             # tightening the whole program.
-            fixed, rnotes = rest_passes(prog)
+            fixed, rnotes = rest_once(prog)
             if fixed.verify.scallop_ok_fraction >= SCALLOP_OK_BAR:
                 notes.extend(rnotes)
                 prog, rested = fixed, True
@@ -622,7 +632,7 @@ def settle_spacing(result: "Plan", prog: Program, stage: "_Stages", *,
             f"{factor:g} x the strip width")
         prog = trial
     if not rested and prog.verify.scallop_ok_fraction < SCALLOP_OK_BAR:
-        fixed, rnotes = rest_passes(prog)
+        fixed, rnotes = rest_once(prog)
         notes.extend(rnotes)
         rested = fixed is not prog
         prog = fixed
@@ -682,6 +692,8 @@ def auto_candidates(result: "Plan") -> list[tuple[str, float | None]]:
     return cands
 
 
+# A segment whose contact moves less than this (mm) is a turn of the tool in place.
+TURN_MM = 1e-3
 # Candidates whose quick estimate is within this factor of the fastest are planned in full.
 QUICK_MARGIN = 1.2
 

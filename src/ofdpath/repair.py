@@ -105,7 +105,9 @@ def with_rest_pass(result, toolpath, verify, *, spacing_mm: float | None = None)
     link[1:] = np.where(gap <= 2.5 * s, 0, np.where(gap <= LINK_WIDTHS * w, 1, 2))
     tp = toolpath
     track = int(tp.track.max()) + 1 + np.cumsum(link != 0) - 1
-    cat = lambda a, b: np.concatenate([np.asarray(a), np.asarray(b)])  # noqa: E731
+    def cat(a, b):
+        return np.concatenate([np.asarray(a), np.asarray(b)])
+
     n_rest = len(cc)
     meta = dict(tp.meta)
     meta["rest_points"] = int(meta.get("rest_points", 0)) + n_rest
