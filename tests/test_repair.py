@@ -51,3 +51,22 @@ def test_a_rest_pass_cuts_down_the_ridges_of_too_wide_tracks():
     # Nothing to repair: no rest pass.
     assert with_rest_pass(res, tp2, fv if fv.scallop_ok_fraction == 1.0 else
                           type(fv)(**{**fv.__dict__, "residual": np.zeros_like(fv.residual)})) is None
+
+
+def test_the_tracks_plot_says_a_rest_pass_is_included(tmp_path, monkeypatch):
+    import matplotlib.axes
+
+    from ofdpath.report.plot_tracks import plot_tracks
+
+    V, F = plane(30.0, 31)
+    res = plan(from_arrays(V, F, name="plate"), PlanConfig(strategy="iso-planar", verify=False))
+    tp = make_tracks(res, "iso-planar", res.alpha_deg, width_factor=1.6)
+    wide = realise(res, tp, "iso-planar", res.alpha_deg, _Stages({}, None), verify=True)
+    tp2 = with_rest_pass(res, tp, wide.verify)
+    titles = []
+    real = matplotlib.axes.Axes.set_title
+    monkeypatch.setattr(matplotlib.axes.Axes, "set_title",
+                        lambda self, t, *a, **k: titles.append(t) or real(self, t, *a, **k))
+    plot_tracks(tp2, res.smap, tmp_path / "tracks.png")
+    assert any(f"rest pass through {tp2.meta['rest_points']} points" in t for t in titles)
+    assert (tmp_path / "tracks.png").stat().st_size > 0

@@ -54,8 +54,10 @@ def plot_tracks(toolpath, smap, path: str | Path, *, title: str | None = None,
     ax_uv.autoscale_view()
     ax_uv.set_xlabel("u")
     ax_uv.set_ylabel("v")
+    rest = int(tp.meta.get("rest_points", 0))
     ax_uv.set_title(f"{tp.strategy}: {tp.n_tracks} tracks, {tp.n_cc} CC points, "
-                    f"{tp.n_retracts} retracts", fontsize=9)
+                    f"{tp.n_retracts} retracts"
+                    + (f" (incl. a rest pass through {rest} points)" if rest else ""), fontsize=9)
 
     # 3D view (cutting moves only; thinned for very long paths).
     step = max(1, len(cut) // max_points_3d)
