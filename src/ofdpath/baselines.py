@@ -354,7 +354,7 @@ def _face_centres(smap) -> tuple[IntArray, FloatArray, FloatArray]:
 def level_set_tracks(smap, width: WidthModel, phi: FloatArray, *, strategy: str,
                      chord_tol_mm: float = 0.005, max_step_mm: float | None = None,
                      safety: float = _SAFETY, min_gradient: float = _MIN_GRADIENT,
-                     **meta) -> Toolpath:
+                     levels: FloatArray | None = None, **meta) -> Toolpath:
     """Tracks as level sets of a per-vertex scalar ``phi (n,)`` of ``smap``'s mesh.
 
     Across a level set the surface distance between the levels ``c`` and ``c + Δc`` is
@@ -362,10 +362,13 @@ def level_set_tracks(smap, width: WidthModel, phi: FloatArray, *, strategy: str,
     ``∇_S φ``) the density of tracks is ``q = 1 / (w |∇_S φ|)`` per unit ``φ``. Levels are equal
     steps of ``∫ q dφ`` (the maximum of ``q`` over each thin band of ``φ``), the first and
     the last half a strip inside the range of ``φ``. ``min_gradient`` caps the density where
-    ``|∇_S φ|`` vanishes.
+    ``|∇_S φ|`` vanishes. Given ``levels``, those are cut instead.
     """
     phi = np.asarray(phi, float)
     V, F = smap.V, smap.F
+    if levels is not None:
+        return _level_pieces(smap, width, phi, np.asarray(levels, float), strategy=strategy,
+                             chord_tol_mm=chord_tol_mm, max_step_mm=max_step_mm, **meta)
     g = face_gradients(V, F, phi)
     gn = np.linalg.norm(g, axis=1)
     fid, centre, nrm = _face_centres(smap)
@@ -384,6 +387,13 @@ def level_set_tracks(smap, width: WidthModel, phi: FloatArray, *, strategy: str,
     band = 0.25 * wlo * max(float(np.percentile(gn[ok], 1)) if ok.any() else 1.0, min_gradient)
     levels = _levels_from_density(phi, F, qf, bin_width=band, safety=safety,
                                   margin=0.5 * safety)
+    return _level_pieces(smap, width, phi, levels, strategy=strategy, chord_tol_mm=chord_tol_mm,
+                         max_step_mm=max_step_mm, **meta)
+
+
+def _level_pieces(smap, width: WidthModel, phi: FloatArray, levels: FloatArray, *, strategy: str,
+                  chord_tol_mm: float, max_step_mm: float | None, **meta) -> Toolpath:
+    """The level sets ``levels`` of ``phi`` as pieces, ordered, linked and packed."""
     per = _pieces_from_polylines(smap, _contours(smap, phi, levels))
     max_step, _, link_max = _defaults(width, max_step_mm)
     order = order_pieces(per, link_max_mm=link_max, domain=domain_polygon(smap), smap=smap)

@@ -63,7 +63,7 @@ def _opt(field: str) -> str:
 
 
 STRATEGIES = ("auto", "contour", "spiral", "radial", "zigzag",
-              "iso-u", "iso-v", "iso-planar", "sfc", "offset", "regions")
+              "iso-u", "iso-v", "iso-planar", "sfc", "offset", "iso-scallop", "regions")
 FLATTEN_METHODS = ("auto", "harmonic-circle", "harmonic-square")
 OFD_MODES = ("strip", "kinematic")
 

@@ -355,6 +355,13 @@ def make_tracks(result: "Plan", strategy: str, alpha_deg: float | None, *, width
                            centre_uv=_centre_uv(result), alpha_deg=float(alpha_deg or 0.0),
                            chord_tol_mm=config.chord_tol_mm, max_step_mm=config.max_step_mm,
                            width_fn=width_fn)
+    if strategy == "iso-scallop":
+        from ofdpath.isoscallop import isoscallop_tracks
+        from ofdpath.tracks import WidthModel
+
+        width = WidthModel(config.tool, result.curvature, result.mesh.F, width_fn=width_fn)
+        return isoscallop_tracks(result.smap, width, chord_tol_mm=config.chord_tol_mm,
+                                 max_step_mm=config.max_step_mm)
     from ofdpath.baselines import baseline_tracks
 
     return baseline_tracks(result, strategy, width_fn=width_fn)
@@ -667,8 +674,9 @@ def _adopt(result: "Plan", prog: Program) -> None:
 
 def auto_candidates(result: "Plan") -> list[tuple[str, float | None]]:
     """Strategies ``auto`` weighs: the detected pattern's (or the nearest template's when none
-    matched), zigzag along and across the field's dominant orientation, and every baseline
-    (so that auto is never slower than a strategy the tool could have planned)."""
+    matched), zigzag along and across the field's dominant orientation, every baseline (so
+    that auto is never slower than a strategy the tool could have planned) and iso-scallop
+    rings (:mod:`ofdpath.isoscallop`)."""
     det = result.detection
     alpha = det.alpha_deg if det.alpha_deg is not None else field_angle_deg(result.field)
     if det.pattern in PATTERN_STRATEGY:
@@ -686,6 +694,8 @@ def auto_candidates(result: "Plan") -> list[tuple[str, float | None]]:
     from ofdpath.baselines import BASELINES
 
     cands += [(b, None) for b in BASELINES]
+    # Beyond the paper: rings one local strip width apart on the surface (iso-scallop).
+    cands.append(("iso-scallop", None))
     if len(result.regions) >= 2:
         # Several patterns: each region machined with its own strategy.
         cands.append(("regions", None))

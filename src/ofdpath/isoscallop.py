@@ -1,0 +1,254 @@
+"""Iso-scallop rings: tracks one local strip width apart everywhere, measured on the surface.
+
+Contour-parallel rings spaced by the strip-width rule in the parameter plane (``contour``) or
+at the narrowest strip of each band of the distance to the boundary (``offset``) overlap
+wherever the strip is wider than at its narrowest. Here the rings are the level sets of the
+*weighted* distance to the boundary, the solution of the eikonal equation on the mesh
+
+    |∇_S φ| = w_ref / w(x),
+
+with ``w(x)`` the strip width across the ring (eq 2.1, the normal curvature along ``∇_S φ``)
+and ``w_ref`` the flat strip width, so that ``φ`` is in mm of flat strip: two neighbouring
+level sets ``Δφ = w_ref`` apart are one local strip width apart at every point between them.
+Levels are therefore equal steps of ``φ``; the overlap left is the solver's discretisation and
+the rings' corners at the medial axis.
+
+The direction across a ring is the gradient of ``φ`` itself, so the width is found in two
+solves: the first with the narrowest width over all directions, the second with the width
+across the first solution's gradient.
+
+The eikonal equation is solved by the fast marching method on triangles (Kimmel & Sethian
+1998): each face updates a vertex from its two others as a plane wave when the wave's
+characteristic enters through the opposite edge, and along its two edges otherwise (an upper
+bound, exact along an edge). It runs as one compiled kernel (``_jit``) with a binary heap.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ofdpath import _jit
+from ofdpath._types import FloatArray, IntArray
+from ofdpath.errors import ConfigError
+
+__all__ = ["weighted_distance", "isoscallop_phi", "isoscallop_tracks", "SAFETY",
+           "MIN_WIDTH_FACTOR"]
+
+#: Share of the flat strip width between neighbouring levels of φ (rounding of the solver).
+SAFETY = 0.95
+#: Lowest strip width (times the flat one) the distance is weighted with: concave faces near
+#: the ball's own curvature would crowd every ring that crosses them; the simulation and the
+#: rest passes handle what the cap leaves.
+MIN_WIDTH_FACTOR = 0.4
+
+
+# ----------------------------------------------------------------------------------------------
+# Fast marching on a triangle mesh
+# ----------------------------------------------------------------------------------------------
+
+def _push(hk, hv, n, key, val):  # pragma: no cover - compiled by numba
+    i = n
+    hk[i] = key
+    hv[i] = val
+    while i > 0:
+        p = (i - 1) >> 1
+        if hk[p] <= hk[i]:
+            break
+        hk[p], hk[i] = hk[i], hk[p]
+        hv[p], hv[i] = hv[i], hv[p]
+        i = p
+    return n + 1
+
+
+def _pop(hk, hv, n):  # pragma: no cover - compiled by numba
+    n -= 1
+    hk[0] = hk[n]
+    hv[0] = hv[n]
+    i = 0
+    while True:
+        a = 2 * i + 1
+        if a >= n:
+            break
+        b = a + 1
+        c = b if (b < n and hk[b] < hk[a]) else a
+        if hk[i] <= hk[c]:
+            break
+        hk[c], hk[i] = hk[i], hk[c]
+        hv[c], hv[i] = hv[i], hv[c]
+        i = c
+    return n
+
+
+def _fmm_py(V, F, indptr, faces, cost, src, dist):  # pragma: no cover - compiled by numba
+    """Fast marching from the vertices ``src`` (distance 0); ``dist`` is filled in place."""
+    n = V.shape[0]
+    known = np.zeros(n, np.bool_)
+    cap = 6 * F.shape[0] + src.shape[0] + 1
+    hk = np.empty(cap)
+    hv = np.empty(cap, np.int64)
+    size = 0
+    for i in range(n):
+        dist[i] = np.inf
+    for s in src:
+        if dist[s] > 0.0:
+            dist[s] = 0.0
+            size = _push_jit(hk, hv, size, 0.0, s)
+    while size > 0:
+        d = hk[0]
+        v = hv[0]
+        size = _pop_jit(hk, hv, size)
+        if known[v] or d > dist[v]:
+            continue
+        known[v] = True
+        for k in range(indptr[v], indptr[v + 1]):
+            f = faces[k]
+            fc = cost[f]
+            for j in range(3):
+                c = F[f, j]
+                if known[c]:
+                    continue
+                o = F[f, 0] + F[f, 1] + F[f, 2] - v - c
+                # Along the edge v-c (always an upper bound).
+                ex = V[c, 0] - V[v, 0]
+                ey = V[c, 1] - V[v, 1]
+                ez = V[c, 2] - V[v, 2]
+                cand = dist[v] + fc * np.sqrt(ex * ex + ey * ey + ez * ez)
+                if known[o]:
+                    # Along the edge o-c.
+                    gx = V[c, 0] - V[o, 0]
+                    gy = V[c, 1] - V[o, 1]
+                    gz = V[c, 2] - V[o, 2]
+                    lc = np.sqrt(gx * gx + gy * gy + gz * gz)
+                    t = dist[o] + fc * lc
+                    if t < cand:
+                        cand = t
+                    # Plane wave through A = v, B = o onto C = c.
+                    bx = V[o, 0] - V[v, 0]
+                    by = V[o, 1] - V[v, 1]
+                    bz = V[o, 2] - V[v, 2]
+                    lb = np.sqrt(bx * bx + by * by + bz * bz)
+                    if lb > 0.0:
+                        cx = (bx * ex + by * ey + bz * ez) / lb
+                        cy2 = ex * ex + ey * ey + ez * ez - cx * cx
+                        gxw = (dist[o] - dist[v]) / lb
+                        gy2 = fc * fc - gxw * gxw
+                        if cy2 > 0.0 and gy2 > 0.0:
+                            cy = np.sqrt(cy2)
+                            gyw = np.sqrt(gy2)
+                            xhit = cx - gxw * cy / gyw
+                            if 0.0 <= xhit <= lb:
+                                t = dist[v] + gxw * cx + gyw * cy
+                                if t < cand:
+                                    cand = t
+                if cand < d:
+                    cand = d
+                if cand < dist[c]:
+                    dist[c] = cand
+                    size = _push_jit(hk, hv, size, cand, c)
+
+
+def _vertex_faces(F: IntArray, n: int) -> tuple[IntArray, IntArray]:
+    """CSR of the faces around every vertex: ``(indptr (n+1,), faces (3m,))``."""
+    flat = F.reshape(-1)
+    order = np.argsort(flat, kind="stable")
+    indptr = np.zeros(n + 1, np.int64)
+    np.cumsum(np.bincount(flat, minlength=n), out=indptr[1:])
+    return indptr, (order // 3).astype(np.int64)
+
+
+def weighted_distance(V: FloatArray, F: IntArray, sources: IntArray,
+                      cost: FloatArray | None = None) -> FloatArray:
+    """Distance along the surface from the vertices ``sources``, each face's length weighted by
+    ``cost (m,)`` (1 = plain geodesic distance, mm). Vertices no path reaches get ``inf``.
+
+    First-order accurate (fast marching on the triangles); on a plane it is exact for a straight
+    source line, and within a few per cent of the Euclidean distance from a point source.
+    """
+    V = np.ascontiguousarray(V, np.float64)
+    F = np.ascontiguousarray(F, np.int64)
+    m = len(F)
+    cost = np.ones(m) if cost is None else np.ascontiguousarray(cost, np.float64)
+    if cost.shape != (m,) or not np.all(np.isfinite(cost)) or np.any(cost <= 0):
+        raise ConfigError("weighted_distance: the face costs must be finite and positive")
+    src = np.unique(np.asarray(sources, np.int64))
+    if len(src) == 0:
+        raise ConfigError("weighted_distance: no source vertex")
+    indptr, faces = _vertex_faces(F, len(V))
+    k = _jit.compiled(globals(), ("_fmm_py",), helpers={"_push_jit": "_push", "_pop_jit": "_pop"})
+    if k is None:  # pragma: no cover - numba is a dependency
+        raise ImportError("fast marching needs numba")
+    dist = np.empty(len(V))
+    k[0](V, F, indptr, faces, cost, src, dist)
+    return dist
+
+
+_push_jit = _push
+_pop_jit = _pop
+
+
+# ----------------------------------------------------------------------------------------------
+# The rings
+# ----------------------------------------------------------------------------------------------
+
+def _face_widths(smap, width, fid, centre, nrm, tangent) -> FloatArray:
+    from ofdpath.tracks import track_widths
+
+    w = track_widths(smap, width, fid, centre, nrm, tangent)
+    # NaN: the ball does not fit (those faces are unreachable; cross them at the flat width).
+    return np.clip(np.where(np.isfinite(w), w, width.flat), MIN_WIDTH_FACTOR * width.flat, None)
+
+
+def isoscallop_phi(smap, width) -> FloatArray:
+    """φ (n,) at the vertices of ``smap``'s mesh, mm of flat strip from the boundary."""
+    from ofdpath.baselines import _face_centres, _unit, face_gradients
+
+    V, F = smap.V, smap.F
+    loops = smap.boundary_loops
+    if not loops:
+        raise ConfigError("iso-scallop: the surface has no boundary to offset from")
+    src = np.concatenate([np.asarray(lp, np.int64) for lp in loops])
+    fid, centre, nrm = _face_centres(smap)
+    # First solve: the narrowest strip over all directions (eq 2.1 at the larger normal
+    # curvature, the sharper bend across any feed).
+    wmin = _narrowest(smap, width, fid, centre, nrm)
+    phi = weighted_distance(V, F, src, width.flat / wmin)
+    # Second solve: the width across the rings of the first.
+    g = face_gradients(V, F, phi)
+    ok = np.linalg.norm(g, axis=1) > 1e-12
+    w2 = wmin.copy()
+    if ok.any():
+        tan = _unit(np.cross(nrm[ok], g[ok]))
+        w2[ok] = _face_widths(smap, width, fid[ok], centre[ok], nrm[ok], tan)
+    return weighted_distance(V, F, src, width.flat / w2)
+
+
+def _narrowest(smap, width, fid, centre, nrm) -> FloatArray:
+    """Strip width of every face at its narrowest over 8 feed directions."""
+    a = np.cross(nrm, np.array([1.0, 0.0, 0.0]))
+    b = np.cross(nrm, np.array([0.0, 1.0, 0.0]))
+    t0 = np.where((np.linalg.norm(a, axis=1) > np.linalg.norm(b, axis=1))[:, None], a, b)
+    t0 /= np.linalg.norm(t0, axis=1, keepdims=True)
+    t1 = np.cross(nrm, t0)
+    w = np.full(len(fid), np.inf)
+    for ang in np.linspace(0.0, np.pi, 8, endpoint=False):
+        t = np.cos(ang) * t0 + np.sin(ang) * t1
+        w = np.minimum(w, _face_widths(smap, width, fid, centre, nrm, t))
+    return w
+
+
+def isoscallop_tracks(smap, width, *, chord_tol_mm: float = 0.005,
+                      max_step_mm: float | None = None, safety: float | None = None):
+    """Iso-scallop rings of ``smap``: level sets ``φ = (k + 1/2) · safety · w_ref``."""
+    from ofdpath.baselines import level_set_tracks
+
+    phi = isoscallop_phi(smap, width)
+    phi = np.where(np.isfinite(phi), phi, 0.0)
+    step = (SAFETY if safety is None else safety) * width.flat
+    top = float(phi.max())
+    n = max(int(np.ceil(top / step - 0.5)), 1)
+    levels = step * (0.5 + np.arange(n))
+    levels = levels[levels < top]
+    if len(levels) == 0:
+        levels = np.array([0.5 * top])
+    return level_set_tracks(smap, width, phi, strategy="iso-scallop", chord_tol_mm=chord_tol_mm,
+                            max_step_mm=max_step_mm, levels=levels)

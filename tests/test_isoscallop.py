@@ -1,0 +1,107 @@
+"""Iso-scallop rings: the fast-marching distance, and rings one local strip width apart."""
+
+import numpy as np
+import pytest
+from scipy.spatial import Delaunay
+
+from ofdpath import isoscallop as S
+from ofdpath.config import PlanConfig, ToolConfig
+from ofdpath.errors import ConfigError
+from ofdpath.mesh import from_arrays
+from ofdpath.ofd import strip_width
+from ofdpath.pipeline import auto_candidates, make_tracks, plan
+from ofdpath.surfaces import plane, sphere_cap
+
+TOOL = ToolConfig(radius_mm=2.0, scallop_mm=0.1, feed_mm_s=35.0)
+W_FLAT = float(np.sqrt(8 * 0.1 * 2.0))
+
+
+def _flat(n: int = 41, size: float = 20.0):
+    V, F = plane(size, n)
+    return V, F
+
+
+def test_line_source_is_exact_on_a_grid():
+    # A straight front crosses every triangle as a plane wave: the distance to the edge
+    # x = x_min is x - x_min to rounding, on both diagonals of the grid.
+    V, F = _flat()
+    src = np.flatnonzero(np.isclose(V[:, 0], V[:, 0].min()))
+    d = S.weighted_distance(V, F, src)
+    assert np.abs(d - (V[:, 0] - V[:, 0].min())).max() < 1e-9
+
+
+def test_cost_weights_each_face():
+    # Cost 1 left of x = 0, cost 3 right of it: d = x + 10 on the left, 10 + 3 x on the right.
+    V, F = _flat()
+    cost = np.where(V[F].mean(axis=1)[:, 0] < 0.0, 1.0, 3.0)
+    src = np.flatnonzero(np.isclose(V[:, 0], -10.0))
+    d = S.weighted_distance(V, F, src, cost)
+    x = V[:, 0]
+    expect = np.where(x <= 0.0, x + 10.0, 10.0 + 3.0 * x)
+    assert np.abs(d - expect).max() < 1e-9
+    # A constant cost scales the distance.
+    d2 = S.weighted_distance(V, F, src, np.full(len(F), 2.5))
+    assert np.allclose(d2, 2.5 * (x + 10.0), atol=1e-9)
+
+
+def test_point_source_on_an_irregular_mesh():
+    rng = np.random.default_rng(3)
+    xy = np.vstack([[0.0, 0.0], rng.uniform(-1.0, 1.0, (6000, 2))])
+    F = Delaunay(xy).simplices.astype(np.int64)
+    V = np.column_stack([xy, np.zeros(len(xy))])
+    d = S.weighted_distance(V, F, [0])
+    r = np.linalg.norm(xy, axis=1)
+    far = r > 0.2
+    rel = d[far] / r[far] - 1.0
+    # First order: never shorter than the straight line by more than rounding, a few per
+    # cent longer at worst, about 1 % typically.
+    assert rel.min() > -1e-6
+    assert rel.max() < 0.08 and np.median(rel) < 0.02
+
+
+def test_bad_costs_and_sources_are_refused():
+    V, F = _flat(5, 4.0)
+    with pytest.raises(ConfigError, match="face costs"):
+        S.weighted_distance(V, F, [0], np.zeros(len(F)))
+    with pytest.raises(ConfigError, match="face costs"):
+        S.weighted_distance(V, F, [0], np.full(len(F), np.nan))
+    with pytest.raises(ConfigError, match="no source"):
+        S.weighted_distance(V, F, [])
+
+
+@pytest.fixture(scope="module")
+def cap_plan():
+    V, F = sphere_cap(radius=10.0, half_angle_deg=60.0, n_rings=60)
+    cfg = PlanConfig(tool=TOOL, strategy="iso-scallop", verify_samples=60000)
+    return plan(from_arrays(V, F, name="cap"), cfg)
+
+
+def test_rings_are_one_convex_strip_apart_on_a_sphere(cap_plan):
+    # The boundary of the cap is a circle about the pole: the rings are circles of latitude,
+    # their geodesic distance from the boundary R (θ_max - θ), and neighbours 0.95 w apart with
+    # w the CONVEX strip width (eq 2.1, κ = -1/R), 9 % narrower than the flat one.
+    R = 10.0
+    tp = make_tracks(cap_plan, "iso-scallop", None)
+    P = tp.cc - np.array([0.0, 0.0, tp.cc[:, 2].max() - R])       # sphere centre at the origin
+    theta = np.arccos(np.clip(P[:, 2] / np.linalg.norm(P, axis=1), -1, 1))
+    s = R * (np.radians(60.0) - theta)
+    rings = [s[(tp.track == k) & (tp.link == 0)] for k in np.unique(tp.track)]
+    rings = [r for r in rings if len(r) > 20]
+    mean = np.array([r.mean() for r in rings])
+    # Each ring keeps its distance to the boundary (a circle, to the solver's first order).
+    assert max(float(np.ptp(r)) for r in rings) < 0.1 * W_FLAT
+    w = float(strip_width(-1.0 / R, tool=TOOL))
+    gaps = np.diff(np.sort(mean))
+    assert abs(np.median(gaps) / (S.SAFETY * w) - 1.0) < 0.03
+    assert abs(mean.min() - 0.5 * S.SAFETY * w) < 0.1 * w          # half a strip in
+
+
+def test_isoscallop_program_meets_the_bars(cap_plan):
+    v = cap_plan.verify
+    assert cap_plan.strategy == "iso-scallop"
+    assert v.scallop_ok_fraction >= 0.995 and v.max_gouge_mm <= 0.01
+    assert v.rapid_contacts == 0
+
+
+def test_auto_weighs_isoscallop(cap_plan):
+    assert ("iso-scallop", None) in auto_candidates(cap_plan)
