@@ -618,6 +618,19 @@ def settle_spacing(result: "Plan", prog: Program, stage: "_Stages", *,
             # tightening the whole program.
             fixed, rnotes = rest_once(prog)
             if fixed.verify.scallop_ok_fraction >= SCALLOP_OK_BAR:
+                # Unless one tightening step that meets the bar costs less (a rest pass
+                # retracts between distant spots).
+                if factors and fixed is not prog:
+                    trial = again(factors[0])
+                    if trial.verify.passed and trial.timing.time_s < fixed.timing.time_s:
+                        notes.append(
+                            f"{label}repair: {100 * v.scallop_ok_fraction:.2f} % of reachable "
+                            f"samples within the scallop height: spacing {factors[0]:g} x the "
+                            f"strip width ({100 * trial.verify.scallop_ok_fraction:.2f} %, "
+                            f"{trial.timing.time_s:.1f} s) costs less than a rest pass "
+                            f"({fixed.timing.time_s:.1f} s)")
+                        prog = trial
+                        break
                 notes.extend(rnotes)
                 prog, rested = fixed, True
                 break
@@ -724,6 +737,9 @@ REST_FIRST_GAP = 0.005
 # still meets the bar at 1.3 x and not at 1.35 x).
 WIDEN_FACTORS = (1.05, 1.1, 1.2, 1.3, 1.4, 1.5)
 WIDEN_FROM_OK = 0.999
+# After the choice, runners-up whose time is within this factor of the fastest settled
+# program are settled as well (a rest pass may cost a candidate its lead).
+SETTLE_MARGIN = 1.2
 
 
 def plan(mesh, config: PlanConfig = PlanConfig(), *, progress: ProgressFn | None = None) -> Plan:
@@ -808,11 +824,36 @@ def plan(mesh, config: PlanConfig = PlanConfig(), *, progress: ProgressFn | None
     if config.verify:
         from ofdpath.verify import verify_program
 
-        with stage("verify"):
-            best.verify = verify_program(mesh, best.program, tool=config.tool, machine=machine,
-                                         samples=config.verify_samples, seed=config.seed)
-        best, notes = settle_spacing(result, best, stage)
+        # Settling may change a program's time either way (a rest pass, a tightened or widened
+        # spacing): the runners-up within SETTLE_MARGIN of the fastest settled program are
+        # settled too, and the fastest that meets both bars is kept.
+        pool = [best]
+        if config.strategy == "auto":
+            progs = list(full.values()) if len(cands) > 1 else [best]
+            if config.axis == "min-rotation":
+                progs += others
+            pool = sorted(progs, key=lambda p: p.timing.time_s)
+        settled: list[tuple[Program, list[str]]] = []
+        for p in pool:
+            done = [q for q, _ in settled if q.verify.passed]
+            if done and p.timing.time_s > SETTLE_MARGIN * min(q.timing.time_s for q in done):
+                break
+            with stage("verify"):
+                p.verify = verify_program(mesh, p.program, tool=config.tool, machine=machine,
+                                          samples=config.verify_samples, seed=config.seed)
+            settled.append(settle_spacing(result, p, stage))
+        ok = [sn for sn in settled if sn[0].verify.passed] or settled[:1]
+        best, notes = min(ok, key=lambda sn: sn[0].timing.time_s)
         result.notes.extend(notes)
+        if len(settled) > 1:
+            result.notes.append(
+                "auto: settled " + ", ".join(
+                    f"{q.strategy} ({q.axes.mode}) {q.timing.time_s:.1f} s"
+                    + ("" if q.verify.passed else " [misses a bar]") for q, _ in settled)
+                + f"; kept {best.strategy} ({best.axes.mode})")
+            for c in result.candidates:
+                c["chosen"] = (c["strategy"] == best.strategy and c["axis_mode"] == best.axes.mode
+                               and c["angle_deg"] == _r(best.alpha_deg, 2))
         v = best.verify
         if v.max_gouge_mm > GOUGE_BAR_MM or v.rapid_contacts:
             # Never hand out a program the simulation finds cutting into the part.
