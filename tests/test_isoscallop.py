@@ -105,3 +105,43 @@ def test_isoscallop_program_meets_the_bars(cap_plan):
 
 def test_auto_weighs_isoscallop(cap_plan):
     assert ("iso-scallop", None) in auto_candidates(cap_plan)
+
+
+class _Sim:
+    """The per-sample arrays of a simulation result that local_factors reads."""
+
+    def __init__(self, points, residual):
+        self.points = points
+        self.residual = residual
+        self.reachable = np.ones(len(points), bool)
+        self.counted = np.ones(len(points), bool)
+
+
+def test_local_factors_follow_the_residual():
+    # Residual 0.025 mm on the left half of a plane and 0.2 mm on the right: with h = 0.1 the
+    # spacing may be sqrt(4) = 2 times as wide on the left (capped at 1.5) and must be
+    # sqrt(1/2) narrower on the right (floored at 0.8); within a strip of the middle the
+    # higher residual wins.
+    V, F = _flat(81, 20.0)
+    rng = np.random.default_rng(0)
+    pts = np.column_stack([rng.uniform(-10, 10, (40000, 2)), np.zeros(40000)])
+    res = np.where(pts[:, 0] < 0.0, 0.025, 0.2)
+    res[:50] = np.inf                          # uncut samples round (-8, -8): no slack there
+    pts[:50, :2] = rng.uniform(-8.2, -7.8, (50, 2))
+    f = S.local_factors(V, F, _Sim(pts, res), scallop_mm=0.1, radius_mm=2.0)
+    cx = V[F].mean(axis=1)[:, 0]
+    far = np.abs(cx) > 2.0 * W_FLAT
+    cy = V[F].mean(axis=1)[:, 1]
+    spot = np.hypot(cx + 8.0, cy + 8.0) < 0.5
+    left = far & (cx < 0) & (np.hypot(cx + 8.0, cy + 8.0) > 2.5 * W_FLAT)
+    assert np.all(f[left] == pytest.approx(1.5))
+    assert np.all(f[spot] == pytest.approx(0.8))
+    assert np.all(f[far & (cx > 0)] == pytest.approx(0.8))
+    assert np.all(f[np.abs(cx) < 0.5 * W_FLAT] == pytest.approx(0.8))
+    # Where the residual is exactly h nothing changes; a previous factor is carried.
+    g = S.local_factors(V, F, _Sim(pts[50:], np.full(len(pts) - 50, 0.1)), scallop_mm=0.1,
+                        radius_mm=2.0, previous=np.full(len(F), 1.2))
+    assert np.allclose(g, 1.2)
+    h = S.local_factors(V, F, _Sim(pts[50:], np.full(len(pts) - 50, 0.064)), scallop_mm=0.1,
+                        radius_mm=2.0)
+    assert np.allclose(h, 1.25)

@@ -31,8 +31,8 @@ from ofdpath import _jit
 from ofdpath._types import FloatArray, IntArray
 from ofdpath.errors import ConfigError
 
-__all__ = ["weighted_distance", "isoscallop_phi", "isoscallop_tracks", "SAFETY",
-           "MIN_WIDTH_FACTOR"]
+__all__ = ["weighted_distance", "isoscallop_phi", "isoscallop_tracks", "local_factors",
+           "SAFETY", "MIN_WIDTH_FACTOR", "ADAPT_RANGE"]
 
 #: Share of the flat strip width between neighbouring levels of φ (rounding of the solver).
 SAFETY = 0.95
@@ -198,8 +198,12 @@ def _face_widths(smap, width, fid, centre, nrm, tangent) -> FloatArray:
     return np.clip(np.where(np.isfinite(w), w, width.flat), MIN_WIDTH_FACTOR * width.flat, None)
 
 
-def isoscallop_phi(smap, width) -> FloatArray:
-    """φ (n,) at the vertices of ``smap``'s mesh, mm of flat strip from the boundary."""
+def isoscallop_phi(smap, width, local_factor: FloatArray | None = None) -> FloatArray:
+    """φ (n,) at the vertices of ``smap``'s mesh, mm of flat strip from the boundary.
+
+    ``local_factor (m,)`` scales the strip width of every face (the simulation's own measure
+    of the spacing it allows there, :func:`local_factors`); default 1.
+    """
     from ofdpath.baselines import _face_centres, _unit, face_gradients
 
     V, F = smap.V, smap.F
@@ -210,8 +214,9 @@ def isoscallop_phi(smap, width) -> FloatArray:
     fid, centre, nrm = _face_centres(smap)
     # First solve: the narrowest strip over all directions (eq 2.1 at the larger normal
     # curvature, the sharper bend across any feed).
+    lf = np.ones(len(F)) if local_factor is None else np.asarray(local_factor, float)
     wmin = _narrowest(smap, width, fid, centre, nrm)
-    phi = weighted_distance(V, F, src, width.flat / wmin)
+    phi = weighted_distance(V, F, src, width.flat / (wmin * lf))
     # Second solve: the width across the rings of the first.
     g = face_gradients(V, F, phi)
     ok = np.linalg.norm(g, axis=1) > 1e-12
@@ -219,7 +224,7 @@ def isoscallop_phi(smap, width) -> FloatArray:
     if ok.any():
         tan = _unit(np.cross(nrm[ok], g[ok]))
         w2[ok] = _face_widths(smap, width, fid[ok], centre[ok], nrm[ok], tan)
-    return weighted_distance(V, F, src, width.flat / w2)
+    return weighted_distance(V, F, src, width.flat / (w2 * lf))
 
 
 def _narrowest(smap, width, fid, centre, nrm) -> FloatArray:
@@ -237,11 +242,15 @@ def _narrowest(smap, width, fid, centre, nrm) -> FloatArray:
 
 
 def isoscallop_tracks(smap, width, *, chord_tol_mm: float = 0.005,
-                      max_step_mm: float | None = None, safety: float | None = None):
-    """Iso-scallop rings of ``smap``: level sets ``φ = (k + 1/2) · safety · w_ref``."""
+                      max_step_mm: float | None = None, safety: float | None = None,
+                      local_factor: FloatArray | None = None):
+    """Iso-scallop rings of ``smap``: level sets ``φ = (k + 1/2) · safety · w_ref``.
+
+    ``meta["local_factor"]`` keeps ``local_factor`` (None: eq 2.1 everywhere).
+    """
     from ofdpath.baselines import level_set_tracks
 
-    phi = isoscallop_phi(smap, width)
+    phi = isoscallop_phi(smap, width, local_factor)
     phi = np.where(np.isfinite(phi), phi, 0.0)
     step = (SAFETY if safety is None else safety) * width.flat
     top = float(phi.max())
@@ -251,4 +260,66 @@ def isoscallop_tracks(smap, width, *, chord_tol_mm: float = 0.005,
     if len(levels) == 0:
         levels = np.array([0.5 * top])
     return level_set_tracks(smap, width, phi, strategy="iso-scallop", chord_tol_mm=chord_tol_mm,
-                            max_step_mm=max_step_mm, levels=levels)
+                            max_step_mm=max_step_mm, levels=levels, local_factor=local_factor)
+
+
+# ----------------------------------------------------------------------------------------------
+# The spacing the simulation allows
+# ----------------------------------------------------------------------------------------------
+
+#: Bounds of the local factor on the strip width that :func:`local_factors` proposes.
+ADAPT_RANGE = (0.8, 1.5)
+#: Share of the spacing the residual allows that is used. The highest residual within a strip
+#: is already a conservative measure of the crest, and on the crown 19.stl 0.95 made the rings
+#: denser than eq 2.1's almost everywhere (49.7 s against 45.8 s at F0 10 mm/s).
+ADAPT_MARGIN = 1.0
+
+
+def local_factors(V: FloatArray, F: IntArray, verify, *, scallop_mm: float, radius_mm: float,
+                  previous: FloatArray | None = None) -> FloatArray:
+    """Per-face factor on the strip width from a simulated program's residual heights.
+
+    Between two tracks a distance ``s`` apart the scallop grows as ``s²`` (``s² / 8 r`` on a
+    plane, eq 2.1 on a curved surface), so where the highest residual near a point is ``e``
+    the tracks there may be ``sqrt(h / e)`` times as far apart: wider where the model leaves
+    the surface cut far below h, narrower where the simulation finds it above h. "Near" is
+    within about one flat strip width (the crest between two rings lies half a strip from
+    each): each vertex takes the highest residual of the samples nearest to it, spread over
+    its neighbours as far as a strip. Faces without a reachable counted sample keep their
+    factor. The result is ``previous`` (default 1) times that, within :data:`ADAPT_RANGE`.
+    """
+    import scipy.sparse as sp
+    from scipy.spatial import cKDTree
+
+    n, m = len(V), len(F)
+    prev = np.ones(m) if previous is None else np.asarray(previous, float)
+    use = verify.reachable & verify.counted
+    if not use.any():
+        return prev.copy()
+    res = np.asarray(verify.residual, float)[use]
+    # Uncut samples: no evidence of slack; treat as the lowest factor.
+    res = np.where(np.isfinite(res), res, 4.0 * scallop_mm)
+    _, near = cKDTree(V).query(verify.points[use])
+    top = np.full(n, -np.inf)
+    np.maximum.at(top, near, res)
+    # Spread the maximum over the vertex graph, about one flat strip width.
+    e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    e = np.vstack([e, e[:, ::-1]])
+    A = sp.csr_matrix((np.ones(len(e), bool), (e[:, 0], e[:, 1])), shape=(n, n))
+    A.sum_duplicates()
+    edge = float(np.median(np.linalg.norm(V[e[:, 0]] - V[e[:, 1]], axis=1)))
+    w = float(np.sqrt(8.0 * scallop_mm * radius_mm))
+    rounds = int(np.clip(np.ceil(w / max(edge, 1e-9)), 1, 64))
+    indptr, indices = A.indptr, A.indices
+    has = np.diff(indptr) > 0
+    for _ in range(rounds):
+        nb = np.full(n, -np.inf)
+        if has.any():
+            nb[has] = np.maximum.reduceat(top[indices], indptr[:-1][has])
+        top = np.maximum(top, nb)
+    ftop = top[F].max(axis=1)
+    seen = np.isfinite(ftop)
+    f = np.ones(m)
+    f[seen] = ADAPT_MARGIN * np.sqrt(scallop_mm / np.maximum(ftop[seen], 1e-6 * scallop_mm))
+    out = prev * np.where(seen, f, 1.0)
+    return np.clip(out, *ADAPT_RANGE)

@@ -333,8 +333,11 @@ def _centre_uv(result: "Plan"):
     return None
 
 
-def make_tracks(result: "Plan", strategy: str, alpha_deg: float | None, *, width_factor: float = 1.0):
-    """Tracks of any strategy (pattern strategies from ``tracks``, baselines from ``baselines``)."""
+def make_tracks(result: "Plan", strategy: str, alpha_deg: float | None, *, width_factor: float = 1.0,
+                local_factor=None):
+    """Tracks of any strategy (pattern strategies from ``tracks``, baselines from ``baselines``).
+
+    ``local_factor (m,)``: per-face factor on the strip width (iso-scallop only)."""
     from ofdpath.tracks import STRATEGIES as TRACK_STRATEGIES, plan_tracks
 
     config = result.config
@@ -361,7 +364,7 @@ def make_tracks(result: "Plan", strategy: str, alpha_deg: float | None, *, width
 
         width = WidthModel(config.tool, result.curvature, result.mesh.F, width_fn=width_fn)
         return isoscallop_tracks(result.smap, width, chord_tol_mm=config.chord_tol_mm,
-                                 max_step_mm=config.max_step_mm)
+                                 max_step_mm=config.max_step_mm, local_factor=local_factor)
     from ofdpath.baselines import baseline_tracks
 
     return baseline_tracks(result, strategy, width_fn=width_fn)
@@ -556,9 +559,11 @@ def settle_spacing(result: "Plan", prog: Program, stage: "_Stages", *,
     """
     notes: list[str] = []
 
-    def again(factor: float) -> Program:
+    def again(factor: float, local=None) -> Program:
+        local = prog.toolpath.meta.get("local_factor") if local is None else local
         with stage("tracks"):
-            tp = make_tracks(result, prog.strategy, prog.alpha_deg, width_factor=factor)
+            tp = make_tracks(result, prog.strategy, prog.alpha_deg, width_factor=factor,
+                             local_factor=local)
         angle = prog.alpha_deg if prog.alpha_deg is not None else tp.meta.get("angle_deg")
         out = realise(result, tp, prog.strategy, angle, stage, verify=True,
                       axis_mode=prog.axes.mode)
@@ -609,6 +614,9 @@ def settle_spacing(result: "Plan", prog: Program, stage: "_Stages", *,
         tried.append((p, rest_passes(p)))
         return tried[-1][1]
 
+    if prog.strategy == "iso-scallop":
+        prog, anotes = _adapt_locally(result, prog, again, label)
+        notes.extend(anotes)
     rested = False
     factors = list(REPAIR_FACTORS)
     while prog.verify.scallop_ok_fraction < SCALLOP_OK_BAR:
@@ -671,6 +679,35 @@ def settle_spacing(result: "Plan", prog: Program, stage: "_Stages", *,
             f"{100 * tv.scallop_ok_fraction:.2f} % within h, {prog.timing.time_s:.1f} s -> "
             f"{trial.timing.time_s:.1f} s")
         prog, v = trial, tv
+    return prog, notes
+
+
+def _adapt_locally(result: "Plan", prog: Program, again, label: str) -> tuple[Program, list[str]]:
+    """Iso-scallop rings spaced by the simulation: up to :data:`ADAPT_ROUNDS` re-plans with the
+    strip width scaled face by face by what the residual heights allow
+    (:func:`ofdpath.isoscallop.local_factors`), each kept if it meets both bars and is faster
+    (or meets them where the program did not)."""
+    from ofdpath.isoscallop import local_factors
+
+    notes: list[str] = []
+    tool = result.config.tool
+    for _ in range(ADAPT_ROUNDS):
+        v = prog.verify
+        lf = local_factors(result.mesh.V, result.mesh.F, v, scallop_mm=tool.scallop_mm,
+                           radius_mm=tool.radius_mm,
+                           previous=prog.toolpath.meta.get("local_factor"))
+        trial = again(prog.width_factor, lf)
+        trial.width_factor = prog.width_factor
+        tv = trial.verify
+        better = tv.passed and (not v.passed or trial.timing.time_s < prog.timing.time_s)
+        notes.append(
+            f"{label}spacing from the simulation: strip width scaled face by face "
+            f"({float(np.percentile(lf, 5)):.2f}-{float(np.percentile(lf, 95)):.2f} x, 5-95 %): "
+            f"{100 * tv.scallop_ok_fraction:.2f} % within h, {prog.timing.time_s:.1f} s -> "
+            f"{trial.timing.time_s:.1f} s" + ("" if better else ": not kept"))
+        if not better:
+            break
+        prog = trial
     return prog, notes
 
 
@@ -737,6 +774,8 @@ REST_FIRST_GAP = 0.005
 # still meets the bar at 1.3 x and not at 1.35 x).
 WIDEN_FACTORS = (1.05, 1.1, 1.2, 1.3, 1.4, 1.5)
 WIDEN_FROM_OK = 0.999
+# Re-plans of iso-scallop rings with the spacing the simulation allows face by face.
+ADAPT_ROUNDS = 2
 # After the choice, runners-up whose time is within this factor of the fastest settled
 # program are settled as well (a rest pass may cost a candidate its lead).
 SETTLE_MARGIN = 1.2
