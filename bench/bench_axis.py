@@ -1,4 +1,4 @@
-"""Tool-axis modes compared: machine time (eq 2.8 and with accelerations), verifier gouge and
+"""Tool-axis modes compared: machine time (eq 2.9 and with accelerations), verifier gouge and
 scallop, max tilt from the normal, rotary travel.
 
 Runs ``pipeline.realise`` (tool axes -> cutter location -> kinematics with the kinematic-error

@@ -483,7 +483,7 @@ def holder_collisions(res, centre) -> int:
 
 # --------------------------------------------------------------------------- table
 
-COLS = ("row", "axis", "stepover mm", "n points", "length mm", "time s (eq 2.8)",
+COLS = ("row", "axis", "stepover mm", "n points", "length mm", "time s (eq 2.9)",
         "time s (accel)", "max scallop mm", "scallop ok %", "max gouge mm", "reachable %",
         "uncut %")
 
@@ -517,7 +517,7 @@ def bench_surface(name: str, mesh, *, samples: int, sampling: float | None) -> d
     auto = plan(mesh, PlanConfig(tool=tool, verify_samples=samples))
     t_auto = time.perf_counter() - t_start
     rows = [{"row": f"auto ({auto.strategy})", "axis": auto.axes.mode, "n points": len(auto.cc),
-             "length mm": auto.timing.length_mm, "time s (eq 2.8)": auto.timing.time_s,
+             "length mm": auto.timing.length_mm, "time s (eq 2.9)": auto.timing.time_s,
              "time s (accel)": auto.timing.time_accel_s,
              **_named(_figures(auto.verify))}]
     _log(f"  {name}: auto = {auto.strategy} / {auto.axes.mode}, {auto.timing.time_s:.1f} s "
@@ -527,7 +527,7 @@ def bench_surface(name: str, mesh, *, samples: int, sampling: float | None) -> d
         fig = stages_after_tracks(auto, mode, samples=samples)
         rows.append({"row": f"auto's tracks ({auto.strategy})", "axis": mode,
                      "n points": fig["n_cc"], "length mm": fig["length_mm"],
-                     "time s (eq 2.8)": fig["time_s"], "time s (accel)": fig["time_accel_s"],
+                     "time s (eq 2.9)": fig["time_s"], "time s (accel)": fig["time_accel_s"],
                      **_named({k: fig[k] for k in ("max_scallop_mm", "scallop_ok", "max_gouge_mm",
                                                    "reachable")}),
                      "uncut %": fig["uncut"]})
@@ -549,7 +549,7 @@ def bench_surface(name: str, mesh, *, samples: int, sampling: float | None) -> d
         label = f"OCL-{along}" + (" (3-axis bar)" if o["bar_on_3axis"] else "")
         rows.append({"row": label, "axis": "3-axis (A=C=0)", "stepover mm": o["stepover_mm"],
                      "n points": o["n_cc"], "length mm": o["length_mm"],
-                     "time s (eq 2.8)": o["time_s"], "time s (accel)": o["time_accel_s"],
+                     "time s (eq 2.9)": o["time_s"], "time s (accel)": o["time_accel_s"],
                      **_named(_figures(vv))})
         # Sanity: drop-cutter never gouges; the program has points and never tilts.
         assert o["n_cc"] > 0, f"{name} OCL-{along}: empty program"
@@ -589,7 +589,7 @@ def bench_surface(name: str, mesh, *, samples: int, sampling: float | None) -> d
     for n in notes:
         print(f"- {n}")
     t_best = ocl_rows[best]["time_s"]
-    print(f"- auto / best OCL (OCL-{best}): {auto.timing.time_s / t_best:.3f} (eq 2.8), "
+    print(f"- auto / best OCL (OCL-{best}): {auto.timing.time_s / t_best:.3f} (eq 2.9), "
           f"{auto.timing.time_accel_s / ocl_rows[best]['time_accel_s']:.3f} (accel)")
     print(f"- wall: auto {t_auto:.1f} s, axis modes {t_modes:.1f} s, OCL {t_ocl:.1f} s "
           f"(drop-cutter {dropper.seconds:.1f} s for {dropper.points} points, tile "

@@ -1,6 +1,6 @@
 """Region decomposition on a trough-and-dome surface (100 x 60 mm): regions found, time of
 segment + plan_regions, and the region program against the single-strategy auto program
-(eq 2.8 machining time, scallop and gouge from the simulation).
+(eq 2.9 machining time, scallop and gouge from the simulation).
 
 Run: .venv/bin/python bench/bench_regions.py
 """

@@ -118,14 +118,15 @@ class _Sim:
 
 
 def test_local_factors_follow_the_residual():
-    # Residual 0.025 mm on the left half of a plane and 0.2 mm on the right: with h = 0.1 the
-    # spacing may be sqrt(4) = 2 times as wide on the left (capped at 1.5) and must be
-    # sqrt(1/2) narrower on the right (floored at 0.8); within a strip of the middle the
-    # higher residual wins.
+    # Residual 0.04 mm on the left half of a plane and 0.4 mm on the right: with h = 0.1 the
+    # spacing may be sqrt(2.5) = 1.58 times as wide on the left and must be half as wide on
+    # the right (floored at 0.7); within a strip of the middle the higher residual wins.
+    lo, hi = S.ADAPT_RANGE
+    assert (lo, hi) == (0.7, 2.0)
     V, F = _flat(81, 20.0)
     rng = np.random.default_rng(0)
     pts = np.column_stack([rng.uniform(-10, 10, (40000, 2)), np.zeros(40000)])
-    res = np.where(pts[:, 0] < 0.0, 0.025, 0.2)
+    res = np.where(pts[:, 0] < 0.0, 0.04, 0.4)
     res[:50] = np.inf                          # uncut samples round (-8, -8): no slack there
     pts[:50, :2] = rng.uniform(-8.2, -7.8, (50, 2))
     f = S.local_factors(V, F, _Sim(pts, res), scallop_mm=0.1, radius_mm=2.0)
@@ -134,10 +135,10 @@ def test_local_factors_follow_the_residual():
     cy = V[F].mean(axis=1)[:, 1]
     spot = np.hypot(cx + 8.0, cy + 8.0) < 0.5
     left = far & (cx < 0) & (np.hypot(cx + 8.0, cy + 8.0) > 2.5 * W_FLAT)
-    assert np.all(f[left] == pytest.approx(1.5))
-    assert np.all(f[spot] == pytest.approx(0.8))
-    assert np.all(f[far & (cx > 0)] == pytest.approx(0.8))
-    assert np.all(f[np.abs(cx) < 0.5 * W_FLAT] == pytest.approx(0.8))
+    assert np.all(f[left] == pytest.approx(np.sqrt(2.5)))
+    assert np.all(f[spot] == pytest.approx(lo))
+    assert np.all(f[far & (cx > 0)] == pytest.approx(lo))
+    assert np.all(f[np.abs(cx) < 0.5 * W_FLAT] == pytest.approx(lo))
     # Where the residual is exactly h nothing changes; a previous factor is carried.
     g = S.local_factors(V, F, _Sim(pts[50:], np.full(len(pts) - 50, 0.1)), scallop_mm=0.1,
                         radius_mm=2.0, previous=np.full(len(F), 1.2))
@@ -145,3 +146,17 @@ def test_local_factors_follow_the_residual():
     h = S.local_factors(V, F, _Sim(pts[50:], np.full(len(pts) - 50, 0.064)), scallop_mm=0.1,
                         radius_mm=2.0)
     assert np.allclose(h, 1.25)
+
+
+def test_local_factors_open_out_where_the_ball_cannot_reach():
+    # A groove x in (-2, 2) the ball cannot reach: its faces take the top of the range, the
+    # reachable sides (residual h) keep 1, and faces within a strip of them follow them.
+    V, F = _flat(81, 20.0)
+    rng = np.random.default_rng(1)
+    pts = np.column_stack([rng.uniform(-10, 10, (40000, 2)), np.zeros(40000)])
+    sim = _Sim(pts, np.full(len(pts), 0.1))
+    sim.reachable = np.abs(pts[:, 0]) >= 2.0
+    f = S.local_factors(V, F, sim, scallop_mm=0.1, radius_mm=2.0)
+    cx = V[F].mean(axis=1)[:, 0]
+    assert np.all(f[np.abs(cx) < 1.5] == S.ADAPT_RANGE[1])
+    assert np.allclose(f[np.abs(cx) > 2.5], 1.0)

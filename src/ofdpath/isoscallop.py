@@ -268,7 +268,7 @@ def isoscallop_tracks(smap, width, *, chord_tol_mm: float = 0.005,
 # ----------------------------------------------------------------------------------------------
 
 #: Bounds of the local factor on the strip width that :func:`local_factors` proposes.
-ADAPT_RANGE = (0.8, 1.5)
+ADAPT_RANGE = (0.7, 2.0)
 #: Share of the spacing the residual allows that is used. The highest residual within a strip
 #: is already a conservative measure of the crest, and on the crown 19.stl 0.95 made the rings
 #: denser than eq 2.1's almost everywhere (49.7 s against 45.8 s at F0 10 mm/s).
@@ -285,8 +285,10 @@ def local_factors(V: FloatArray, F: IntArray, verify, *, scallop_mm: float, radi
     the surface cut far below h, narrower where the simulation finds it above h. "Near" is
     within about one flat strip width (the crest between two rings lies half a strip from
     each): each vertex takes the highest residual of the samples nearest to it, spread over
-    its neighbours as far as a strip. Faces without a reachable counted sample keep their
-    factor. The result is ``previous`` (default 1) times that, within :data:`ADAPT_RANGE`.
+    its neighbours as far as a strip. Faces whose vertices only have samples the ball cannot
+    reach (SPEC §5: a fissure narrower than the ball) take the top of the range, faces without
+    any sample keep their factor. The result is ``previous`` (default 1) times that, within
+    :data:`ADAPT_RANGE`.
     """
     import scipy.sparse as sp
     from scipy.spatial import cKDTree
@@ -317,9 +319,21 @@ def local_factors(V: FloatArray, F: IntArray, verify, *, scallop_mm: float, radi
         if has.any():
             nb[has] = np.maximum.reduceat(top[indices], indptr[:-1][has])
         top = np.maximum(top, nb)
-    ftop = top[F].max(axis=1)
-    seen = np.isfinite(ftop)
-    f = np.ones(m)
-    f[seen] = ADAPT_MARGIN * np.sqrt(scallop_mm / np.maximum(ftop[seen], 1e-6 * scallop_mm))
-    out = prev * np.where(seen, f, 1.0)
-    return np.clip(out, *ADAPT_RANGE)
+    # Vertices whose samples the ball cannot reach at all need no stepover of their own: the
+    # rings may cross them as far apart as the range allows.
+    gone = np.zeros(n, bool)
+    out_of_reach = verify.counted & ~verify.reachable
+    if out_of_reach.any():
+        _, near_u = cKDTree(V).query(verify.points[out_of_reach])
+        gone[near_u] = True
+        gone[near] = False
+        # A vertex no sample fell to follows its neighbours there.
+        empty = np.ones(n, bool)
+        empty[near] = empty[near_u] = False
+        gone |= empty & (A @ gone.astype(np.int64) > 0)
+    fv = np.ones(n)
+    seen = np.isfinite(top)
+    fv[seen] = ADAPT_MARGIN * np.sqrt(scallop_mm / np.maximum(top[seen], 1e-6 * scallop_mm))
+    fv[gone] = np.inf
+    f = np.clip(prev * fv[F].min(axis=1), *ADAPT_RANGE)
+    return np.where(np.isfinite(fv[F]).any(axis=1) | gone[F].all(axis=1), f, prev)

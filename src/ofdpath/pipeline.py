@@ -691,24 +691,26 @@ def _adapt_locally(result: "Plan", prog: Program, again, label: str) -> tuple[Pr
 
     notes: list[str] = []
     tool = result.config.tool
+    best = cur = prog
     for _ in range(ADAPT_ROUNDS):
-        v = prog.verify
-        lf = local_factors(result.mesh.V, result.mesh.F, v, scallop_mm=tool.scallop_mm,
+        lf = local_factors(result.mesh.V, result.mesh.F, cur.verify, scallop_mm=tool.scallop_mm,
                            radius_mm=tool.radius_mm,
-                           previous=prog.toolpath.meta.get("local_factor"))
+                           previous=cur.toolpath.meta.get("local_factor"))
         trial = again(prog.width_factor, lf)
         trial.width_factor = prog.width_factor
         tv = trial.verify
-        better = tv.passed and (not v.passed or trial.timing.time_s < prog.timing.time_s)
+        better = tv.passed and (not best.verify.passed or trial.timing.time_s < best.timing.time_s)
         notes.append(
             f"{label}spacing from the simulation: strip width scaled face by face "
             f"({float(np.percentile(lf, 5)):.2f}-{float(np.percentile(lf, 95)):.2f} x, 5-95 %): "
-            f"{100 * tv.scallop_ok_fraction:.2f} % within h, {prog.timing.time_s:.1f} s -> "
-            f"{trial.timing.time_s:.1f} s" + ("" if better else ": not kept"))
-        if not better:
-            break
-        prog = trial
-    return prog, notes
+            f"{100 * tv.scallop_ok_fraction:.2f} % within h, {cur.timing.time_s:.1f} s -> "
+            f"{trial.timing.time_s:.1f} s" + (": kept" if better else ""))
+        if better:
+            best = trial
+        # The next round starts from this one either way: where it widened too far, its own
+        # residual narrows it again.
+        cur = trial
+    return best, notes
 
 
 def _adopt(result: "Plan", prog: Program) -> None:
@@ -775,7 +777,7 @@ REST_FIRST_GAP = 0.005
 WIDEN_FACTORS = (1.05, 1.1, 1.2, 1.3, 1.4, 1.5)
 WIDEN_FROM_OK = 0.999
 # Re-plans of iso-scallop rings with the spacing the simulation allows face by face.
-ADAPT_ROUNDS = 2
+ADAPT_ROUNDS = 3
 # After the choice, runners-up whose time is within this factor of the fastest settled
 # program are settled as well (a rest pass may cost a candidate its lead).
 SETTLE_MARGIN = 1.2
@@ -786,7 +788,7 @@ def plan(mesh, config: PlanConfig = PlanConfig(), *, progress: ProgressFn | None
 
     The mesh is placed on the table (bounding-box bottom centre at the pivot) unless
     ``config.origin == "as-is"``. With ``strategy="auto"`` the candidates of
-    :func:`auto_candidates` are each planned and timed (eq 2.8) and the fastest is kept. The
+    :func:`auto_candidates` are each planned and timed (eq 2.8-2.9) and the fastest is kept. The
     kept program is verified by simulation; if it misses the scallop bar the spacing is
     tightened and the program planned again (recorded in ``notes``).
     """

@@ -122,7 +122,7 @@ def compare(mesh, config, strategies, *, progress=None, axis_modes=AXIS_ROWS) ->
 
 def table_markdown(rows: list[dict]) -> str:
     """The compare rows as a markdown table."""
-    head = ("| strategy | axis | n_cc | length mm | time s (eq 2.8) | time s (accel) | max scallop mm "
+    head = ("| strategy | axis | n_cc | length mm | time s (eq 2.9) | time s (accel) | max scallop mm "
             "| scallop ok % | max gouge mm | max tilt deg | rotary travel deg | improvement % |")
     lines = [head, "|" + "---|" * 12]
 
@@ -151,7 +151,7 @@ def table_markdown(rows: list[dict]) -> str:
 
 
 def plot_times(rows: list[dict], path: Path) -> None:
-    """Bar chart of the machining times (eq 2.8 and with accelerations)."""
+    """Bar chart of the machining times (eq 2.9 and with accelerations)."""
     import numpy as np
 
     from ofdpath.report import new_figure, save_figure
@@ -160,7 +160,7 @@ def plot_times(rows: list[dict], path: Path) -> None:
     x = np.arange(len(rows))
     t = [r["time_s"] for r in rows]
     ta = [r.get("time_accel_s") or 0.0 for r in rows]
-    ax.bar(x - 0.2, t, 0.4, label="eq 2.8", color="#3b75af")
+    ax.bar(x - 0.2, t, 0.4, label="eq 2.9", color="#3b75af")
     ax.bar(x + 0.2, ta, 0.4, label="with accelerations", color="#ef8636")
     ax.set_xticks(x, [r["strategy"] for r in rows])
     ax.set_ylabel("machining time, s")

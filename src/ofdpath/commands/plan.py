@@ -121,7 +121,7 @@ def print_summary(result, out_dir: Path) -> None:
     print(f"strategy  {s['strategy']}" + (f" at {ang:.1f} deg" if ang is not None else "")
           + (f" (fastest of {len(s['candidates'])} candidates)" if s["candidates"] else ""))
     print(f"toolpath  {tp['n_cc']} CC points, {tp['n_tracks']} tracks, {tp['length_mm']:.1f} mm")
-    print(f"time      {tp['time_s']:.1f} s (eq 2.8), {tp['time_accel_s']:.1f} s with accelerations")
+    print(f"time      {tp['time_s']:.1f} s (eq 2.9), {tp['time_accel_s']:.1f} s with accelerations")
     v = s.get("verify")
     if v:
         print(f"verify    max scallop {v['max_scallop_mm']:.4f} mm, ok {100 * v['scallop_ok_fraction']:.2f} %, "
