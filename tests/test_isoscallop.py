@@ -160,3 +160,51 @@ def test_local_factors_open_out_where_the_ball_cannot_reach():
     cx = V[F].mean(axis=1)[:, 0]
     assert np.all(f[np.abs(cx) < 1.5] == S.ADAPT_RANGE[1])
     assert np.allclose(f[np.abs(cx) > 2.5], 1.0)
+
+
+class _V:
+    def __init__(self, ok):
+        self.scallop_ok_fraction = ok
+        self.passed = ok >= 0.995
+
+
+class _P:
+    def __init__(self, ok, t):
+        from types import SimpleNamespace
+
+        self.verify = _V(ok)
+        self.timing = SimpleNamespace(time_s=t)
+        self.toolpath = SimpleNamespace(meta={})
+        self.width_factor = 1.0
+
+
+def _adapt(monkeypatch, start, trials):
+    from types import SimpleNamespace
+
+    from ofdpath import pipeline
+
+    monkeypatch.setattr(S, "local_factors", lambda V, F, v, **kw: np.ones(len(F)))
+    seq = iter(trials)
+    result = SimpleNamespace(mesh=SimpleNamespace(V=np.zeros((3, 3)), F=np.array([[0, 1, 2]])),
+                             config=SimpleNamespace(tool=TOOL))
+    return pipeline._adapt_locally(result, start, lambda factor, lf: next(seq), "")
+
+
+def test_adaptation_keeps_the_fastest_round_that_meets_the_bar(monkeypatch):
+    start = _P(0.997, 45.8)
+    a, b, c = _P(0.988, 42.2), _P(0.9967, 41.3), _P(0.998, 42.7)
+    got, notes = _adapt(monkeypatch, start, [a, b, c])
+    assert got is b and len(notes) == 3 and notes[1].endswith(": kept")
+
+
+def test_adaptation_hands_the_nearest_round_to_the_repairs(monkeypatch):
+    # No round meets the bar: the repairs go on from the round closest to it, not from the
+    # start (beetle: 95.1 % at the start, 98.98 % after the third round).
+    start = _P(0.951, 200.1)
+    a, b, c = _P(0.9875, 213.7), _P(0.9898, 216.7), _P(0.9888, 222.6)
+    got, notes = _adapt(monkeypatch, start, [a, b, c])
+    assert got is b and "no round met the bar" in notes[-1]
+    # Rounds no nearer than the start leave it.
+    start = _P(0.99, 100.0)
+    got, _ = _adapt(monkeypatch, start, [_P(0.98, 90.0), _P(0.985, 95.0), _P(0.97, 80.0)])
+    assert got is start

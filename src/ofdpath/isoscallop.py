@@ -21,6 +21,12 @@ The eikonal equation is solved by the fast marching method on triangles (Kimmel 
 1998): each face updates a vertex from its two others as a plane wave when the wave's
 characteristic enters through the opposite edge, and along its two edges otherwise (an upper
 bound, exact along an edge). It runs as one compiled kernel (``_jit``) with a binary heap.
+
+Eq 2.1 is a model; the simulation measures. :func:`local_factors` turns a simulated program's
+residual heights into a factor on the strip width face by face (``sqrt(h / e)`` where the
+highest residual near a face is ``e``, the top of the range where the ball cannot reach the
+surface at all), and the planner re-plans the rings with it
+(:func:`ofdpath.pipeline.settle_spacing`).
 """
 
 from __future__ import annotations
@@ -36,9 +42,9 @@ __all__ = ["weighted_distance", "isoscallop_phi", "isoscallop_tracks", "local_fa
 
 #: Share of the flat strip width between neighbouring levels of φ (rounding of the solver).
 SAFETY = 0.95
-#: Lowest strip width (times the flat one) the distance is weighted with: concave faces near
-#: the ball's own curvature would crowd every ring that crosses them; the simulation and the
-#: rest passes handle what the cap leaves.
+#: Lowest strip width (times the flat one) the distance is weighted with: sharply convex faces
+#: (a cusp, an edge of the scan) would crowd every ring that crosses them; the simulation and
+#: the repairs handle what the cap leaves.
 MIN_WIDTH_FACTOR = 0.4
 
 
@@ -194,7 +200,8 @@ def _face_widths(smap, width, fid, centre, nrm, tangent) -> FloatArray:
     from ofdpath.tracks import track_widths
 
     w = track_widths(smap, width, fid, centre, nrm, tangent)
-    # NaN: the ball does not fit (those faces are unreachable; cross them at the flat width).
+    # (The width model already caps the faces where the ball does not fit; NaN is only a
+    # degenerate tangent.)
     return np.clip(np.where(np.isfinite(w), w, width.flat), MIN_WIDTH_FACTOR * width.flat, None)
 
 

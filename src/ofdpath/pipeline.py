@@ -686,12 +686,13 @@ def _adapt_locally(result: "Plan", prog: Program, again, label: str) -> tuple[Pr
     """Iso-scallop rings spaced by the simulation: up to :data:`ADAPT_ROUNDS` re-plans with the
     strip width scaled face by face by what the residual heights allow
     (:func:`ofdpath.isoscallop.local_factors`), each kept if it meets both bars and is faster
-    (or meets them where the program did not)."""
+    (or meets them where the program did not). When none meets the bar, the round nearest to
+    it is returned for the repairs to go on from."""
     from ofdpath.isoscallop import local_factors
 
     notes: list[str] = []
     tool = result.config.tool
-    best = cur = prog
+    best = cur = closest = prog
     for _ in range(ADAPT_ROUNDS):
         lf = local_factors(result.mesh.V, result.mesh.F, cur.verify, scallop_mm=tool.scallop_mm,
                            radius_mm=tool.radius_mm,
@@ -707,9 +708,18 @@ def _adapt_locally(result: "Plan", prog: Program, again, label: str) -> tuple[Pr
             f"{trial.timing.time_s:.1f} s" + (": kept" if better else ""))
         if better:
             best = trial
+        elif not best.verify.passed and tv.scallop_ok_fraction > closest.verify.scallop_ok_fraction:
+            closest = trial
         # The next round starts from this one either way: where it widened too far, its own
         # residual narrows it again.
         cur = trial
+    if not best.verify.passed and closest is not prog:
+        # No round met the bar: the repairs go on from the round nearest to it, whose local
+        # spacing has already closed most of the gap.
+        notes.append(f"{label}spacing from the simulation: no round met the bar; the repairs "
+                     f"start from the one at {100 * closest.verify.scallop_ok_fraction:.2f} % "
+                     f"({closest.timing.time_s:.1f} s)")
+        return closest, notes
     return best, notes
 
 
