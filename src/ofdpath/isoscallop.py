@@ -235,17 +235,30 @@ def isoscallop_phi(smap, width, local_factor: FloatArray | None = None) -> Float
 
 
 def _narrowest(smap, width, fid, centre, nrm) -> FloatArray:
-    """Strip width of every face at its narrowest over 8 feed directions."""
+    """Strip width of every face at its narrowest over all feed directions.
+
+    The normal curvature at a point is a quadratic form of the direction in the tangent plane
+    (also as :func:`ofdpath.curvature.interpolate` blends the corner tensors), so three
+    directions give it exactly; the strip width grows with the curvature across the feed
+    (eq 2.1, concave > 0), so its narrowest is at the form's smaller eigenvalue.
+    """
+    if width.curv is None:
+        return np.full(len(fid), max(width.flat, MIN_WIDTH_FACTOR * width.flat))
+    from ofdpath.curvature import interpolate
+
     a = np.cross(nrm, np.array([1.0, 0.0, 0.0]))
     b = np.cross(nrm, np.array([0.0, 1.0, 0.0]))
     t0 = np.where((np.linalg.norm(a, axis=1) > np.linalg.norm(b, axis=1))[:, None], a, b)
     t0 /= np.linalg.norm(t0, axis=1, keepdims=True)
     t1 = np.cross(nrm, t0)
-    w = np.full(len(fid), np.inf)
-    for ang in np.linspace(0.0, np.pi, 8, endpoint=False):
-        t = np.cos(ang) * t0 + np.sin(ang) * t1
-        w = np.minimum(w, _face_widths(smap, width, fid, centre, nrm, t))
-    return w
+    k = [interpolate(width.curv, width.F, fid, centre, t)
+         for t in (t0, t1, (t0 + t1) / np.sqrt(2.0))]
+    mean, half = 0.5 * (k[0] + k[1]), 0.5 * (k[0] - k[1])
+    off = k[2] - mean
+    kmin = mean - np.sqrt(half * half + off * off)
+    w = np.asarray(width.width_fn(np.nan_to_num(kmin, nan=0.0)), float).reshape(len(fid))
+    w = np.clip(np.where(np.isfinite(w), w, width.hi), width.lo, width.hi)
+    return np.maximum(w, MIN_WIDTH_FACTOR * width.flat)
 
 
 def isoscallop_tracks(smap, width, *, chord_tol_mm: float = 0.005,

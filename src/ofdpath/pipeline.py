@@ -789,8 +789,11 @@ WIDEN_FROM_OK = 0.999
 # Re-plans of iso-scallop rings with the spacing the simulation allows face by face.
 ADAPT_ROUNDS = 3
 # After the choice, runners-up whose time is within this factor of the fastest settled
-# program are settled as well (a rest pass may cost a candidate its lead).
-SETTLE_MARGIN = 1.2
+# program are settled as well, at most SETTLE_MAX programs in all (a rest pass may cost a
+# candidate its lead: on nefertiti iso-scallop's 161.6 s became 196.4 s, iso-planar's 188.4 s
+# became 180.6 s).
+SETTLE_MARGIN = 1.1
+SETTLE_MAX = 3
 
 
 def plan(mesh, config: PlanConfig = PlanConfig(), *, progress: ProgressFn | None = None) -> Plan:
@@ -877,7 +880,8 @@ def plan(mesh, config: PlanConfig = PlanConfig(), *, progress: ProgressFn | None
 
         # Settling may change a program's time either way (a rest pass, a tightened or widened
         # spacing): the runners-up within SETTLE_MARGIN of the fastest settled program are
-        # settled too, and the fastest that meets both bars is kept.
+        # settled too (at most SETTLE_MAX programs), and the fastest that meets both bars is
+        # kept.
         pool = [best]
         if config.strategy == "auto":
             progs = list(full.values()) if len(cands) > 1 else [best]
@@ -885,7 +889,7 @@ def plan(mesh, config: PlanConfig = PlanConfig(), *, progress: ProgressFn | None
                 progs += others
             pool = sorted(progs, key=lambda p: p.timing.time_s)
         settled: list[tuple[Program, list[str]]] = []
-        for p in pool:
+        for p in pool[:SETTLE_MAX]:
             done = [q for q, _ in settled if q.verify.passed]
             if done and p.timing.time_s > SETTLE_MARGIN * min(q.timing.time_s for q in done):
                 break
