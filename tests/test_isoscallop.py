@@ -208,3 +208,34 @@ def test_adaptation_hands_the_nearest_round_to_the_repairs(monkeypatch):
     start = _P(0.99, 100.0)
     got, _ = _adapt(monkeypatch, start, [_P(0.98, 90.0), _P(0.985, 95.0), _P(0.97, 80.0)])
     assert got is start
+
+
+@pytest.mark.parametrize("concave", [False, True])
+def test_narrowest_width_on_a_cylinder(concave):
+    # Across the axis the curvature is ∓1/R, along it 0: the narrowest strip of the convex bar
+    # is eq 2.1 at -1/R (narrower than flat), of the concave half-pipe the flat one (0 along
+    # the axis), whatever direction the faces' tangent basis starts from.
+    from ofdpath.baselines import _face_centres
+    from ofdpath.curvature import principal_curvature
+    from ofdpath.flatten import SurfaceMap
+    from ofdpath.surfaces import cylinder_patch
+    from ofdpath.tracks import WidthModel
+
+    R = 8.0
+    m = from_arrays(*cylinder_patch(radius=R, concave=concave, axis="y"), name="cyl")
+    curv = principal_curvature(m.V, m.F, m.vertex_normals)
+    smap = SurfaceMap(m.V, m.F, m.V[:, :2], m.vertex_normals, loops=m.boundary_loops)
+    width = WidthModel(TOOL, curv, m.F)
+    fid, centre, nrm = _face_centres(smap)
+    w = S._narrowest(smap, width, fid, centre, nrm)
+    inner = np.abs(m.V[m.F].mean(axis=1)[:, 1]) < 15.0
+    inner &= np.abs(np.arcsin(np.clip(m.V[m.F].mean(axis=1)[:, 0] / R, -1, 1))) < np.radians(45)
+    expect = float(strip_width(0.0 if concave else -1.0 / R, tool=TOOL))
+    assert np.allclose(w[inner], expect, rtol=0.02)
+    # Never wider than the width across any of 16 directions.
+    t0 = np.cross(nrm, [0.0, 1.0, 0.0])
+    t0 /= np.linalg.norm(t0, axis=1, keepdims=True)
+    t1 = np.cross(nrm, t0)
+    for a in np.linspace(0.0, np.pi, 16, endpoint=False):
+        t = np.cos(a) * t0 + np.sin(a) * t1
+        assert np.all(w <= S._face_widths(smap, width, fid, centre, nrm, t) * (1 + 1e-6))
