@@ -239,3 +239,22 @@ def test_narrowest_width_on_a_cylinder(concave):
     for a in np.linspace(0.0, np.pi, 16, endpoint=False):
         t = np.cos(a) * t0 + np.sin(a) * t1
         assert np.all(w <= S._face_widths(smap, width, fid, centre, nrm, t) * (1 + 1e-6))
+
+
+def test_rings_round_a_hole_meet_the_bars():
+    # Two boundary loops: the rings grow from the outline and from the hole and meet between
+    # them, where the last rings of the two fronts may be up to two steps apart; the
+    # simulation-driven spacing and the repairs close that.
+    V, F = plane(30.0, 61)
+    c = V[F].mean(axis=1)
+    F = F[np.hypot(c[:, 0], c[:, 1]) > 5.0]
+    used = np.unique(F)
+    remap = np.full(len(V), -1)
+    remap[used] = np.arange(len(used))
+    m = from_arrays(V[used], remap[F], name="holed")
+    assert len(m.boundary_loops) == 2
+    r = plan(m, PlanConfig(tool=TOOL, strategy="iso-scallop", verify_samples=60000))
+    assert r.verify.passed
+    # Rings round the hole: some CC points lie within a strip of its edge.
+    rad = np.hypot(r.cc[:, 0] - r.cc[:, 0].mean(), r.cc[:, 1] - r.cc[:, 1].mean())
+    assert rad.min() < 5.0 + W_FLAT
