@@ -196,13 +196,15 @@ _pop_jit = _pop
 # The rings
 # ----------------------------------------------------------------------------------------------
 
+def _floor(width, w: FloatArray) -> FloatArray:
+    """Widths no narrower than MIN_WIDTH_FACTOR flat (NaN, a degenerate tangent: flat)."""
+    return np.maximum(np.where(np.isfinite(w), w, width.flat), MIN_WIDTH_FACTOR * width.flat)
+
+
 def _face_widths(smap, width, fid, centre, nrm, tangent) -> FloatArray:
     from ofdpath.tracks import track_widths
 
-    w = track_widths(smap, width, fid, centre, nrm, tangent)
-    # (The width model already caps the faces where the ball does not fit; NaN is only a
-    # degenerate tangent.)
-    return np.clip(np.where(np.isfinite(w), w, width.flat), MIN_WIDTH_FACTOR * width.flat, None)
+    return _floor(width, track_widths(smap, width, fid, centre, nrm, tangent))
 
 
 def isoscallop_phi(smap, width, local_factor: FloatArray | None = None) -> FloatArray:
@@ -243,22 +245,16 @@ def _narrowest(smap, width, fid, centre, nrm) -> FloatArray:
     (eq 2.1, concave > 0), so its narrowest is at the form's smaller eigenvalue.
     """
     if width.curv is None:
-        return np.full(len(fid), max(width.flat, MIN_WIDTH_FACTOR * width.flat))
-    from ofdpath.curvature import interpolate
+        return _floor(width, width.of_curvature(np.zeros(len(fid))))
+    from ofdpath.curvature import _frame3, interpolate
 
-    a = np.cross(nrm, np.array([1.0, 0.0, 0.0]))
-    b = np.cross(nrm, np.array([0.0, 1.0, 0.0]))
-    t0 = np.where((np.linalg.norm(a, axis=1) > np.linalg.norm(b, axis=1))[:, None], a, b)
-    t0 /= np.linalg.norm(t0, axis=1, keepdims=True)
-    t1 = np.cross(nrm, t0)
+    u, v = _frame3(nrm.T)
+    t0, t1 = u.T, v.T
     k = [interpolate(width.curv, width.F, fid, centre, t)
          for t in (t0, t1, (t0 + t1) / np.sqrt(2.0))]
     mean, half = 0.5 * (k[0] + k[1]), 0.5 * (k[0] - k[1])
     off = k[2] - mean
-    kmin = mean - np.sqrt(half * half + off * off)
-    w = np.asarray(width.width_fn(np.nan_to_num(kmin, nan=0.0)), float).reshape(len(fid))
-    w = np.clip(np.where(np.isfinite(w), w, width.hi), width.lo, width.hi)
-    return np.maximum(w, MIN_WIDTH_FACTOR * width.flat)
+    return _floor(width, width.of_curvature(mean - np.sqrt(half * half + off * off)))
 
 
 def isoscallop_tracks(smap, width, *, chord_tol_mm: float = 0.005,
@@ -321,7 +317,8 @@ def local_factors(V: FloatArray, F: IntArray, verify, *, scallop_mm: float, radi
     res = np.asarray(verify.residual, float)[use]
     # Uncut samples: no evidence of slack; treat as the lowest factor.
     res = np.where(np.isfinite(res), res, 4.0 * scallop_mm)
-    _, near = cKDTree(V).query(verify.points[use])
+    tree = cKDTree(V)
+    _, near = tree.query(verify.points[use])
     top = np.full(n, -np.inf)
     np.maximum.at(top, near, res)
     # Spread the maximum over the vertex graph, about one flat strip width.
@@ -344,7 +341,7 @@ def local_factors(V: FloatArray, F: IntArray, verify, *, scallop_mm: float, radi
     gone = np.zeros(n, bool)
     out_of_reach = verify.counted & ~verify.reachable
     if out_of_reach.any():
-        _, near_u = cKDTree(V).query(verify.points[out_of_reach])
+        _, near_u = tree.query(verify.points[out_of_reach])
         gone[near_u] = True
         gone[near] = False
         # A vertex no sample fell to follows its neighbours there.

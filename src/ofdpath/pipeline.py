@@ -888,6 +888,14 @@ def plan(mesh, config: PlanConfig = PlanConfig(), *, progress: ProgressFn | None
             if config.axis == "min-rotation":
                 progs += others
             pool = sorted(progs, key=lambda p: p.timing.time_s)
+            # Another axis mode may give the very same program (on a gentle surface indexed
+            # and min-rotation both keep the axis vertical): settle it once.
+            uniq: list[Program] = []
+            for p in pool:
+                if not any(q.strategy == p.strategy and q.joints.shape == p.joints.shape
+                           and np.array_equal(q.joints, p.joints) for q in uniq):
+                    uniq.append(p)
+            pool = uniq
         settled: list[tuple[Program, list[str]]] = []
         for p in pool[:SETTLE_MAX]:
             done = [q for q, _ in settled if q.verify.passed]

@@ -233,7 +233,13 @@ class WidthModel:
 
             perp = np.cross(normal[ok], tangent[ok])
             kappa[ok] = interpolate(self.curv, self.F, face[ok], bary[ok], perp)
-        w = np.asarray(self.width_fn(np.nan_to_num(kappa, nan=0.0)), dtype=float).reshape(k)
+        return self.of_curvature(kappa)
+
+    def of_curvature(self, kappa: FloatArray) -> FloatArray:
+        """Widths ``(k,)`` mm for normal curvatures ``kappa (k,)`` across the feed (eq 2.1,
+        the paper's sign), clipped like :meth:`across`."""
+        kappa = np.asarray(kappa, dtype=float).ravel()
+        w = np.asarray(self.width_fn(np.nan_to_num(kappa, nan=0.0)), dtype=float).reshape(len(kappa))
         # NaN: the ball does not fit (r κ >= 1); those samples are unreachable anyway.
         w = np.where(np.isfinite(w), w, self.hi)
         return np.clip(w, self.lo, self.hi)
