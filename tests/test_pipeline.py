@@ -101,6 +101,27 @@ def test_bad_plan_options_exit_2_and_write_nothing(tmp_path, capsys, opts):
     assert not out.exists()
 
 
+@pytest.mark.parametrize("opts", [["--strategy", "bogus"], ["--tool-radius"], ["--angle", "x"]])
+def test_usage_mistakes_are_one_line(tmp_path, capsys, opts):
+    out = tmp_path / "out"
+    with pytest.raises(SystemExit) as exc:
+        main(["plan", str(tmp_path / "cap.stl"), "--out", str(out), *opts])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert exc.value.code == 2
+    assert len(err) == 1 and err[0].startswith("ofdpath plan: error:") and "--help" in err[0]
+    assert not out.exists()
+
+
+def test_a_tool_side_with_a_dash_is_a_value():
+    from ofdpath.cli import _join_dash_values
+
+    assert _join_dash_values(["plan", "m.stl", "--tool-side", "-z", "--fit", "80"]) == \
+        ["plan", "m.stl", "--tool-side=-z", "--fit", "80"]
+    # Other options and a dash value of two characters elsewhere are left alone.
+    assert _join_dash_values(["plan", "--out", "-o", "--tool-side", "+x"]) == \
+        ["plan", "--out", "-o", "--tool-side", "+x"]
+
+
 def test_unreadable_machine_file_exits_2(tmp_path, capsys):
     V, F = sphere_cap(radius=30, n_rings=10)
     import trimesh

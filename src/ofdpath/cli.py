@@ -77,13 +77,13 @@ def load_mesh_from_args(args: argparse.Namespace, path: str):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="ofdpath",
         description="5-axis finishing toolpaths on triangular meshes. Units: mm, s, degrees.",
     )
     parser.add_argument("--version", action="version", version=f"ofdpath {__version__}")
     parser.add_argument("--debug", action="store_true", help="show tracebacks of internal errors")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     for name in COMMANDS:
         importlib.import_module(f"ofdpath.commands.{name}").register(sub)
     return parser
@@ -148,8 +148,36 @@ def apply_config_file(parser: argparse.ArgumentParser, argv: list[str], path: st
     sp.set_defaults(**flat)
 
 
+#: Options whose values may start with a dash (``--tool-side -z``), which argparse would
+#: otherwise read as an option of their own.
+_DASH_VALUES = ("--tool-side",)
+
+
+def _join_dash_values(argv: list[str]) -> list[str]:
+    out: list[str] = []
+    i = 0
+    while i < len(argv):
+        a = argv[i]
+        if a in _DASH_VALUES and i + 1 < len(argv) and argv[i + 1][:1] == "-" \
+                and len(argv[i + 1]) == 2:
+            out.append(f"{a}={argv[i + 1]}")
+            i += 2
+            continue
+        out.append(a)
+        i += 1
+    return out
+
+
+class _Parser(argparse.ArgumentParser):
+    """Usage mistakes end in one line, as every other bad input does (``--help`` shows the
+    usage)."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def main(argv: list[str] | None = None) -> int:
-    argv = list(sys.argv[1:] if argv is None else argv)
+    argv = _join_dash_values(list(sys.argv[1:] if argv is None else argv))
     parser = build_parser()
     try:
         cfg = _config_file(argv)
