@@ -510,3 +510,71 @@ def test_axis_tol_leaves_exact_points_exact():
     assert err_free[pin].max() > 0.2            # unpinned, the tolerance is used there
     assert err[pin].max() < 1e-6
     assert err.max() <= 1.0 + 1e-6
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_taut_string_is_the_shortest_path_through_the_tube(seed):
+    from scipy.optimize import minimize
+
+    from ofdpath.kinematics import taut_string
+
+    rng = np.random.default_rng(seed)
+    n = 30
+    s = np.concatenate([[0.0], np.cumsum(rng.uniform(0.1, 1.0, n - 1))])
+    c = np.cumsum(rng.normal(0.0, 1.0, n))
+    w = rng.uniform(0.0, 1.5, n)
+    lo, hi = c - w, c + w
+    y = taut_string(s, np.zeros(n, int), lo, hi, c, c)
+    assert np.all(y >= lo - 1e-9) and np.all(y <= hi + 1e-9)
+    assert y[0] == pytest.approx(c[0]) and y[-1] == pytest.approx(c[-1])
+
+    def length(v):
+        return float(np.sum(np.hypot(np.diff(s), np.diff(v))))
+
+    bounds = [(c[0], c[0])] + list(zip(lo[1:-1], hi[1:-1])) + [(c[-1], c[-1])]
+    ref = minimize(length, np.clip(c, lo, hi), bounds=bounds, method="L-BFGS-B",
+                   options=dict(maxiter=20000, ftol=1e-15, gtol=1e-12))
+    assert length(y) <= ref.fun + 1e-7
+    # The least steepest slope too: no path through the tube turns slower everywhere.
+    assert np.abs(np.diff(y) / np.diff(s)).max() <= np.abs(np.diff(ref.x) / np.diff(s)).max() + 1e-6
+
+
+def test_taut_string_keeps_a_feasible_rate_runs_apart_and_compiled_equals_python():
+    from ofdpath import _jit
+    from ofdpath.kinematics import _taut_py, taut_string
+
+    # A staircase wanted path (90 deg steps every 10 mm) in a +-50 deg tube, two runs. The
+    # string's steepest slope is the least any path through the tube can keep: the largest
+    # rise between two gates over their distance, max (lo_j - hi_i) / (s_j - s_i).
+    s = np.linspace(0.0, 99.9, 1000)
+    c = 90.0 * np.floor(s / 10.0)
+    piece = (s > 50.0).astype(int)
+    lo, hi = c - 50.0, c + 50.0
+    y = taut_string(s, piece, lo, hi, c, c)
+    rate = np.diff(y) / np.diff(s)
+    for run in (0, 1):
+        k = np.flatnonzero(piece == run)
+        g_lo, g_hi = lo[k].copy(), hi[k].copy()
+        g_lo[[0, -1]] = g_hi[[0, -1]] = c[k[[0, -1]]]
+        ds = s[k][None, :] - s[k][:, None]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            need = np.where(ds > 0, (g_lo[None, :] - g_hi[:, None]) / ds, -np.inf)
+        inner = rate[k[:-1]]
+        assert np.abs(inner).max() == pytest.approx(need.max(), rel=1e-6)
+        assert y[k[0]] == pytest.approx(c[k[0]]) and y[k[-1]] == pytest.approx(c[k[-1]])
+    # Free points (infinite bounds) are passed straight.
+    lo[300:700], hi[300:700] = -np.inf, np.inf
+    y2 = taut_string(s, np.zeros_like(piece), lo, hi, c, c)
+    assert np.allclose(np.diff(y2[300:700], 2), 0.0, atol=1e-9)
+    kern = _jit.compiled(vars(__import__("ofdpath.kinematics", fromlist=["x"])), ("_taut_py",))
+    if kern is not None:
+        x = s + 1e-9 * np.arange(len(s))
+        g_lo, g_hi = c - 50.0, c + 50.0
+        g_lo[0] = g_hi[0] = c[0]
+        g_lo[-1] = g_hi[-1] = c[-1]
+        out = []
+        for f in (kern[0], _taut_py):
+            vx, vy = np.empty(3 * len(x) + 3), np.empty(3 * len(x) + 3)
+            m = f(x, g_lo, g_hi, vx, vy)
+            out.append((vx[:m].copy(), vy[:m].copy()))
+        assert np.allclose(out[0][0], out[1][0]) and np.allclose(out[0][1], out[1][1])

@@ -163,3 +163,70 @@ def test_a_point_under_an_overhang_gets_a_clear_axis_off_the_swing_plane(mode):
 
 def res_cone(mode):
     return AxisConfig().max_tilt_deg if mode == "min-rotation" else AxisConfig().max_contact_deg
+
+
+def _rounded_square_ring(side=8.0, corner=0.5, step=0.05):
+    """A ring round a vertical wall with a rounded-square outline: horizontal normals whose
+    azimuth is constant along the sides and turns 90 deg in each corner."""
+    half = side / 2 - corner
+    pts, nrm = [], []
+    for k in range(4):
+        rot = np.array([[np.cos(k * np.pi / 2), -np.sin(k * np.pi / 2)],
+                        [np.sin(k * np.pi / 2), np.cos(k * np.pi / 2)]])
+        y = np.arange(-half, half, step)
+        side_p = np.column_stack([np.full_like(y, half + corner), y])
+        a = np.arange(0, np.pi / 2, step / corner)
+        arc_p = np.column_stack([half + corner * np.cos(a), half + corner * np.sin(a)])
+        arc_n = np.column_stack([np.cos(a), np.sin(a)])
+        pts += [side_p @ rot.T, arc_p @ rot.T]
+        nrm += [np.tile([1.0, 0.0], (len(y), 1)) @ rot.T, arc_n @ rot.T]
+    p, n = np.vstack(pts), np.vstack(nrm)
+    # Start and end in the middle of a side.
+    mid = int(np.argmin(np.abs(p[:len(p) // 4, 1])))
+    p, n = np.roll(p, -mid, axis=0), np.roll(n, -mid, axis=0)
+    cc = np.column_stack([p, np.zeros(len(p))])
+    return cc, np.column_stack([n, np.zeros(len(n))])
+
+
+def _azimuth_rate(cc, axis):
+    psi = np.unwrap(np.arctan2(axis[:, 1], axis[:, 0]))
+    ds = np.linalg.norm(np.diff(cc, axis=0), axis=1)
+    return np.degrees(np.abs(np.diff(psi))) / ds
+
+
+def test_spread_c_turns_the_table_evenly_round_a_wall_and_keeps_the_cone():
+    V, F = plane()
+    cc, nrm = _rounded_square_ring()
+    piece = np.zeros(len(cc), int)
+    kw = dict(V=V, F=F, tool=TOOL)
+    cfg = dict(mode="min-rotation", collision_check=False, rotation_smooth_mm=0.0)
+    off = tool_axes(cc, nrm, piece, config=AxisConfig(spread_c=False, **cfg), **kw)
+    on = tool_axes(cc, nrm, piece, config=AxisConfig(**cfg), **kw)
+    # Without spreading the axis leans 30 deg in the normal's azimuth: 90 deg of C per corner
+    # arc of 0.79 mm, ~115 deg/mm there.
+    tilt_off = np.degrees(np.arccos(off.axis[:, 2]))
+    assert np.allclose(tilt_off, 30.0, atol=1e-6)
+    r_off, r_on = _azimuth_rate(cc, off.axis), _azimuth_rate(cc, on.axis)
+    assert r_off.max() > 100.0
+    # Spread within +-45 deg (and 12 deg of extra tilt), the corners' turn runs into the sides.
+    assert on.n_spread > len(cc) // 2
+    assert r_on.max() < 0.5 * r_off.max()
+    ang_n = np.degrees(np.arccos(np.clip(np.sum(on.axis * nrm, axis=1), -1, 1)))
+    assert ang_n.max() <= 60.0 + 1e-6
+    tilt_on = np.degrees(np.arccos(on.axis[:, 2]))
+    assert np.all(np.abs(tilt_on - 30.0) <= 12.0 + 1e-6)
+    # The ring still turns the table once round.
+    psi = np.unwrap(np.arctan2(on.axis[:, 1], on.axis[:, 0]))
+    assert abs(np.degrees(psi[-1] - psi[0])) > 270.0
+
+
+def test_spread_c_leaves_vertical_axes_and_other_modes_alone():
+    V, F = plane()
+    cc, nrm = _line_on_plane()[:2]
+    res = tool_axes(cc, nrm, np.zeros(len(cc), int), V=V, F=F, tool=TOOL,
+                    config=AxisConfig(mode="min-rotation"))
+    assert res.n_spread == 0 and np.allclose(res.axis, [0, 0, 1])
+    cc, nrm = _rounded_square_ring()
+    res = tool_axes(cc, nrm, np.zeros(len(cc), int), V=V, F=F, tool=TOOL,
+                    config=AxisConfig(mode="normal", smooth_mm=0.0, collision_check=False))
+    assert res.n_spread == 0 and np.allclose(res.axis, nrm)

@@ -211,3 +211,34 @@ def test_a_gouging_program_is_never_written(tmp_path, capsys, monkeypatch):
     assert len(err) == 1
     assert "cap.stl" in err[0] and "gouges 0.500 mm" in err[0] and "3 rapid moves" in err[0]
     assert "nothing written" in err[0]
+
+
+def _steep_cap():
+    V, F = sphere_cap(radius=12.0, half_angle_deg=75.0, n_rings=30)
+    return from_arrays(V, F, name="cap75")
+
+
+def test_spread_table_turn_is_used_on_a_steep_cap_and_dropped_if_it_leaves_the_range(monkeypatch):
+    """Rings round a cap whose rim is 75 deg steep: min-rotation must tilt the tool there
+    (cone 60 deg), and spreading C keeps both bars. Should the spread axes ever leave the
+    tilt range, the program is planned with the plain ones instead of failing."""
+    from ofdpath import orient
+
+    cfg = PlanConfig(strategy="contour", verify_samples=20000)
+    spread = plan(_steep_cap(), cfg)
+    assert spread.axes.n_spread > 0 and spread.verify.passed
+    with monkeypatch.context() as m:
+        m.setattr(orient, "_spread_azimuth", lambda cc, normal, axis, *a, **k: (axis, 0))
+        plain = plan(_steep_cap(), cfg)
+    assert spread.timing.time_s <= plain.timing.time_s
+
+    def beyond(cc, normal, axis, *a, **k):
+        out = axis.copy()
+        out[:, 2] = -np.abs(out[:, 2]) - 0.9     # 150+ deg from +Z: past any tilt range
+        return orient._unit(out), len(out)
+
+    monkeypatch.setattr(orient, "_spread_azimuth", beyond)
+    fallback = plan(_steep_cap(), cfg)
+    assert fallback.verify.passed
+    assert fallback.axes.n_spread == 0
+    assert np.all(np.abs(fallback.joints[:, 3]) <= 120.0 + 1e-9)

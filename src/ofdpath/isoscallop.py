@@ -289,6 +289,8 @@ ADAPT_RANGE = (0.7, 2.0)
 #: is already a conservative measure of the crest, and on the crown 19.stl 0.95 made the rings
 #: denser than eq 2.1's almost everywhere (49.7 s against 45.8 s at F0 10 mm/s).
 ADAPT_MARGIN = 1.0
+#: Reach of the highest residual in :func:`local_factors`, in flat strip widths sqrt(8 h r).
+DILATE = 1.0
 
 
 def local_factors(V: FloatArray, F: IntArray, verify, *, scallop_mm: float, radius_mm: float,
@@ -328,7 +330,7 @@ def local_factors(V: FloatArray, F: IntArray, verify, *, scallop_mm: float, radi
     A.sum_duplicates()
     edge = float(np.median(np.linalg.norm(V[e[:, 0]] - V[e[:, 1]], axis=1)))
     w = float(np.sqrt(8.0 * scallop_mm * radius_mm))
-    rounds = int(np.clip(np.ceil(w / max(edge, 1e-9)), 1, 64))
+    rounds = int(np.clip(np.ceil(DILATE * w / max(edge, 1e-9)), 1, 64))
     indptr, indices = A.indptr, A.indices
     has = np.diff(indptr) > 0
     for _ in range(rounds):

@@ -641,10 +641,167 @@ def _smooth_c(tip: np.ndarray, axis: np.ndarray, c_des: np.ndarray, tol_deg: flo
     if link is not None:
         piece = np.cumsum(np.asarray(link).reshape(-1) == 2)
         step[1:][piece[1:] != piece[:-1]] = 0.0
-    s = np.cumsum(step)
-    gap = float(s[-1]) + 1e3
-    key = s + piece * gap  # arc length with the pieces far apart: windows never straddle
-    c = np.interp(key, key[defined], cd[defined])  # linear across free runs
+    return tube_path(np.cumsum(step), piece, cd, lo, hi, defined)
+
+
+def _taut_py(x, lo, hi, vx, vy):  # pragma: no cover - compiled by numba (tested through taut_string)
+    """The taut string through the gates ``lo[k] <= y <= hi[k]`` at strictly increasing
+    ``x[k]``, from ``(x[0], lo[0])`` to ``(x[-1], lo[-1])`` (the end gates are points).
+
+    A funnel of two chains from the apex: the upper bounds the string may touch (convex, the
+    string bends up past them from below) and the lower ones (concave). A gate's upper point
+    prunes the upper chain's tail; if it lies below the lower chain's first edge the string
+    must pass over that lower point, which becomes the apex (a vertex of the string), and
+    the same for a gate's lower point. O(N) amortised. Writes the vertices into ``vx, vy``
+    and returns their count.
+    """
+    n = x.shape[0]
+    cap = 3 * n + 3
+    ux = np.empty(cap)
+    uy = np.empty(cap)
+    lx = np.empty(cap)
+    ly = np.empty(cap)
+    vx[0] = x[0]
+    vy[0] = lo[0]
+    m = 1
+    ux[0] = x[0]
+    uy[0] = lo[0]
+    lx[0] = x[0]
+    ly[0] = lo[0]
+    uh = 0
+    ut = 1
+    lh = 0
+    lt = 1
+    for k in range(1, n):
+        px = x[k]
+        # The gate's upper point.
+        py = hi[k]
+        while ut - uh >= 2 and ((py - uy[ut - 2]) * (ux[ut - 1] - ux[ut - 2])
+                                <= (uy[ut - 1] - uy[ut - 2]) * (px - ux[ut - 2])):
+            ut -= 1
+        moved = False
+        while lt - lh >= 2 and ((py - ly[lh]) * (lx[lh + 1] - lx[lh])
+                                <= (ly[lh + 1] - ly[lh]) * (px - lx[lh])):
+            lh += 1
+            vx[m] = lx[lh]
+            vy[m] = ly[lh]
+            m += 1
+            moved = True
+        if moved:
+            ux[ut] = lx[lh]
+            uy[ut] = ly[lh]
+            uh = ut
+            ut += 1
+        ux[ut] = px
+        uy[ut] = py
+        ut += 1
+        # The gate's lower point.
+        py = lo[k]
+        while lt - lh >= 2 and ((py - ly[lt - 2]) * (lx[lt - 1] - lx[lt - 2])
+                                >= (ly[lt - 1] - ly[lt - 2]) * (px - lx[lt - 2])):
+            lt -= 1
+        moved = False
+        while ut - uh >= 2 and ((py - uy[uh]) * (ux[uh + 1] - ux[uh])
+                                >= (uy[uh + 1] - uy[uh]) * (px - ux[uh])):
+            uh += 1
+            vx[m] = ux[uh]
+            vy[m] = uy[uh]
+            m += 1
+            moved = True
+        if moved:
+            lx[lt] = ux[uh]
+            ly[lt] = uy[uh]
+            lh = lt
+            lt += 1
+        lx[lt] = px
+        ly[lt] = py
+        lt += 1
+        if ut + 3 >= cap or lt + 3 >= cap:  # compact the chains (never in practice)
+            cnt = ut - uh
+            ux[:cnt] = ux[uh:ut].copy()
+            uy[:cnt] = uy[uh:ut].copy()
+            uh, ut = 0, cnt
+            cnt = lt - lh
+            lx[:cnt] = lx[lh:lt].copy()
+            ly[:cnt] = ly[lh:lt].copy()
+            lh, lt = 0, cnt
+    # The end is in both chains; at most one bends between the apex and it.
+    if ut - uh > 2:
+        for i in range(uh + 1, ut):
+            vx[m] = ux[i]
+            vy[m] = uy[i]
+            m += 1
+    else:
+        for i in range(lh + 1, lt):
+            vx[m] = lx[i]
+            vy[m] = ly[i]
+            m += 1
+    return m
+
+
+def taut_string(s: np.ndarray, piece: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                start: np.ndarray, end: np.ndarray) -> np.ndarray:
+    """The shortest path through the tube ``lo <= y <= hi`` over arc length ``s``.
+
+    Each run of equal ``piece`` is one string, from its first gate to its last, held there
+    at ``start`` and ``end`` (the values at those points, clipped into their gates); points
+    with an infinite bound are no gates (the string passes them straight, and keeps its end
+    values before the first gate and after the last). Among all paths through the tube the
+    taut string minimises every sum of a convex function of the slope, e.g. eq 2.8's
+    Σ l_k max(1/F0, |dC/ds|/v_C): it is the least rotary time any path through the tube
+    can take, and it keeps the least steepest slope. Returns y at every point.
+    """
+    from ofdpath import _jit
+
+    s = np.asarray(s, np.float64)
+    n = len(s)
+    y = np.zeros(n)
+    if n == 0:
+        return y
+    piece = np.asarray(piece)
+    bounds = np.flatnonzero(np.concatenate([[True], piece[1:] != piece[:-1], [True]]))
+    kern = _jit.compiled(globals(), ("_taut_py",)) if n >= _jit.NUMBA_MIN else None
+    run = kern[0] if kern else _taut_py
+    for a, b in zip(bounds[:-1], bounds[1:]):
+        gate = np.isfinite(lo[a:b]) & np.isfinite(hi[a:b])
+        if not gate.any():
+            y[a:b] = start[a]
+            continue
+        idx = a + np.flatnonzero(gate)
+        g_lo = np.minimum(lo[idx], hi[idx]).astype(np.float64)
+        g_hi = np.maximum(lo[idx], hi[idx]).astype(np.float64)
+        g_lo[0] = g_hi[0] = np.clip(start[idx[0]], g_lo[0], g_hi[0])
+        g_lo[-1] = g_hi[-1] = np.clip(end[idx[-1]], g_lo[-1], g_hi[-1])
+        if len(idx) == 1:
+            y[a:b] = g_lo[0]
+            continue
+        # Strictly increasing x (a point the contact does not leave is a hair further on).
+        x = s[idx] + 1e-9 * np.arange(len(idx))
+        vx = np.empty(3 * len(idx) + 3)
+        vy = np.empty_like(vx)
+        m = run(x, g_lo, g_hi, vx, vy)
+        xs = s[a:b] + 1e-9 * np.interp(np.arange(a, b), idx, np.arange(len(idx)))
+        y[a:b] = np.interp(xs, vx[:m], vy[:m])
+    return y
+
+
+def tube_path(s: np.ndarray, piece: np.ndarray, c: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+              defined: np.ndarray) -> np.ndarray:
+    """An angle path through the tube ``lo <= c <= hi`` that turns as evenly as it allows.
+
+    ``s`` is the arc length (mm, non-decreasing), ``piece`` splits the path into independent
+    runs, ``c`` the wanted (continuous) angle; where ``defined`` is False the angle is free
+    (±inf bounds) and starts linear in arc length between its neighbours. A moving average
+    over arc length and a clip into the tube alternate, from wide windows (64 mm) to narrow
+    ones (0.5 mm): the path tightens toward the taut string in the tube, which has the
+    smallest rate any path through the tube can keep (so the least rotary time of eq 2.8).
+    O(N) per pass, a fixed number of passes.
+    """
+    n = len(c)
+    s = np.asarray(s, float)
+    gap = float(s[-1] - s[0]) + 1e3
+    key = s + np.asarray(piece) * gap  # the pieces far apart: windows never straddle
+    c = np.interp(key, key[defined], c[defined])  # linear across free runs
     c = np.clip(c, lo, hi)
     span = float(np.ptp(s)) if n > 1 else 0.0
     width = min(64.0, max(span, 1.0))

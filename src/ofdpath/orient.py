@@ -28,6 +28,7 @@ Modes (``AXIS_MODES``):
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -60,6 +61,8 @@ class AxisConfig:
         C from swinging (``kinematics.ik(..., axis_tol_deg=)``); harmless for a ball-end mill
         since the ball centre is kept exact.
     max_patches : ``indexed``: most fixed-axis patches.
+    spread_c : ``min-rotation``: where the cone forces a tilt, move its azimuth within the
+        cone so that the table turns evenly (:func:`_spread_azimuth`).
     """
 
     mode: str = "normal"
@@ -74,6 +77,7 @@ class AxisConfig:
     rotation_smooth_mm: float = 10.0
     axis_tol_deg: float = 1.0
     max_patches: int = 8
+    spread_c: bool = True
 
     def __post_init__(self) -> None:
         if self.mode not in AXIS_MODES:
@@ -121,6 +125,7 @@ class AxisResult:
     patch: IntArray | None = None
     order: IntArray | None = None
     patch_axes: FloatArray | None = None
+    n_spread: int = 0
 
     def select(self, link: IntArray) -> tuple[IntArray, np.ndarray]:
         """The points to cut, in cut order, and their link codes.
@@ -157,6 +162,7 @@ class AxisResult:
             "mode": self.mode,
             "tilted_for_clearance": self.n_tilted,
             "unreachable_points": self.n_unreachable,
+            "spread_c_points": self.n_spread,
             "max_tilt_from_normal_deg": round(self.max_tilt_deg, 3),
         }
         if self.patch_axes is not None:
@@ -332,6 +338,129 @@ def _min_rotation(cc: FloatArray, normal: FloatArray, piece: IntArray, config: A
     return axis
 
 
+def _cone_tilts(normal: FloatArray, psi: FloatArray,
+                hi_rad: float) -> tuple[FloatArray, FloatArray, BoolArray, FloatArray]:
+    """The tilts from +Z (rad) of the axes of azimuth ``psi`` (rad, about +Z from +X) within
+    ``hi_rad`` of the normal: ``(lowest, highest, any, u)``, u the azimuth's unit vector.
+
+    t(τ) = sin τ u + cos τ ẑ has t·n = R cos(τ − δ), R = |(u·n, n_z)|, δ = atan2(u·n, n_z):
+    the cone is met for |τ − δ| <= acos(cos hi / R), one interval of tilts.
+    """
+    u = np.column_stack([np.cos(psi), np.sin(psi), np.zeros(len(psi))])
+    un = np.sum(u * normal, axis=1)
+    nz = normal[:, 2]
+    r = np.hypot(un, nz)
+    ok = r >= math.cos(hi_rad) - 1e-12
+    delta = np.arctan2(un, nz)
+    half = np.arccos(np.clip(math.cos(hi_rad) / np.maximum(r, 1e-300), -1.0, 1.0))
+    return np.maximum(0.0, delta - half), delta + half, ok, u
+
+
+def _tilted(u: FloatArray, tau: FloatArray) -> FloatArray:
+    return np.sin(tau)[:, None] * u + np.cos(tau)[:, None] * np.array([0.0, 0.0, 1.0])
+
+
+def _cone_axis(normal: FloatArray, psi: FloatArray, hi_rad: float,
+               tilt: FloatArray) -> tuple[FloatArray, BoolArray]:
+    """The axis of azimuth ``psi`` within ``hi_rad`` of the normal whose tilt is nearest
+    ``tilt``, and whether the azimuth has one (:func:`_cone_tilts`)."""
+    t_lo, t_hi, ok, u = _cone_tilts(normal, psi, hi_rad)
+    return _tilted(u, np.clip(tilt, t_lo, t_hi)), ok
+
+
+#: Azimuth offsets (deg) tried on each side of a forced tilt when the table's turn is spread.
+SPREAD_OFFSETS_DEG = (15.0, 30.0, 45.0)
+#: Most extra tilt (deg) an offset azimuth may cost over the point's own least tilt.
+SPREAD_TILT_DEG = 12.0
+#: Below this tilt from +Z (deg) the axis is left vertical (C is free there).
+SPREAD_FREE_DEG = 1.0
+#: A spread axis stays this far (rad) inside the machine's tilt range (the kinematics may bend
+#: an axis by up to ``axis_tol_deg``), unless its own axis was already nearer the limit.
+SPREAD_EDGE = math.radians(2.0)
+
+
+def _spread_azimuth(cc: FloatArray, normal: FloatArray, axis: FloatArray, piece: IntArray,
+                    cone: tuple[float, float], zmax: float,
+                    clear: "_Clearance | None") -> tuple[FloatArray, int]:
+    """Spread the table's turn (C) evenly along each piece where the cone forces a tilt.
+
+    Where ``min-rotation`` must tilt, its axis leans in the normal's own azimuth, so C follows
+    the normal round every bend of the path: on rings round a steep flank C turns a full
+    revolution per ring, fastest where the ring bends, and there C caps the feed (eq 2.8). A
+    ball cuts the same whatever the azimuth, so any axis of the cone is as good for the
+    surface: the azimuth may move off the normal's by the offsets whose least tilt
+    (:func:`_cone_axis`, the tilt kept as near the chosen one as the cone allows) differs
+    from the chosen tilt by at most ``SPREAD_TILT_DEG`` and whose shank and holder clear the
+    part. Within that tube :func:`ofdpath.kinematics.taut_string` draws the azimuth that
+    turns as evenly as the tube allows (the least C time of eq 2.8 through the tube), and
+    then the tilt through the tilts the cone allows there. Vertical axes stay vertical; an
+    axis whose new direction collides keeps its old one. Returns the axes and how many
+    changed.
+    """
+    from ofdpath.kinematics import taut_string
+
+    lo_c, hi_c = cone
+    n = len(axis)
+    tilt = np.arccos(np.clip(axis[:, 2], -1.0, 1.0))
+    psi0 = np.arctan2(axis[:, 1], axis[:, 0])
+    constrained = tilt > np.radians(SPREAD_FREE_DEG)
+    movable = constrained & (lo_c <= 0.0)
+    if n < 3 or not movable.any():
+        return axis, 0
+    idx = np.flatnonzero(movable)
+    wl = np.zeros(n)
+    wr = np.zeros(n)
+    for side, w in ((-1.0, wl), (1.0, wr)):
+        alive = np.ones(len(idx), bool)
+        for off in SPREAD_OFFSETS_DEG:
+            cand, ok = _cone_axis(normal[idx], psi0[idx] + side * np.radians(off), hi_c, tilt[idx])
+            t_c = np.arccos(np.clip(cand[:, 2], -1.0, 1.0))
+            ok &= (np.abs(t_c - tilt[idx]) <= np.radians(SPREAD_TILT_DEG))
+            ok &= t_c <= np.maximum(tilt[idx], zmax - SPREAD_EDGE)
+            ok &= alive
+            if clear is not None and ok.any():
+                rows = np.flatnonzero(ok)
+                ok[rows] = ~clear.collides(cc[idx[rows]] + clear.tool.radius_mm * normal[idx[rows]],
+                                           cand[rows])
+            w[idx[ok]] = np.radians(off)
+            alive = ok
+            if not alive.any():
+                break
+    defined = constrained
+    # The azimuth continuous over the constrained points of each piece.
+    src = np.maximum.accumulate(np.where(defined, np.arange(n), -1))
+    src = np.where(src >= 0, src, np.argmax(defined))
+    pd = psi0[src]
+    step = np.concatenate([[0.0], (np.diff(pd) + np.pi) % (2 * np.pi) - np.pi])
+    pd = pd[0] + np.cumsum(step)
+    lo = np.where(defined, pd - wl, -np.inf)
+    hi = np.where(defined, pd + wr, np.inf)
+    s = _arc_length(cc, piece)
+    psi = taut_string(s, piece, lo, hi, pd, pd)
+    # The tilt, likewise: a taut string through the tilts the cone allows at the new azimuths
+    # (within SPREAD_TILT_DEG of the chosen tilt), so that A turns as evenly as it can too.
+    t_lo, t_hi, ok, u = _cone_tilts(normal, psi, hi_c)
+    slack = np.radians(SPREAD_TILT_DEG)
+    t_lo = np.where(movable, np.maximum(t_lo, tilt - slack), tilt)
+    t_hi = np.where(movable, np.minimum(np.minimum(t_hi, tilt + slack), zmax), tilt)
+    t_hi = np.maximum(t_hi, t_lo)
+    tau = taut_string(s, piece, t_lo, t_hi, tilt, tilt)
+    move = movable & ok & ((np.abs(psi - pd) > 1e-6) | (np.abs(tau - tilt) > 1e-6))
+    if not move.any():
+        return axis, 0
+    rows = np.flatnonzero(move)
+    cand = _tilted(u[rows], np.clip(tau[rows], t_lo[rows], t_hi[rows]))
+    good = (_angle(cand, normal[rows]) <= hi_c + 1e-9) & (
+        np.arccos(np.clip(cand[:, 2], -1.0, 1.0)) <= np.maximum(tilt[rows], zmax - SPREAD_EDGE))
+    if clear is not None and good.any():
+        r_ok = np.flatnonzero(good)
+        good[r_ok] = ~clear.collides(cc[rows[r_ok]] + clear.tool.radius_mm * normal[rows[r_ok]],
+                                     cand[r_ok])
+    new = axis.copy()
+    new[rows[good]] = cand[good]
+    return new, int(good.sum())
+
+
 def _kmeans_axes(normal: FloatArray, k: int, seed: int = 0) -> FloatArray:
     """k unit directions clustering the normals (k-means on the sphere, spherical means)."""
     from scipy.cluster.vq import kmeans2
@@ -409,7 +538,8 @@ def _search_clear(axis: FloatArray, normal: FloatArray, centre: FloatArray, clea
 
 def tool_axes(cc: FloatArray, normal: FloatArray, piece: IntArray, *, V: FloatArray, F: IntArray,
               tool: ToolConfig, config: AxisConfig = AxisConfig(),
-              tilt_limits_deg: tuple[float, float] = (-120.0, 120.0)) -> AxisResult:
+              tilt_limits_deg: tuple[float, float] = (-120.0, 120.0),
+              run: IntArray | None = None) -> AxisResult:
     """Choose the tool axis of every CC point.
 
     Parameters
@@ -418,6 +548,9 @@ def tool_axes(cc: FloatArray, normal: FloatArray, piece: IntArray, *, V: FloatAr
         CC points (mm) and unit surface normals toward the tool.
     piece : (N,) int
         Continuous piece of each point (the axis is smoothed within a piece only).
+    run : (N,) int, optional
+        Run of each point between retracts (pieces joined by fed links): the table's turn is
+        spread over a run (``spread_c``). Default: ``piece``.
     V, F : the design surface, for the collision check.
     config : AxisConfig
         The mode and its limits (see the module docstring).
@@ -524,12 +657,22 @@ def tool_axes(cc: FloatArray, normal: FloatArray, piece: IntArray, *, V: FloatAr
         reachable = np.ones(n, bool)
         reachable[todo] = False
     else:
+        clear = None
         reachable = ok
+    n_spread = 0
+    if config.mode == "min-rotation" and config.spread_c:
+        sel = reachable.copy()
+        if sel.any():
+            runs = piece if run is None else np.asarray(run)
+            ax_s, n_spread = _spread_azimuth(cc[sel], normal[sel], axis[sel], runs[sel],
+                                             (cone_lo, cone_hi), zmax, clear)
+            axis[sel] = ax_s
     tilt = np.degrees(_angle(axis, normal))
     return AxisResult(
         axis=axis,
         reachable=reachable,
         n_tilted=n_tilted,
+        n_spread=n_spread,
         n_unreachable=int((~reachable).sum()),
         max_tilt_deg=float(tilt[reachable].max()) if reachable.any() else 0.0,
         mode=config.mode,

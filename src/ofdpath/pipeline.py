@@ -376,7 +376,20 @@ def realise(result: "Plan", toolpath, strategy: str, alpha_deg: float | None, st
 
     ``quick=True`` ranks a candidate only: no collision check, no refinement of centre
     segments and no G-code; the time (eq 2.8) is then an estimate of the full program's.
+    Should the min-rotation axes spread for an even table turn (``AxisConfig.spread_c``) leave
+    the machine's range where the plain ones stay inside it, the plain ones are used.
     """
+    kw = dict(verify=verify, quick=quick, axis_mode=axis_mode)
+    try:
+        return _realise(result, toolpath, strategy, alpha_deg, stage, spread_c=True, **kw)
+    except MachineError:
+        if (axis_mode or result.config.axis) != "min-rotation":
+            raise
+    return _realise(result, toolpath, strategy, alpha_deg, stage, spread_c=False, **kw)
+
+
+def _realise(result: "Plan", toolpath, strategy: str, alpha_deg: float | None, stage: "_Stages", *,
+             verify: bool, quick: bool, axis_mode: str | None, spread_c: bool) -> Program:
     from ofdpath.gcode import write_program
     from ofdpath.kinematics import ik, refine_path, tool_axis
     from ofdpath.orient import AxisConfig, tool_axes
@@ -390,10 +403,11 @@ def realise(result: "Plan", toolpath, strategy: str, alpha_deg: float | None, st
                               tilt_deg=config.tilt_deg,
                               collision_check=config.collision_check and not quick,
                               max_tilt_deg=config.max_tilt_deg, min_lead_deg=config.min_lead_deg,
-                              axis_tol_deg=config.axis_tol_deg)
+                              axis_tol_deg=config.axis_tol_deg, spread_c=spread_c)
         piece = np.cumsum(tp.link != 0)
         axes = tool_axes(tp.cc, tp.normal, piece, V=mesh.V, F=mesh.F, tool=config.tool,
-                         config=axis_cfg, tilt_limits_deg=tuple(machine.tilt_limits_deg))
+                         config=axis_cfg, tilt_limits_deg=tuple(machine.tilt_limits_deg),
+                         run=np.cumsum(tp.link == 2))
     with stage("cutter_location"):
         from ofdpath.cutter import lift_clear
 
