@@ -92,6 +92,21 @@ def test_table_markdown_dashes_missing_values():
     assert "| iso-u | – | 3 | 1.0 | 2.0 | – | – | – | – | – | – | 5.0 |" in md
 
 
+def test_table_markdown_names_the_unsettled_axis_rows_that_miss_a_bar():
+    def row(name, ok, frac):
+        return {"strategy": name, "n_cc": 3, "length_mm": 1.0, "time_s": 2.0,
+                "max_scallop_mm": 0.1, "scallop_ok_fraction": frac, "max_gouge_mm": 0.002,
+                "improvement_pct": 0.0, "ok": ok}
+
+    md = table_markdown([row("auto", True, 0.997), row("auto-axis-fixed", False, 0.6067),
+                         row("auto-axis-normal", True, 0.996)])
+    assert "Missing a bar: auto-axis-fixed (60.67 % within h, gouge 0.002 mm)." in md
+    assert "auto-axis-normal (" not in md
+    md = table_markdown([row("auto", True, 0.997), row("auto-axis-normal", True, 0.996)])
+    assert "Each meets both bars." in md
+    assert "auto-axis" not in table_markdown([row("auto", True, 0.997)])
+
+
 @pytest.mark.parametrize("argv", [
     ["--strategies", "iso-u", "bogus"],
     ["--tool-radius", "-1"],

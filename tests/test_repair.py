@@ -70,3 +70,42 @@ def test_the_tracks_plot_says_a_rest_pass_is_included(tmp_path, monkeypatch):
     plot_tracks(tp2, res.smap, tmp_path / "tracks.png")
     assert any(f"rest pass through {tp2.meta['rest_points']} points" in t for t in titles)
     assert (tmp_path / "tracks.png").stat().st_size > 0
+
+
+def test_enough_stretches_takes_the_densest_stretches_until_the_need_is_met():
+    from ofdpath.repair import STRETCH_POINTS, _enough_stretches
+
+    # Three spots 10 mm apart, in cut order: 5 points holding 10 samples each, 2 holding 20,
+    # 10 holding 2 (longer than a stretch: cut in two).
+    rng = np.random.default_rng(0)
+    spots = [(np.array([0.0, 0, 0]), 5, 10), (np.array([10.0, 0, 0]), 2, 20),
+             (np.array([0.0, 10, 0]), 10, 2)]
+    P = np.vstack([c + rng.uniform(-0.3, 0.3, (k, 3)) for c, k, _ in spots])
+    held = np.concatenate([np.full(k, m) for _, k, m in spots])
+    which = np.repeat(np.arange(3), [k for _, k, _ in spots])
+    assert set(which[_enough_stretches(P, held, 1.5, need=30)]) == {1}     # 20 samples/point
+    assert set(which[_enough_stretches(P, held, 1.5, need=60)]) == {0, 1}  # then 10/point
+    last = _enough_stretches(P, held, 1.5, need=95)
+    assert last[which == 2].sum() == STRETCH_POINTS                           # one stretch of it
+    assert _enough_stretches(P, held, 1.5, need=1000).all()
+    assert not _enough_stretches(P, held, 1.5, need=0).any()
+
+
+def test_a_rest_pass_sized_to_the_bar_visits_fewer_spots_and_links_by_time():
+    V, F = plane(30.0, 31)
+    res = plan(from_arrays(V, F, name="plate"), PlanConfig(strategy="iso-planar", verify=False))
+    stage = _Stages({}, None)
+    tp = make_tracks(res, "iso-planar", res.alpha_deg, width_factor=1.2)
+    v = realise(res, tp, "iso-planar", res.alpha_deg, stage, verify=True).verify
+    full = with_rest_pass(res, tp, v)
+    n_full = full.meta["rest_points"]
+    target = min(v.scallop_ok_fraction + 0.5 * (1.0 - v.scallop_ok_fraction), 0.999)
+    part = with_rest_pass(res, tp, v, target_ok=target)
+    assert 0 < part.meta["rest_points"] < n_full
+    fixed = realise(res, part, "iso-planar", res.alpha_deg, stage, verify=True).verify
+    assert fixed.scallop_ok_fraction > v.scallop_ok_fraction
+    # A retract cheaper than any fed link: every gap between spots becomes a retract.
+    quick = with_rest_pass(res, tp, v, retract_s=1e-6)
+    rest = quick.link[tp.n_cc:]
+    assert np.count_nonzero(rest == 1) == 0 and np.count_nonzero(rest == 2) >= 1
+    assert np.count_nonzero(full.link[tp.n_cc:] == 1) > 0

@@ -593,8 +593,13 @@ def settle_spacing(result: "Plan", prog: Program, stage: "_Stages", *,
             v = prog.verify
             if v.scallop_ok_fraction >= SCALLOP_OK_BAR:
                 break
+            # As many spots as lift the program REST_MARGIN past the bar, linked by fed moves
+            # only where one takes less time than a retract of this program does.
+            retract_s = prog.timing.rapid_time_s / max(int(np.sum(prog.link == 2)), 1)
             with stage("tracks"):
-                tp = with_rest_pass(result, prog.toolpath, v)
+                tp = with_rest_pass(result, prog.toolpath, v,
+                                    target_ok=min(SCALLOP_OK_BAR + REST_MARGIN, 1.0),
+                                    retract_s=retract_s)
             if tp is None:
                 break
             trial = realise(result, tp, prog.strategy, prog.alpha_deg, stage, verify=True,
@@ -793,6 +798,9 @@ TIGHTEN_MIN_GAIN = 0.1
 REST_ROUNDS = 2
 # Within this share of samples of the bar, rest passes are tried before any tightening.
 REST_FIRST_GAP = 0.005
+#: A rest pass visits the failing spots that lift the program this far past the scallop bar
+#: (the densest spots first); a second round adds more if the simulation falls short.
+REST_MARGIN = 0.002
 # Where the simulation finds clear slack (nearly every sample within h) the spacing is widened
 # by these factors in turn while the simulated program still meets both bars: eq 2.1 and the
 # strategies' safety margins are conservative on some surfaces, and the bar is the simulation.

@@ -56,21 +56,33 @@ def hilbert_rank(uv: FloatArray, order: int = HILBERT_ORDER) -> IntArray:
     return d_of[ij[:, 0] * n + ij[:, 1]]
 
 
-def rest_points(result, verify, *, spacing_mm: float | None = None):
+def rest_points(result, verify, *, spacing_mm: float | None = None,
+                target_ok: float | None = None):
     """The failing samples of ``verify``, thinned and ordered for a rest pass.
+
+    With ``target_ok`` (a share of the reachable counted samples) only as many of the failing
+    spots are visited as bring the program to it: the ordered points are cut into stretches
+    (runs of points within 2.5 spacings of the next, at most :data:`STRETCH_POINTS` long),
+    and the stretches with the most failing samples per point (counting the way there as
+    :data:`STRETCH_LINK_POINTS` more) are taken first, until the
+    samples they hold would lift the share within h to ``target_ok``. The simulation of the
+    repaired program says whether it did.
 
     Returns ``(cc (k, 3), normal (k, 3), uv (k, 2), face (k,))`` in cut order, or None when
     every reachable counted sample is within h.
     """
     h = float(verify.scallop_mm)
-    bad = verify.reachable & verify.counted & ~(verify.residual <= h)
+    use = verify.reachable & verify.counted
+    bad = use & ~(verify.residual <= h)
     if not bad.any():
         return None
     s = 0.5 * result.config.tool.flat_strip_mm if spacing_mm is None else float(spacing_mm)
     P = verify.points[bad]
     key = np.floor(P / s).astype(np.int64)
-    _, first = np.unique(key, axis=0, return_index=True)
-    P = P[np.sort(first)]
+    _, first, inv = np.unique(key, axis=0, return_index=True, return_inverse=True)
+    held = np.bincount(inv.reshape(-1), minlength=len(first))  # failing samples per cube
+    keep_order = np.argsort(first)
+    P, held = P[first[keep_order]], held[keep_order]
     _, face, C = result.distance.closest(P)
     smap = result.smap
     bary = _barycentric(C, smap.V[smap.F[face]])
@@ -78,31 +90,74 @@ def rest_points(result, verify, *, spacing_mm: float | None = None):
     normal = smap.normals_at(face, bary)
     cc = smap.point_at(face, bary)
     ok = np.isfinite(uv).all(axis=1) & np.isfinite(normal).all(axis=1)
-    cc, normal, uv, face = cc[ok], normal[ok], uv[ok], face[ok]
+    cc, normal, uv, face, held = cc[ok], normal[ok], uv[ok], face[ok], held[ok]
     if not len(cc):
         return None
     order = np.argsort(hilbert_rank(uv), kind="stable")
-    return cc[order], normal[order], uv[order], face[order]
+    cc, normal, uv, face, held = cc[order], normal[order], uv[order], face[order], held[order]
+    if target_ok is not None:
+        need = (float(target_ok) - float(verify.scallop_ok_fraction)) * int(use.sum())
+        take = _enough_stretches(cc, held, 2.5 * s, need)
+        if not take.any():
+            return None
+        cc, normal, uv, face = cc[take], normal[take], uv[take], face[take]
+    return cc, normal, uv, face
 
 
-def with_rest_pass(result, toolpath, verify, *, spacing_mm: float | None = None):
+#: Longest stretch of rest points (see :func:`rest_points`) chosen or left as one.
+STRETCH_POINTS = 8
+#: What reaching a stretch costs, in rest points (a link or a retract to it): stretches are
+#: ranked by their failing samples per (points + this).
+STRETCH_LINK_POINTS = 4
+
+
+def _enough_stretches(P: FloatArray, held: IntArray, reach: float, need: float) -> np.ndarray:
+    """Mask of the ordered points ``P`` of the stretches that hold at least ``need`` failing
+    samples (``held`` per point), the stretches with the most samples per point (and way
+    there) first; all
+    points when they hold fewer, none when nothing is needed."""
+    n = len(P)
+    if need <= 0 or n == 0:
+        return np.zeros(n, bool)
+    gap = np.linalg.norm(np.diff(P, axis=0), axis=1)
+    run = np.concatenate([[0], np.cumsum(gap > reach)])
+    # Position within the run, cut every STRETCH_POINTS.
+    start = np.concatenate([[0], np.flatnonzero(np.diff(run)) + 1])
+    pos = np.arange(n) - np.repeat(start, np.diff(np.concatenate([start, [n]])))
+    part = np.concatenate([[0], np.cumsum((np.diff(run) != 0)
+                                          | (pos[1:] % STRETCH_POINTS == 0))])
+    mass = np.bincount(part, weights=held)
+    size = np.bincount(part)
+    rank = np.lexsort((-mass, -mass / (size + STRETCH_LINK_POINTS)))
+    total = np.cumsum(mass[rank])
+    take = rank[: int(np.searchsorted(total, need)) + 1]
+    return np.isin(part, take)
+
+
+def with_rest_pass(result, toolpath, verify, *, spacing_mm: float | None = None,
+                   target_ok: float | None = None, retract_s: float | None = None):
     """``toolpath`` followed by a rest pass through the samples ``verify`` found above h
-    (:func:`rest_points`), or None when there are none.
+    (:func:`rest_points`, as many as ``target_ok`` needs), or None when there are none.
 
     Consecutive rest points closer than 2.5 spacings are cut in one track; gaps up to
-    :data:`LINK_WIDTHS` flat strip widths are crossed by a fed link, longer ones by a retract.
+    :data:`LINK_WIDTHS` flat strip widths are crossed by a fed link, longer ones by a retract,
+    and so are gaps a fed link at F0 would take longer over than ``retract_s`` (the time of a
+    retract of the program, say).
     """
     from ofdpath.tracks import Toolpath
 
-    pts = rest_points(result, verify, spacing_mm=spacing_mm)
+    pts = rest_points(result, verify, spacing_mm=spacing_mm, target_ok=target_ok)
     if pts is None:
         return None
     cc, normal, uv, face = pts
     w = result.config.tool.flat_strip_mm
     s = 0.5 * w if spacing_mm is None else float(spacing_mm)
+    fed_max = LINK_WIDTHS * w
+    if retract_s is not None and retract_s > 0:
+        fed_max = min(fed_max, max(2.5 * s, float(retract_s) * result.config.tool.feed_mm_s))
     gap = np.linalg.norm(np.diff(cc, axis=0), axis=1)
     link = np.full(len(cc), 2, np.int8)
-    link[1:] = np.where(gap <= 2.5 * s, 0, np.where(gap <= LINK_WIDTHS * w, 1, 2))
+    link[1:] = np.where(gap <= 2.5 * s, 0, np.where(gap <= fed_max, 1, 2))
     tp = toolpath
     track = int(tp.track.max()) + 1 + np.cumsum(link != 0) - 1
     def cat(a, b):

@@ -139,6 +139,15 @@ def table_markdown(rows: list[dict]) -> str:
             f"{f(None if ok is None else 100 * ok, '.2f')} | {f(r['max_gouge_mm'], '.3f')} | "
             f"{f(r.get('max_tilt_deg'), '.1f')} | {f(r.get('rotary_travel_deg'), '.0f')} | "
             f"{f(r['improvement_pct'], '.1f')} |")
+    extra = [r for r in rows if r["strategy"].startswith("auto-axis-")]
+    if extra:
+        miss = [f"{r['strategy']} ({100 * r['scallop_ok_fraction']:.2f} % within h, gouge "
+                f"{r['max_gouge_mm']:.3f} mm)" for r in extra
+                if r.get("ok") is False and r.get("scallop_ok_fraction") is not None]
+        lines += ["", "The auto-axis rows cut auto's own tracks with another tool-axis mode, "
+                  "as planned: their spacing is not settled again. "
+                  + ("Missing a bar: " + ", ".join(miss) + "." if miss
+                     else "Each meets both bars.")]
     floor = rows[0].get("time_floor_s") if rows else None
     if floor:
         lines += ["", f"Lower bound of the cutting time on this surface: {floor:.1f} s (every point "
