@@ -566,7 +566,7 @@ def test_taut_string_keeps_a_feasible_rate_runs_apart_and_compiled_equals_python
     lo[300:700], hi[300:700] = -np.inf, np.inf
     y2 = taut_string(s, np.zeros_like(piece), lo, hi, c, c)
     assert np.allclose(np.diff(y2[300:700], 2), 0.0, atol=1e-9)
-    kern = _jit.compiled(vars(__import__("ofdpath.kinematics", fromlist=["x"])), ("_taut_py",))
+    kern = _jit.compiled(vars(K), ("_taut_py",), helpers={"_taut_side_jit": "_taut_side"})
     if kern is not None:
         x = s + 1e-9 * np.arange(len(s))
         g_lo, g_hi = c - 50.0, c + 50.0

@@ -644,99 +644,81 @@ def _smooth_c(tip: np.ndarray, axis: np.ndarray, c_des: np.ndarray, tol_deg: flo
     return tube_path(np.cumsum(step), piece, cd, lo, hi, defined)
 
 
+def _taut_side(c, q, px, X, Y, head, tail, vx, vy, m):  # pragma: no cover - see _taut_py
+    """Add the gate point ``(px, q)`` to chain ``c`` of :func:`_taut_py`'s funnel.
+
+    Chain 0 holds upper bounds as y, chain 1 lower bounds as -y, so that both are the same
+    convex chain seen from their own side. The point prunes its chain's tail; while it lies
+    beyond the other chain's first edge from the apex, the string must pass that chain's next
+    point, which becomes the apex (a vertex of the string, written to ``vx, vy``). Returns the
+    vertex count."""
+    o = 1 - c
+    sign_o = -1.0 if c == 0 else 1.0     # y of chain o's values
+    t = tail[c]
+    while t - head[c] >= 2 and ((q - Y[c, t - 2]) * (X[c, t - 1] - X[c, t - 2])
+                                <= (Y[c, t - 1] - Y[c, t - 2]) * (px - X[c, t - 2])):
+        t -= 1
+    h = head[o]
+    moved = False
+    while tail[o] - h >= 2 and ((-q - Y[o, h]) * (X[o, h + 1] - X[o, h])
+                                >= (Y[o, h + 1] - Y[o, h]) * (px - X[o, h])):
+        h += 1
+        vx[m] = X[o, h]
+        vy[m] = sign_o * Y[o, h]
+        m += 1
+        moved = True
+    head[o] = h
+    if moved:
+        X[c, t] = X[o, h]
+        Y[c, t] = -Y[o, h]
+        head[c] = t
+        t += 1
+    X[c, t] = px
+    Y[c, t] = q
+    tail[c] = t + 1
+    return m
+
+
 def _taut_py(x, lo, hi, vx, vy):  # pragma: no cover - compiled by numba (tested through taut_string)
     """The taut string through the gates ``lo[k] <= y <= hi[k]`` at strictly increasing
     ``x[k]``, from ``(x[0], lo[0])`` to ``(x[-1], lo[-1])`` (the end gates are points).
 
-    A funnel of two chains from the apex: the upper bounds the string may touch (convex, the
-    string bends up past them from below) and the lower ones (concave). A gate's upper point
-    prunes the upper chain's tail; if it lies below the lower chain's first edge the string
-    must pass over that lower point, which becomes the apex (a vertex of the string), and
-    the same for a gate's lower point. O(N) amortised. Writes the vertices into ``vx, vy``
-    and returns their count.
+    A funnel of two chains from the apex (:func:`_taut_side`): the upper bounds the string may
+    touch and the lower ones. O(N) amortised. Writes the vertices into ``vx, vy`` and returns
+    their count.
     """
     n = x.shape[0]
     cap = 3 * n + 3
-    ux = np.empty(cap)
-    uy = np.empty(cap)
-    lx = np.empty(cap)
-    ly = np.empty(cap)
+    X = np.empty((2, cap))
+    Y = np.empty((2, cap))
+    head = np.zeros(2, np.int64)
+    tail = np.ones(2, np.int64)
+    X[0, 0] = X[1, 0] = x[0]
+    Y[0, 0] = lo[0]
+    Y[1, 0] = -lo[0]
     vx[0] = x[0]
     vy[0] = lo[0]
     m = 1
-    ux[0] = x[0]
-    uy[0] = lo[0]
-    lx[0] = x[0]
-    ly[0] = lo[0]
-    uh = 0
-    ut = 1
-    lh = 0
-    lt = 1
     for k in range(1, n):
-        px = x[k]
-        # The gate's upper point.
-        py = hi[k]
-        while ut - uh >= 2 and ((py - uy[ut - 2]) * (ux[ut - 1] - ux[ut - 2])
-                                <= (uy[ut - 1] - uy[ut - 2]) * (px - ux[ut - 2])):
-            ut -= 1
-        moved = False
-        while lt - lh >= 2 and ((py - ly[lh]) * (lx[lh + 1] - lx[lh])
-                                <= (ly[lh + 1] - ly[lh]) * (px - lx[lh])):
-            lh += 1
-            vx[m] = lx[lh]
-            vy[m] = ly[lh]
-            m += 1
-            moved = True
-        if moved:
-            ux[ut] = lx[lh]
-            uy[ut] = ly[lh]
-            uh = ut
-            ut += 1
-        ux[ut] = px
-        uy[ut] = py
-        ut += 1
-        # The gate's lower point.
-        py = lo[k]
-        while lt - lh >= 2 and ((py - ly[lt - 2]) * (lx[lt - 1] - lx[lt - 2])
-                                >= (ly[lt - 1] - ly[lt - 2]) * (px - lx[lt - 2])):
-            lt -= 1
-        moved = False
-        while ut - uh >= 2 and ((py - uy[uh]) * (ux[uh + 1] - ux[uh])
-                                >= (uy[uh + 1] - uy[uh]) * (px - ux[uh])):
-            uh += 1
-            vx[m] = ux[uh]
-            vy[m] = uy[uh]
-            m += 1
-            moved = True
-        if moved:
-            lx[lt] = ux[uh]
-            ly[lt] = uy[uh]
-            lh = lt
-            lt += 1
-        lx[lt] = px
-        ly[lt] = py
-        lt += 1
-        if ut + 3 >= cap or lt + 3 >= cap:  # compact the chains (never in practice)
-            cnt = ut - uh
-            ux[:cnt] = ux[uh:ut].copy()
-            uy[:cnt] = uy[uh:ut].copy()
-            uh, ut = 0, cnt
-            cnt = lt - lh
-            lx[:cnt] = lx[lh:lt].copy()
-            ly[:cnt] = ly[lh:lt].copy()
-            lh, lt = 0, cnt
+        m = _taut_side_jit(0, hi[k], x[k], X, Y, head, tail, vx, vy, m)
+        m = _taut_side_jit(1, -lo[k], x[k], X, Y, head, tail, vx, vy, m)
+        if tail[0] + 3 >= cap or tail[1] + 3 >= cap:  # compact the chains (never in practice)
+            for c in range(2):
+                cnt = tail[c] - head[c]
+                X[c, :cnt] = X[c, head[c]:tail[c]].copy()
+                Y[c, :cnt] = Y[c, head[c]:tail[c]].copy()
+                head[c] = 0
+                tail[c] = cnt
     # The end is in both chains; at most one bends between the apex and it.
-    if ut - uh > 2:
-        for i in range(uh + 1, ut):
-            vx[m] = ux[i]
-            vy[m] = uy[i]
-            m += 1
-    else:
-        for i in range(lh + 1, lt):
-            vx[m] = lx[i]
-            vy[m] = ly[i]
-            m += 1
+    c = 0 if tail[0] - head[0] > 2 else 1
+    for i in range(head[c] + 1, tail[c]):
+        vx[m] = X[c, i]
+        vy[m] = Y[c, i] if c == 0 else -Y[c, i]
+        m += 1
     return m
+
+
+_taut_side_jit = _taut_side
 
 
 def taut_string(s: np.ndarray, piece: np.ndarray, lo: np.ndarray, hi: np.ndarray,
@@ -760,7 +742,8 @@ def taut_string(s: np.ndarray, piece: np.ndarray, lo: np.ndarray, hi: np.ndarray
         return y
     piece = np.asarray(piece)
     bounds = np.flatnonzero(np.concatenate([[True], piece[1:] != piece[:-1], [True]]))
-    kern = _jit.compiled(globals(), ("_taut_py",)) if n >= _jit.NUMBA_MIN else None
+    kern = _jit.compiled(globals(), ("_taut_py",), helpers={"_taut_side_jit": "_taut_side"}) \
+        if n >= _jit.NUMBA_MIN else None
     run = kern[0] if kern else _taut_py
     for a, b in zip(bounds[:-1], bounds[1:]):
         gate = np.isfinite(lo[a:b]) & np.isfinite(hi[a:b])
