@@ -279,33 +279,145 @@ def _levels_from_density(phi_v: FloatArray, F: IntArray, q_f: FloatArray, *, bin
     return np.clip(levels, lo + 1e-9 * (hi - lo), hi - 1e-9 * (hi - lo))
 
 
-def _contours(smap, phi: FloatArray, levels: FloatArray) -> list[list[FloatArray]]:
-    """Level-set polylines of ``phi`` in UV, one list per level (closed ones repeat the start)."""
-    import matplotlib.tri as mtri
-    from matplotlib.figure import Figure
+def _edges(smap) -> tuple[IntArray, IntArray]:
+    """Unique edges ``(ne, 2)`` of ``smap``'s mesh and the edge of every face side ``(m, 3)``
+    (side j runs from corner j to corner j + 1), cached on the map."""
+    got = getattr(smap, "_baseline_edges", None)
+    if got is None or len(got[1]) != len(smap.F):
+        F = np.asarray(smap.F, np.int64)
+        a, b = F, np.roll(F, -1, axis=1)
+        key = np.minimum(a, b) * len(smap.V) + np.maximum(a, b)
+        uniq, inv = np.unique(key.ravel(), return_inverse=True)
+        E = np.column_stack([uniq // len(smap.V), uniq % len(smap.V)])
+        got = (E, inv.reshape(F.shape))
+        smap._baseline_edges = got
+    return got
 
-    tri = mtri.Triangulation(smap.UV[:, 0], smap.UV[:, 1], smap.F)
-    ax = Figure().add_subplot()
-    cs = ax.tricontour(tri, phi, levels=np.asarray(levels, float))
-    out = []
-    for path in cs.get_paths():
-        verts = np.asarray(path.vertices, float)
-        codes = path.codes
-        if codes is None:
-            codes = np.full(len(verts), 2, np.uint8)
-            codes[:1] = 1
-        # MOVETO (1) starts a polyline; CLOSEPOLY (79) closes it onto its start.
-        start = np.flatnonzero(codes == 1)
-        polys = []
-        for a, b in zip(start, np.append(start[1:], len(verts))):
-            seg = verts[a:b].copy()
-            if codes[b - 1] == 79:
-                seg[-1] = seg[0]
-            if len(seg) >= 2:
-                polys.append(seg)
-        out.append(polys)
-    while len(out) < len(levels):
-        out.append([])
+
+def _chain_py(nbr, order, starts, closed):  # pragma: no cover - compiled by numba
+    """Walk the paths and cycles of a graph of degree <= 2 (``nbr (N, 2)``, -1 for none):
+    the node order into ``order``, each chain's first position into ``starts`` and whether it
+    is a cycle into ``closed``. Paths first (from an end), then the cycles. Returns the count."""
+    n = nbr.shape[0]
+    seen = np.zeros(n, np.bool_)
+    pos = 0
+    k = 0
+    for rnd in range(2):
+        for s in range(n):
+            if seen[s]:
+                continue
+            if rnd == 0 and nbr[s, 0] >= 0 and nbr[s, 1] >= 0:
+                continue                         # an inner node: its path starts elsewhere
+            starts[k] = pos
+            closed[k] = rnd == 1
+            k += 1
+            prev = -1
+            cur = s
+            while cur >= 0 and not seen[cur]:
+                seen[cur] = True
+                order[pos] = cur
+                pos += 1
+                nxt = nbr[cur, 0]
+                if nxt == prev or nxt < 0 or seen[nxt]:
+                    nxt = nbr[cur, 1] if nbr[cur, 1] != prev else -1
+                    if nxt >= 0 and seen[nxt]:
+                        nxt = -1
+                prev = cur
+                cur = nxt
+    starts[k] = pos
+    return k
+
+
+def _contours(smap, phi: FloatArray, levels: FloatArray) -> list[list[FloatArray]]:
+    """Level-set polylines of ``phi`` in UV, one list per level (closed ones repeat the start).
+
+    Marching triangles: a face is crossed by the levels between its lowest and highest vertex
+    (a vertex at the level counts as above it), each crossing is a segment between two of its
+    edges at the linear interpolation of ``phi``, and the segments, keyed by (edge, level),
+    are chained into paths and loops. O(faces + crossings); every polyline has the higher
+    ``phi`` on its left in UV.
+    """
+    from ofdpath import _jit
+
+    levels = np.asarray(levels, float)
+    L = len(levels)
+    out: list[list[FloatArray]] = [[] for _ in range(L)]
+    F = np.asarray(smap.F, np.int64)
+    if L == 0 or not len(F):
+        return out
+    UV = np.asarray(smap.UV, float)
+    phi = np.asarray(phi, float)
+    srt = np.argsort(levels, kind="stable")
+    lev = levels[srt]
+    E, fe = _edges(smap)
+    pf = phi[F]
+    k0 = np.searchsorted(lev, pf.min(axis=1), side="right")
+    k1 = np.searchsorted(lev, pf.max(axis=1), side="right")
+    cnt = np.maximum(k1 - k0, 0)
+    if not cnt.any():
+        return out
+    face = np.repeat(np.arange(len(F)), cnt)
+    first = np.cumsum(cnt) - cnt
+    k = k0[face] + (np.arange(len(face)) - first[face])
+    above = pf[face] >= lev[k][:, None]
+    cross = above != np.roll(above, -1, axis=1)            # two sides per crossed face
+    side = np.argsort(~cross, axis=1, kind="stable")[:, :2]
+    e2 = np.take_along_axis(fe[face], side, axis=1)
+    # Orient each segment with the higher phi on its left (in the face's UV orientation).
+    node = e2 * L + k[:, None]
+    uniq, inv = np.unique(node.ravel(), return_inverse=True)
+    inv = inv.reshape(-1, 2)
+    ea, kk = uniq // L, uniq % L
+    va, vb = E[ea, 0], E[ea, 1]
+    t = (lev[kk] - phi[va]) / np.where(phi[vb] != phi[va], phi[vb] - phi[va], 1.0)
+    P = UV[va] + np.clip(t, 0.0, 1.0)[:, None] * (UV[vb] - UV[va])
+    # A face's two crossings: going from the first to the second, is the higher phi on the
+    # left? Compare with the face's gradient of phi in UV.
+    tri = UV[F[face]]
+    d1, d2 = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
+    det = d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0]
+    g1, g2 = pf[face, 1] - pf[face, 0], pf[face, 2] - pf[face, 0]
+    grad = np.column_stack([g1 * d2[:, 1] - g2 * d1[:, 1], g2 * d1[:, 0] - g1 * d2[:, 0]])
+    grad /= np.where(det != 0, det, 1.0)[:, None]
+    d = P[inv[:, 1]] - P[inv[:, 0]]
+    flip = d[:, 0] * grad[:, 1] - d[:, 1] * grad[:, 0] < 0
+    a_n = np.where(flip, inv[:, 1], inv[:, 0])
+    b_n = np.where(flip, inv[:, 0], inv[:, 1])
+    # The two neighbours of every node (a node is in at most two segments).
+    n = len(uniq)
+    src = np.concatenate([a_n, b_n])
+    dst = np.concatenate([b_n, a_n])
+    o = np.argsort(src, kind="stable")
+    src, dst = src[o], dst[o]
+    slot = np.arange(len(src)) - np.searchsorted(src, src, side="left")
+    nbr = np.full((n, 2), -1, np.int64)
+    ok = slot < 2
+    nbr[src[ok], slot[ok]] = dst[ok]
+    order = np.empty(n, np.int64)
+    starts = np.empty(n + 1, np.int64)
+    closed = np.zeros(n + 1, np.bool_)
+    kern = _jit.compiled(globals(), ("_chain_py",)) if n >= _jit.NUMBA_MIN else None
+    m = int((kern[0] if kern else _chain_py)(nbr, order, starts, closed))
+    starts = starts[: m + 1]
+    # Each chain runs the way most of its segments point (higher phi on the left).
+    chain = np.repeat(np.arange(m), np.diff(starts))
+    same = chain[1:] == chain[:-1]
+    fwd = np.sort(a_n * n + b_n)
+    pair = order[:-1] * n + order[1:]
+    pos = np.clip(np.searchsorted(fwd, pair), 0, len(fwd) - 1)
+    along = same & (fwd[pos] == pair)
+    vote = np.bincount(chain[:-1][same], weights=np.where(along[same], 1.0, -1.0), minlength=m)
+    level_of = kk[order]
+    for j in range(m):
+        a, b = starts[j], starts[j + 1]
+        ids = order[a:b]
+        if vote[j] < 0:
+            ids = ids[::-1]
+        if closed[j]:
+            ids = np.append(ids, ids[0])
+        if len(ids) < 2:
+            continue
+        out[int(srt[level_of[a]])].append(P[ids])
     return out
 
 
