@@ -797,7 +797,7 @@ TIGHTEN_MIN_GAIN = 0.1
 # Rest passes (ofdpath.repair) through the samples still above h, at most this many.
 REST_ROUNDS = 2
 # Within this share of samples of the bar, rest passes are tried before any tightening.
-REST_FIRST_GAP = 0.005
+REST_FIRST_GAP = 0.01
 #: A rest pass visits the failing spots that lift the program this far past the scallop bar
 #: (the densest spots first); a second round adds more if the simulation falls short.
 REST_MARGIN = 0.002
