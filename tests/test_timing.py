@@ -45,6 +45,20 @@ def test_c_rotation_limits_feed_exactly_as_eq_2_8():
     assert f2[0] == 1.0
 
 
+def test_time_lost_to_each_axis_cap_is_t_minus_l_over_f0():
+    """Three fed moves: one at F0, one capped by C (90 deg over 1 mm), one capped by A (50 deg
+    over 1 mm); a retract between them loses nothing to the caps."""
+    cc = np.array([[0.0, 0, 0], [10.0, 0, 0], [10.0, 1.0, 0], [20.0, 1.0, 0], [20.0, 2.0, 0]])
+    j = np.array([[0.0, 0, 0, 30, 0], [10.0, 0, 0, 30, 0], [10.0, 1.0, 0, 30, 90],
+                  [20.0, 1.0, 0, 30, 90], [20.0, 2.0, 0, 80, 90]])
+    tm = T.machining_time(HAAS, cc, j, 35.0, np.array([2, 0, 0, 2, 0]), safe_z_mm=50.0)
+    assert list(tm.limiting_axis) == [T.LIMIT_FEED, 4, T.LIMIT_RAPID, 3]
+    assert tm.capped_s[4] == pytest.approx(90.0 / 150.0 - 1.0 / 35.0, rel=1e-12)
+    assert tm.capped_s[3] == pytest.approx(50.0 / 100.0 - 1.0 / 35.0, rel=1e-12)
+    assert np.all(tm.capped_s[:3] == 0.0)
+    assert tm.cut_time_s == pytest.approx(12.0 / 35.0 + tm.capped_s.sum(), rel=1e-12)  # 12 mm fed
+
+
 def test_eq_2_8_by_definition():
     rng = np.random.default_rng(0)
     j0 = rng.normal(size=(500, 5)) * [10, 10, 10, 20, 40]

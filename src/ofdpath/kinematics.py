@@ -641,7 +641,23 @@ def _smooth_c(tip: np.ndarray, axis: np.ndarray, c_des: np.ndarray, tol_deg: flo
     if link is not None:
         piece = np.cumsum(np.asarray(link).reshape(-1) == 2)
         step[1:][piece[1:] != piece[:-1]] = 0.0
-    return tube_path(np.cumsum(step), piece, cd, lo, hi, defined)
+    s = np.cumsum(step)
+    gap = float(s[-1]) + 1e3
+    key = s + piece * gap  # arc length with the pieces far apart: windows never straddle
+    c = np.interp(key, key[defined], cd[defined])  # linear across free runs
+    c = np.clip(c, lo, hi)
+    span = float(np.ptp(s)) if n > 1 else 0.0
+    width = min(64.0, max(span, 1.0))
+    csum_pad = np.zeros(n + 1)
+    while width >= 0.5:
+        lo_i = np.searchsorted(key, key - width / 2, side="left")
+        hi_i = np.searchsorted(key, key + width / 2, side="right")
+        cnt = hi_i - lo_i
+        for _ in range(3):
+            csum_pad[1:] = np.cumsum(c)
+            c = np.clip((csum_pad[hi_i] - csum_pad[lo_i]) / cnt, lo, hi)
+        width /= 2.0
+    return c
 
 
 def _taut_side(c, q, px, X, Y, head, tail, vx, vy, m):  # pragma: no cover - see _taut_py
@@ -766,38 +782,6 @@ def taut_string(s: np.ndarray, piece: np.ndarray, lo: np.ndarray, hi: np.ndarray
         xs = s[a:b] + 1e-9 * np.interp(np.arange(a, b), idx, np.arange(len(idx)))
         y[a:b] = np.interp(xs, vx[:m], vy[:m])
     return y
-
-
-def tube_path(s: np.ndarray, piece: np.ndarray, c: np.ndarray, lo: np.ndarray, hi: np.ndarray,
-              defined: np.ndarray) -> np.ndarray:
-    """An angle path through the tube ``lo <= c <= hi`` that turns as evenly as it allows.
-
-    ``s`` is the arc length (mm, non-decreasing), ``piece`` splits the path into independent
-    runs, ``c`` the wanted (continuous) angle; where ``defined`` is False the angle is free
-    (±inf bounds) and starts linear in arc length between its neighbours. A moving average
-    over arc length and a clip into the tube alternate, from wide windows (64 mm) to narrow
-    ones (0.5 mm): the path tightens toward the taut string in the tube, which has the
-    smallest rate any path through the tube can keep (so the least rotary time of eq 2.8).
-    O(N) per pass, a fixed number of passes.
-    """
-    n = len(c)
-    s = np.asarray(s, float)
-    gap = float(s[-1] - s[0]) + 1e3
-    key = s + np.asarray(piece) * gap  # the pieces far apart: windows never straddle
-    c = np.interp(key, key[defined], c[defined])  # linear across free runs
-    c = np.clip(c, lo, hi)
-    span = float(np.ptp(s)) if n > 1 else 0.0
-    width = min(64.0, max(span, 1.0))
-    csum_pad = np.zeros(n + 1)
-    while width >= 0.5:
-        lo_i = np.searchsorted(key, key - width / 2, side="left")
-        hi_i = np.searchsorted(key, key + width / 2, side="right")
-        cnt = hi_i - lo_i
-        for _ in range(3):
-            csum_pad[1:] = np.cumsum(c)
-            c = np.clip((csum_pad[hi_i] - csum_pad[lo_i]) / cnt, lo, hi)
-        width /= 2.0
-    return c
 
 
 def ik(machine: Machine, tip: FloatArray, axis: FloatArray, *, tool_radius_mm: float = 0.0,

@@ -370,7 +370,7 @@ def _cone_axis(normal: FloatArray, psi: FloatArray, hi_rad: float,
 
 #: Azimuth offsets (deg) tried on each side of a forced tilt when the table's turn is spread.
 SPREAD_OFFSETS_DEG = (15.0, 30.0, 45.0)
-#: Most extra tilt (deg) an offset azimuth may cost over the point's own least tilt.
+#: Most a spread axis's tilt (deg) may differ from the tilt min-rotation chose.
 SPREAD_TILT_DEG = 12.0
 #: Below this tilt from +Z (deg) the axis is left vertical (C is free there).
 SPREAD_FREE_DEG = 1.0

@@ -139,6 +139,9 @@ class Plan:
                 "link_time_s": _r(tp.link_time_s, 3),
                 "rapid_time_s": _r(tp.rapid_time_s, 3),
                 "feed_mean_mm_s": _r(tp.feed_mean_mm_s, 3),
+                # Time the fed moves lose to each axis' speed limit (eq 2.8).
+                "axis_capped_s": {name: _r(float(v), 3) for name, v in
+                                  zip(self.machine.axis_names, tp.capped_s)},
                 "retracts": int(np.sum(self.link == 2)),
                 "safe_z_mm": _r(self.safe_z_mm, 3),
                 "spacing_factor": _r(getattr(self.chosen, "width_factor", 1.0), 3),

@@ -64,8 +64,8 @@ def rest_points(result, verify, *, spacing_mm: float | None = None,
     spots are visited as bring the program to it: the ordered points are cut into stretches
     (runs of points within 2.5 spacings of the next, at most :data:`STRETCH_POINTS` long),
     and the stretches with the most failing samples per point (counting the way there as
-    :data:`STRETCH_LINK_POINTS` more) are taken first, until the
-    samples they hold would lift the share within h to ``target_ok``. The simulation of the
+    :data:`STRETCH_LINK_POINTS` more) are taken first, until the samples they hold would lift
+    the share within h to ``target_ok``. The simulation of the
     repaired program says whether it did.
 
     Returns ``(cc (k, 3), normal (k, 3), uv (k, 2), face (k,))`` in cut order, or None when
@@ -114,8 +114,7 @@ STRETCH_LINK_POINTS = 4
 def _enough_stretches(P: FloatArray, held: IntArray, reach: float, need: float) -> np.ndarray:
     """Mask of the ordered points ``P`` of the stretches that hold at least ``need`` failing
     samples (``held`` per point), the stretches with the most samples per point (and way
-    there) first; all
-    points when they hold fewer, none when nothing is needed."""
+    there) first; all points when they hold fewer, none when nothing is needed."""
     n = len(P)
     if need <= 0 or n == 0:
         return np.zeros(n, bool)

@@ -29,7 +29,7 @@ Acceleration model (``Timing.time_accel_s``), per fed run (the points between tw
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -139,6 +139,9 @@ class Timing:
         CC path length of the fed segments.
     feed_mean_mm_s : float
         length_mm / (cut_time_s + link_time_s).
+    capped_s : (5,) float
+        Time the fed segments lose to each machine axis' speed limit (eq 2.8): the sum of
+        t_k − l_k / F0 over the segments that axis caps, in axis order X Y Z A/B C.
     """
 
     time_s: float
@@ -154,6 +157,7 @@ class Timing:
     segment_time_s: FloatArray
     length_mm: float
     feed_mean_mm_s: float
+    capped_s: FloatArray = field(default_factory=lambda: np.zeros(5))
 
     def as_dict(self) -> dict:
         """Scalars for plan.json."""
@@ -279,6 +283,8 @@ def machining_time(machine: Machine, cc: FloatArray, joints: FloatArray,
     rapid_a = float(ta[rapid_seg].sum()) + extra_a
     total_len = float(length[fed].sum())
     fed_time = cut_t + link_t
+    lost = np.where(fed & (limiting >= 0), t - length / f_in[1:], 0.0)
+    capped = np.bincount(np.maximum(limiting, 0), weights=lost, minlength=5)[:5]
     return Timing(
         time_s=cut_t + link_t + rapid_t,
         time_accel_s=cut_a + link_a + rapid_a,
@@ -287,6 +293,7 @@ def machining_time(machine: Machine, cc: FloatArray, joints: FloatArray,
         feed_mm_s=feed, limiting_axis=limiting.astype(np.int64), segment_time_s=t,
         length_mm=total_len,
         feed_mean_mm_s=total_len / fed_time if fed_time > 0 else 0.0,
+        capped_s=capped,
     )
 
 

@@ -85,6 +85,7 @@ def _plot_jobs(result, where) -> list[tuple[str, Callable[[], Any]]]:
         plot_feed_along(result.cc, result.link, feed, where("feed.png"),
                         feed0_mm_s=float(result.config.tool.feed_mm_s),
                         limiting_axis=getattr(result.timing, "limiting_axis", None),
+                        capped_s=getattr(result.timing, "capped_s", None),
                         axis_names=tuple(getattr(result.machine, "axis_names", ("X", "Y", "Z", "rot 1", "rot 2"))))
 
     def tracks():

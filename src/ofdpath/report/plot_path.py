@@ -148,7 +148,7 @@ def _save_no_tight(fig, path: str | Path) -> Path:
 def plot_feed_along(cc: FloatArray, link: np.ndarray, feed_mm_s: FloatArray, path: str | Path, *,
                     feed0_mm_s: float | None = None, limiting_axis: np.ndarray | None = None,
                     axis_names: Sequence[str] = _AXIS_NAMES, title: str = "",
-                    max_points: int = 200_000) -> Path:
+                    capped_s: Sequence[float] | None = None, max_points: int = 200_000) -> Path:
     """Feed (eq 2.8) against the distance along the path; links shaded, F0 dashed.
 
     Parameters
@@ -166,6 +166,8 @@ def plot_feed_along(cc: FloatArray, link: np.ndarray, feed_mm_s: FloatArray, pat
     axis_names : 5 str
         Machine axis names for that share (e.g. X Y Z A C).
     title : str
+    capped_s : 5 float, optional
+        Time lost to each axis' speed limit (``timing.Timing.capped_s``), also in the title.
     max_points : int
         Points drawn at most (a stride).
 
@@ -205,6 +207,9 @@ def plot_feed_along(cc: FloatArray, link: np.ndarray, feed_mm_s: FloatArray, pat
         share = [f"{'F0' if a == -1 else axis_names[a]} {100 * float(w[la == a].sum()) / tot:.0f} %"
                  for a in range(-1, 5) if (la == a).any()]
         head += "\nlength capped by: " + ", ".join(share)
+    if capped_s is not None:
+        lost = [f"{axis_names[a]} {float(v):.2f} s" for a, v in enumerate(capped_s) if v > 0.005]
+        head += "; time lost to the caps: " + (", ".join(lost) if lost else "none")
     ax.set_title(head, fontsize=9)
     return save_figure(fig, path)
 
