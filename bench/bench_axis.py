@@ -27,7 +27,7 @@ def stages_after_tracks(plan_result, mode: str, *, axis_kw: dict | None = None, 
 
     ``axis_kw`` overrides axis fields of the plan's config (e.g. ``max_tilt_deg``).
     """
-    from ofdpath.pipeline import _Stages, realise
+    from ofdpath.plan.pipeline import _Stages, realise
 
     res = plan_result
     cfg = dataclasses.replace(res.config, verify_samples=samples, **(axis_kw or {}))
@@ -59,14 +59,14 @@ def stages_after_tracks(plan_result, mode: str, *, axis_kw: dict | None = None, 
 def tracks_only(mesh, **plan_kw):
     """The pipeline up to the tracks (a normal-axis plan without verification)."""
     from ofdpath.config import PlanConfig
-    from ofdpath.pipeline import plan
+    from ofdpath.plan.pipeline import plan
 
     return plan(mesh, PlanConfig(verify=False, **plan_kw))  # result.toolpath: the chosen tracks
 
 
 def _meshes(only: str | None):
-    from ofdpath.mesh import from_arrays, load_mesh
-    from ofdpath.surfaces import demo_surface
+    from ofdpath.surface.mesh import from_arrays, load_mesh
+    from ofdpath.surface.builtin import demo_surface
 
     if only in (None, "demo"):
         V, F = demo_surface()
@@ -80,7 +80,7 @@ def _meshes(only: str | None):
 
 def main(argv=None) -> int:
     from ofdpath.config import ToolConfig
-    from ofdpath.orient import AXIS_MODES
+    from ofdpath.machine.axis import AXIS_MODES
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--samples", type=int, default=200_000)

@@ -19,8 +19,8 @@ if not DATA.exists():
 
 
 def _mesh(name: str):
-    from ofdpath.mesh import from_arrays, load_mesh
-    from ofdpath.surfaces import demo_surface
+    from ofdpath.surface.mesh import from_arrays, load_mesh
+    from ofdpath.surface.builtin import demo_surface
 
     if name == "demo":
         V, F = demo_surface()
@@ -29,7 +29,7 @@ def _mesh(name: str):
 
 
 def main(argv=None) -> None:
-    from ofdpath.baselines import BASELINES
+    from ofdpath.paths.baselines import BASELINES
     from ofdpath.commands.compare import compare, table_markdown
     from ofdpath.config import PlanConfig, ToolConfig
 

@@ -17,9 +17,9 @@ import time
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ofdpath.baselines import _contours
-from ofdpath.flatten import SurfaceMap, harmonic
-from ofdpath.mesh import from_arrays
+from ofdpath.paths.baselines import _contours
+from ofdpath.surface.flatten import SurfaceMap, harmonic
+from ofdpath.surface.mesh import from_arrays
 
 from bench_plan import demo_like
 

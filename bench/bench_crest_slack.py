@@ -20,8 +20,8 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ofdpath.config import PlanConfig, ToolConfig
-from ofdpath.mesh import load_mesh
-from ofdpath.pipeline import plan
+from ofdpath.surface.mesh import load_mesh
+from ofdpath.plan.pipeline import plan
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 

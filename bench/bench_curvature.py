@@ -23,7 +23,7 @@ def _timed(fn):
 
 
 def grid(n_tri: int):
-    from ofdpath.surfaces import height_field
+    from ofdpath.surface.builtin import height_field
 
     n = int(round(np.sqrt(n_tri / 2))) + 1
     return height_field(lambda x, y: 3 * np.sin(x / 9) * np.cos(y / 13) + 0.002 * (x - 50) ** 2,
@@ -31,7 +31,7 @@ def grid(n_tri: int):
 
 
 def ours(V, F):
-    from ofdpath.curvature import principal_curvature
+    from ofdpath.surface.curvature import principal_curvature
 
     c = principal_curvature(V, F)
     return c.k1, c.k2
@@ -46,8 +46,8 @@ def libigl(V, F, radius: int = 5):
 
 
 def sphere_errors(fn) -> tuple[float, float]:
-    from ofdpath.mesh import from_arrays
-    from ofdpath.surfaces import sphere_cap
+    from ofdpath.surface.mesh import from_arrays
+    from ofdpath.surface.builtin import sphere_cap
 
     V, F = sphere_cap(radius=20.0, n_rings=60)
     m = from_arrays(V, F, name="cap")

@@ -12,7 +12,7 @@ import time
 import numpy as np
 
 from ofdpath.commands.detect_bench import format_table, run_bench
-from ofdpath.moments import detect, detection_map, synthetic_field
+from ofdpath.field.moments import detect, detection_map, synthetic_field
 
 
 def _best_of(fn, repeat):
@@ -45,7 +45,7 @@ def main() -> None:
     print(_load())
     best, med, cpu = _best_of(lambda: detection_map(vx, vy, m), 5)
     # first call at a new size includes the kernel FFTs
-    from ofdpath.moments import _kernels_hat
+    from ofdpath.field.moments import _kernels_hat
     _kernels_hat.cache_clear()
     t0 = time.perf_counter()
     detection_map(vx, vy, m)

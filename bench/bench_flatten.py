@@ -6,7 +6,7 @@ Table 1 compares solvers on the same interior system L_II X = -L_IB U_B (two rig
 of a height-field grid and of a sphere cap (Delaunay, irregular vertex order): scipy ``spsolve``
 (SuperLU), cholespy (CHOLMOD), libigl ``min_quad_with_fixed`` on the reduced system (Eigen's
 sparse Cholesky), libigl ``harmonic`` (which builds its own Laplacian) and ours,
-``ofdpath.cholesky`` (nested dissection + multifrontal, what ``harmonic`` uses from 20k
+``ofdpath.surface.cholesky`` (nested dissection + multifrontal, what ``harmonic`` uses from 20k
 unknowns; its numba kernels are loaded once before timing). Table 2 times
 ``harmonic`` + ``SurfaceMap`` build + ``locate`` of random UV points.
 """
@@ -20,9 +20,9 @@ import time
 import numpy as np
 import scipy.sparse.linalg as spla
 
-from ofdpath import cholesky
-from ofdpath import flatten as fl
-from ofdpath.surfaces import height_field, sphere_cap
+from ofdpath.surface import cholesky
+from ofdpath.surface import flatten as fl
+from ofdpath.surface.builtin import height_field, sphere_cap
 
 
 def grid_mesh(n_tri: int):

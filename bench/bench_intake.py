@@ -41,8 +41,8 @@ def _grid_for(triangles: int) -> int:
 def _generate(path: str, n: int) -> None:
     import numpy as np
 
-    from ofdpath import surfaces
-    from ofdpath.mesh import Mesh, write_stl
+    from ofdpath.surface import builtin as surfaces
+    from ofdpath.surface.mesh import Mesh, write_stl
 
     def z(x, y):
         return 5.0 * np.sin(x / 15.0) * np.cos(y / 20.0) + 0.002 * x * y
@@ -83,7 +83,7 @@ def _run(path: str, points: int) -> dict:
 
     import scipy.sparse.csgraph  # noqa: F401  (one-time import, not a cost of any stage)
 
-    from ofdpath import mesh as meshmod
+    from ofdpath.surface import mesh as meshmod
 
     out: dict = {}
     clock = _Clock(out)
@@ -99,11 +99,11 @@ def _run(path: str, points: int) -> dict:
     del V, F
     out.update(vertices=len(m.V), faces=len(m.F))
     try:
-        from ofdpath.curvature import principal_curvature
+        from ofdpath.surface.curvature import principal_curvature
     except ImportError:
         principal_curvature = None
     try:
-        from ofdpath.flatten import SurfaceMap, harmonic
+        from ofdpath.surface.flatten import SurfaceMap, harmonic
     except ImportError:
         harmonic = SurfaceMap = None
     if principal_curvature is not None:

@@ -8,9 +8,9 @@ import time
 
 import numpy as np
 
-from ofdpath.gcode import read_program, write_program
-from ofdpath.kinematics import fk, ik, load_machine
-from ofdpath.timing import machining_time
+from ofdpath.machine.gcode import read_program, write_program
+from ofdpath.machine.kinematics import fk, ik, load_machine
+from ofdpath.machine.timing import machining_time
 
 
 def path(n: int):

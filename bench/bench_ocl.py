@@ -58,8 +58,8 @@ def height_field_fn(x, y):
 
 
 def surfaces(only: str | None):
-    from ofdpath.mesh import from_arrays, load_mesh
-    from ofdpath.surfaces import demo_surface, height_field
+    from ofdpath.surface.mesh import from_arrays, load_mesh
+    from ofdpath.surface.builtin import demo_surface, height_field
 
     if only in (None, "demo"):
         V, F = demo_surface()
@@ -303,10 +303,10 @@ def _vertex_normal_at(mesh, face, point):
 def realise_cl(res, tip, link, *, samples: int, verify: bool = True) -> dict:
     """A 3-axis program from tool tips (axis +Z) through our kinematics, time, G-code and
     verifier, as ``pipeline.realise`` does after the cutter-location stage."""
-    from ofdpath.gcode import write_program
-    from ofdpath.kinematics import ik, refine_path
-    from ofdpath.timing import machining_time
-    from ofdpath.verify import verify_program
+    from ofdpath.machine.gcode import write_program
+    from ofdpath.machine.kinematics import ik, refine_path
+    from ofdpath.machine.timing import machining_time
+    from ofdpath.check.verify import verify_program
 
     config, machine, mesh = res.config, res.machine, res.mesh
     tool = config.tool
@@ -357,7 +357,7 @@ def _figures(v) -> dict:
 def ocl_finish(res, dropper, *, along: str, samples: int, step_mm: float, max_evals: int = 9,
                rel_tol: float = 0.02) -> dict:
     """The coarsest drop-cutter zigzag (fewest lines) whose verification meets the bar."""
-    from ofdpath.pipeline import SCALLOP_OK_BAR
+    from ofdpath.plan.pipeline import SCALLOP_OK_BAR
 
     tool = res.config.tool
     h = tool.scallop_mm
@@ -475,7 +475,7 @@ def ocl_finish(res, dropper, *, along: str, samples: int, step_mm: float, max_ev
 def holder_collisions(res, centre) -> int:
     """Points of a vertical-axis program whose shank or holder meets the part (our ray-cast
     check of the tool-axis stage); drop-cutter only looks at the ball."""
-    from ofdpath.orient import _Clearance
+    from ofdpath.machine.axis import _Clearance
 
     axis = np.tile([0.0, 0.0, 1.0], (len(centre), 1))
     return int(_Clearance(res.mesh.V, res.mesh.F, res.config.tool).collides(centre, axis).sum())
@@ -509,8 +509,8 @@ def _fmt_row(cells: dict) -> str:
 
 def bench_surface(name: str, mesh, *, samples: int, sampling: float | None) -> dict:
     from ofdpath.config import PlanConfig, ToolConfig
-    from ofdpath.orient import AXIS_MODES
-    from ofdpath.pipeline import GOUGE_BAR_MM, SCALLOP_OK_BAR, plan
+    from ofdpath.machine.axis import AXIS_MODES
+    from ofdpath.plan.pipeline import GOUGE_BAR_MM, SCALLOP_OK_BAR, plan
     t_start = time.perf_counter()
     tool = ToolConfig()  # r 2 mm, h 0.1 mm, F0 35 mm/s
     # auto's pick: plan() in full with the default config (verification, repair or widening).

@@ -16,11 +16,11 @@ import numpy as np
 
 def run(n_tri: int, *, kinematic: bool, size: int) -> dict[str, float]:
     from ofdpath.config import ToolConfig
-    from ofdpath.curvature import principal_curvature
-    from ofdpath.field import push_corners, rasterise
-    from ofdpath.flatten import SurfaceMap
-    from ofdpath.ofd import optimal_feed
-    from ofdpath.surfaces import demo_surface
+    from ofdpath.surface.curvature import principal_curvature
+    from ofdpath.field.raster import push_corners, rasterise
+    from ofdpath.surface.flatten import SurfaceMap
+    from ofdpath.field.ofd import optimal_feed
+    from ofdpath.surface.builtin import demo_surface
 
     n = int(round(np.sqrt(n_tri / 2.0))) + 1
     V, F = demo_surface(n)
@@ -36,7 +36,7 @@ def run(n_tri: int, *, kinematic: bool, size: int) -> dict[str, float]:
     t["ofd strip"] = time.perf_counter() - t0
 
     if kinematic:
-        from ofdpath.kinematics import load_machine
+        from ofdpath.machine.kinematics import load_machine
 
         machine = load_machine("haas-vf2tr")
         P = V - [50.0, 50.0, V[:, 2].min()]

@@ -13,9 +13,9 @@ import time
 import numpy as np
 
 from ofdpath.config import PlanConfig
-from ofdpath.mesh import from_arrays
-from ofdpath.pipeline import plan
-from ofdpath.surfaces import grid_faces
+from ofdpath.surface.mesh import from_arrays
+from ofdpath.plan.pipeline import plan
+from ofdpath.surface.builtin import grid_faces
 
 
 def demo_like(n_faces: int):

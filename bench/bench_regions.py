@@ -11,11 +11,13 @@ import time
 
 import numpy as np
 
-from ofdpath import pipeline, surfaces
+from ofdpath.plan import pipeline
+
+from ofdpath.surface import builtin as surfaces
 from ofdpath.config import PlanConfig
-from ofdpath.kinematics import load_machine
-from ofdpath.mesh import from_arrays, place_on_table
-from ofdpath.regions import plan_regions, segment
+from ofdpath.machine.kinematics import load_machine
+from ofdpath.surface.mesh import from_arrays, place_on_table
+from ofdpath.paths.regions import plan_regions, segment
 
 
 def trough_dome(x, y):

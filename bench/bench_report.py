@@ -17,7 +17,7 @@ import numpy as np
 
 
 def synthetic(points: int, faces: int):
-    from ofdpath.surfaces import grid_faces
+    from ofdpath.surface.builtin import grid_faces
 
     n = int(np.sqrt(faces / 2)) + 1
     x, y = np.meshgrid(np.linspace(-60, 60, n), np.linspace(-60, 60, n))

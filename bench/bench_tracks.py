@@ -14,7 +14,7 @@ import numpy as np
 
 
 def _surface(n_faces: int):
-    from ofdpath import surfaces
+    from ofdpath.surface import builtin as surfaces
 
     n = int(math.sqrt(n_faces / 2)) + 1
     a = np.radians(30.0)
@@ -36,9 +36,9 @@ def main(argv=None) -> None:
     args = ap.parse_args(argv)
 
     from ofdpath.config import ToolConfig
-    from ofdpath.curvature import principal_curvature
-    from ofdpath.flatten import SurfaceMap
-    from ofdpath.tracks import plan_tracks
+    from ofdpath.surface.curvature import principal_curvature
+    from ofdpath.surface.flatten import SurfaceMap
+    from ofdpath.paths.tracks import plan_tracks
 
     tool = ToolConfig(radius_mm=args.tool_radius, scallop_mm=args.scallop)
     for nf in args.faces:

@@ -37,9 +37,9 @@ def main() -> None:
     args = ap.parse_args()
 
     from ofdpath.config import ToolConfig
-    from ofdpath.kinematics import load_machine
-    from ofdpath.surfaces import plane
-    from ofdpath.verify import verify_moves
+    from ofdpath.machine.kinematics import load_machine
+    from ofdpath.surface.builtin import plane
+    from ofdpath.check.verify import verify_moves
 
     tool = ToolConfig(radius_mm=2.0, scallop_mm=0.1)
     machine = load_machine(args.machine)

@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 from ofdpath.config import ToolConfig
-from ofdpath.kinematics import ik, load_machine, refine_path
-from ofdpath.orient import AXIS_MODES, AxisConfig, tool_axes
-from ofdpath.surfaces import cylinder_patch, demo_surface, height_field
-from ofdpath.timing import machining_time
+from ofdpath.machine.kinematics import ik, load_machine, refine_path
+from ofdpath.machine.axis import AXIS_MODES, AxisConfig, tool_axes
+from ofdpath.surface.builtin import cylinder_patch, demo_surface, height_field
+from ofdpath.machine.timing import machining_time
 
 TOOL = ToolConfig()
 MACHINE = load_machine("haas-vf2tr")
@@ -20,7 +20,7 @@ MACHINE = load_machine("haas-vf2tr")
 
 def _program(plan_result, mode: str, **axis_kw):
     """The stages after the tracks as the pipeline runs them with the issue-9 edits."""
-    from ofdpath.gcode import write_program
+    from ofdpath.machine.gcode import write_program
 
     res, tp = plan_result, plan_result.toolpath
     mesh, r = res.mesh, TOOL.radius_mm
@@ -41,8 +41,8 @@ def _program(plan_result, mode: str, **axis_kw):
 @pytest.fixture(scope="module")
 def demo_plan():
     from ofdpath.config import PlanConfig
-    from ofdpath.mesh import from_arrays
-    from ofdpath.pipeline import plan
+    from ofdpath.surface.mesh import from_arrays
+    from ofdpath.plan.pipeline import plan
 
     V, F = demo_surface(n=81)
     return plan(from_arrays(V, F, name="demo"), PlanConfig(verify=False, collision_check=False))
@@ -50,7 +50,7 @@ def demo_plan():
 
 @pytest.mark.parametrize("mode", AXIS_MODES)
 def test_every_mode_verifies_without_gouge_on_demo(demo_plan, mode):
-    from ofdpath.verify import verify_program
+    from ofdpath.check.verify import verify_program
 
     axes, ref, link, program = _program(demo_plan, mode)
     v = verify_program(demo_plan.mesh, program, tool=TOOL, machine=MACHINE, samples=50_000)
@@ -130,7 +130,7 @@ def _wall_surface():
 
 
 def test_fixed_mode_reports_steep_wall_unreachable_instead_of_gouging():
-    from ofdpath.mesh import from_arrays
+    from ofdpath.surface.mesh import from_arrays
 
     V, F = _wall_surface()
     m = from_arrays(V, F)
@@ -151,7 +151,7 @@ def test_fixed_mode_reports_steep_wall_unreachable_instead_of_gouging():
 
 
 def test_indexed_mode_patches_cover_wall_and_retract_between():
-    from ofdpath.mesh import from_arrays
+    from ofdpath.surface.mesh import from_arrays
 
     V, F = _wall_surface()
     m = from_arrays(V, F)

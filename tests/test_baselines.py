@@ -4,12 +4,12 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from ofdpath import baselines as B
+from ofdpath.paths import baselines as B
 from ofdpath.config import PlanConfig, ToolConfig
 from ofdpath.errors import ConfigError
-from ofdpath.mesh import from_arrays
-from ofdpath.pipeline import make_tracks, plan
-from ofdpath.surfaces import height_field, plane
+from ofdpath.surface.mesh import from_arrays
+from ofdpath.plan.pipeline import make_tracks, plan
+from ofdpath.surface.builtin import height_field, plane
 
 SIZE = 20.0
 TOOL = ToolConfig(radius_mm=2.0, scallop_mm=0.1, feed_mm_s=35.0)
@@ -93,7 +93,7 @@ def test_iso_tracks_run_along_their_coordinate(toolpaths):
 
 @pytest.mark.parametrize("angle", [0.0, 30.0, 90.0, 135.0])
 def test_planar_tracks_lie_in_their_planes(flat, angle):
-    from ofdpath.tracks import WidthModel
+    from ofdpath.paths.tracks import WidthModel
 
     width = WidthModel(TOOL, flat.curvature, flat.mesh.F)
     tp = B.planar_tracks(flat.smap, width, angle)
@@ -115,7 +115,7 @@ def test_planar_spacing_follows_the_slope():
                         21, 21)
     cfg = PlanConfig(tool=TOOL, strategy="zigzag", angle_deg=0.0, verify=False)
     res = plan(from_arrays(V, F, name="ramp"), cfg)
-    from ofdpath.tracks import WidthModel
+    from ofdpath.paths.tracks import WidthModel
 
     tp = B.planar_tracks(res.smap, WidthModel(TOOL, res.curvature, res.mesh.F), 0.0)
     step = np.diff(np.sort(tp.meta["levels"]))

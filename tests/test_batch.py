@@ -13,13 +13,13 @@ import numpy as np
 import pytest
 
 import ofdpath.cli as cli
-from ofdpath import surfaces
+from ofdpath.surface import builtin as surfaces
 from ofdpath.batch import (STATUS_BAD_INPUT, STATUS_INTERNAL, STATUS_OK, WORKER_THREAD_ENV,
                            expand_inputs, part_names, run_batch, worker_pool)
 from ofdpath.commands.plan import write_plan_outputs
 from ofdpath.config import PlanConfig
 from ofdpath.errors import ConfigError
-from ofdpath.mesh import from_arrays, write_stl
+from ofdpath.surface.mesh import from_arrays, write_stl
 
 FAST = ["--verify-samples", "5000", "--quiet"]
 

@@ -212,7 +212,7 @@ def synthetic_report(out: Path) -> tuple[Path, list[str]]:
     """A report from synthetic arrays (no pipeline): a wavy sheet, a zigzag with links and a
     retract, tool axes, a compare table of four strategies."""
     from ofdpath.report.html import write_report
-    from ofdpath.surfaces import grid_faces
+    from ofdpath.surface.builtin import grid_faces
 
     n = 60
     x, y = np.meshgrid(np.linspace(-40, 40, n), np.linspace(-30, 30, n))
@@ -303,11 +303,11 @@ def test_synthetic_report_renders(browser, tmp_path):
 
 def test_demo_report_renders(browser, tmp_path):
     """The report of the real pipeline on the built-in surface."""
-    from ofdpath.mesh import from_arrays
-    from ofdpath.pipeline import plan
+    from ofdpath.surface.mesh import from_arrays
+    from ofdpath.plan.pipeline import plan
     from ofdpath.config import PlanConfig
     from ofdpath.report.outputs import write_report_files
-    from ofdpath.surfaces import demo_surface
+    from ofdpath.surface.builtin import demo_surface
 
     V, F = demo_surface()
     result = plan(from_arrays(V, F, name="<demo>"), PlanConfig(verify_samples=20_000))

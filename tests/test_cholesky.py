@@ -9,8 +9,10 @@ import pytest
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from ofdpath import cholesky, flatten
-from ofdpath.surfaces import grid_faces, sphere_cap
+from ofdpath.surface import cholesky
+
+from ofdpath.surface import flatten
+from ofdpath.surface.builtin import grid_faces, sphere_cap
 
 
 def _system(V, F):
@@ -116,7 +118,7 @@ if not DATA.exists():
                                   "nefertiti.off"])
 def test_every_shared_disk_flattens_alike_with_both_solvers(name):
     """Holes (beetle), irregular scans (19.stl, nefertiti): the multifrontal map is libigl's."""
-    from ofdpath.mesh import load_mesh
+    from ofdpath.surface.mesh import load_mesh
 
     path = DATA / name
     if not path.exists():

@@ -7,8 +7,8 @@ import pytest
 
 from ofdpath.cli import main
 from ofdpath.commands.compare import ROW_KEYS, improvement_pct, table_markdown
-from ofdpath.mesh import from_arrays, write_stl
-from ofdpath.surfaces import height_field
+from ofdpath.surface.mesh import from_arrays, write_stl
+from ofdpath.surface.builtin import height_field
 
 STRATS = ["iso-u", "iso-v", "iso-planar", "sfc", "offset"]
 

@@ -1,15 +1,15 @@
-"""Level-set contouring of the baselines (marching triangles, ofdpath.baselines._contours)."""
+"""Level-set contouring of the baselines (marching triangles, ofdpath.paths.baselines._contours)."""
 
 import numpy as np
 
-from ofdpath.baselines import _contours
+from ofdpath.paths.baselines import _contours
 
 
 class _Map:
     """The two attributes _contours reads, on a grid in UV."""
 
     def __init__(self, n=41, jitter=0.0, seed=0):
-        from ofdpath.surfaces import grid_faces
+        from ofdpath.surface.builtin import grid_faces
 
         x = np.linspace(-1.0, 1.0, n)
         X, Y = np.meshgrid(x, x, indexing="xy")

@@ -9,11 +9,11 @@ import pytest
 from hypothesis import given, settings, strategies as st
 from scipy.spatial import Delaunay
 
-from ofdpath import curvature
-from ofdpath.curvature import (Curvature, fitted_normals, interpolate, normal_curvature,
+from ofdpath.surface import curvature
+from ofdpath.surface.curvature import (Curvature, fitted_normals, interpolate, normal_curvature,
                                principal_curvature, shape_tensor, vertex_normals)
 from ofdpath.errors import MeshError
-from ofdpath.surfaces import cylinder_patch, height_field, plane, sphere_cap
+from ofdpath.surface.builtin import cylinder_patch, height_field, plane, sphere_cap
 
 COS3 = np.cos(np.radians(3.0))
 
@@ -428,8 +428,8 @@ def test_compiled_fit_equals_numpy_fit(monkeypatch):
     """The compiled quadric fits (used from _NUMBA_MIN vertices) give the numpy path's result:
     a jittered wavy grid, so both the fitted and the borrowed normals (valence-4 vertices)
     are exercised."""
-    import ofdpath.curvature as C
-    from ofdpath.surfaces import grid_faces
+    import ofdpath.surface.curvature as C
+    from ofdpath.surface.builtin import grid_faces
 
     rng = np.random.default_rng(3)
     n = 90

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from ofdpath.cli import main
-from ofdpath.fieldfile import save_field
-from ofdpath.moments import synthetic_field
+from ofdpath.field.fieldfile import save_field
+from ofdpath.field.moments import synthetic_field
 
 
 @pytest.fixture()

@@ -9,10 +9,10 @@ import pytest
 
 from ofdpath.config import ToolConfig
 from ofdpath.errors import ConfigError
-from ofdpath.field import (OrientationField, doubled_angle, grid_for, push_corners, rasterise,
+from ofdpath.field.raster import (OrientationField, doubled_angle, grid_for, push_corners, rasterise,
                            save)
-from ofdpath.flatten import SurfaceMap
-from ofdpath.surfaces import cylinder_patch, plane
+from ofdpath.surface.flatten import SurfaceMap
+from ofdpath.surface.builtin import cylinder_patch, plane
 
 
 
@@ -128,10 +128,10 @@ def test_push_corners_agrees_with_push_to_uv():
 
 
 def _cylinder_field(size=64):
-    from ofdpath.curvature import principal_curvature
-    from ofdpath.flatten import harmonic
-    from ofdpath.mesh import from_arrays
-    from ofdpath.ofd import optimal_feed
+    from ofdpath.surface.curvature import principal_curvature
+    from ofdpath.surface.flatten import harmonic
+    from ofdpath.surface.mesh import from_arrays
+    from ofdpath.field.ofd import optimal_feed
 
     mesh = from_arrays(*cylinder_patch(radius=10.0, axis="x", n_around=31, n_along=41))
     curv = principal_curvature(mesh.V, mesh.F, mesh.vertex_normals)
@@ -142,7 +142,7 @@ def _cylinder_field(size=64):
 
 
 def test_cylinder_field_is_coherent_and_saves(tmp_path):
-    from ofdpath.fieldfile import load_field
+    from ofdpath.field.fieldfile import load_field
 
     mesh, smap, of = _cylinder_field()
     # Around a convex bar the feed is one family: strongly coherent away from the rim.
@@ -168,7 +168,7 @@ def test_cylinder_field_is_coherent_and_saves(tmp_path):
 
 def test_field_command(tmp_path):
     from ofdpath.cli import main
-    from ofdpath.mesh import from_arrays, write_stl
+    from ofdpath.surface.mesh import from_arrays, write_stl
 
     stl = tmp_path / "bar.stl"
     write_stl(from_arrays(*cylinder_patch(radius=10.0, axis="x", n_around=21, n_along=31)), stl)

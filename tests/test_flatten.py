@@ -10,9 +10,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from ofdpath import flatten as fl
+from ofdpath.surface import flatten as fl
 from ofdpath.errors import ConfigError, MeshError
-from ofdpath.surfaces import grid_faces, plane, sphere_cap
+from ofdpath.surface.builtin import grid_faces, plane, sphere_cap
 
 DATA = Path("/work/shared/data")
 DISKS = ["nefertiti.off", "camelhead.off", "inspired_mesh.obj", "19.stl"]
@@ -62,7 +62,7 @@ def load_disk(name: str):
 @lru_cache(maxsize=None)
 def load_intake(name: str):
     """(V, F, outer loop) as the pipeline sees them: through ``mesh.load_mesh``."""
-    mesh = pytest.importorskip("ofdpath.mesh")
+    mesh = pytest.importorskip("ofdpath.surface.mesh")
     m = mesh.load_mesh(DATA / name)
     return m.V, m.F, m.boundary_loops[0]
 

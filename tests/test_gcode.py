@@ -13,8 +13,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from ofdpath import gcode as G
-from ofdpath import kinematics as K
+from ofdpath.machine import gcode as G
+from ofdpath.machine import kinematics as K
 from ofdpath.errors import ProgramError
 
 RS274 = shutil.which("rs274") or ("/usr/bin/rs274" if shutil.os.path.exists("/usr/bin/rs274")

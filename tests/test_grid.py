@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from ofdpath import grid as G
+from ofdpath.paths import grid as G
 from ofdpath.errors import ConfigError
 
 

@@ -10,8 +10,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ofdpath import cli, surfaces
-from ofdpath.mesh import Mesh, write_stl
+from ofdpath import cli
+
+from ofdpath.surface import builtin as surfaces
+from ofdpath.surface.mesh import Mesh, write_stl
 
 DATA = Path("/work/shared/data")
 needs_data = pytest.mark.skipif(not DATA.is_dir(), reason="shared test meshes not present")

@@ -4,13 +4,13 @@ import numpy as np
 import pytest
 from scipy.spatial import Delaunay
 
-from ofdpath import isoscallop as S
+from ofdpath.paths import isoscallop as S
 from ofdpath.config import PlanConfig, ToolConfig
 from ofdpath.errors import ConfigError
-from ofdpath.mesh import from_arrays
-from ofdpath.ofd import strip_width
-from ofdpath.pipeline import auto_candidates, make_tracks, plan
-from ofdpath.surfaces import plane, sphere_cap
+from ofdpath.surface.mesh import from_arrays
+from ofdpath.field.ofd import strip_width
+from ofdpath.plan.pipeline import auto_candidates, make_tracks, plan
+from ofdpath.surface.builtin import plane, sphere_cap
 
 TOOL = ToolConfig(radius_mm=2.0, scallop_mm=0.1, feed_mm_s=35.0)
 W_FLAT = float(np.sqrt(8 * 0.1 * 2.0))
@@ -181,7 +181,7 @@ class _P:
 def _adapt(monkeypatch, start, trials):
     from types import SimpleNamespace
 
-    from ofdpath import pipeline
+    from ofdpath.plan import pipeline
 
     monkeypatch.setattr(S, "local_factors", lambda V, F, v, **kw: np.ones(len(F)))
     seq = iter(trials)
@@ -215,11 +215,11 @@ def test_narrowest_width_on_a_cylinder(concave):
     # Across the axis the curvature is ∓1/R, along it 0: the narrowest strip of the convex bar
     # is eq 2.1 at -1/R (narrower than flat), of the concave half-pipe the flat one (0 along
     # the axis), whatever direction the faces' tangent basis starts from.
-    from ofdpath.baselines import _face_centres
-    from ofdpath.curvature import principal_curvature
-    from ofdpath.flatten import SurfaceMap
-    from ofdpath.surfaces import cylinder_patch
-    from ofdpath.tracks import WidthModel
+    from ofdpath.paths.baselines import _face_centres
+    from ofdpath.surface.curvature import principal_curvature
+    from ofdpath.surface.flatten import SurfaceMap
+    from ofdpath.surface.builtin import cylinder_patch
+    from ofdpath.paths.tracks import WidthModel
 
     R = 8.0
     m = from_arrays(*cylinder_patch(radius=R, concave=concave, axis="y"), name="cyl")

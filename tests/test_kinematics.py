@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from ofdpath import kinematics as K
+from ofdpath.machine import kinematics as K
 from ofdpath.errors import MachineError
 
 
@@ -516,7 +516,7 @@ def test_axis_tol_leaves_exact_points_exact():
 def test_taut_string_is_the_shortest_path_through_the_tube(seed):
     from scipy.optimize import minimize
 
-    from ofdpath.kinematics import taut_string
+    from ofdpath.machine.kinematics import taut_string
 
     rng = np.random.default_rng(seed)
     n = 30
@@ -541,7 +541,7 @@ def test_taut_string_is_the_shortest_path_through_the_tube(seed):
 
 def test_taut_string_keeps_a_feasible_rate_runs_apart_and_compiled_equals_python():
     from ofdpath import _jit
-    from ofdpath.kinematics import _taut_py, taut_string
+    from ofdpath.machine.kinematics import _taut_py, taut_string
 
     # A staircase wanted path (90 deg steps every 10 mm) in a +-50 deg tube, two runs. The
     # string's steepest slope is the least any path through the tube can keep: the largest

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from ofdpath import surfaces
+from ofdpath.surface import builtin as surfaces
 from ofdpath.errors import ConfigError, MeshError
-from ofdpath.mesh import Mesh, from_arrays, inspect_report, load_mesh, place_on_table, write_stl
+from ofdpath.surface.mesh import Mesh, from_arrays, inspect_report, load_mesh, place_on_table, write_stl
 
 DATA = Path("/work/shared/data")
 needs_data = pytest.mark.skipif(not DATA.is_dir(), reason="shared test meshes not present")
@@ -508,6 +508,6 @@ def test_inspect_report_keys():
 def test_doctests():
     import doctest
 
-    import ofdpath.mesh
+    import ofdpath.surface.mesh
 
-    assert doctest.testmod(ofdpath.mesh).failed == 0
+    assert doctest.testmod(ofdpath.surface.mesh).failed == 0

@@ -1,4 +1,4 @@
-"""Moment invariants and pattern detection (ofdpath.moments) and field files (ofdpath.fieldfile)."""
+"""Moment invariants and pattern detection (ofdpath.field.moments) and field files (ofdpath.field.fieldfile)."""
 
 from __future__ import annotations
 
@@ -9,8 +9,8 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from ofdpath.errors import FieldError
-from ofdpath.fieldfile import load_field, save_field
-from ofdpath.moments import (PATTERNS, detect, detection_map, doubled_field, invariants,
+from ofdpath.field.fieldfile import load_field, save_field
+from ofdpath.field.moments import (PATTERNS, detect, detection_map, doubled_field, invariants,
                              sliding_moments, synthetic_field, window_moments, window_side)
 
 # ---------------------------------------------------------------------------------------------

@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 
 from ofdpath.config import ToolConfig
 from ofdpath.errors import ConfigError
-from ofdpath.ofd import FeedField, optimal_feed, strip_width, tool_fits
+from ofdpath.field.ofd import FeedField, optimal_feed, strip_width, tool_fits
 
 TOOL = ToolConfig(radius_mm=2.0, scallop_mm=0.1, feed_mm_s=35.0)
 
@@ -172,8 +172,8 @@ def test_more_directions_same_answer():
 
 @pytest.mark.parametrize("concave", [False, True])
 def test_meshed_cylinder_with_estimated_curvature(concave):
-    from ofdpath.curvature import principal_curvature
-    from ofdpath.surfaces import cylinder_patch
+    from ofdpath.surface.curvature import principal_curvature
+    from ofdpath.surface.builtin import cylinder_patch
 
     V, F = cylinder_patch(radius=10.0, concave=concave, axis="x")
     curv = principal_curvature(V, F)
@@ -191,7 +191,7 @@ def test_meshed_cylinder_with_estimated_curvature(concave):
 
 
 def _machine_toml(tmp_path, rotary_deg_s: float):
-    from ofdpath.kinematics import load_machine
+    from ofdpath.machine.kinematics import load_machine
 
     p = tmp_path / f"m{rotary_deg_s:g}.toml"
     p.write_text(
@@ -206,7 +206,7 @@ def _machine_toml(tmp_path, rotary_deg_s: float):
 
 @pytest.mark.parametrize("rotary, along_axis", [(0.5, True), (1e5, False)])
 def test_kinematic_mode_on_a_convex_bar(tmp_path, rotary, along_axis):
-    pytest.importorskip("ofdpath.timing")
+    pytest.importorskip("ofdpath.machine.timing")
     machine = _machine_toml(tmp_path, rotary)
     pts, curv, axis, around = cylinder_x(10.0, concave=False, n=12)
     pts = pts - [0.0, 0.0, pts[:, 2].min()]            # on the table: bottom centre at the pivot
@@ -230,8 +230,8 @@ def test_kinematic_needs_points():
 
 
 def test_kinematic_linear_model_matches_direct_steps(tmp_path):
-    pytest.importorskip("ofdpath.timing")
-    from ofdpath.ofd import _KinematicModel, kinematic_feed
+    pytest.importorskip("ofdpath.machine.timing")
+    from ofdpath.field.ofd import _KinematicModel, kinematic_feed
 
     machine = _machine_toml(tmp_path, 20.0)
     pts, curv, _, _ = cylinder_x(10.0, concave=False, n=8)

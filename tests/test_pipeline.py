@@ -10,9 +10,9 @@ import pytest
 
 from ofdpath.cli import main
 from ofdpath.config import PlanConfig, ToolConfig
-from ofdpath.mesh import from_arrays, load_mesh
-from ofdpath.pipeline import plan, sharp_corners
-from ofdpath.surfaces import demo_surface, sphere_cap
+from ofdpath.surface.mesh import from_arrays, load_mesh
+from ofdpath.plan.pipeline import plan, sharp_corners
+from ofdpath.surface.builtin import demo_surface, sphere_cap
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 if not DATA.exists():
@@ -21,8 +21,8 @@ RS274 = shutil.which("rs274")
 
 
 def _check_program(result, tmp_path):
-    from ofdpath.gcode import read_program
-    from ofdpath.kinematics import fk
+    from ofdpath.machine.gcode import read_program
+    from ofdpath.machine.kinematics import fk
 
     r = result.config.tool.radius_mm
     moves = read_program(result.program, result.machine)
@@ -140,8 +140,8 @@ def test_slack_widens_spacing_while_the_simulation_meets_the_bar():
     """Iso-planar keeps the gap between neighbouring planes within 0.95 x the narrowest strip
     width along them; on a wavy height field nearly every sample ends within h, so plan widens
     the spacing while the simulation still meets the bar, and writes the faster program."""
-    from ofdpath.pipeline import SCALLOP_OK_BAR, WIDEN_FACTORS
-    from ofdpath.surfaces import height_field
+    from ofdpath.plan.pipeline import SCALLOP_OK_BAR, WIDEN_FACTORS
+    from ofdpath.surface.builtin import height_field
 
     V, F = height_field(lambda x, y: 8 * np.sin(x / 9) * np.cos(y / 13), (0, 50), (0, 50), 81, 81)
     mesh = from_arrays(V, F, name="wave")
@@ -159,7 +159,7 @@ def test_slack_widens_spacing_while_the_simulation_meets_the_bar():
 def test_plane_keeps_the_strip_width():
     """On a plane eq 2.1 is exact: 5 % wider planes leave more than h on over 0.5 % of the
     samples, so the widening is tried and refused."""
-    from ofdpath.surfaces import plane
+    from ofdpath.surface.builtin import plane
 
     V, F = plane(40.0, 41)
     res = plan(from_arrays(V, F, name="plane"), PlanConfig(strategy="iso-planar", verify_samples=20000))
@@ -192,7 +192,7 @@ def test_a_gouging_program_is_never_written(tmp_path, capsys, monkeypatch):
 
     import trimesh
 
-    import ofdpath.verify as verify
+    import ofdpath.check.verify as verify
 
     real = verify.verify_program
 
@@ -222,7 +222,7 @@ def test_spread_table_turn_is_used_on_a_steep_cap_and_dropped_if_it_leaves_the_r
     """Rings round a cap whose rim is 75 deg steep: min-rotation must tilt the tool there
     (cone 60 deg), and spreading C keeps both bars. Should the spread axes ever leave the
     tilt range, the program is planned with the plain ones instead of failing."""
-    from ofdpath import orient
+    from ofdpath.machine import axis as orient
 
     cfg = PlanConfig(strategy="contour", verify_samples=20000)
     spread = plan(_steep_cap(), cfg)

@@ -12,9 +12,9 @@ import pytest
 
 from ofdpath.config import PlanConfig
 from ofdpath.errors import ConfigError
-from ofdpath.field import OrientationField
-from ofdpath.moments import synthetic_field
-from ofdpath.regions import Region, plan_regions, segment, submesh_map
+from ofdpath.field.raster import OrientationField
+from ofdpath.field.moments import synthetic_field
+from ofdpath.paths.regions import Region, plan_regions, segment, submesh_map
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from test_tracks import _check_toolpath, _coverage_ratio  # noqa: E402
@@ -100,9 +100,10 @@ def trough_dome(x, y):
 
 @lru_cache(maxsize=None)
 def _analysed():
-    from ofdpath import pipeline, surfaces
-    from ofdpath.kinematics import load_machine
-    from ofdpath.mesh import from_arrays, place_on_table
+    from ofdpath.plan import pipeline
+    from ofdpath.surface import builtin as surfaces
+    from ofdpath.machine.kinematics import load_machine
+    from ofdpath.surface.mesh import from_arrays, place_on_table
 
     V, F = surfaces.height_field(trough_dome, (-50.0, 50.0), (-30.0, 30.0), 101, 61)
     cfg = PlanConfig(verify_samples=20000)
@@ -120,7 +121,7 @@ def test_trough_dome_splits_at_the_blend():
     assert sh, [r.pattern for r in regs]
     # The shear region is the trough: its faces lie left of the blend (part x < 0 mm, the
     # part being centred on the pivot) and its feed runs along the trough axis (3D y).
-    from ofdpath.regions import _face_labels
+    from ofdpath.paths.regions import _face_labels
 
     lab = _face_labels(res.smap, res.field, regs)
     k = regs.index(sh[0])
@@ -155,7 +156,7 @@ def _border_ratio(res, regs, tp, n_samples=20000, seed=1, union=False):
 
     from scipy.spatial import cKDTree
 
-    from ofdpath.regions import _face_labels
+    from ofdpath.paths.regions import _face_labels
     from test_tracks import _cut_polyline
 
     sm = res.smap

@@ -1,13 +1,13 @@
-"""Rest passes through the samples a simulation left above h (ofdpath.repair)."""
+"""Rest passes through the samples a simulation left above h (ofdpath.paths.rest)."""
 
 import numpy as np
 
 from ofdpath.config import PlanConfig
-from ofdpath.mesh import from_arrays
-from ofdpath.pipeline import SCALLOP_OK_BAR, _Stages, make_tracks, plan, realise
-from ofdpath.repair import hilbert_rank, rest_points, with_rest_pass
-from ofdpath.surfaces import plane
-from ofdpath.verify import verify_program
+from ofdpath.surface.mesh import from_arrays
+from ofdpath.plan.pipeline import SCALLOP_OK_BAR, _Stages, make_tracks, plan, realise
+from ofdpath.paths.rest import hilbert_rank, rest_points, with_rest_pass
+from ofdpath.surface.builtin import plane
+from ofdpath.check.verify import verify_program
 
 
 def test_hilbert_rank_keeps_neighbours_close():
@@ -73,7 +73,7 @@ def test_the_tracks_plot_says_a_rest_pass_is_included(tmp_path, monkeypatch):
 
 
 def test_enough_stretches_takes_the_densest_stretches_until_the_need_is_met():
-    from ofdpath.repair import STRETCH_POINTS, _enough_stretches
+    from ofdpath.paths.rest import STRETCH_POINTS, _enough_stretches
 
     # Three spots 10 mm apart, in cut order: 5 points holding 10 samples each, 2 holding 20,
     # 10 holding 2 (longer than a stretch: cut in two).

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from ofdpath.report import html as rh
-from ofdpath.surfaces import grid_faces
+from ofdpath.surface.builtin import grid_faces
 
 
 def sheet(n: int = 40, size: float = 50.0):

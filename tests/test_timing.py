@@ -9,8 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from ofdpath import kinematics as K
-from ofdpath import timing as T
+from ofdpath.machine import kinematics as K
+from ofdpath.machine import timing as T
 
 HAAS = K.load_machine("haas-vf2tr")
 

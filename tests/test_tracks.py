@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from ofdpath import surfaces
+from ofdpath.surface import builtin as surfaces
 from ofdpath.config import ToolConfig
 from ofdpath.errors import ConfigError
-from ofdpath.flatten import SurfaceMap
-from ofdpath.tracks import Toolpath, plan_tracks, predict_levels, family_from_grid, WidthModel
+from ofdpath.surface.flatten import SurfaceMap
+from ofdpath.paths.tracks import Toolpath, plan_tracks, predict_levels, family_from_grid, WidthModel
 
 TOOL = ToolConfig(radius_mm=2.0, scallop_mm=0.1)
 STL19 = Path("/work/shared/data/19.stl")
@@ -28,7 +28,7 @@ def _plane_map(size=50.0, n=41):
 
 @lru_cache(maxsize=None)
 def _cap(concave=False):
-    from ofdpath.curvature import principal_curvature
+    from ofdpath.surface.curvature import principal_curvature
 
     V, F = surfaces.sphere_cap(50.0, 40.0, 50, concave=concave)
     sm = SurfaceMap(V, F, V[:, :2])
@@ -37,7 +37,7 @@ def _cap(concave=False):
 
 @lru_cache(maxsize=None)
 def _demo():
-    from ofdpath.curvature import principal_curvature
+    from ofdpath.surface.curvature import principal_curvature
 
     V, F = surfaces.demo_surface(81)
     sm = SurfaceMap(V, F, V[:, :2])
@@ -143,7 +143,7 @@ def test_concave_bowl_rings_are_wider_than_flat():
 def test_prediction_is_not_quadratic_and_refine_only_bisects():
     # The refined levels are a superset-or-subset of the bisections of the predicted ones.
     sm, curv = _cap()
-    from ofdpath.grid import o_grid
+    from ofdpath.paths.grid import o_grid
 
     g = o_grid((0.0, 0.0), sm.boundary_uv[0], 9, 65)
     fam = family_from_grid(g, along="eta", reverse_s=True)
@@ -166,9 +166,9 @@ def test_demo_surface_is_covered(strategy):
 @pytest.mark.skipif(not STL19.exists(), reason="shared test mesh missing")
 @pytest.mark.parametrize("strategy", ["contour", "zigzag"])
 def test_crown_19_is_covered(strategy):
-    from ofdpath.curvature import principal_curvature
-    from ofdpath.flatten import harmonic
-    from ofdpath.mesh import load_mesh
+    from ofdpath.surface.curvature import principal_curvature
+    from ofdpath.surface.flatten import harmonic
+    from ofdpath.surface.mesh import load_mesh
 
     m = load_mesh(STL19)
     fl = harmonic(m.V, m.F, m.boundary_loops[0])
@@ -262,7 +262,7 @@ def test_hole_splits_tracks_and_is_never_entered():
         # No cutting move passes over the hole; fed links hug the (jagged) hole boundary and
         # may graze its corners by a small fraction of a strip, never cross it.
         import shapely
-        from ofdpath.tracks import domain_polygon
+        from ofdpath.paths.tracks import domain_polygon
         dom = domain_polygon(sm)
         for kind, tol in ((0, 1e-9), (1, 0.1 * TOOL.flat_strip_mm)):
             sel = np.flatnonzero(tp.link[1:] == kind)

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from ofdpath.config import ToolConfig
-from ofdpath.kinematics import load_machine
-from ofdpath.surfaces import cylinder_patch, height_field, plane
-from ofdpath.verify import (
+from ofdpath.machine.kinematics import load_machine
+from ofdpath.surface.builtin import cylinder_patch, height_field, plane
+from ofdpath.check.verify import (
     VerifyResult,
     boundary_distance,
     reachable_samples,
@@ -133,7 +133,7 @@ def test_tilted_axis_gives_the_same_scallop(flat, machine):
 
 def test_tilted_axis_on_a_bc_table_machine(flat):
     """The same check on the B-C table machine, joints built with its own coordinates."""
-    from ofdpath.kinematics import machine_coords, tool_axis
+    from ofdpath.machine.kinematics import machine_coords, tool_axis
 
     bc = load_machine("xyzbc-trt")
     V, F, N = flat
@@ -151,8 +151,8 @@ def test_tilted_axis_on_a_bc_table_machine(flat):
 
 
 def test_convex_cap_is_reachable_everywhere():
-    from ofdpath.mesh import from_arrays
-    from ofdpath.surfaces import sphere_cap
+    from ofdpath.surface.mesh import from_arrays
+    from ofdpath.surface.builtin import sphere_cap
 
     mesh = from_arrays(*sphere_cap(radius=15.0, half_angle_deg=50.0), name="cap")
     P, Nrm, _ = surface_samples(mesh.V, mesh.F, mesh.vertex_normals, 5000)
@@ -165,7 +165,7 @@ def test_convex_cap_is_reachable_everywhere():
 def test_concave_cylinder_tighter_than_the_ball_is_unreachable(machine):
     V, F = cylinder_patch(radius=1.5, length=20.0, half_angle_deg=70.0, n_around=41,
                           n_along=41, concave=True)
-    from ofdpath.mesh import from_arrays
+    from ofdpath.surface.mesh import from_arrays
 
     mesh = from_arrays(V, F, name="groove")
     P, Nrm, _ = surface_samples(mesh.V, mesh.F, mesh.vertex_normals, 5000)
@@ -181,7 +181,7 @@ def test_concave_cylinder_tighter_than_the_ball_is_unreachable(machine):
 def test_narrow_groove_is_unreachable():
     V, F = height_field(lambda x, y: -3.0 * np.exp(-(x / 0.5) ** 2), (-10, 10), (-10, 10),
                         161, 41)
-    from ofdpath.mesh import from_arrays
+    from ofdpath.surface.mesh import from_arrays
 
     mesh = from_arrays(V, F, name="groove")
     P, Nrm, _ = surface_samples(mesh.V, mesh.F, mesh.vertex_normals, 20000)
@@ -333,7 +333,7 @@ def test_json_has_exactly_the_spec_keys(flat, machine):
 
 def flat_program(machine, s: float = 1.0, dz: float = 0.0):
     """A G-code zigzag over the 20 x 20 plane written by gcode.write_program."""
-    from ofdpath.gcode import write_program
+    from ofdpath.machine.gcode import write_program
 
     J, _, ys = zigzag(s, z=dz)
     link = np.zeros(len(J), np.int8)
@@ -343,9 +343,9 @@ def flat_program(machine, s: float = 1.0, dz: float = 0.0):
 
 
 def test_end_to_end_through_gcode(flat, machine):
-    from ofdpath.gcode import read_program
-    from ofdpath.mesh import from_arrays
-    from ofdpath.verify import verify_program
+    from ofdpath.machine.gcode import read_program
+    from ofdpath.surface.mesh import from_arrays
+    from ofdpath.check.verify import verify_program
 
     V, F, _ = flat
     mesh = from_arrays(V, F, name="plane")
@@ -360,7 +360,7 @@ def test_end_to_end_through_gcode(flat, machine):
 
 
 def _stl(tmp_path, V, F):
-    from ofdpath.mesh import from_arrays, write_stl
+    from ofdpath.surface.mesh import from_arrays, write_stl
 
     path = tmp_path / "surface.stl"
     write_stl(from_arrays(V, F, name="plane"), path)
@@ -444,6 +444,6 @@ def test_ball_behind_a_thin_wall_is_no_gouge(machine):
     assert deep.max_gouge_mm == pytest.approx(0.05, abs=0.005)
     bottom = deep.counted & (deep.points[:, 2] < -0.3)
     assert np.all(~np.isfinite(deep.residual[bottom]) | (deep.residual[bottom] >= -1e-9))
-    from ofdpath.verify import wall_thickness
+    from ofdpath.check.verify import wall_thickness
     t = wall_thickness(V, F, deep.points[:50], deep.normals[:50], upper_mm=2.0)
     assert np.allclose(t, 0.6, atol=1e-6)

@@ -1,9 +1,9 @@
 """`ofdpath compare MESH`: auto and every baseline on identical settings (the paper's Tables 3, 5).
 
 Every row goes through the same stages (tracks -> tool axes -> kinematics -> time -> G-code ->
-verification, :func:`ofdpath.pipeline.realise`); a baseline that misses the scallop bar is
+verification, :func:`ofdpath.plan.pipeline.realise`); a baseline that misses the scallop bar is
 repaired the way ``plan`` repairs its own program (spacing tightened by
-:data:`ofdpath.pipeline.REPAIR_FACTORS`), so every row is compared at the same quality.
+:data:`ofdpath.plan.pipeline.REPAIR_FACTORS`), so every row is compared at the same quality.
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ def run_baseline(result, strategy: str, *, verify: bool, timings: dict | None = 
     With ``verify`` the program is simulated and, if it misses the scallop bar, planned again
     with the spacing tightened (as ``plan`` does). Returns ``(Program, notes)``.
     """
-    from ofdpath.pipeline import _Stages, make_tracks, realise, settle_spacing
+    from ofdpath.plan.pipeline import _Stages, make_tracks, realise, settle_spacing
 
     stage = _Stages(timings if timings is not None else {}, None)
     with stage("tracks"):
@@ -44,7 +44,7 @@ def run_baseline(result, strategy: str, *, verify: bool, timings: dict | None = 
 
 def run_axis_mode(result, mode: str, *, verify: bool, timings: dict | None = None):
     """Auto's own tracks with another tool-axis mode (``normal``, ``fixed``, ``indexed``)."""
-    from ofdpath.pipeline import _Stages, realise
+    from ofdpath.plan.pipeline import _Stages, realise
 
     auto = result.chosen
     stage = _Stages(timings if timings is not None else {}, None)
@@ -64,7 +64,7 @@ def compare(mesh, config, strategies, *, progress=None, axis_modes=AXIS_ROWS) ->
     programs : list of pipeline.Program, the auto program first
     rows : list of dict, the compare.json rows (``improvement_pct`` of auto over each row)
     """
-    from ofdpath.pipeline import plan
+    from ofdpath.plan.pipeline import plan
 
     t0 = time.perf_counter()
     result = plan(mesh, config, progress=progress)
@@ -184,7 +184,7 @@ def plot_times(rows: list[dict], path: Path) -> None:
 
 def write_compare_outputs(result, progs, rows, out_dir) -> Path:
     """``<strategy>.nc`` per row, surface.stl, compare.json, compare.md, compare.png."""
-    from ofdpath.mesh import write_stl
+    from ofdpath.surface.mesh import write_stl
     from ofdpath.outputs import Outputs
 
     out_dir = Path(out_dir)
@@ -202,7 +202,7 @@ def write_compare_outputs(result, progs, rows, out_dir) -> Path:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ofdpath.baselines import BASELINES
+    from ofdpath.paths.baselines import BASELINES
     from ofdpath.cli import load_mesh_from_args
     from ofdpath.commands.plan import config_from_args, progress_printer
 
@@ -215,8 +215,8 @@ def run(args: argparse.Namespace) -> int:
 
     check_out_dir(args.out)
     if args.mesh == "demo" and not Path(args.mesh).exists():
-        from ofdpath.mesh import from_arrays
-        from ofdpath.surfaces import demo_surface
+        from ofdpath.surface.mesh import from_arrays
+        from ofdpath.surface.builtin import demo_surface
 
         V, F = demo_surface()
         mesh = from_arrays(V, F, name="<built-in demo surface>", units=args.units,
@@ -244,7 +244,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def register(sub) -> None:
-    from ofdpath.baselines import BASELINES
+    from ofdpath.paths.baselines import BASELINES
     from ofdpath.commands.plan import add_plan_options
 
     p = sub.add_parser("compare", help="auto and every baseline on identical settings",

@@ -7,8 +7,8 @@ import argparse
 
 def run(args: argparse.Namespace) -> int:
     from ofdpath.commands.plan import execute
-    from ofdpath.mesh import from_arrays
-    from ofdpath.surfaces import demo_surface
+    from ofdpath.surface.mesh import from_arrays
+    from ofdpath.surface.builtin import demo_surface
 
     V, F = demo_surface()
     return execute(args, from_arrays(V, F, name="<built-in demo surface>"))

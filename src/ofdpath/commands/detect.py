@@ -27,8 +27,8 @@ def register(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ofdpath.fieldfile import load_field
-    from ofdpath.moments import detect
+    from ofdpath.field.fieldfile import load_field
+    from ofdpath.field.moments import detect
 
     if not (math.isfinite(args.window_frac) and 0.0 < args.window_frac <= 1.0):
         raise ConfigError(f"--window-frac must be in (0, 1], got {args.window_frac}")

@@ -37,7 +37,7 @@ def _angle_err_deg(a: float, b: float, period: float = 180.0) -> float:
 def sample_params(kind: str, size: int, rng: np.random.Generator, index: int,
                   window_frac: float = 2.0 / 3.0) -> dict:
     """Random parameters of one bench sample (the keyword arguments of ``synthetic_field``)."""
-    from ofdpath.moments import window_side
+    from ofdpath.field.moments import window_side
 
     side = window_side((size, size), window_frac)
     c0 = (size - 1) / 2.0
@@ -67,7 +67,7 @@ def run_bench(*, samples: int = 50, sigmas=(0.2, 0.3, 0.4), size: int = 128, see
         "confusions": {pattern: count}, "alpha_err_deg_max" | "beta_err_deg_max" |
         "centre_err_cells_max", "time_ms_per_field"}]}``.
     """
-    from ofdpath.moments import detect, synthetic_field
+    from ofdpath.field.moments import detect, synthetic_field
 
     rows = []
     for sigma in sigmas:
@@ -117,7 +117,7 @@ def sample_point_distances(*, size: int = 128, sigma: float = 0.2, seed: int = 0
     The sample points are the window centres at the field centre and at ±1/8 of the field side
     diagonally and horizontally from it.
     """
-    from ofdpath.moments import PATTERNS, detection_map, synthetic_field
+    from ofdpath.field.moments import PATTERNS, detection_map, synthetic_field
 
     rng = np.random.default_rng([seed, 99])
     c = (size - 1) // 2
@@ -173,7 +173,7 @@ def format_table(res: dict) -> str:
 
 
 def format_points(pts: dict, sigma: float) -> str:
-    from ofdpath.moments import PATTERNS
+    from ofdpath.field.moments import PATTERNS
 
     lines = [f"Distances ||M - M0|| at 4 sample points (Table 2/4 style), sigma={sigma:g}"]
     for kind, rows in pts.items():

@@ -40,12 +40,12 @@ def register(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ofdpath.curvature import principal_curvature
+    from ofdpath.surface.curvature import principal_curvature
     from ofdpath.errors import ConfigError
-    from ofdpath.field import rasterise, save
-    from ofdpath.flatten import SurfaceMap, harmonic
-    from ofdpath.mesh import place_on_table
-    from ofdpath.ofd import optimal_feed
+    from ofdpath.field.raster import rasterise, save
+    from ofdpath.surface.flatten import SurfaceMap, harmonic
+    from ofdpath.surface.mesh import place_on_table
+    from ofdpath.field.ofd import optimal_feed
 
     if not (16 <= args.size <= 4096):
         raise ConfigError(f"--size: {args.size!r} must be between 16 and 4096")
@@ -54,7 +54,7 @@ def run(args: argparse.Namespace) -> int:
     tool = tool_config(args)
     machine = None
     if args.ofd == "kinematic":
-        from ofdpath.kinematics import load_machine
+        from ofdpath.machine.kinematics import load_machine
 
         machine = load_machine(args.machine)
     mesh = place_on_table(load_mesh_from_args(args, args.mesh))
@@ -63,7 +63,7 @@ def run(args: argparse.Namespace) -> int:
     feed = optimal_feed(curv, tool=tool, mode=args.ofd, points=V, machine=machine)
     method = args.flatten
     if method == "auto":
-        from ofdpath.pipeline import choose_flatten
+        from ofdpath.plan.pipeline import choose_flatten
 
         method = choose_flatten(mesh)
     boundary = "square" if method == "harmonic-square" else "circle"

@@ -24,7 +24,7 @@ def register(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ofdpath.mesh import _inspect
+    from ofdpath.surface.mesh import _inspect
 
     mesh = load_mesh_from_args(args, args.mesh)
     rep, curv, flat = _inspect(mesh)

@@ -12,7 +12,7 @@ from ofdpath.cli import add_machine_options, add_mesh_options, add_tool_options,
 
 def add_plan_options(p: argparse.ArgumentParser) -> None:
     from ofdpath.config import FLATTEN_METHODS, OFD_MODES, STRATEGIES
-    from ofdpath.orient import AXIS_MODES
+    from ofdpath.machine.axis import AXIS_MODES
 
     add_mesh_options(p)
     add_tool_options(p)
@@ -87,7 +87,7 @@ def write_plan_outputs(result, out_dir: str | Path, *, progress=None) -> Path:
     """toolpath.nc, plan.json, cc.csv, surface.stl and plots, staged and moved into place."""
     import numpy as np
 
-    from ofdpath.mesh import write_stl
+    from ofdpath.surface.mesh import write_stl
     from ofdpath.outputs import Outputs
 
     out_dir = Path(out_dir)
@@ -131,9 +131,9 @@ def print_summary(result, out_dir: Path) -> None:
 
 def execute(args: argparse.Namespace, mesh) -> int:
     """Plan ``mesh`` with the options of ``args``, write the outputs and print the summary."""
-    from ofdpath.pipeline import plan
+    from ofdpath.plan.pipeline import plan
 
-    from ofdpath.mesh import INTAKE_OPTIONS
+    from ofdpath.surface.mesh import INTAKE_OPTIONS
     from ofdpath.outputs import check_out_dir
     from ofdpath.progress import progress_from_args
 
@@ -144,7 +144,7 @@ def execute(args: argparse.Namespace, mesh) -> int:
         result.intake_options = {dest: getattr(args, dest) for dest in INTAKE_OPTIONS.values()}
         out_dir = write_plan_outputs(result, args.out, progress=progress)
     if args.save_field:
-        from ofdpath.field import save
+        from ofdpath.field.raster import save
 
         save(result.field, args.save_field)
     if args.json:

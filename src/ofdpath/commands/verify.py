@@ -34,9 +34,9 @@ def register(subparsers) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from ofdpath.errors import ConfigError, ProgramError
-    from ofdpath.gcode import read_program
-    from ofdpath.kinematics import load_machine
-    from ofdpath.verify import verify_program
+    from ofdpath.machine.gcode import read_program
+    from ofdpath.machine.kinematics import load_machine
+    from ofdpath.check.verify import verify_program
 
     if args.samples < 1:
         raise ConfigError(f"--samples: must be a positive integer, got {args.samples}")

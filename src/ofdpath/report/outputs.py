@@ -175,7 +175,7 @@ def write_report_files(result, out: Any, *, compare: Sequence[Mapping] | None = 
 
     Parameters
     ----------
-    result : ofdpath.pipeline.Plan
+    result : ofdpath.plan.pipeline.Plan
     out : Outputs or str or Path
         Staging area (``out.path(name)``) or a directory.
     compare : compare.json rows, optional (adds the compare table, chart and compare.png).
@@ -227,7 +227,7 @@ def write_compare_report(rows: Sequence[Mapping], out: Any, *, plan=None,
     ----------
     rows : compare.json rows, one per strategy.
     out : Outputs or str or Path
-    plan : ofdpath.pipeline.Plan, optional
+    plan : ofdpath.plan.pipeline.Plan, optional
         The auto plan: when given, the page also holds its 3D view and every plot of
         :func:`write_report_files`.
     summary : dict, optional

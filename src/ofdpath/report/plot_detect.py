@@ -20,7 +20,7 @@ def plot_detection(vx, vy, mask, det, path: str | Path, *, title: str | None = N
     vx, vy : (H, W) float
         Orientation field (row = y, column = x).
     mask : (H, W) bool or None
-    det : ofdpath.moments.Detection
+    det : ofdpath.field.moments.Detection
         With ``map_pattern`` (call ``detect(..., with_map=True)``).
     path : str or Path
         PNG to write.
@@ -33,7 +33,7 @@ def plot_detection(vx, vy, mask, det, path: str | Path, *, title: str | None = N
     from matplotlib.colors import ListedColormap
     from matplotlib.patches import Patch, Rectangle
 
-    from ofdpath.moments import PATTERNS
+    from ofdpath.field.moments import PATTERNS
 
     vx = np.asarray(vx, dtype=float)
     vy = np.asarray(vy, dtype=float)

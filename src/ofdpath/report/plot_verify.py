@@ -11,7 +11,7 @@ MAX_POINTS = 150000
 
 
 def plot_verify(result, path: str | Path, *, title: str = "", gouge_tol_mm: float = 0.01) -> Path:
-    """Write a PNG of the residual heights of a :class:`~ofdpath.verify.VerifyResult`.
+    """Write a PNG of the residual heights of a :class:`~ofdpath.check.verify.VerifyResult`.
 
     Samples are drawn in part XY (mm), coloured by residual height from 0 to 2h (values
     above are drawn at the cap colour); unreachable samples are grey, uncut samples black,

@@ -213,7 +213,7 @@ def boundary_distance(V: FloatArray, F: IntArray, P: FloatArray, *, upper_mm: fl
 
 
 def _aabb(V: FloatArray, F: IntArray):
-    from ofdpath.proximity import MeshDistance
+    from ofdpath.surface.proximity import MeshDistance
 
     return MeshDistance(V, F)
 
@@ -268,7 +268,7 @@ def _subdivide(machine, j0: FloatArray, j1: FloatArray, *, radius_mm: float, tol
 
 
 def _centres(machine, J: FloatArray, radius_mm: float) -> tuple[FloatArray, FloatArray]:
-    from ofdpath.kinematics import fk
+    from ofdpath.machine.kinematics import fk
 
     tip, axis = fk(machine, J)
     tip = np.asarray(tip, float)
@@ -448,7 +448,7 @@ def wall_thickness(V: FloatArray, F: IntArray, P: FloatArray, normals: FloatArra
                    upper_mm: float) -> FloatArray:
     """Thickness of the part below each sample: the distance along ``-n`` to the next
     crossing of the surface (the far side of a thin wall or sheet), at most ``upper_mm``."""
-    from ofdpath.proximity import ray_mesh
+    from ofdpath.surface.proximity import ray_mesh
 
     mesh = ray_mesh(V, F)
     out = np.full(len(P), float(upper_mm))
@@ -669,7 +669,7 @@ def verify_program(mesh, program, *, tool, machine, samples: int = 200000, seed:
     mesh : Mesh
         The design surface as planned (part coordinates, e.g. ``surface.stl`` of a plan).
     program : str or Moves
-        Program text (read with :func:`ofdpath.gcode.read_program`) or an object with
+        Program text (read with :func:`ofdpath.machine.gcode.read_program`) or an object with
         ``joints (M, 5)`` and ``rapid (M,)``.
     tool, machine, samples, seed, **kwargs
         As :func:`verify_moves`.
@@ -677,7 +677,7 @@ def verify_program(mesh, program, *, tool, machine, samples: int = 200000, seed:
         Names the program in error messages.
     """
     if isinstance(program, str):
-        from ofdpath.gcode import read_program
+        from ofdpath.machine.gcode import read_program
 
         moves = read_program(program, machine, name=name)
     else:

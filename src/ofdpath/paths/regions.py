@@ -6,12 +6,12 @@ field grid into regions and :func:`plan_regions` plans and joins their tracks.
 
 Segmentation by model fitting
 -----------------------------
-1. *Proposals.* The per-window classification of :func:`ofdpath.moments.detection_map` with a
+1. *Proposals.* The per-window classification of :func:`ofdpath.field.moments.detection_map` with a
    smaller window (``window_frac``, default 1/3) gives candidate templates: every connected
    set of windows that match shear within ζ proposes a shear of angle ``arg(Σ f)/2`` over the set;
    every centred template (curl, star, spiral) whose best window lies within ``PROPOSE_ZETA``
    proposes its singularity, placed at the peak of the centre moment ``|κ|`` (as
-   :func:`ofdpath.moments.detect`) among the windows nearest that template. Near-duplicates
+   :func:`ofdpath.field.moments.detect`) among the windows nearest that template. Near-duplicates
    are merged (shear angles within ``MERGE_ALPHA_DEG``, centres within half a window).
 2. *Assignment.* Each model k predicts a doubled field ``g_k`` at every cell (shear
    ``e^{2iα}``, star ``e^{2iφ}``, curl ``−e^{2iφ}``, spiral ``e^{2i(φ+β)}``, φ the polar angle
@@ -21,7 +21,7 @@ Segmentation by model fitting
    separates a curl from a shear far from the curl's centre, where the two agree locally.
 3. *Cleaning.* A mode filter, then connected components: those smaller than
    ``min_area_frac`` of the domain are emptied and refilled from the nearest kept component.
-4. *Per region.* :func:`ofdpath.moments.detect` runs again on each region's own masked field
+4. *Per region.* :func:`ofdpath.field.moments.detect` runs again on each region's own masked field
    (cropped to the region's bounding box, so that the paper's 2/3 window is relative to the
    region) for the region's pattern, α and centre.
 
@@ -30,7 +30,7 @@ Planning
 Each region's faces are those whose UV centroid falls in it, grown by a band of half a strip
 (plus one face) into the neighbours so that the tracks of neighbouring regions overlap and
 leave no gap at the border. The sub-mesh keeps the full mesh's UV (neighbours meet), is
-planned with :func:`ofdpath.tracks.plan_tracks`, and the toolpaths are joined nearest region
+planned with :func:`ofdpath.paths.tracks.plan_tracks`, and the toolpaths are joined nearest region
 next with a retract between regions.
 """
 
@@ -136,7 +136,7 @@ def _proposals(f: np.ndarray, valid: BoolArray, mp: np.ndarray, md: np.ndarray,
                side: int, zeta: float) -> list[_Model]:
     from scipy import ndimage
 
-    from ofdpath.moments import PATTERNS, sliding_moments
+    from ofdpath.field.moments import PATTERNS, sliding_moments
 
     n_valid = int(valid.sum())
     out: list[_Model] = []
@@ -346,7 +346,7 @@ def segment(field, detection=None, *, min_area_frac: float = 0.15,
     list of Region
         Largest first; their masks partition the covered cells.
     """
-    from ofdpath.moments import ZETA, detection_map, doubled_field
+    from ofdpath.field.moments import ZETA, detection_map, doubled_field
 
     if not (0.0 < min_area_frac <= 1.0):
         raise ConfigError(f"min_area_frac: must be in (0, 1], got {min_area_frac!r}")
@@ -389,7 +389,7 @@ def segment(field, detection=None, *, min_area_frac: float = 0.15,
 
 
 def _region(field, mask: BoolArray, n_valid: int) -> Region:
-    from ofdpath.moments import detect
+    from ofdpath.field.moments import detect
 
     ys, xs = np.nonzero(mask)
     i0, i1, j0, j1 = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
@@ -454,7 +454,7 @@ def _edge_components(F: IntArray) -> IntArray:
 def _tidy_faces(F: IntArray, sel: BoolArray) -> BoolArray:
     """A face set whose boundary is a set of simple loops: the largest edge-connected piece,
     with the faces around pinch vertices (two boundary paths through one vertex) added."""
-    from ofdpath.flatten import _boundary_edges
+    from ofdpath.surface.flatten import _boundary_edges
 
     n = int(F.max()) + 1
     for _ in range(8):
@@ -480,7 +480,7 @@ def submesh_map(smap, faces: IntArray):
     sub : flatten.SurfaceMap
     used : (k,) int64 — full-mesh vertex of each sub-mesh vertex.
     """
-    from ofdpath.flatten import SurfaceMap
+    from ofdpath.surface.flatten import SurfaceMap
 
     F = smap.F[faces]
     used, inv = np.unique(F, return_inverse=True)
@@ -523,7 +523,7 @@ def plan_regions(result, regions: list[Region], *, width_fn=None, band_mm: float
     regions : list of Region
         From :func:`segment` on ``result.field``.
     width_fn : callable ``kappa -> w`` mm, optional
-        Strip-width override passed to :func:`ofdpath.tracks.plan_tracks`.
+        Strip-width override passed to :func:`ofdpath.paths.tracks.plan_tracks`.
     band_mm : float, optional
         How far each region's faces reach into its neighbours (default half the flat strip
         width plus the longest mesh edge), mm.
@@ -537,7 +537,7 @@ def plan_regions(result, regions: list[Region], *, width_fn=None, band_mm: float
     """
     from scipy.spatial import cKDTree
 
-    from ofdpath.tracks import Toolpath, WidthModel, plan_tracks
+    from ofdpath.paths.tracks import Toolpath, WidthModel, plan_tracks
 
     if not regions:
         raise ConfigError("regions: no region to plan")

@@ -167,8 +167,8 @@ _REQUIRED = ("kind", "velocity_max", "acceleration_max")
 
 
 def builtin_machines() -> list[str]:
-    """Names of the machines shipped in ``ofdpath/machines/*.toml``."""
-    root = resources.files("ofdpath") / "machines"
+    """Names of the machines shipped in ``ofdpath/machine/builtin/*.toml``."""
+    root = resources.files("ofdpath.machine") / "builtin"
     return sorted(p.name[:-5] for p in root.iterdir() if p.name.endswith(".toml"))
 
 
@@ -210,7 +210,7 @@ def load_machine(name_or_path: str | os.PathLike | Machine) -> Machine:
             raise MachineError(f"--machine: unknown machine {text_name!r} "
                                f"(built-in: {', '.join(names)}; or give a .toml file)")
         where = f"machine {text_name!r}"
-        res = resources.files("ofdpath") / "machines" / f"{text_name}.toml"
+        res = resources.files("ofdpath.machine") / "builtin" / f"{text_name}.toml"
         data = tomllib.loads(res.read_text(encoding="utf-8"))
         default_name = text_name
     return _from_dict(data, where, default_name)

@@ -26,7 +26,7 @@ Eq 2.1 is a model; the simulation measures. :func:`local_factors` turns a simula
 residual heights into a factor on the strip width face by face (``sqrt(h / e)`` where the
 highest residual near a face is ``e``, the top of the range where the ball cannot reach the
 surface at all), and the planner re-plans the rings with it
-(:func:`ofdpath.pipeline.settle_spacing`).
+(:func:`ofdpath.plan.pipeline.settle_spacing`).
 """
 
 from __future__ import annotations
@@ -202,7 +202,7 @@ def _floor(width, w: FloatArray) -> FloatArray:
 
 
 def _face_widths(smap, width, fid, centre, nrm, tangent) -> FloatArray:
-    from ofdpath.tracks import track_widths
+    from ofdpath.paths.tracks import track_widths
 
     return _floor(width, track_widths(smap, width, fid, centre, nrm, tangent))
 
@@ -213,7 +213,7 @@ def isoscallop_phi(smap, width, local_factor: FloatArray | None = None) -> Float
     ``local_factor (m,)`` scales the strip width of every face (the simulation's own measure
     of the spacing it allows there, :func:`local_factors`); default 1.
     """
-    from ofdpath.baselines import _face_centres, _unit, face_gradients
+    from ofdpath.paths.baselines import _face_centres, _unit, face_gradients
 
     V, F = smap.V, smap.F
     loops = smap.boundary_loops
@@ -240,13 +240,13 @@ def _narrowest(smap, width, fid, centre, nrm) -> FloatArray:
     """Strip width of every face at its narrowest over all feed directions.
 
     The normal curvature at a point is a quadratic form of the direction in the tangent plane
-    (also as :func:`ofdpath.curvature.interpolate` blends the corner tensors), so three
+    (also as :func:`ofdpath.surface.curvature.interpolate` blends the corner tensors), so three
     directions give it exactly; the strip width grows with the curvature across the feed
     (eq 2.1, concave > 0), so its narrowest is at the form's smaller eigenvalue.
     """
     if width.curv is None:
         return _floor(width, width.of_curvature(np.zeros(len(fid))))
-    from ofdpath.curvature import _frame3, interpolate
+    from ofdpath.surface.curvature import _frame3, interpolate
 
     u, v = _frame3(nrm.T)
     t0, t1 = u.T, v.T
@@ -264,7 +264,7 @@ def isoscallop_tracks(smap, width, *, chord_tol_mm: float = 0.005,
 
     ``meta["local_factor"]`` keeps ``local_factor`` (None: eq 2.1 everywhere).
     """
-    from ofdpath.baselines import level_set_tracks
+    from ofdpath.paths.baselines import level_set_tracks
 
     phi = isoscallop_phi(smap, width, local_factor)
     phi = np.where(np.isfinite(phi), phi, 0.0)

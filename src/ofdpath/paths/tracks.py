@@ -1,7 +1,7 @@
 """Toolpath tracks from TFI grid lines, spaced by the strip width: the paper's §2.3.
 
 A *track family* is a one-parameter set of curves in the UV plane, ``uv = fn(s, t)``: ``s`` picks
-the track, ``t in [0, 1]`` runs along it (the grid lines of :mod:`ofdpath.grid`, or any level
+the track, ``t in [0, 1]`` runs along it (the grid lines of :mod:`ofdpath.paths.grid`, or any level
 sets of a scalar function). The planner works on families only, so every strategy (and the
 baselines built on top of this module) shares the same machinery:
 
@@ -170,7 +170,7 @@ class TrackFamily:
 
 def family_from_grid(grid, *, along: str = "eta", reverse_s: bool = False,
                      name: str | None = None) -> TrackFamily:
-    """Tracks as grid lines of a :class:`ofdpath.grid.Grid`.
+    """Tracks as grid lines of a :class:`ofdpath.paths.grid.Grid`.
 
     ``along="eta"``: tracks are the lines ``ξ = s`` (O-grid rings), ``t = η``.
     ``along="xi"``: tracks are the lines ``η = s`` (O-grid rays, H-grid lines), ``t = ξ``.
@@ -203,7 +203,7 @@ class WidthModel:
     curv : Curvature or None
         Per-vertex curvature of ``F``'s mesh; None = flat everywhere (``w = sqrt(8 h r)``).
     F : (m, 3) int64, faces the curvature belongs to.
-    width_fn : callable ``kappa (k,) -> w (k,)`` in mm; default :func:`ofdpath.ofd.strip_width`.
+    width_fn : callable ``kappa (k,) -> w (k,)`` in mm; default :func:`ofdpath.field.ofd.strip_width`.
     min_factor, max_factor : the width is clipped to ``[min, max] * sqrt(8 h r)`` (guards
         ``r κ → 1`` where eq 2.1 grows without bound and very sharp convex edges).
     """
@@ -217,7 +217,7 @@ class WidthModel:
         self.flat = float(np.sqrt(8.0 * tool.scallop_mm * tool.radius_mm))
         if width_fn is None:
             def width_fn(kappa):
-                from ofdpath.ofd import strip_width
+                from ofdpath.field.ofd import strip_width
                 return strip_width(kappa, tool=tool)
         self.width_fn = width_fn
         self.lo, self.hi = min_factor * self.flat, max_factor * self.flat
@@ -229,7 +229,7 @@ class WidthModel:
         kappa = np.zeros(k)
         ok = face >= 0
         if self.curv is not None and ok.any():
-            from ofdpath.curvature import interpolate
+            from ofdpath.surface.curvature import interpolate
 
             perp = np.cross(normal[ok], tangent[ok])
             kappa[ok] = interpolate(self.curv, self.F, face[ok], bary[ok], perp)
@@ -949,7 +949,7 @@ def _outer(smap) -> FloatArray:
 
 
 def _default_centre(smap, outer: FloatArray) -> FloatArray:
-    from ofdpath.grid import polygon_centroid
+    from ofdpath.paths.grid import polygon_centroid
 
     c = polygon_centroid(outer)
     _, face, _, inside = smap.to_3d(c[None])
@@ -973,7 +973,7 @@ def _grid_centre(smap, outer: FloatArray, centre_uv) -> FloatArray:
         return c
     # A detected centre off the domain: the nearest domain point, nudged toward the centroid
     # so that the rings around it do not start on the outline.
-    from ofdpath.grid import polygon_centroid
+    from ofdpath.paths.grid import polygon_centroid
 
     q = smap.nearest_inside(c[None])[0][0]
     return q + 0.05 * (polygon_centroid(outer) - q)
@@ -1099,7 +1099,7 @@ def plan_tracks(smap, *, strategy: str, tool: ToolConfig, curv=None,
     chord_tol_mm, max_step_mm : CC spacing along a track: chordal deviation and the longest
         step (default ``min(2, 2 sqrt(8 h r))`` mm).
     spiral : with ``strategy="contour"``, cut the rings as one spiral instead.
-    width_fn : ``kappa -> w`` override of :func:`ofdpath.ofd.strip_width`.
+    width_fn : ``kappa -> w`` override of :func:`ofdpath.field.ofd.strip_width`.
     link_max_mm : longest fed link between pieces (default 2 strip widths, flat).
     refine : run the paper's bisection check after the predicted spacing.
     trim : EXPERIMENTAL, off by default: drop the stretches of contour/zigzag tracks that their
@@ -1117,7 +1117,7 @@ def plan_tracks(smap, *, strategy: str, tool: ToolConfig, curv=None,
             raise ConfigError(f"{name}: must be a positive number of mm, got {v!r}")
     if not np.isfinite(alpha_deg):
         raise ConfigError(f"--angle: must be finite, got {alpha_deg!r}")
-    from ofdpath import grid as G
+    from ofdpath.paths import grid as G
 
     width = WidthModel(tool, curv, smap.F, width_fn=width_fn)
     wflat = width.flat

@@ -190,7 +190,7 @@ def rasterise(smap: Any, feed: Any, *, size: int = 256) -> OrientationField:
 
 def save(field: OrientationField, path: str | Path) -> Path:
     """Write ``field`` in the SPEC §3 ``.npz`` format (plus ``extent`` and ``weight``)."""
-    from ofdpath.fieldfile import save_field
+    from ofdpath.field.fieldfile import save_field
 
     save_field(path, field.vx, field.vy, mask=field.mask,
                extent=np.asarray(field.extent, dtype=np.float64), weight=field.weight)

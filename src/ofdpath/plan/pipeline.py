@@ -15,7 +15,7 @@ import numpy as np
 
 from ofdpath.config import PlanConfig
 from ofdpath.errors import ConfigError, MachineError, MeshError
-from ofdpath.verify import GOUGE_BAR_MM, SCALLOP_OK_BAR  # the quality bar, kept with the simulation
+from ofdpath.check.verify import GOUGE_BAR_MM, SCALLOP_OK_BAR  # the quality bar, kept with the simulation
 
 # Detected pattern -> track strategy (SPEC §1).
 PATTERN_STRATEGY = {"curl": "contour", "spiral": "spiral", "star": "radial", "shear": "zigzag"}
@@ -64,7 +64,7 @@ class Plan:
     def distance(self):
         """Closest-point queries on the design surface (built once)."""
         if self._distance is None:
-            from ofdpath.proximity import MeshDistance
+            from ofdpath.surface.proximity import MeshDistance
 
             self._distance = MeshDistance(self.mesh.V, self.mesh.F)
         return self._distance
@@ -74,7 +74,7 @@ class Plan:
         """Lower bound of the cutting time of any program on this surface
         (:func:`timing.time_floor` of the feed field), s."""
         if self._floor is None:
-            from ofdpath.timing import time_floor
+            from ofdpath.machine.timing import time_floor
 
             self._floor = time_floor(self.mesh.V, self.mesh.F, self.feed.mrr)
         return self._floor
@@ -251,11 +251,11 @@ def choose_flatten(mesh) -> str:
 
 def analyse(mesh, config: PlanConfig, machine, stage: _Stages, plan: Plan) -> None:
     """Curvature, flattening, feed directions, orientation field and pattern detection."""
-    from ofdpath.curvature import principal_curvature
-    from ofdpath.field import rasterise
-    from ofdpath.flatten import SurfaceMap, harmonic
-    from ofdpath.moments import detect
-    from ofdpath.ofd import optimal_feed
+    from ofdpath.surface.curvature import principal_curvature
+    from ofdpath.field.raster import rasterise
+    from ofdpath.surface.flatten import SurfaceMap, harmonic
+    from ofdpath.field.moments import detect
+    from ofdpath.field.ofd import optimal_feed
 
     V, F, N = mesh.V, mesh.F, mesh.vertex_normals
     with stage("curvature"):
@@ -273,7 +273,7 @@ def analyse(mesh, config: PlanConfig, machine, stage: _Stages, plan: Plan) -> No
     with stage("detect"):
         plan.detection = detect(plan.field.vx, plan.field.vy, plan.field.mask, with_map=True)
     with stage("regions"):
-        from ofdpath.regions import segment
+        from ofdpath.paths.regions import segment
 
         plan.regions = segment(plan.field, plan.detection)
 
@@ -341,18 +341,18 @@ def make_tracks(result: "Plan", strategy: str, alpha_deg: float | None, *, width
     """Tracks of any strategy (pattern strategies from ``tracks``, baselines from ``baselines``).
 
     ``local_factor (m,)``: per-face factor on the strip width (iso-scallop only)."""
-    from ofdpath.tracks import STRATEGIES as TRACK_STRATEGIES, plan_tracks
+    from ofdpath.paths.tracks import STRATEGIES as TRACK_STRATEGIES, plan_tracks
 
     config = result.config
     width_fn = None
     if width_factor != 1.0:
-        from ofdpath.ofd import strip_width
+        from ofdpath.field.ofd import strip_width
 
         def width_fn(kappa):
             return width_factor * strip_width(kappa, tool=config.tool)
 
     if strategy == "regions":
-        from ofdpath.regions import plan_regions, segment
+        from ofdpath.paths.regions import plan_regions, segment
 
         regions = result.regions or segment(result.field, result.detection)
         return plan_regions(result, regions, width_fn=width_fn)
@@ -362,13 +362,13 @@ def make_tracks(result: "Plan", strategy: str, alpha_deg: float | None, *, width
                            chord_tol_mm=config.chord_tol_mm, max_step_mm=config.max_step_mm,
                            width_fn=width_fn)
     if strategy == "iso-scallop":
-        from ofdpath.isoscallop import isoscallop_tracks
-        from ofdpath.tracks import WidthModel
+        from ofdpath.paths.isoscallop import isoscallop_tracks
+        from ofdpath.paths.tracks import WidthModel
 
         width = WidthModel(config.tool, result.curvature, result.mesh.F, width_fn=width_fn)
         return isoscallop_tracks(result.smap, width, chord_tol_mm=config.chord_tol_mm,
                                  max_step_mm=config.max_step_mm, local_factor=local_factor)
-    from ofdpath.baselines import baseline_tracks
+    from ofdpath.paths.baselines import baseline_tracks
 
     return baseline_tracks(result, strategy, width_fn=width_fn)
 
@@ -393,10 +393,10 @@ def realise(result: "Plan", toolpath, strategy: str, alpha_deg: float | None, st
 
 def _realise(result: "Plan", toolpath, strategy: str, alpha_deg: float | None, stage: "_Stages", *,
              verify: bool, quick: bool, axis_mode: str | None, spread_c: bool) -> Program:
-    from ofdpath.gcode import write_program
-    from ofdpath.kinematics import ik, refine_path, tool_axis
-    from ofdpath.orient import AxisConfig, tool_axes
-    from ofdpath.timing import machining_time
+    from ofdpath.machine.gcode import write_program
+    from ofdpath.machine.kinematics import ik, refine_path, tool_axis
+    from ofdpath.machine.axis import AxisConfig, tool_axes
+    from ofdpath.machine.timing import machining_time
 
     config, machine, mesh = result.config, result.machine, result.mesh
     r = config.tool.radius_mm
@@ -412,7 +412,7 @@ def _realise(result: "Plan", toolpath, strategy: str, alpha_deg: float | None, s
                          config=axis_cfg, tilt_limits_deg=tuple(machine.tilt_limits_deg),
                          run=np.cumsum(tp.link == 2))
     with stage("cutter_location"):
-        from ofdpath.cutter import lift_clear
+        from ofdpath.machine.cutter import lift_clear
 
         lifted = lift_clear(tp.cc + r * tp.normal, axes.axis, result.distance, r)
         import dataclasses
@@ -426,7 +426,7 @@ def _realise(result: "Plan", toolpath, strategy: str, alpha_deg: float | None, s
         cc, normal, axis = tp.cc[sel], tp.normal[sel], axes.axis[sel]
         centre, lift_mm = lifted.centre[sel], lifted.lift_mm[sel]
         track = tp.track[sel]
-        from ofdpath.cutter import refine_segments
+        from ofdpath.machine.cutter import refine_segments
 
         if quick:
             pos = np.arange(len(centre), dtype=float)
@@ -456,8 +456,8 @@ def _realise(result: "Plan", toolpath, strategy: str, alpha_deg: float | None, s
         if not quick:
             # Retracts, approaches and plunges run straight along the tool axis: turn the
             # tool in place where that line would meet the part.
-            from ofdpath.cutter import clear_retracts
-            from ofdpath.orient import _Clearance
+            from ofdpath.machine.cutter import clear_retracts
+            from ofdpath.machine.axis import _Clearance
 
             collides = _Clearance(mesh.V, mesh.F, config.tool).collides \
                 if config.collision_check else None
@@ -488,7 +488,7 @@ def _realise(result: "Plan", toolpath, strategy: str, alpha_deg: float | None, s
         # planned one is clear. Such ends (and the turned ones) keep their exact axis.
         exact = np.zeros(len(link), bool) if quick else turned.copy()
         if not quick:
-            from ofdpath.cutter import ray_clear, retract_ends
+            from ofdpath.machine.cutter import ray_clear, retract_ends
 
             ends = np.unique(np.concatenate(retract_ends(link)))
         for _ in range(3):
@@ -551,7 +551,7 @@ def _realise(result: "Plan", toolpath, strategy: str, alpha_deg: float | None, s
                    n_dropped=int(len(tp.cc) - len(sel)), n_turned=int(turned.sum()),
                    n_blocked_ends=n_blocked)
     if verify:
-        from ofdpath.verify import verify_program
+        from ofdpath.check.verify import verify_program
 
         with stage("verify"):
             prog.verify = verify_program(mesh, text, tool=config.tool, machine=machine,
@@ -565,7 +565,7 @@ def settle_spacing(result: "Plan", prog: Program, stage: "_Stages", *,
 
     Where the scallop bar is missed the tracks are planned again tightened by
     :data:`REPAIR_FACTORS` in turn until it is met, or until a step gains too little
-    (:data:`TIGHTEN_MIN_GAIN`); rest passes (:func:`ofdpath.repair.with_rest_pass`, up to
+    (:data:`TIGHTEN_MIN_GAIN`); rest passes (:func:`ofdpath.paths.rest.with_rest_pass`, up to
     :data:`REST_ROUNDS`, each kept only if it helps without gouging) visit the samples still
     above h, first of all when the bar is missed by at most :data:`REST_FIRST_GAP`. Where the
     program has clear slack
@@ -589,7 +589,7 @@ def settle_spacing(result: "Plan", prog: Program, stage: "_Stages", *,
 
     def rest_passes(prog: Program) -> tuple[Program, list[str]]:
         """Up to REST_ROUNDS rest passes on ``prog``, each kept only if it helps."""
-        from ofdpath.repair import with_rest_pass
+        from ofdpath.paths.rest import with_rest_pass
 
         out: list[str] = []
         for _ in range(REST_ROUNDS):
@@ -707,10 +707,10 @@ def settle_spacing(result: "Plan", prog: Program, stage: "_Stages", *,
 def _adapt_locally(result: "Plan", prog: Program, again, label: str) -> tuple[Program, list[str]]:
     """Iso-scallop rings spaced by the simulation: up to :data:`ADAPT_ROUNDS` re-plans with the
     strip width scaled face by face by what the residual heights allow
-    (:func:`ofdpath.isoscallop.local_factors`), each kept if it meets both bars and is faster
+    (:func:`ofdpath.paths.isoscallop.local_factors`), each kept if it meets both bars and is faster
     (or meets them where the program did not). When none meets the bar, the round nearest to
     it is returned for the repairs to go on from."""
-    from ofdpath.isoscallop import local_factors
+    from ofdpath.paths.isoscallop import local_factors
 
     notes: list[str] = []
     tool = result.config.tool
@@ -760,7 +760,7 @@ def auto_candidates(result: "Plan") -> list[tuple[str, float | None]]:
     """Strategies ``auto`` weighs: the detected pattern's (or the nearest template's when none
     matched), zigzag along and across the field's dominant orientation, every baseline (so
     that auto is never slower than a strategy the tool could have planned) and iso-scallop
-    rings (:mod:`ofdpath.isoscallop`)."""
+    rings (:mod:`ofdpath.paths.isoscallop`)."""
     det = result.detection
     alpha = det.alpha_deg if det.alpha_deg is not None else field_angle_deg(result.field)
     if det.pattern in PATTERN_STRATEGY:
@@ -775,7 +775,7 @@ def auto_candidates(result: "Plan") -> list[tuple[str, float | None]]:
     for a in (alpha, alpha + 90.0):
         if ("zigzag", wrap(a)) not in cands:
             cands.append(("zigzag", wrap(a)))
-    from ofdpath.baselines import BASELINES
+    from ofdpath.paths.baselines import BASELINES
 
     cands += [(b, None) for b in BASELINES]
     # Beyond the paper: rings one local strip width apart on the surface (iso-scallop).
@@ -797,7 +797,7 @@ REPAIR_FACTORS = (0.9, 0.8, 0.7)
 # A tightening step that closes less than this share of the gap to the bar is not kept: the
 # misses are local (a stretched flattening, points no axis reaches) and rest passes follow.
 TIGHTEN_MIN_GAIN = 0.1
-# Rest passes (ofdpath.repair) through the samples still above h, at most this many.
+# Rest passes (ofdpath.paths.rest) through the samples still above h, at most this many.
 REST_ROUNDS = 2
 # Within this share of samples of the bar, rest passes are tried before any tightening.
 REST_FIRST_GAP = 0.01
@@ -830,8 +830,8 @@ def plan(mesh, config: PlanConfig = PlanConfig(), *, progress: ProgressFn | None
     kept program is verified by simulation; if it misses the scallop bar the spacing is
     tightened and the program planned again (recorded in ``notes``).
     """
-    from ofdpath.kinematics import load_machine
-    from ofdpath.mesh import place_on_table
+    from ofdpath.machine.kinematics import load_machine
+    from ofdpath.surface.mesh import place_on_table
 
     timings: dict[str, float] = {}
     stage = _Stages(timings, progress)
@@ -901,7 +901,7 @@ def plan(mesh, config: PlanConfig = PlanConfig(), *, progress: ProgressFn | None
             best = fastest
 
     if config.verify:
-        from ofdpath.verify import verify_program
+        from ofdpath.check.verify import verify_program
 
         # Settling may change a program's time either way (a rest pass, a tightened or widened
         # spacing): the runners-up within SETTLE_MARGIN of the fastest settled program are

@@ -23,7 +23,7 @@ points toward +Z. A surface that wraps around the tool axis (nearly closed: its 
 the XY plane, counted with sign, is under ``WRAP_RATIO`` of the unsigned one) is instead
 oriented outward (positive enclosed volume).
 
->>> from ofdpath.surfaces import plane
+>>> from ofdpath.surface.builtin import plane
 >>> V, F = plane(20.0, 5)
 >>> m = from_arrays(V[:, [0, 2, 1]], F, tool_side="-y", name="wall")
 >>> m.intake["tool_side"], bool(m.face_normals[:, 2].min() > 0.999), len(m.boundary_loops)
@@ -41,7 +41,7 @@ from typing import Any
 
 import numpy as np
 
-from ofdpath import graph
+from ofdpath.surface import graph
 from ofdpath._types import BoolArray, FloatArray, IntArray
 from ofdpath.errors import ConfigError, MeshError
 
@@ -291,7 +291,7 @@ def inspect_report(mesh: Mesh) -> dict[str, Any]:
     ``components`` counts the connected components of the file (after welding; more than one
     only survives intake with ``largest_component``); ``manifold`` is always True because
     intake refuses non-manifold input. Curvature (interior vertices) and flattening (harmonic
-    map onto the circle) come from ``ofdpath.curvature`` / ``ofdpath.flatten`` when those
+    map onto the circle) come from ``ofdpath.surface.curvature`` / ``ofdpath.surface.flatten`` when those
     modules are importable; otherwise their entries are ``None``.
     """
     return _inspect(mesh)[0]
@@ -312,7 +312,7 @@ def _inspect(mesh: Mesh) -> tuple[dict[str, Any], Any, Any]:
     }
     curv = flat = None
     try:
-        from ofdpath.curvature import principal_curvature
+        from ofdpath.surface.curvature import principal_curvature
     except ImportError:
         principal_curvature = None
     if principal_curvature is not None:
@@ -327,7 +327,7 @@ def _inspect(mesh: Mesh) -> tuple[dict[str, Any], Any, Any]:
             "abs_max": float(max(np.abs(k1).max(), np.abs(k2).max())),
         }
     try:
-        from ofdpath.flatten import harmonic
+        from ofdpath.surface.flatten import harmonic
     except ImportError:
         harmonic = None
     if harmonic is not None:

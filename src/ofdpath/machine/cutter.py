@@ -42,7 +42,7 @@ def lift_clear(centre: FloatArray, axis: FloatArray, dist, radius_mm: float, *,
     Parameters
     ----------
     centre, axis : (N, 3) float — ball centres (mm) and unit tool axes.
-    dist : :class:`ofdpath.proximity.MeshDistance` of the design surface.
+    dist : :class:`ofdpath.surface.proximity.MeshDistance` of the design surface.
     radius_mm : ball radius.
     max_lift_mm : give up beyond this lift (default 3 r): the point is not machinable.
     """

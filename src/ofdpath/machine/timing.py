@@ -34,7 +34,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ofdpath._types import FloatArray, IntArray
-from ofdpath.kinematics import Machine
+from ofdpath.machine.kinematics import Machine
 
 __all__ = ["segment_feed", "segment_time", "machining_time", "Timing", "trapezoid_time",
            "LIMIT_FEED", "LIMIT_RAPID"]
@@ -214,13 +214,13 @@ def machining_time(machine: Machine, cc: FloatArray, joints: FloatArray,
     cc : (N, 3) float
         CC points (mm); l_k = |cc[k+1] - cc[k]|.
     joints : (N, 5) float
-        Machine joints of the points (from :func:`ofdpath.kinematics.ik`).
+        Machine joints of the points (from :func:`ofdpath.machine.kinematics.ik`).
     feed_mm_s : float or (N,) float
         Programmed feed F0 into each point (mm/s).
     link : (N,) int
         0 cut, 1 fed link, 2 retract + rapid + plunge before the point.
     safe_z_mm : float, optional
-        As given to :func:`ofdpath.gcode.write_program`: link-2 moves are timed as the program
+        As given to :func:`ofdpath.machine.gcode.write_program`: link-2 moves are timed as the program
         runs them (retract to safe Z, rotate, XY, rapid down to the approach height, plunge),
         including the first descent and the final retract. Without it a link-2 move is one
         rapid straight to the next point (slowest axis governs).
@@ -372,7 +372,7 @@ def time_floor(V: FloatArray, F: IntArray, mrr_mm2_s: FloatArray) -> float:
 
     Examples
     --------
-    >>> from ofdpath.surfaces import plane
+    >>> from ofdpath.surface.builtin import plane
     >>> V, F = plane(10.0, 11)                 # 10 x 10 mm
     >>> round(time_floor(V, F, np.full(len(V), 2.0)), 9)   # 100 mm^2 at 2 mm^2/s
     50.0

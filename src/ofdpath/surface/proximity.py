@@ -2,7 +2,7 @@
 cutter-location and verification stages.
 
 Acceleration structures of a mesh (the AABB tree here, the ray intersector of the collision
-check in :mod:`ofdpath.orient`) take about a second each to build at a million triangles and
+check in :mod:`ofdpath.machine.axis`) take about a second each to build at a million triangles and
 every candidate strategy of ``auto`` asks for them again; :func:`mesh_cached` keeps the last
 few per mesh (the same ``V`` and ``F`` array objects, unchanged), so they are built once per
 plan.
@@ -75,7 +75,7 @@ class MeshDistance:
 
     The AABB tree is shared by every ``MeshDistance`` of the same (unchanged) arrays.
 
-    >>> from ofdpath.surfaces import plane
+    >>> from ofdpath.surface.builtin import plane
     >>> V, F = plane(10.0, 5)
     >>> float(MeshDistance(V, F).distance(np.array([[0.0, 0.0, 2.0]]))[0])
     2.0

@@ -236,7 +236,7 @@ class _Clearance:
     N_RIM = 6
 
     def __init__(self, V: FloatArray, F: IntArray, tool: ToolConfig) -> None:
-        from ofdpath.proximity import ray_mesh
+        from ofdpath.surface.proximity import ray_mesh
 
         # The mesh and its Embree scene are built once per mesh and shared by every call
         # (each candidate strategy of a plan checks its own axes against the same part).
@@ -391,13 +391,13 @@ def _spread_azimuth(cc: FloatArray, normal: FloatArray, axis: FloatArray, piece:
     surface: the azimuth may move off the normal's by the offsets whose least tilt
     (:func:`_cone_axis`, the tilt kept as near the chosen one as the cone allows) differs
     from the chosen tilt by at most ``SPREAD_TILT_DEG`` and whose shank and holder clear the
-    part. Within that tube :func:`ofdpath.kinematics.taut_string` draws the azimuth that
+    part. Within that tube :func:`ofdpath.machine.kinematics.taut_string` draws the azimuth that
     turns as evenly as the tube allows (the least C time of eq 2.8 through the tube), and
     then the tilt through the tilts the cone allows there. Vertical axes stay vertical; an
     axis whose new direction collides keeps its old one. Returns the axes and how many
     changed.
     """
-    from ofdpath.kinematics import taut_string
+    from ofdpath.machine.kinematics import taut_string
 
     lo_c, hi_c = cone
     n = len(axis)
@@ -523,7 +523,7 @@ def _search_clear(axis: FloatArray, normal: FloatArray, centre: FloatArray, clea
 
     Returns the axes and a mask of the points where one was found (elsewhere ``axis``).
     """
-    from ofdpath.cutter import fibonacci_sphere, nearest_passing
+    from ofdpath.machine.cutter import fibonacci_sphere, nearest_passing
 
     cand = fibonacci_sphere(n_candidates)
     cand = cand[np.arccos(np.clip(cand[:, 2], -1, 1)) <= zmax + 1e-9]

@@ -1,11 +1,11 @@
-"""The competing strategies of the paper's comparisons, built on :mod:`ofdpath.tracks`.
+"""The competing strategies of the paper's comparisons, built on :mod:`ofdpath.paths.tracks`.
 
-Every baseline returns a :class:`ofdpath.tracks.Toolpath`; the caller carries it through the
+Every baseline returns a :class:`ofdpath.paths.tracks.Toolpath`; the caller carries it through the
 same tool-axis, kinematics, time and G-code stages as the planned strategies
-(:func:`ofdpath.pipeline.realise`), so a comparison differs only in the tracks.
+(:func:`ofdpath.plan.pipeline.realise`), so a comparison differs only in the tracks.
 
 - ``iso-u`` / ``iso-v``: zigzag along the coordinate lines ``v = const`` / ``u = const`` of the
-  harmonic SQUARE map, spaced by the strip-width rule (:func:`ofdpath.tracks.level_tracks`).
+  harmonic SQUARE map, spaced by the strip-width rule (:func:`ofdpath.paths.tracks.level_tracks`).
 - ``iso-planar``: the "parallel finishing" of commercial CAM: the surface cut by parallel
   vertical planes (normal ``(cos θ, sin θ, 0)``), at the best of several angles θ by machining
   time (eq 2.8). The planes are spaced so that the 3D gap between neighbouring cuts ALONG THE
@@ -30,7 +30,7 @@ import numpy as np
 
 from ofdpath._types import FloatArray, IntArray
 from ofdpath.errors import ConfigError
-from ofdpath.tracks import (
+from ofdpath.paths.tracks import (
     Piece, Toolpath, TrackFamily, TrackSamples, WidthModel, build_toolpath, cut_pieces,
     decimate, domain_polygon, level_tracks, link_pieces, order_pieces, sample_tracks,
     track_widths,
@@ -64,10 +64,10 @@ def baseline_tracks(result, strategy: str, *, width_fn: WidthFn | None = None) -
     Parameters
     ----------
     result : pipeline.Plan
-        After :func:`ofdpath.pipeline.analyse` (mesh, config, smap, curvature, flattening).
+        After :func:`ofdpath.plan.pipeline.analyse` (mesh, config, smap, curvature, flattening).
     strategy : one of :data:`BASELINES`.
     width_fn : ``kappa (k,) -> w (k,)`` mm, override of the strip width (the repair loop passes
-        a multiple of :func:`ofdpath.ofd.strip_width`).
+        a multiple of :func:`ofdpath.field.ofd.strip_width`).
 
     Returns
     -------
@@ -95,7 +95,7 @@ def baseline_tracks(result, strategy: str, *, width_fn: WidthFn | None = None) -
     best = None
     if len(angles) == 1:
         return planar_tracks(result.smap, width, angles[0], **kw)
-    from ofdpath.pipeline import _Stages, realise
+    from ofdpath.plan.pipeline import _Stages, realise
 
     for a in angles:
         tp = planar_tracks(result.smap, width, a, **kw)
@@ -124,7 +124,7 @@ def square_map(result):
         return result.smap
     cache = _cache(result)
     if "square_smap" not in cache:
-        from ofdpath.flatten import SurfaceMap, harmonic
+        from ofdpath.surface.flatten import SurfaceMap, harmonic
 
         m = result.mesh
         fl = harmonic(m.V, m.F, m.boundary_loops[0], boundary="square")

@@ -314,7 +314,7 @@ class _KinematicModel:
     _POLE_DEG = 1.0
 
     def __init__(self, points, nrm, d1, d2, k1, k2, *, tool, machine, step_mm):
-        from ofdpath.kinematics import ik_pointwise
+        from ofdpath.machine.kinematics import ik_pointwise
 
         self.p, self.n, self.d1, self.d2, self.k1, self.k2 = points, nrm, d1, d2, k1, k2
         self.tool, self.machine, self.eps = tool, machine, step_mm
@@ -332,7 +332,7 @@ class _KinematicModel:
 
     def feed(self, a: int, b: int, c: FloatArray, s: FloatArray) -> FloatArray:
         """Feed (b − a, k) mm/s of the directions with cos φ = c, sin φ = s (b − a, k)."""
-        from ofdpath.timing import segment_feed
+        from ofdpath.machine.timing import segment_feed
 
         m, k = c.shape
         out = np.empty((m, k))
@@ -415,8 +415,8 @@ def kinematic_feed(
     -------
     feed_mm_s : (m, k) float
     """
-    from ofdpath.kinematics import ik_pointwise
-    from ofdpath.timing import segment_feed
+    from ofdpath.machine.kinematics import ik_pointwise
+    from ofdpath.machine.timing import segment_feed
 
     m, k = f.shape[0], f.shape[1]
     eps = float(step_mm)

@@ -302,7 +302,7 @@ def _solve_spd(A: sp.spmatrix, B: FloatArray, solver: str,
 
     ``auto`` tries, in the order of bench/bench_flatten.py's figures: from MULTIFRONTAL_MIN
     unknowns with positions ``P``, our nested-dissection multifrontal Cholesky
-    (:mod:`ofdpath.cholesky`); then libigl (Eigen's simplicial Cholesky), cholespy (CHOLMOD)
+    (:mod:`ofdpath.surface.cholesky`); then libigl (Eigen's simplicial Cholesky), cholespy (CHOLMOD)
     and SuperLU. A result that is not finite or leaves a large residual goes to the next
     solver.
     """
@@ -310,7 +310,7 @@ def _solve_spd(A: sp.spmatrix, B: FloatArray, solver: str,
     if P is not None and (solver == "multifrontal" or
                           (solver == "auto" and A.shape[0] >= MULTIFRONTAL_MIN)):
         try:
-            from ofdpath import cholesky
+            from ofdpath.surface import cholesky
 
             X = cholesky.factor(A, P).solve(B)
             if X.shape == B.shape and _good(A, X, B):
@@ -406,7 +406,7 @@ def _solve_dirichlet(A: sp.csr_matrix, rhs: FloatArray, *, symmetric: bool,
 
 def _check_reaches_loop(F: IntArray, n: int, loop: IntArray) -> None:
     """Raise MeshError when a connected part of the mesh does not touch the outer loop."""
-    from ofdpath.graph import components
+    from ofdpath.surface.graph import components
 
     ncomp, lab = components(F.ravel(), np.roll(F, -1, axis=1).ravel(), n)
     if ncomp == 1:
@@ -439,7 +439,7 @@ def harmonic(V: FloatArray, F: IntArray, outer_loop: IntArray, *, boundary: str 
         vertices are fixed by arc length onto the unit circle (``loop[0]`` at angle 0) or the unit
         square [0, 1]^2. Other boundary loops (holes) stay free (natural boundary).
     boundary : ``"circle"`` or ``"square"``
-    solver : ``"auto"`` (the multifrontal Cholesky of :mod:`ofdpath.cholesky` from
+    solver : ``"auto"`` (the multifrontal Cholesky of :mod:`ofdpath.surface.cholesky` from
         MULTIFRONTAL_MIN free vertices, else libigl; then cholespy, then SuperLU),
         ``"multifrontal"``, ``"libigl"``, ``"cholespy"`` or ``"scipy"``; a named solver that
         fails falls back to the next in that order.
@@ -464,7 +464,7 @@ def harmonic(V: FloatArray, F: IntArray, outer_loop: IntArray, *, boundary: str 
 
     Examples
     --------
-    >>> from ofdpath.surfaces import plane
+    >>> from ofdpath.surface.builtin import plane
     >>> V, F = plane(10.0, 5)
     >>> loop = np.array([0, 1, 2, 3, 4, 9, 14, 19, 24, 23, 22, 21, 20, 15, 10, 5])
     >>> fl = harmonic(V, F, loop)

@@ -43,7 +43,7 @@ def _barycentric(P: FloatArray, tri: FloatArray) -> FloatArray:
 def hilbert_rank(uv: FloatArray, order: int = HILBERT_ORDER) -> IntArray:
     """Position of each point ``uv (k, 2)`` along a Hilbert curve over the points' bounding
     square (``2**order`` cells a side)."""
-    from ofdpath.baselines import hilbert_curve
+    from ofdpath.paths.baselines import hilbert_curve
 
     uv = np.asarray(uv, float)
     lo = uv.min(axis=0)
@@ -143,7 +143,7 @@ def with_rest_pass(result, toolpath, verify, *, spacing_mm: float | None = None,
     and so are gaps a fed link at F0 would take longer over than ``retract_s`` (the time of a
     retract of the program, say).
     """
-    from ofdpath.tracks import Toolpath
+    from ofdpath.paths.tracks import Toolpath
 
     pts = rest_points(result, verify, spacing_mm=spacing_mm, target_ok=target_ok)
     if pts is None:

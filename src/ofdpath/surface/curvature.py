@@ -374,7 +374,7 @@ def principal_curvature(V: FloatArray, F: IntArray, N: FloatArray | None = None,
 
     Examples
     --------
-    >>> from ofdpath.surfaces import sphere_cap
+    >>> from ofdpath.surface.builtin import sphere_cap
     >>> V, F = sphere_cap(radius=20.0)
     >>> c = principal_curvature(V, F)
     >>> bool(abs(c.k1[0] + 0.05) < 1e-4 and abs(c.k2[0] + 0.05) < 1e-4)

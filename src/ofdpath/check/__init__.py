@@ -1,0 +1,1 @@
+"""Verification: the cut simulated along a program (scallop, gouge, reach)."""

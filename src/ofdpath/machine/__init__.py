@@ -1,0 +1,1 @@
+"""The machine: cutter location, tool axis, kinematics, G-code and machining time."""

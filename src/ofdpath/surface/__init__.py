@@ -1,0 +1,1 @@
+"""The surface: reading and intake, curvature, harmonic flattening and its solver, point location."""
