@@ -215,7 +215,7 @@ def test_narrowest_width_on_a_cylinder(concave):
     # Across the axis the curvature is ∓1/R, along it 0: the narrowest strip of the convex bar
     # is eq 2.1 at -1/R (narrower than flat), of the concave half-pipe the flat one (0 along
     # the axis), whatever direction the faces' tangent basis starts from.
-    from ofdpath.paths.baselines import _face_centres
+    from ofdpath.paths.baselines import face_centres
     from ofdpath.surface.curvature import principal_curvature
     from ofdpath.surface.flatten import SurfaceMap
     from ofdpath.surface.builtin import cylinder_patch
@@ -226,7 +226,7 @@ def test_narrowest_width_on_a_cylinder(concave):
     curv = principal_curvature(m.V, m.F, m.vertex_normals)
     smap = SurfaceMap(m.V, m.F, m.V[:, :2], m.vertex_normals, loops=m.boundary_loops)
     width = WidthModel(TOOL, curv, m.F)
-    fid, centre, nrm = _face_centres(smap)
+    fid, centre, nrm = face_centres(smap)
     w = S._narrowest(smap, width, fid, centre, nrm)
     inner = np.abs(m.V[m.F].mean(axis=1)[:, 1]) < 15.0
     inner &= np.abs(np.arcsin(np.clip(m.V[m.F].mean(axis=1)[:, 0] / R, -1, 1))) < np.radians(45)

@@ -60,9 +60,9 @@ def test_holder_collision_in_a_pocket_is_tilted_clear_or_reported():
     cc, nrm = m.V[idx], m.vertex_normals[idx]
     res = tool_axes(cc, nrm, np.zeros(len(idx), int), V=m.V, F=m.F, tool=TOOL,
                     config=AxisConfig(smooth_mm=0.0))
-    from ofdpath.machine.axis import _Clearance
+    from ofdpath.machine.axis import Clearance
 
-    clear = _Clearance(m.V, m.F, TOOL)
+    clear = Clearance(m.V, m.F, TOOL)
     ok = res.reachable
     # Whatever is kept is clear; the normal itself collided somewhere (the test is meaningful).
     assert not clear.collides(cc[ok] + 2 * nrm[ok], res.axis[ok]).any()
@@ -156,9 +156,9 @@ def test_a_point_under_an_overhang_gets_a_clear_axis_off_the_swing_plane(mode):
     a = res.axis[0]
     tilt = np.degrees(np.arccos(a[2]))
     assert a[0] > 0.5 and 20.0 < tilt <= res_cone(mode) + 1e-6
-    from ofdpath.machine.axis import _Clearance
+    from ofdpath.machine.axis import Clearance
 
-    assert not _Clearance(V, F, TOOL).collides(cc[:1] + TOOL.radius_mm * nrm[:1], a[None])[0]
+    assert not Clearance(V, F, TOOL).collides(cc[:1] + TOOL.radius_mm * nrm[:1], a[None])[0]
 
 
 def res_cone(mode):

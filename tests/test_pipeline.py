@@ -222,6 +222,7 @@ def test_spread_table_turn_is_used_on_a_steep_cap_and_dropped_if_it_leaves_the_r
     """Rings round a cap whose rim is 75 deg steep: min-rotation must tilt the tool there
     (cone 60 deg), and spreading C keeps both bars. Should the spread axes ever leave the
     tilt range, the program is planned with the plain ones instead of failing."""
+    from ofdpath.geom import unit
     from ofdpath.machine import axis as orient
 
     cfg = PlanConfig(strategy="contour", verify_samples=20000)
@@ -235,7 +236,7 @@ def test_spread_table_turn_is_used_on_a_steep_cap_and_dropped_if_it_leaves_the_r
     def beyond(cc, normal, axis, *a, **k):
         out = axis.copy()
         out[:, 2] = -np.abs(out[:, 2]) - 0.9     # 150+ deg from +Z: past any tilt range
-        return orient._unit(out), len(out)
+        return unit(out), len(out)
 
     monkeypatch.setattr(orient, "_spread_azimuth", beyond)
     fallback = plan(_steep_cap(), cfg)

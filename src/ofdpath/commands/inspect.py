@@ -24,10 +24,10 @@ def register(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ofdpath.surface.mesh import _inspect
+    from ofdpath.surface.mesh import inspect_mesh
 
     mesh = load_mesh_from_args(args, args.mesh)
-    rep, curv, flat = _inspect(mesh)
+    rep, curv, flat = inspect_mesh(mesh)
     if args.out is not None:
         from ofdpath.outputs import Outputs
         from ofdpath.report.plot_mesh import plot_mesh

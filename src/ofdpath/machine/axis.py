@@ -36,6 +36,7 @@ import numpy as np
 from ofdpath._types import BoolArray, FloatArray, IntArray
 from ofdpath.config import ToolConfig
 from ofdpath.errors import ConfigError
+from ofdpath.geom import unit
 
 AXIS_MODES = ("normal", "min-rotation", "fixed", "indexed")
 
@@ -171,11 +172,6 @@ class AxisResult:
         return out
 
 
-def _unit(v: FloatArray) -> FloatArray:
-    n = np.linalg.norm(v, axis=-1, keepdims=True)
-    return v / np.where(n > 1e-300, n, 1.0)
-
-
 def feed_directions(cc: FloatArray, normal: FloatArray, piece: IntArray) -> FloatArray:
     """Unit feed direction at each CC point: central differences inside each piece,
     projected into the tangent plane.
@@ -197,7 +193,7 @@ def feed_directions(cc: FloatArray, normal: FloatArray, piece: IntArray) -> Floa
     bwd[1:] = fwd[:-1]
     d += np.where(same_prev[:, None], bwd, 0.0)
     d -= np.sum(d * normal, axis=1, keepdims=True) * normal
-    return _unit(d)
+    return unit(d)
 
 
 def _rotate(v: FloatArray, k: FloatArray, ang: FloatArray) -> FloatArray:
@@ -230,7 +226,7 @@ def _arc_length(cc: FloatArray, piece: IntArray) -> FloatArray:
     return np.cumsum(step)
 
 
-class _Clearance:
+class Clearance:
     """Ray-cast collision test of the shank and holder cylinders against a mesh."""
 
     N_RIM = 6
@@ -252,7 +248,7 @@ class _Clearance:
         tool = self.tool
         # Two unit vectors perpendicular to each axis.
         helper = np.where(np.abs(axis[:, 2:3]) < 0.9, [[0.0, 0.0, 1.0]], [[1.0, 0.0, 0.0]])
-        e1 = _unit(np.cross(axis, helper))
+        e1 = unit(np.cross(axis, helper))
         e2 = np.cross(axis, e1)
         ang = np.arange(self.N_RIM) * 2 * np.pi / self.N_RIM
         ring = np.cos(ang)[None, :, None] * e1[:, None] + np.sin(ang)[None, :, None] * e2[:, None]
@@ -298,9 +294,9 @@ def project_to_cone(g: FloatArray, normal: FloatArray, lo_rad: float, hi_rad: fl
         fallback = np.where(np.abs(normal[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
     fb = fallback - np.sum(fallback * normal, axis=1, keepdims=True) * normal
     perp = np.where((pn > 1e-9)[:, None], perp, fb)
-    perp = _unit(perp)
+    perp = unit(perp)
     ang = np.clip(np.arccos(np.clip(c, -1.0, 1.0)), lo_rad, hi_rad)
-    return _unit(np.cos(ang)[:, None] * normal + np.sin(ang)[:, None] * perp)
+    return unit(np.cos(ang)[:, None] * normal + np.sin(ang)[:, None] * perp)
 
 
 def _reference_axis(n: int, lead_rad: float) -> FloatArray:
@@ -324,7 +320,7 @@ def _min_rotation(cc: FloatArray, normal: FloatArray, piece: IntArray, config: A
         s = _arc_length(cc, piece)
         for width in (config.rotation_smooth_mm, config.rotation_smooth_mm / 2):
             for _ in range(2):
-                sm = _unit(smooth_along(axis, s, piece, width))
+                sm = unit(smooth_along(axis, s, piece, width))
                 axis = project_to_cone(sm, normal, lo, hi, fallback=g)
     # The smoothing's far tails are tiny leans off the reference with arbitrary azimuths:
     # snap them back so the reference (and a steady C) holds exactly there.
@@ -381,7 +377,7 @@ SPREAD_EDGE = math.radians(2.0)
 
 def _spread_azimuth(cc: FloatArray, normal: FloatArray, axis: FloatArray, piece: IntArray,
                     cone: tuple[float, float], zmax: float,
-                    clear: "_Clearance | None") -> tuple[FloatArray, int]:
+                    clear: "Clearance | None") -> tuple[FloatArray, int]:
     """Spread the table's turn (C) evenly along each piece where the cone forces a tilt.
 
     Where ``min-rotation`` must tilt, its axis leans in the normal's own azimuth, so C follows
@@ -466,9 +462,9 @@ def _kmeans_axes(normal: FloatArray, k: int, seed: int = 0) -> FloatArray:
     from scipy.cluster.vq import kmeans2
 
     if k == 1:
-        return _unit(normal.mean(axis=0, keepdims=True))
+        return unit(normal.mean(axis=0, keepdims=True))
     cent, _ = kmeans2(normal, k, minit="++", seed=seed, iter=20)
-    return _unit(cent)
+    return unit(cent)
 
 
 def _indexed(cc: FloatArray, normal: FloatArray, piece: IntArray, config: AxisConfig,
@@ -514,7 +510,7 @@ def _indexed(cc: FloatArray, normal: FloatArray, piece: IntArray, config: AxisCo
     return axes[label], label.astype(np.int64), axes, ok
 
 
-def _search_clear(axis: FloatArray, normal: FloatArray, centre: FloatArray, clear: "_Clearance",
+def _search_clear(axis: FloatArray, normal: FloatArray, centre: FloatArray, clear: "Clearance",
                   cone_rad: tuple[float, float], zmax: float, *,
                   n_candidates: int = 800) -> tuple[FloatArray, BoolArray]:
     """For each point, the axis nearest ``axis`` within ``cone_rad`` (lo, hi) of its normal
@@ -563,14 +559,14 @@ def tool_axes(cc: FloatArray, normal: FloatArray, piece: IntArray, *, V: FloatAr
         Use ``AxisResult.select(link)`` for the points to cut, their order and link codes.
     """
     cc = np.asarray(cc, float)
-    normal = _unit(np.asarray(normal, float))
+    normal = unit(np.asarray(normal, float))
     piece = np.asarray(piece)
     n = len(cc)
     zmax = np.radians(max(abs(tilt_limits_deg[0]), abs(tilt_limits_deg[1])))
     patch = order = patch_axes = None
     cone_lo, cone_hi = 0.0, np.radians(config.max_contact_deg)
     if config.mode == "fixed":
-        axis = np.tile(_unit(np.asarray(config.fixed_axis, float)[None]), (n, 1))
+        axis = np.tile(unit(np.asarray(config.fixed_axis, float)[None]), (n, 1))
     elif config.mode == "min-rotation":
         axis = _min_rotation(cc, normal, piece, config, zmax)
         cone_lo, cone_hi = np.radians(config.min_lead_deg), np.radians(config.max_tilt_deg)
@@ -585,13 +581,13 @@ def tool_axes(cc: FloatArray, normal: FloatArray, piece: IntArray, *, V: FloatAr
         axis = normal.copy()
         if config.lead_deg or config.tilt_deg:
             f = feed_directions(cc, normal, piece)
-            side = _unit(np.cross(normal, f))
+            side = unit(np.cross(normal, f))
             # Lead: lean the spindle back against the feed so the ball cuts off its tip.
             axis = _rotate(axis, side, np.full(n, -np.radians(config.lead_deg)))
             axis = _rotate(axis, f, np.full(n, np.radians(config.tilt_deg)))
         if config.smooth_mm > 0:
             s = _arc_length(cc, piece)
-            axis = _unit(smooth_along(axis, s, piece, config.smooth_mm))
+            axis = unit(smooth_along(axis, s, piece, config.smooth_mm))
 
     z = np.array([0.0, 0.0, 1.0])
 
@@ -603,7 +599,7 @@ def tool_axes(cc: FloatArray, normal: FloatArray, piece: IntArray, *, V: FloatAr
     ok = admissible(axis, normal)
     n_tilted = 0
     if config.collision_check and n:
-        clear = _Clearance(V, F, tool)
+        clear = Clearance(V, F, tool)
         centre = cc + tool.radius_mm * normal
         bad = ~ok | clear.collides(centre, axis)
         todo = np.flatnonzero(bad)
@@ -626,7 +622,7 @@ def tool_axes(cc: FloatArray, normal: FloatArray, piece: IntArray, *, V: FloatAr
             for a_from, a_to, frac in steps:
                 if not len(sub):
                     break
-                cand = _unit((1 - frac) * a_from[sub] + frac * a_to[sub])
+                cand = unit((1 - frac) * a_from[sub] + frac * a_to[sub])
                 cand = project_to_cone(cand, normal[todo[sub]], cone_lo, cone_hi)
                 good = admissible(cand, normal[todo[sub]]) & ~clear.collides(centre[todo[sub]], cand)
                 axis[todo[sub[good]]] = cand[good]
@@ -640,7 +636,7 @@ def tool_axes(cc: FloatArray, normal: FloatArray, piece: IntArray, *, V: FloatAr
             for frac in np.linspace(0.1, 1.0, 10):
                 if not len(todo):
                     break
-                cand = _unit((1 - frac) * axis[todo] + frac * z)
+                cand = unit((1 - frac) * axis[todo] + frac * z)
                 good = admissible(cand, normal[todo]) & ~clear.collides(centre[todo], cand)
                 axis[todo[good]] = cand[good]
                 n_tilted += int(good.sum())

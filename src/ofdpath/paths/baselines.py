@@ -30,6 +30,7 @@ import numpy as np
 
 from ofdpath._types import FloatArray, IntArray
 from ofdpath.errors import ConfigError
+from ofdpath.geom import face_gradients, unit
 from ofdpath.paths.tracks import (
     Piece, Toolpath, TrackFamily, TrackSamples, WidthModel, build_toolpath, cut_pieces,
     decimate, domain_polygon, level_tracks, link_pieces, order_pieces, sample_tracks,
@@ -39,7 +40,7 @@ from ofdpath.paths.tracks import (
 __all__ = ["BASELINES", "PLANAR_ANGLES_DEG", "baseline_tracks", "square_map", "iso_tracks",
            "planar_tracks", "sfc_tracks", "offset_tracks", "level_set_tracks", "hilbert_curve",
            "adaptive_hilbert",
-           "face_gradients", "boundary_distance"]
+           "boundary_distance"]
 
 BASELINES = ("iso-u", "iso-v", "iso-planar", "sfc", "offset")
 PLANAR_ANGLES_DEG = (0.0, 45.0, 90.0, 135.0)
@@ -158,11 +159,6 @@ def _finish(smap, order: list[Piece], width: WidthModel, *, strategy: str, chord
     return build_toolpath(arrays, strategy, **meta)
 
 
-def _unit(v: FloatArray) -> FloatArray:
-    n = np.linalg.norm(v, axis=-1, keepdims=True)
-    return v / np.where(n > 0, n, 1.0)
-
-
 def _polyline_tangents(P: FloatArray) -> FloatArray:
     """Unit tangents of a polyline ``(k, 3)`` (central differences, one-sided at the ends)."""
     d = np.empty_like(P)
@@ -171,7 +167,7 @@ def _polyline_tangents(P: FloatArray) -> FloatArray:
     d[1:-1] = P[2:] - P[:-2]
     d[0] = P[1] - P[0]
     d[-1] = P[-1] - P[-2]
-    return _unit(d)
+    return unit(d)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -210,19 +206,6 @@ def iso_tracks(smap, width: WidthModel, *, along: str, chord_tol_mm: float = 0.0
 # ----------------------------------------------------------------------------------------------
 # Level sets of a per-vertex scalar (iso-planar, offset)
 # ----------------------------------------------------------------------------------------------
-
-def face_gradients(V: FloatArray, F: IntArray, phi: FloatArray) -> FloatArray:
-    """Surface gradient of the piecewise-linear ``phi (n,)``: ``(m, 3)``, units of phi per mm."""
-    P = V[F]
-    E = np.stack([P[:, 1] - P[:, 0], P[:, 2] - P[:, 0]], axis=2)          # (m, 3, 2)
-    df = np.stack([phi[F[:, 1]] - phi[F[:, 0]], phi[F[:, 2]] - phi[F[:, 0]]], axis=1)
-    G = np.einsum("mki,mkj->mij", E, E)
-    det = G[:, 0, 0] * G[:, 1, 1] - G[:, 0, 1] * G[:, 1, 0]
-    det = np.where(np.abs(det) > 1e-300, det, np.inf)
-    Ginv = np.stack([np.stack([G[:, 1, 1], -G[:, 0, 1]], -1),
-                     np.stack([-G[:, 1, 0], G[:, 0, 0]], -1)], 1) / det[:, None, None]
-    return np.einsum("mki,mij,mj->mk", E, Ginv, df)
-
 
 def boundary_distance(V: FloatArray, F: IntArray, loops: list[IntArray]) -> FloatArray:
     """Distance (mm) of every vertex to the mesh boundary along the edge graph (Dijkstra)."""
@@ -451,7 +434,7 @@ def _pieces_from_polylines(smap, polys: list[list[FloatArray]]) -> list[list[Pie
     return per
 
 
-def _face_centres(smap) -> tuple[IntArray, FloatArray, FloatArray]:
+def face_centres(smap) -> tuple[IntArray, FloatArray, FloatArray]:
     """Every face of ``smap`` with its centroid's barycentrics and unit normal (cached on the
     map: each level-set candidate asks for them again)."""
     got = getattr(smap, "_baseline_face_centres", None)
@@ -483,8 +466,8 @@ def level_set_tracks(smap, width: WidthModel, phi: FloatArray, *, strategy: str,
                              chord_tol_mm=chord_tol_mm, max_step_mm=max_step_mm, **meta)
     g = face_gradients(V, F, phi)
     gn = np.linalg.norm(g, axis=1)
-    fid, centre, nrm = _face_centres(smap)
-    tangent = _unit(np.cross(nrm, g))                   # along the level set
+    fid, centre, nrm = face_centres(smap)
+    tangent = unit(np.cross(nrm, g))                   # along the level set
     ok = gn > 1e-12
     wf = np.full(len(F), width.flat)
     if ok.any():
@@ -634,11 +617,11 @@ def sfc_tracks(smap, width: WidthModel, *, chord_tol_mm: float = 0.005,
     gb = np.einsum("mk,mk->m", J[:, :, 0], J[:, :, 1])
     gc = np.einsum("mk,mk->m", J[:, :, 1], J[:, :, 1])
     sv = np.sqrt(np.maximum(0.5 * (ga + gc) + np.hypot(0.5 * (ga - gc), gb), 0.0))
-    fid, centre, nrm = _face_centres(smap)
+    fid, centre, nrm = face_centres(smap)
     # The curve runs both ways: the narrower of the widths along the two UV axes.
     wmin = np.full(len(F), np.inf)
     for k in range(2):
-        wk = track_widths(smap, width, fid, centre, nrm, _unit(J[:, :, k]))
+        wk = track_widths(smap, width, fid, centre, nrm, unit(J[:, :, k]))
         wmin = np.fmin(wmin, wk)
     wmin = np.where(np.isfinite(wmin), wmin, width.flat)
     good = sv > 0
@@ -670,7 +653,7 @@ def sfc_tracks(smap, width: WidthModel, *, chord_tol_mm: float = 0.005,
     fwd = np.concatenate([P[1:] - P[:-1], np.full((1, 3), np.nan)])
     bwd = np.concatenate([np.full((1, 3), np.nan), P[1:] - P[:-1]])
     tan = np.where(np.isfinite(fwd).all(1, keepdims=True), fwd, bwd)
-    tan = _unit(np.nan_to_num(tan))
+    tan = unit(np.nan_to_num(tan))
     A = TrackSamples(s=np.array([0.0]), t=np.linspace(0, 1, len(uv)), uv=uv[None], P=P[None],
                      face=face[None], bary=bary[None], inside=inside[None], normal=nr[None],
                      tangent=tan[None], width=np.full((1, len(uv)), np.nan))

@@ -36,6 +36,7 @@ import numpy as np
 from ofdpath import _jit
 from ofdpath._types import FloatArray, IntArray
 from ofdpath.errors import ConfigError
+from ofdpath.geom import face_gradients, unit
 
 __all__ = ["weighted_distance", "isoscallop_phi", "isoscallop_tracks", "local_factors",
            "SAFETY", "MIN_WIDTH_FACTOR", "ADAPT_RANGE"]
@@ -213,14 +214,14 @@ def isoscallop_phi(smap, width, local_factor: FloatArray | None = None) -> Float
     ``local_factor (m,)`` scales the strip width of every face (the simulation's own measure
     of the spacing it allows there, :func:`local_factors`); default 1.
     """
-    from ofdpath.paths.baselines import _face_centres, _unit, face_gradients
+    from ofdpath.paths.baselines import face_centres
 
     V, F = smap.V, smap.F
     loops = smap.boundary_loops
     if not loops:
         raise ConfigError("iso-scallop: the surface has no boundary to offset from")
     src = np.concatenate([np.asarray(lp, np.int64) for lp in loops])
-    fid, centre, nrm = _face_centres(smap)
+    fid, centre, nrm = face_centres(smap)
     # First solve: the narrowest strip over all directions (eq 2.1 at the larger normal
     # curvature, the sharper bend across any feed).
     lf = np.ones(len(F)) if local_factor is None else np.asarray(local_factor, float)
@@ -231,7 +232,7 @@ def isoscallop_phi(smap, width, local_factor: FloatArray | None = None) -> Float
     ok = np.linalg.norm(g, axis=1) > 1e-12
     w2 = wmin.copy()
     if ok.any():
-        tan = _unit(np.cross(nrm[ok], g[ok]))
+        tan = unit(np.cross(nrm[ok], g[ok]))
         w2[ok] = _face_widths(smap, width, fid[ok], centre[ok], nrm[ok], tan)
     return weighted_distance(V, F, src, width.flat / (w2 * lf))
 
@@ -246,9 +247,9 @@ def _narrowest(smap, width, fid, centre, nrm) -> FloatArray:
     """
     if width.curv is None:
         return _floor(width, width.of_curvature(np.zeros(len(fid))))
-    from ofdpath.surface.curvature import _frame3, interpolate
+    from ofdpath.surface.curvature import tangent_frame, interpolate
 
-    u, v = _frame3(nrm.T)
+    u, v = tangent_frame(nrm.T)
     t0, t1 = u.T, v.T
     k = [interpolate(width.curv, width.F, fid, centre, t)
          for t in (t0, t1, (t0 + t1) / np.sqrt(2.0))]

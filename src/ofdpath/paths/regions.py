@@ -454,7 +454,7 @@ def _edge_components(F: IntArray) -> IntArray:
 def _tidy_faces(F: IntArray, sel: BoolArray) -> BoolArray:
     """A face set whose boundary is a set of simple loops: the largest edge-connected piece,
     with the faces around pinch vertices (two boundary paths through one vertex) added."""
-    from ofdpath.surface.flatten import _boundary_edges
+    from ofdpath.surface.flatten import boundary_edges
 
     n = int(F.max()) + 1
     for _ in range(8):
@@ -463,7 +463,7 @@ def _tidy_faces(F: IntArray, sel: BoolArray) -> BoolArray:
         big = np.argmax(np.bincount(comp))
         sel = np.zeros(len(F), bool)
         sel[idx[comp == big]] = True
-        a, _, _ = _boundary_edges(F[sel], n)
+        a, _, _ = boundary_edges(F[sel], n)
         out_deg = np.bincount(a, minlength=n)
         pinch = out_deg > 1
         if not pinch.any():

@@ -35,6 +35,7 @@ import numpy as np
 from ofdpath._types import BoolArray, FloatArray, IntArray
 from ofdpath.config import ToolConfig
 from ofdpath.errors import ConfigError
+from ofdpath.geom import unit
 
 __all__ = [
     "Toolpath",
@@ -273,11 +274,6 @@ class TrackSamples:
     width: FloatArray
 
 
-def _unit(v: FloatArray) -> FloatArray:
-    n = np.linalg.norm(v, axis=-1, keepdims=True)
-    return v / np.where(n > 0, n, 1.0)
-
-
 def _map(smap, uv: FloatArray):
     shp = uv.shape[:-1]
     P, face, bary, inside = smap.to_3d(uv.reshape(-1, 2))
@@ -302,7 +298,7 @@ def _tangents(P: FloatArray, closed: bool) -> FloatArray:
     bwd = np.concatenate([np.full_like(P[..., :1, :], np.nan), P[..., 1:, :] - P[..., :-1, :]], -2)
     bad = ~np.isfinite(d).all(-1)
     d = np.where(bad[..., None], np.where(np.isfinite(fwd).all(-1, keepdims=True), fwd, bwd), d)
-    return _unit(d)
+    return unit(d)
 
 
 def track_widths(smap, width: WidthModel, face, bary, normal, tangent) -> FloatArray:
@@ -931,7 +927,7 @@ def build_toolpath(arrays: dict[str, np.ndarray], strategy: str, **meta) -> Tool
     cc = arrays["P"]
     seg = np.linalg.norm(np.diff(cc, axis=0), axis=1)
     length = float(seg[link[1:] == 0].sum())
-    return Toolpath(cc=cc, normal=_unit(arrays["normal"]), uv=arrays["uv"],
+    return Toolpath(cc=cc, normal=unit(arrays["normal"]), uv=arrays["uv"],
                     face=arrays["face"].astype(np.int64), width_mm=arrays["width"],
                     track=tid.astype(np.int64), link=link, strategy=strategy,
                     n_tracks=int(tid[-1] + 1) if len(tid) else 0, length_mm=length, meta=meta)

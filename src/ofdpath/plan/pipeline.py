@@ -457,9 +457,9 @@ def _realise(result: "Plan", toolpath, strategy: str, alpha_deg: float | None, s
             # Retracts, approaches and plunges run straight along the tool axis: turn the
             # tool in place where that line would meet the part.
             from ofdpath.machine.cutter import clear_retracts
-            from ofdpath.machine.axis import _Clearance
+            from ofdpath.machine.axis import Clearance
 
-            collides = _Clearance(mesh.V, mesh.F, config.tool).collides \
+            collides = Clearance(mesh.V, mesh.F, config.tool).collides \
                 if config.collision_check else None
             box = (mesh.V.min(axis=0), mesh.V.max(axis=0))
             n_blocked = 0

@@ -96,7 +96,7 @@ def _rotate3(x, a, b):
     return c * x + _cross3(k, x) + s * k
 
 
-def _frame3(N):
+def tangent_frame(N):
     """An orthonormal tangent basis (u, v) with u x v = N, for unit N (3, k)."""
     # Cross with the coordinate axis least aligned with N.
     ax = np.argmin(np.abs(N), axis=0)
@@ -195,7 +195,7 @@ def _fitted_normals3(Vt, fc: _Faces, N0):
     """Refine unit normals N0 (3, n) by quadric fits; see :func:`fitted_normals`."""
     n = Vt.shape[1]
     F = fc.F
-    u0, v0 = _frame3(N0)
+    u0, v0 = tangent_frame(N0)
     # Neighbour rows from the outgoing half-edges a -> b of every face: with a consistent
     # winding each interior neighbour appears exactly once (no edge table needed).
     # Half-edge 0 -> 1 is e2, 1 -> 2 is e0, 2 -> 0 is e1.
@@ -400,7 +400,7 @@ def principal_curvature(V: FloatArray, F: IntArray, N: FloatArray | None = None,
         if N is not None:
             Nt = np.where(_dot3(Nt, Ng) < 0.0, -Nt, Nt)
 
-    up, vp = _frame3(Nt)
+    up, vp = tangent_frame(Nt)
     kern = _tensor_kernel() if n >= _NUMBA_MIN else None
     if kern is not None:
         wsum, E, Fm, G = np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n)

@@ -524,7 +524,7 @@ def harmonic(V: FloatArray, F: IntArray, outer_loop: IntArray, *, boundary: str 
 # ----------------------------------------------------------------------------- loops
 
 
-def _boundary_edges(F: IntArray, n: int) -> tuple[IntArray, IntArray, IntArray]:
+def boundary_edges(F: IntArray, n: int) -> tuple[IntArray, IntArray, IntArray]:
     """Directed boundary edges (a -> b as the face winds them) and their faces."""
     a = F.ravel()
     b = np.roll(F, -1, axis=1).ravel()
@@ -582,7 +582,7 @@ def boundary_loops_from_faces(F: IntArray, n: int | None = None) -> list[IntArra
     """
     F = np.asarray(F, dtype=np.int64)
     n = int(F.max()) + 1 if n is None else n
-    a, b, _ = _boundary_edges(F, n)
+    a, b, _ = boundary_edges(F, n)
     return _order_loops(a, b)
 
 

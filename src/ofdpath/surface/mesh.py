@@ -294,10 +294,10 @@ def inspect_report(mesh: Mesh) -> dict[str, Any]:
     map onto the circle) come from ``ofdpath.surface.curvature`` / ``ofdpath.surface.flatten`` when those
     modules are importable; otherwise their entries are ``None``.
     """
-    return _inspect(mesh)[0]
+    return inspect_mesh(mesh)[0]
 
 
-def _inspect(mesh: Mesh) -> tuple[dict[str, Any], Any, Any]:
+def inspect_mesh(mesh: Mesh) -> tuple[dict[str, Any], Any, Any]:
     """``(report, curvature or None, flattening or None)`` for :func:`inspect_report`."""
     rep: dict[str, Any] = {
         "vertices": int(len(mesh.V)),
