@@ -1,7 +1,7 @@
 """Tool-axis modes compared: machine time (eq 2.9 and with accelerations), verifier gouge and
 scallop, max tilt from the normal, rotary travel.
 
-Runs ``pipeline.realise`` (tool axes -> cutter location -> kinematics with the kinematic-error
+Runs ``plan.realise.realise`` (tool axes -> cutter location -> kinematics with the kinematic-error
 refinement -> time -> G-code -> verify) on the tracks of an auto plan, for every axis mode, on
 the demo surface and, when present, on the shared meshes:
 
@@ -23,17 +23,18 @@ DATA = Path("/work/shared/data")
 
 def stages_after_tracks(plan_result, mode: str, *, axis_kw: dict | None = None, samples: int = 200_000,
                         verify: bool = True) -> dict:
-    """``pipeline.realise`` of the plan's tracks with one axis mode; figures as a dict.
+    """``plan.realise.realise`` of the plan's tracks with one axis mode; figures as a dict.
 
     ``axis_kw`` overrides axis fields of the plan's config (e.g. ``max_tilt_deg``).
     """
-    from ofdpath.plan.pipeline import _Stages, realise
+    from ofdpath.plan.stages import StageTimer as _Stages
+    from ofdpath.plan.realise import realise
 
-    res = plan_result
-    cfg = dataclasses.replace(res.config, verify_samples=samples, **(axis_kw or {}))
-    res = dataclasses.replace(res, config=cfg)
+    kept = plan_result.program
+    cfg = dataclasses.replace(plan_result.analysis.config, verify_samples=samples, **(axis_kw or {}))
+    analysis = dataclasses.replace(plan_result.analysis, config=cfg)
     timings: dict = {}
-    prog = realise(res, res.toolpath, res.strategy, res.alpha_deg, _Stages(timings, None),
+    prog = realise(analysis, kept.toolpath, kept.strategy, kept.alpha_deg, _Stages(timings, None),
                    verify=verify, axis_mode=mode)
     j, normal, axis = prog.joints, prog.normal, prog.axis
     out = {
@@ -46,7 +47,7 @@ def stages_after_tracks(plan_result, mode: str, *, axis_kw: dict | None = None, 
         "a_travel_deg": float(np.abs(np.diff(j[:, 3])).sum()),
         "c_travel_deg": float(np.abs(np.diff(j[:, 4])).sum()),
         "t_axis_s": timings.get("tool_axis", 0.0), "t_kin_s": timings.get("kinematics", 0.0),
-        "program": prog.program,
+        "program": prog.gcode,
     }
     if verify:
         v = prog.verify
@@ -59,9 +60,9 @@ def stages_after_tracks(plan_result, mode: str, *, axis_kw: dict | None = None, 
 def tracks_only(mesh, **plan_kw):
     """The pipeline up to the tracks (a normal-axis plan without verification)."""
     from ofdpath.config import PlanConfig
-    from ofdpath.plan.pipeline import plan
+    from ofdpath.plan import plan
 
-    return plan(mesh, PlanConfig(verify=False, **plan_kw))  # result.toolpath: the chosen tracks
+    return plan(mesh, PlanConfig(verify=False, **plan_kw))  # .program.toolpath: the chosen tracks
 
 
 def _meshes(only: str | None):
@@ -96,7 +97,7 @@ def main(argv=None) -> int:
         tool = dataclasses.replace(ToolConfig(), **kw.get("tool", {}))
         t0 = time.perf_counter()
         base = tracks_only(mesh, tool=tool, collision_check=True)
-        print(f"\n## {name}: {len(base.toolpath.cc)} CC points, strategy {base.strategy} "
+        print(f"\n## {name}: {len(base.program.toolpath.cc)} CC points, strategy {base.program.strategy} "
               f"(tracks etc. {time.perf_counter() - t0:.1f} s)")
         print("| " + " | ".join(cols) + " |")
         print("|" + "---|" * len(cols))

@@ -46,7 +46,7 @@ def main(argv=None) -> None:
         result, _, rows = compare(mesh, cfg, args.strategies)
         wall = time.perf_counter() - t0
         print(f"\n## {name}: {len(mesh.V)} vertices, {len(mesh.F)} faces, F0 {feed:g} mm/s; "
-              f"pattern {result.detection.pattern}, auto = {result.strategy}; wall {wall:.1f} s\n")
+              f"pattern {result.analysis.detection.pattern}, auto = {result.program.strategy}; wall {wall:.1f} s\n")
         print(table_markdown(rows))
         stages = sorted({k for r in rows for k in r["stages_s"]})
         print("| row | wall s | " + " | ".join(stages) + " |")

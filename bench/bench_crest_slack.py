@@ -21,7 +21,7 @@ from scipy.spatial import cKDTree
 
 from ofdpath.config import PlanConfig, ToolConfig
 from ofdpath.surface.mesh import load_mesh
-from ofdpath.plan.pipeline import plan
+from ofdpath.plan import plan
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 
@@ -35,16 +35,16 @@ def main() -> None:
     mesh = load_mesh(args.mesh, fit_mm=args.fit)
     tool = ToolConfig(feed_mm_s=args.feed)
     res = plan(mesh, PlanConfig(tool=tool))
-    v = res.verify
+    v = res.program.verify
     use = v.reachable & v.counted & np.isfinite(v.residual)
     tree = cKDTree(v.points[use])
     res_h = v.residual[use]
-    cut = res.link[1:] == 0
-    a, b = res.cc[:-1][cut], res.cc[1:][cut]
+    cut = res.program.link[1:] == 0
+    a, b = res.program.cc[:-1][cut], res.program.cc[1:][cut]
     seg = np.linalg.norm(b - a, axis=1)
     mid = 0.5 * (a + b)
     h = tool.scallop_mm
-    print(f"{Path(args.mesh).name}: {res.strategy}, {res.timing.time_s:.1f} s (eq 2.9), "
+    print(f"{Path(args.mesh).name}: {res.program.strategy}, {res.program.timing.time_s:.1f} s (eq 2.9), "
           f"{100 * v.scallop_ok_fraction:.2f} % within h; cut moves {seg.sum():.1f} mm")
     for k in (0.5, 0.75, 1.0):
         near = tree.query_ball_point(mid, k * tool.flat_strip_mm)

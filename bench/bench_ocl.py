@@ -357,7 +357,7 @@ def _figures(v) -> dict:
 def ocl_finish(res, dropper, *, along: str, samples: int, step_mm: float, max_evals: int = 9,
                rel_tol: float = 0.02) -> dict:
     """The coarsest drop-cutter zigzag (fewest lines) whose verification meets the bar."""
-    from ofdpath.plan.pipeline import SCALLOP_OK_BAR
+    from ofdpath.check.verify import SCALLOP_OK_BAR
 
     tool = res.config.tool
     h = tool.scallop_mm
@@ -475,10 +475,10 @@ def ocl_finish(res, dropper, *, along: str, samples: int, step_mm: float, max_ev
 def holder_collisions(res, centre) -> int:
     """Points of a vertical-axis program whose shank or holder meets the part (our ray-cast
     check of the tool-axis stage); drop-cutter only looks at the ball."""
-    from ofdpath.machine.axis import _Clearance
+    from ofdpath.machine.axis import Clearance
 
     axis = np.tile([0.0, 0.0, 1.0], (len(centre), 1))
-    return int(_Clearance(res.mesh.V, res.mesh.F, res.config.tool).collides(centre, axis).sum())
+    return int(Clearance(res.mesh.V, res.mesh.F, res.config.tool).collides(centre, axis).sum())
 
 
 # --------------------------------------------------------------------------- table
@@ -510,22 +510,23 @@ def _fmt_row(cells: dict) -> str:
 def bench_surface(name: str, mesh, *, samples: int, sampling: float | None) -> dict:
     from ofdpath.config import PlanConfig, ToolConfig
     from ofdpath.machine.axis import AXIS_MODES
-    from ofdpath.plan.pipeline import GOUGE_BAR_MM, SCALLOP_OK_BAR, plan
+    from ofdpath.check.verify import GOUGE_BAR_MM, SCALLOP_OK_BAR
+    from ofdpath.plan import plan
     t_start = time.perf_counter()
     tool = ToolConfig()  # r 2 mm, h 0.1 mm, F0 35 mm/s
     # auto's pick: plan() in full with the default config (verification, repair or widening).
     auto = plan(mesh, PlanConfig(tool=tool, verify_samples=samples))
     t_auto = time.perf_counter() - t_start
-    rows = [{"row": f"auto ({auto.strategy})", "axis": auto.axes.mode, "n points": len(auto.cc),
-             "length mm": auto.timing.length_mm, "time s (eq 2.9)": auto.timing.time_s,
-             "time s (accel)": auto.timing.time_accel_s,
-             **_named(_figures(auto.verify))}]
-    _log(f"  {name}: auto = {auto.strategy} / {auto.axes.mode}, {auto.timing.time_s:.1f} s "
+    rows = [{"row": f"auto ({auto.program.strategy})", "axis": auto.program.axes.mode, "n points": len(auto.program.cc),
+             "length mm": auto.program.timing.length_mm, "time s (eq 2.9)": auto.program.timing.time_s,
+             "time s (accel)": auto.program.timing.time_accel_s,
+             **_named(_figures(auto.program.verify))}]
+    _log(f"  {name}: auto = {auto.program.strategy} / {auto.program.axes.mode}, {auto.program.timing.time_s:.1f} s "
          f"({t_auto:.1f} s wall)")
     for mode in AXIS_MODES:
         t0 = time.perf_counter()
         fig = stages_after_tracks(auto, mode, samples=samples)
-        rows.append({"row": f"auto's tracks ({auto.strategy})", "axis": mode,
+        rows.append({"row": f"auto's tracks ({auto.program.strategy})", "axis": mode,
                      "n points": fig["n_cc"], "length mm": fig["length_mm"],
                      "time s (eq 2.9)": fig["time_s"], "time s (accel)": fig["time_accel_s"],
                      **_named({k: fig[k] for k in ("max_scallop_mm", "scallop_ok", "max_gouge_mm",
@@ -537,15 +538,15 @@ def bench_surface(name: str, mesh, *, samples: int, sampling: float | None) -> d
     # OpenCAMLib on the placed mesh the plans were made and are verified on.
     t0 = time.perf_counter()
     step = sampling if sampling is not None else 0.2
-    dropper = TiledDropCutter(auto.mesh.V, auto.mesh.F, tool.radius_mm,
+    dropper = TiledDropCutter(auto.analysis.mesh.V, auto.analysis.mesh.F, tool.radius_mm,
                               points_per_mm2=1.0 / (tool.flat_strip_mm * step))
     ocl_rows = {}
     notes = []
     for along in ("x", "y"):
-        o = ocl_finish(auto, dropper, along=along, samples=samples, step_mm=step)
+        o = ocl_finish(auto.analysis, dropper, along=along, samples=samples, step_mm=step)
         vv = o["verify"]
         ocl_rows[along] = o
-        coll = holder_collisions(auto, o["centre"])
+        coll = holder_collisions(auto.analysis, o["centre"])
         label = f"OCL-{along}" + (" (3-axis bar)" if o["bar_on_3axis"] else "")
         rows.append({"row": label, "axis": "3-axis (A=C=0)", "stepover mm": o["stepover_mm"],
                      "n points": o["n_cc"], "length mm": o["length_mm"],
@@ -578,7 +579,7 @@ def bench_surface(name: str, mesh, *, samples: int, sampling: float | None) -> d
     t_ocl = time.perf_counter() - t0
     wall = time.perf_counter() - t_start
     print(f"\n## {name}: {len(mesh.V)} vertices, {len(mesh.F)} faces, "
-          f"{auto.mesh.area_mm2:.0f} mm², bbox {np.round(auto.mesh.bbox_mm, 1).tolist()} mm; "
+          f"{auto.analysis.mesh.area_mm2:.0f} mm², bbox {np.round(auto.analysis.mesh.bbox_mm, 1).tolist()} mm; "
           f"r {tool.radius_mm:g} mm, h {tool.scallop_mm:g} mm, F0 {tool.feed_mm_s:g} mm/s, "
           f"{samples} verification samples\n")
     print("| " + " | ".join(COLS) + " |")
@@ -589,8 +590,8 @@ def bench_surface(name: str, mesh, *, samples: int, sampling: float | None) -> d
     for n in notes:
         print(f"- {n}")
     t_best = ocl_rows[best]["time_s"]
-    print(f"- auto / best OCL (OCL-{best}): {auto.timing.time_s / t_best:.3f} (eq 2.9), "
-          f"{auto.timing.time_accel_s / ocl_rows[best]['time_accel_s']:.3f} (accel)")
+    print(f"- auto / best OCL (OCL-{best}): {auto.program.timing.time_s / t_best:.3f} (eq 2.9), "
+          f"{auto.program.timing.time_accel_s / ocl_rows[best]['time_accel_s']:.3f} (accel)")
     print(f"- wall: auto {t_auto:.1f} s, axis modes {t_modes:.1f} s, OCL {t_ocl:.1f} s "
           f"(drop-cutter {dropper.seconds:.1f} s for {dropper.points} points, tile "
           f"{dropper.tile:.2f} mm), total {wall:.1f} s")

@@ -14,7 +14,7 @@ import numpy as np
 
 from ofdpath.config import PlanConfig
 from ofdpath.surface.mesh import from_arrays
-from ofdpath.plan.pipeline import plan
+from ofdpath.plan import plan
 from ofdpath.surface.builtin import grid_faces
 
 

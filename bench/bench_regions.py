@@ -11,13 +11,14 @@ import time
 
 import numpy as np
 
-from ofdpath.plan import pipeline
-
-from ofdpath.surface import builtin as surfaces
 from ofdpath.config import PlanConfig
-from ofdpath.machine.kinematics import load_machine
-from ofdpath.surface.mesh import from_arrays, place_on_table
-from ofdpath.paths.regions import plan_regions, segment
+from ofdpath.field.regions import segment
+from ofdpath.paths.regions import plan_regions
+from ofdpath.plan import plan, prepare
+from ofdpath.plan.realise import realise
+from ofdpath.plan.stages import StageTimer
+from ofdpath.surface import builtin as surfaces
+from ofdpath.surface.mesh import from_arrays
 
 
 def trough_dome(x, y):
@@ -30,9 +31,7 @@ def main() -> None:
     V, F = surfaces.height_field(trough_dome, (-50.0, 50.0), (-30.0, 30.0), 101, 61)
     raw = from_arrays(V, F, name="trough-dome")
     cfg = PlanConfig(verify_samples=50_000)
-    mesh = place_on_table(raw, origin=cfg.origin)
-    res = pipeline.Plan(mesh=mesh, config=cfg, machine=load_machine(cfg.machine))
-    pipeline.analyse(mesh, cfg, res.machine, pipeline._Stages({}, None), res)
+    res = prepare(raw, cfg)
     print(f"mesh {len(V)} vertices, {len(F)} faces; whole-field pattern {res.detection.pattern}")
     t0 = time.perf_counter()
     regs = segment(res.field, res.detection)
@@ -47,14 +46,14 @@ def main() -> None:
               f"{info['faces']} faces (+{info['faces_planned'] - info['faces']} band), "
               f"{info['tracks']} tracks")
     t3 = time.perf_counter()
-    prog = pipeline.realise(res, tp, "regions", None, pipeline._Stages({}, None), verify=True)
+    prog = realise(res, tp, "regions", None, StageTimer(), verify=True)
     t4 = time.perf_counter()
     print(f"realise + verify regions {t4 - t3:.1f} s")
     t5 = time.perf_counter()
-    auto = pipeline.plan(raw, cfg)
+    auto = plan(raw, cfg)
     t6 = time.perf_counter()
-    print(f"pipeline.plan auto {t6 - t5:.1f} s")
-    rows = [prog.row(), auto.chosen.row()]
+    print(f"plan auto {t6 - t5:.1f} s")
+    rows = [prog.row(), auto.program.row()]
     keys = ("strategy", "angle_deg", "n_cc", "n_tracks", "length_mm", "time_s", "retracts",
             "max_scallop_mm", "scallop_ok_fraction", "max_gouge_mm")
     print(" | ".join(keys))

@@ -22,8 +22,8 @@ def _program(plan_result, mode: str, **axis_kw):
     """The stages after the tracks as the pipeline runs them with the issue-9 edits."""
     from ofdpath.machine.gcode import write_program
 
-    res, tp = plan_result, plan_result.toolpath
-    mesh, r = res.mesh, TOOL.radius_mm
+    res, tp = plan_result, plan_result.program.toolpath
+    mesh, r = res.analysis.mesh, TOOL.radius_mm
     cfg = AxisConfig(mode=mode, **axis_kw)
     axes = tool_axes(tp.cc, tp.normal, np.cumsum(tp.link != 0), V=mesh.V, F=mesh.F, tool=TOOL,
                      config=cfg, tilt_limits_deg=MACHINE.tilt_limits_deg)
@@ -42,7 +42,7 @@ def _program(plan_result, mode: str, **axis_kw):
 def demo_plan():
     from ofdpath.config import PlanConfig
     from ofdpath.surface.mesh import from_arrays
-    from ofdpath.plan.pipeline import plan
+    from ofdpath.plan import plan
 
     V, F = demo_surface(n=81)
     return plan(from_arrays(V, F, name="demo"), PlanConfig(verify=False, collision_check=False))
@@ -53,7 +53,7 @@ def test_every_mode_verifies_without_gouge_on_demo(demo_plan, mode):
     from ofdpath.check.verify import verify_program
 
     axes, ref, link, program = _program(demo_plan, mode)
-    v = verify_program(demo_plan.mesh, program, tool=TOOL, machine=MACHINE, samples=50_000)
+    v = verify_program(demo_plan.analysis.mesh, program, tool=TOOL, machine=MACHINE, samples=50_000)
     assert v.max_gouge_mm <= 0.01, (mode, v.max_gouge_mm)
     assert v.rapid_contacts == 0
     assert v.scallop_ok_fraction >= 0.99

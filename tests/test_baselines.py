@@ -8,7 +8,9 @@ from ofdpath.paths import baselines as B
 from ofdpath.config import PlanConfig, ToolConfig
 from ofdpath.errors import ConfigError
 from ofdpath.surface.mesh import from_arrays
-from ofdpath.plan.pipeline import make_tracks, plan
+from ofdpath.plan import prepare, tracks_for
+from ofdpath.plan.candidates import make_tracks
+from ofdpath.plan.stages import StageTimer
 from ofdpath.surface.builtin import height_field, plane
 
 SIZE = 20.0
@@ -21,12 +23,13 @@ def flat():
     V, F = plane(SIZE, 21)
     cfg = PlanConfig(tool=TOOL, strategy="zigzag", angle_deg=0.0, verify=False,
                      flatten="harmonic-square")
-    return plan(from_arrays(V, F, name="flat"), cfg)
+    return prepare(from_arrays(V, F, name="flat"), cfg)
 
 
 @pytest.fixture(scope="module")
 def toolpaths(flat):
-    return {s: B.baseline_tracks(flat, s) for s in B.BASELINES}
+    # iso-planar at the angle the planner chooses, as auto and compare cut it.
+    return {s: tracks_for(flat, s, None, StageTimer())[1] for s in B.BASELINES}
 
 
 def _dense(cc: np.ndarray, step: float = 0.02) -> np.ndarray:
@@ -114,7 +117,7 @@ def test_planar_spacing_follows_the_slope():
     V, F = height_field(lambda x, y: np.tan(np.radians(30.0)) * x, (0.0, 20.0), (0.0, 20.0),
                         21, 21)
     cfg = PlanConfig(tool=TOOL, strategy="zigzag", angle_deg=0.0, verify=False)
-    res = plan(from_arrays(V, F, name="ramp"), cfg)
+    res = prepare(from_arrays(V, F, name="ramp"), cfg)
     from ofdpath.paths.tracks import WidthModel
 
     tp = B.planar_tracks(res.smap, WidthModel(TOOL, res.curvature, res.mesh.F), 0.0)
@@ -143,11 +146,12 @@ def test_width_fn_tightens_the_spacing(flat, toolpaths):
 
 def test_square_map_is_computed_for_a_circle_plan():
     V, F = plane(SIZE, 15)
-    res = plan(from_arrays(V, F, name="flat"),
-               PlanConfig(tool=TOOL, strategy="zigzag", angle_deg=0.0, verify=False,
-                          flatten="harmonic-circle"))
-    sq = B.square_map(res)
-    assert sq is not res.smap and sq is B.square_map(res)          # cached
+    cfg = PlanConfig(tool=TOOL, strategy="zigzag", angle_deg=0.0, verify=False,
+                     flatten="harmonic-circle")
+    assert prepare(from_arrays(V, F, name="flat"), cfg).square_smap is None
+    res = prepare(from_arrays(V, F, name="flat"), cfg, also=("iso-v",))
+    sq = res.square_smap
+    assert sq is not res.smap
     assert np.allclose(sq.UV.min(0), 0) and np.allclose(sq.UV.max(0), 1)
     tp = B.baseline_tracks(res, "iso-v")
     assert tp.meta["uv_map"] == "square"
@@ -203,9 +207,9 @@ def test_adaptive_sfc_on_a_stretched_map_covers_with_coarser_cells():
     # A square mapped to the disk: the UV -> 3D stretch varies, so the quadtree has leaves of
     # several sizes; every leaf inside is still at most ~w in 3D.
     V, F = plane(SIZE, 21)
-    res = plan(from_arrays(V, F, name="flat"),
-               PlanConfig(tool=TOOL, strategy="zigzag", angle_deg=0.0, verify=False,
-                          flatten="harmonic-circle"))
+    res = prepare(from_arrays(V, F, name="flat"),
+                  PlanConfig(tool=TOOL, strategy="zigzag", angle_deg=0.0, verify=False,
+                             flatten="harmonic-circle"))
     tp = B.baseline_tracks(res, "sfc")
     used = np.flatnonzero(tp.meta["leaf_levels"])
     assert len(used) >= 2

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from ofdpath.cli import main
-from ofdpath.commands.compare import ROW_KEYS, improvement_pct, table_markdown
+from ofdpath.commands.compare import ROW_KEYS, table_markdown
+from ofdpath.plan.compare import improvement_pct
 from ofdpath.surface.mesh import from_arrays, write_stl
 from ofdpath.surface.builtin import height_field
 

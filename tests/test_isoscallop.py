@@ -9,7 +9,8 @@ from ofdpath.config import PlanConfig, ToolConfig
 from ofdpath.errors import ConfigError
 from ofdpath.surface.mesh import from_arrays
 from ofdpath.field.ofd import strip_width
-from ofdpath.plan.pipeline import auto_candidates, make_tracks, plan
+from ofdpath.plan.candidates import auto_candidates, make_tracks
+from ofdpath.plan import plan
 from ofdpath.surface.builtin import plane, sphere_cap
 
 TOOL = ToolConfig(radius_mm=2.0, scallop_mm=0.1, feed_mm_s=35.0)
@@ -81,7 +82,7 @@ def test_rings_are_one_convex_strip_apart_on_a_sphere(cap_plan):
     # their geodesic distance from the boundary R (θ_max - θ), and neighbours 0.95 w apart with
     # w the CONVEX strip width (eq 2.1, κ = -1/R), 9 % narrower than the flat one.
     R = 10.0
-    tp = make_tracks(cap_plan, "iso-scallop", None)
+    tp = make_tracks(cap_plan.analysis, "iso-scallop", None)
     P = tp.cc - np.array([0.0, 0.0, tp.cc[:, 2].max() - R])       # sphere centre at the origin
     theta = np.arccos(np.clip(P[:, 2] / np.linalg.norm(P, axis=1), -1, 1))
     s = R * (np.radians(60.0) - theta)
@@ -97,14 +98,14 @@ def test_rings_are_one_convex_strip_apart_on_a_sphere(cap_plan):
 
 
 def test_isoscallop_program_meets_the_bars(cap_plan):
-    v = cap_plan.verify
-    assert cap_plan.strategy == "iso-scallop"
+    v = cap_plan.program.verify
+    assert cap_plan.program.strategy == "iso-scallop"
     assert v.scallop_ok_fraction >= 0.995 and v.max_gouge_mm <= 0.01
     assert v.rapid_contacts == 0
 
 
 def test_auto_weighs_isoscallop(cap_plan):
-    assert ("iso-scallop", None) in auto_candidates(cap_plan)
+    assert ("iso-scallop", None) in auto_candidates(cap_plan.analysis)
 
 
 class _Sim:
@@ -181,13 +182,13 @@ class _P:
 def _adapt(monkeypatch, start, trials):
     from types import SimpleNamespace
 
-    from ofdpath.plan import pipeline
+    from ofdpath.plan import settle
 
-    monkeypatch.setattr(S, "local_factors", lambda V, F, v, **kw: np.ones(len(F)))
+    monkeypatch.setattr(settle, "local_factors", lambda V, F, v, **kw: np.ones(len(F)))
     seq = iter(trials)
     result = SimpleNamespace(mesh=SimpleNamespace(V=np.zeros((3, 3)), F=np.array([[0, 1, 2]])),
                              config=SimpleNamespace(tool=TOOL))
-    return pipeline._adapt_locally(result, start, lambda factor, lf: next(seq), "")
+    return settle.adapt_locally(result, start, lambda factor, lf: next(seq), "")
 
 
 def test_adaptation_keeps_the_fastest_round_that_meets_the_bar(monkeypatch):
@@ -254,7 +255,7 @@ def test_rings_round_a_hole_meet_the_bars():
     m = from_arrays(V[used], remap[F], name="holed")
     assert len(m.boundary_loops) == 2
     r = plan(m, PlanConfig(tool=TOOL, strategy="iso-scallop", verify_samples=60000))
-    assert r.verify.passed
+    assert r.program.verify.passed
     # Rings round the hole: some CC points lie within a strip of its edge.
-    rad = np.hypot(r.cc[:, 0] - r.cc[:, 0].mean(), r.cc[:, 1] - r.cc[:, 1].mean())
+    rad = np.hypot(r.program.cc[:, 0] - r.program.cc[:, 0].mean(), r.program.cc[:, 1] - r.program.cc[:, 1].mean())
     assert rad.min() < 5.0 + W_FLAT

@@ -11,7 +11,8 @@ import pytest
 from ofdpath.cli import main
 from ofdpath.config import PlanConfig, ToolConfig
 from ofdpath.surface.mesh import from_arrays, load_mesh
-from ofdpath.plan.pipeline import plan, sharp_corners
+from ofdpath.plan import plan
+from ofdpath.geom import sharp_corners
 from ofdpath.surface.builtin import demo_surface, sphere_cap
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
@@ -24,14 +25,14 @@ def _check_program(result, tmp_path):
     from ofdpath.machine.gcode import read_program
     from ofdpath.machine.kinematics import fk
 
-    r = result.config.tool.radius_mm
-    moves = read_program(result.program, result.machine)
+    r = result.analysis.config.tool.radius_mm
+    moves = read_program(result.program.gcode, result.analysis.machine)
     feed = ~moves.rapid
     joints = moves.joints[feed]
     # Every planned ball centre is programmed (in order) and FK gives it back.
-    tip, axis = fk(result.machine, joints)
+    tip, axis = fk(result.analysis.machine, joints)
     centres = tip + r * axis
-    planned = result.centre
+    planned = result.program.centre
     from scipy.spatial import cKDTree
 
     d, _ = cKDTree(centres).query(planned)
@@ -42,7 +43,7 @@ def _check_program(result, tmp_path):
     assert dc.max() <= 180.0
     if RS274:
         p = tmp_path / "prog.ngc"
-        p.write_text(result.program)
+        p.write_text(result.program.gcode)
         out = subprocess.run([RS274, "-g", str(p)], stdin=subprocess.DEVNULL, capture_output=True,
                              text=True, timeout=300)
         assert out.returncode == 0, out.stdout[-500:] + out.stderr[-500:]
@@ -51,9 +52,9 @@ def _check_program(result, tmp_path):
 def test_demo_surface_detects_shear_and_plans_a_valid_program(tmp_path):
     V, F = demo_surface()
     res = plan(from_arrays(V, F, name="demo"), PlanConfig(verify_samples=20000))
-    assert res.detection.pattern == "shear"
-    assert abs(((res.detection.alpha_deg - 30.0 + 90) % 180) - 90) < 5.0
-    assert res.strategy == "zigzag"
+    assert res.analysis.detection.pattern == "shear"
+    assert abs(((res.analysis.detection.alpha_deg - 30.0 + 90) % 180) - 90) < 5.0
+    assert res.program.strategy == "zigzag"
     _check_program(res, tmp_path)
     s = res.summary()
     json.dumps(s)
@@ -140,7 +141,8 @@ def test_slack_widens_spacing_while_the_simulation_meets_the_bar():
     """Iso-planar keeps the gap between neighbouring planes within 0.95 x the narrowest strip
     width along them; on a wavy height field nearly every sample ends within h, so plan widens
     the spacing while the simulation still meets the bar, and writes the faster program."""
-    from ofdpath.plan.pipeline import SCALLOP_OK_BAR, WIDEN_FACTORS
+    from ofdpath.check.verify import SCALLOP_OK_BAR
+    from ofdpath.plan.settle import WIDEN_FACTORS
     from ofdpath.surface.builtin import height_field
 
     V, F = height_field(lambda x, y: 8 * np.sin(x / 9) * np.cos(y / 13), (0, 50), (0, 50), 81, 81)
@@ -149,11 +151,11 @@ def test_slack_widens_spacing_while_the_simulation_meets_the_bar():
     s = res.summary()
     assert s["toolpath"]["spacing_factor"] in WIDEN_FACTORS
     assert any(n.startswith("slack:") for n in res.notes)
-    assert res.verify.scallop_ok_fraction >= SCALLOP_OK_BAR
-    assert res.verify.max_gouge_mm <= 0.01
+    assert res.program.verify.scallop_ok_fraction >= SCALLOP_OK_BAR
+    assert res.program.verify.max_gouge_mm <= 0.01
     base = plan(mesh, PlanConfig(strategy="iso-planar", verify=False))
-    assert res.timing.time_s < base.timing.time_s
-    assert len(np.unique(res.track)) < len(np.unique(base.track))
+    assert res.program.timing.time_s < base.program.timing.time_s
+    assert len(np.unique(res.program.track)) < len(np.unique(base.program.track))
 
 
 def test_plane_keeps_the_strip_width():
@@ -163,15 +165,15 @@ def test_plane_keeps_the_strip_width():
 
     V, F = plane(40.0, 41)
     res = plan(from_arrays(V, F, name="plane"), PlanConfig(strategy="iso-planar", verify_samples=20000))
-    assert res.verify.scallop_ok_fraction == 1.0
+    assert res.program.verify.scallop_ok_fraction == 1.0
     assert res.summary()["toolpath"]["spacing_factor"] == 1.0
     assert not any(n.startswith("slack:") for n in res.notes)
     # The time floor is exact on a plane: area / sqrt(8 h r) / F0; the program's cutting
     # time stays above it (its tracks are at most one strip width apart) and near it.
-    t = res.config.tool
-    area = float(res.mesh.face_areas.sum())
+    t = res.analysis.config.tool
+    area = float(res.analysis.mesh.face_areas.sum())
     floor = area / np.sqrt(8 * t.scallop_mm * t.radius_mm) / t.feed_mm_s
-    assert abs(res.time_floor_s - floor) < 1e-9 * floor
+    assert abs(res.analysis.time_floor_s - floor) < 1e-9 * floor
     tp = res.summary()["toolpath"]
     assert floor <= tp["cut_time_s"] < 1.25 * floor
     assert tp["floor_ratio"] == round(floor / tp["time_s"], 4)
@@ -193,6 +195,7 @@ def test_a_gouging_program_is_never_written(tmp_path, capsys, monkeypatch):
     import trimesh
 
     import ofdpath.check.verify as verify
+    from ofdpath.plan import planner, realise
 
     real = verify.verify_program
 
@@ -200,7 +203,9 @@ def test_a_gouging_program_is_never_written(tmp_path, capsys, monkeypatch):
         return dataclasses.replace(real(*a, **k), max_gouge_mm=0.5, gouge_fraction=0.02,
                                    rapid_contacts=3)
 
-    monkeypatch.setattr(verify, "verify_program", gouging)
+    # Every simulation the planner runs (the kept program's and the settling trials').
+    monkeypatch.setattr(planner, "verify_program", gouging)
+    monkeypatch.setattr(realise, "verify_program", gouging)
     V, F = sphere_cap(radius=30, n_rings=10)
     src = tmp_path / "cap.stl"
     trimesh.Trimesh(V, F, process=False).export(src)
@@ -227,11 +232,11 @@ def test_spread_table_turn_is_used_on_a_steep_cap_and_dropped_if_it_leaves_the_r
 
     cfg = PlanConfig(strategy="contour", verify_samples=20000)
     spread = plan(_steep_cap(), cfg)
-    assert spread.axes.n_spread > 0 and spread.verify.passed
+    assert spread.program.axes.n_spread > 0 and spread.program.verify.passed
     with monkeypatch.context() as m:
         m.setattr(orient, "_spread_azimuth", lambda cc, normal, axis, *a, **k: (axis, 0))
         plain = plan(_steep_cap(), cfg)
-    assert spread.timing.time_s <= plain.timing.time_s
+    assert spread.program.timing.time_s <= plain.program.timing.time_s
 
     def beyond(cc, normal, axis, *a, **k):
         out = axis.copy()
@@ -240,6 +245,6 @@ def test_spread_table_turn_is_used_on_a_steep_cap_and_dropped_if_it_leaves_the_r
 
     monkeypatch.setattr(orient, "_spread_azimuth", beyond)
     fallback = plan(_steep_cap(), cfg)
-    assert fallback.verify.passed
-    assert fallback.axes.n_spread == 0
-    assert np.all(np.abs(fallback.joints[:, 3]) <= 120.0 + 1e-9)
+    assert fallback.program.verify.passed
+    assert fallback.program.axes.n_spread == 0
+    assert np.all(np.abs(fallback.program.joints[:, 3]) <= 120.0 + 1e-9)

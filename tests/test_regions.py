@@ -14,7 +14,8 @@ from ofdpath.config import PlanConfig
 from ofdpath.errors import ConfigError
 from ofdpath.field.raster import OrientationField
 from ofdpath.field.moments import synthetic_field
-from ofdpath.paths.regions import Region, plan_regions, segment, submesh_map
+from ofdpath.field.regions import Region, segment
+from ofdpath.paths.regions import plan_regions, submesh_map
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from test_tracks import _check_toolpath, _coverage_ratio  # noqa: E402
@@ -100,16 +101,13 @@ def trough_dome(x, y):
 
 @lru_cache(maxsize=None)
 def _analysed():
-    from ofdpath.plan import pipeline
+    from ofdpath.plan import prepare
     from ofdpath.surface import builtin as surfaces
-    from ofdpath.machine.kinematics import load_machine
-    from ofdpath.surface.mesh import from_arrays, place_on_table
+    from ofdpath.surface.mesh import from_arrays
 
     V, F = surfaces.height_field(trough_dome, (-50.0, 50.0), (-30.0, 30.0), 101, 61)
     cfg = PlanConfig(verify_samples=20000)
-    mesh = place_on_table(from_arrays(V, F, name="trough-dome"), origin=cfg.origin)
-    res = pipeline.Plan(mesh=mesh, config=cfg, machine=load_machine(cfg.machine))
-    pipeline.analyse(mesh, cfg, res.machine, pipeline._Stages({}, None), res)
+    res = prepare(from_arrays(V, F, name="trough-dome"), cfg)
     regs = segment(res.field, res.detection)
     return res, regs, plan_regions(res, regs)
 
@@ -121,9 +119,9 @@ def test_trough_dome_splits_at_the_blend():
     assert sh, [r.pattern for r in regs]
     # The shear region is the trough: its faces lie left of the blend (part x < 0 mm, the
     # part being centred on the pivot) and its feed runs along the trough axis (3D y).
-    from ofdpath.paths.regions import _face_labels
+    from ofdpath.field.regions import face_labels
 
-    lab = _face_labels(res.smap, res.field, regs)
+    lab = face_labels(res.smap, res.field, regs)
     k = regs.index(sh[0])
     x = res.mesh.V[res.mesh.F].mean(axis=1)[:, 0]
     assert np.mean(x[lab == k] < 5.0) > 0.9
@@ -156,11 +154,11 @@ def _border_ratio(res, regs, tp, n_samples=20000, seed=1, union=False):
 
     from scipy.spatial import cKDTree
 
-    from ofdpath.paths.regions import _face_labels
+    from ofdpath.field.regions import face_labels
     from test_tracks import _cut_polyline
 
     sm = res.smap
-    lab = _face_labels(sm, res.field, regs)
+    lab = face_labels(sm, res.field, regs)
     V, F = sm.V, sm.F
     c = V[F].mean(axis=1)
     edge = float(np.linalg.norm(V[F[:, 0]] - V[F[:, 1]], axis=1).max())

@@ -257,21 +257,25 @@ def test_plots_write_pngs(tmp_path):
 
 
 def fake_plan():
-    """A Plan-like object with just what write_report_files reads (no pipeline)."""
+    """A Plan-like object with just what write_report_files reads (no pipeline): an analysis
+    without a field or a detection (those plots are reported as failed) and a program."""
     V, F = sheet(30)
     cc, link = zigzag()
     n = len(cc)
     feed_seg = np.full(n - 1, 30.0)
     mesh = SimpleNamespace(V=V, F=F, path="fake.stl", boundary_loops=[])
     summary = dict(SUMMARY)
-    return SimpleNamespace(
-        mesh=mesh, cc=cc, link=link, axis=np.tile([0.0, 0.0, 1.0], (n, 1)), normal=None,
-        config=SimpleNamespace(tool=SimpleNamespace(feed_mm_s=35.0)),
-        timing=SimpleNamespace(feed_mm_s=feed_seg, limiting_axis=np.full(n - 1, -1)),
+    analysis = SimpleNamespace(
+        mesh=mesh, config=SimpleNamespace(tool=SimpleNamespace(feed_mm_s=35.0)),
         machine=SimpleNamespace(axis_names=("X", "Y", "Z", "A", "C")),
-        toolpath=SimpleNamespace(uv=(cc[:, :2] + 50) / 100), axes=None, smap=None, feed=None,
-        field=None, detection=None, verify=None, flattening=None, strategy="zigzag",
-        summary=lambda: summary)
+        smap=SimpleNamespace(boundary_uv=[]), feed=None, field=None, detection=None,
+        flattening=SimpleNamespace(uv=None))
+    program = SimpleNamespace(
+        cc=cc, link=link, axis=np.tile([0.0, 0.0, 1.0], (n, 1)), normal=None,
+        timing=SimpleNamespace(feed_mm_s=feed_seg, limiting_axis=np.full(n - 1, -1), capped_s=None),
+        toolpath=SimpleNamespace(uv=(cc[:, :2] + 50) / 100),
+        axes=SimpleNamespace(reachable=np.ones(n, bool)), verify=None, strategy="zigzag")
+    return SimpleNamespace(analysis=analysis, program=program, summary=lambda: summary)
 
 
 def test_write_report_files(tmp_path):
@@ -296,7 +300,7 @@ def test_failing_plot_is_reported_not_fatal(tmp_path, capsys):
     from ofdpath.report.outputs import write_report_files
 
     bad = fake_plan()
-    bad.flattening = SimpleNamespace(uv=np.zeros((3, 2)))  # wrong shape: mesh.png fails
+    bad.analysis.flattening = SimpleNamespace(uv=np.zeros((3, 2)))  # wrong shape: mesh.png fails
     p = write_report_files(bad, tmp_path)
     text = p.read_text()
     assert 'class="warn"' in text and "mesh.png failed" in text

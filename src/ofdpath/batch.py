@@ -1,6 +1,6 @@
 """Plan many parts with identical settings in worker processes (``ofdpath batch``).
 
-Every part goes through the same intake and :func:`ofdpath.plan.pipeline.plan` as ``ofdpath plan``
+Every part goes through the same intake and :func:`ofdpath.plan.plan` as ``ofdpath plan``
 and is written by the same writer into ``DIR/<part>/``. Parts run in a pool of ``spawn``
 worker processes, each limited to one BLAS / OpenMP / numba thread so that ``jobs`` workers
 do not oversubscribe the cores. A part that fails is one row of the result (status
@@ -14,6 +14,7 @@ leaves no output directory of its own.
 
 from __future__ import annotations
 
+import dataclasses
 import csv
 import io
 import json
@@ -237,11 +238,11 @@ def plan_part(task: PartTask) -> dict:
     existed = out_dir.exists()
     try:
         from ofdpath.surface.mesh import load_mesh
-        from ofdpath.plan.pipeline import plan
+        from ofdpath.plan import plan
 
         mesh = load_mesh(task.path, **task.load_options)
         result = plan(mesh, task.config)
-        result.intake_options = _intake_record(task.load_options)
+        result = dataclasses.replace(result, intake_options=_intake_record(task.load_options))
         task.write(result, out_dir)
         row.update(summary_row(result.summary()), status=STATUS_OK)
     except OfdpathError as exc:

@@ -1,7 +1,7 @@
 """Progress on long stages, for the terminal only.
 
 :func:`stage_progress` returns a :class:`StageProgress`: call it with a stage name when the
-stage starts (it is a valid ``progress`` for :func:`ofdpath.plan.pipeline.plan`); it prints one
+stage starts (it is a valid ``progress`` for :func:`ofdpath.plan.plan`); it prints one
 line per finished stage with its time and, inside ``with``, a spinner for the running one.
 ``bar(total, label)`` gives a bar for a loop of known length. Everything is silent when the
 stream is not a terminal (pipes, CI logs, tests) or with ``quiet=True``, so ``--json`` output

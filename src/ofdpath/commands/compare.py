@@ -1,123 +1,27 @@
 """`ofdpath compare MESH`: auto and every baseline on identical settings (the paper's Tables 3, 5).
 
-Every row goes through the same stages (tracks -> tool axes -> kinematics -> time -> G-code ->
-verification, :func:`ofdpath.plan.pipeline.realise`); a baseline that misses the scallop bar is
-repaired the way ``plan`` repairs its own program (spacing tightened by
-:data:`ofdpath.plan.pipeline.REPAIR_FACTORS`), so every row is compared at the same quality.
+The rows come from the planner (:func:`ofdpath.plan.compare.compare`); this command writes one
+program per row, the table (compare.json, compare.md), the plot and the report.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import time
 from pathlib import Path
 
+from ofdpath.cli import load_mesh_from_args
+from ofdpath.commands.plan import add_plan_options, config_from_args, progress_printer
 from ofdpath.errors import ConfigError
+from ofdpath.outputs import Outputs, check_out_dir
+
+# The CLI imports every command module to build its parser: the planner and the report
+# (numba, scipy, trimesh, matplotlib: 1.5 s of imports, measured with -X importtime) are
+# imported where the command runs, so that `ofdpath --help` and the other commands do not pay
+# for them.
 
 ROW_KEYS = ("strategy", "n_cc", "length_mm", "time_s", "max_scallop_mm", "scallop_ok_fraction",
             "max_gouge_mm", "improvement_pct")
-
-
-def improvement_pct(t_row: float, t_auto: float) -> float:
-    """The paper's improvement of auto over a row: ``100 (T_row − T_auto) / T_row``."""
-    return 100.0 * (t_row - t_auto) / t_row if t_row > 0 else 0.0
-
-
-def run_baseline(result, strategy: str, *, verify: bool, timings: dict | None = None):
-    """One baseline through :func:`pipeline.make_tracks` and :func:`pipeline.realise`.
-
-    With ``verify`` the program is simulated and, if it misses the scallop bar, planned again
-    with the spacing tightened (as ``plan`` does). Returns ``(Program, notes)``.
-    """
-    from ofdpath.plan.pipeline import _Stages, make_tracks, realise, settle_spacing
-
-    stage = _Stages(timings if timings is not None else {}, None)
-    with stage("tracks"):
-        tp = make_tracks(result, strategy, None)
-    prog = realise(result, tp, strategy, tp.meta.get("angle_deg"), stage, verify=verify)
-    notes: list[str] = []
-    if verify:
-        prog, notes = settle_spacing(result, prog, stage, label=f"{strategy}: ")
-    return prog, notes
-
-
-def run_axis_mode(result, mode: str, *, verify: bool, timings: dict | None = None):
-    """Auto's own tracks with another tool-axis mode (``normal``, ``fixed``, ``indexed``)."""
-    from ofdpath.plan.pipeline import _Stages, realise
-
-    auto = result.chosen
-    stage = _Stages(timings if timings is not None else {}, None)
-    return realise(result, auto.toolpath, auto.strategy, auto.alpha_deg, stage, verify=verify,
-                   axis_mode=mode)
-
-
-AXIS_ROWS = ("normal", "min-rotation", "fixed", "indexed")
-
-
-def compare(mesh, config, strategies, *, progress=None, axis_modes=AXIS_ROWS) -> tuple:
-    """Plan ``mesh`` (auto unless ``config.strategy``) and run every baseline in ``strategies``.
-
-    Returns
-    -------
-    result : pipeline.Plan
-    programs : list of pipeline.Program, the auto program first
-    rows : list of dict, the compare.json rows (``improvement_pct`` of auto over each row)
-    """
-    from ofdpath.plan.pipeline import plan
-
-    t0 = time.perf_counter()
-    result = plan(mesh, config, progress=progress)
-    auto = result.chosen
-    progs = [auto]
-    walls = [time.perf_counter() - t0]
-    stage_times = [dict(result.timings_s)]
-    notes = [[n for n in result.notes]]
-    for s in strategies:
-        if progress:
-            progress(s)
-        t0 = time.perf_counter()
-        tm: dict = {}
-        prog, nt = run_baseline(result, s, verify=config.verify, timings=tm)
-        progs.append(prog)
-        walls.append(time.perf_counter() - t0)
-        stage_times.append(tm)
-        notes.append(nt)
-    names = ["auto"] + list(strategies)
-    for mode in axis_modes:
-        if mode == auto.axes.mode:
-            continue
-        if progress:
-            progress(f"axis {mode}")
-        t0 = time.perf_counter()
-        tm = {}
-        progs.append(run_axis_mode(result, mode, verify=config.verify, timings=tm))
-        walls.append(time.perf_counter() - t0)
-        stage_times.append(tm)
-        notes.append([])
-        names.append(f"auto-axis-{mode}")
-    rows = []
-    for i, (p, wall, tm, nt) in enumerate(zip(progs, walls, stage_times, notes)):
-        row = p.row()
-        row["strategy"] = names[i]
-        if i == 0 or names[i].startswith("auto-axis-"):
-            row["auto_strategy"] = p.strategy
-        rows.append(row)
-    # From the times as written, so that the file is consistent with itself (as the paper's).
-    t_auto, ta_auto = rows[0]["time_s"], rows[0]["time_accel_s"]
-    for row, p, wall, tm, nt in zip(rows, progs, walls, stage_times, notes):
-        row["improvement_pct"] = round(improvement_pct(row["time_s"], t_auto), 2)
-        row["improvement_accel_pct"] = round(improvement_pct(row["time_accel_s"], ta_auto), 2)
-        v = p.verify.to_json() if p.verify is not None else {}
-        row["reachable_fraction"] = v.get("reachable_fraction")
-        row["width_factor"] = p.width_factor
-        row["ok"] = p.verify is None or p.verify.passed
-        row["time_floor_s"] = round(result.time_floor_s, 3)
-        row["floor_ratio"] = round(result.time_floor_s / row["time_s"], 4) if row["time_s"] else None
-        row["wall_s"] = round(wall, 3)
-        row["stages_s"] = {k: round(v, 3) for k, v in tm.items()}
-        row["notes"] = nt
-    return result, progs, rows
 
 
 def table_markdown(rows: list[dict]) -> str:
@@ -184,40 +88,34 @@ def plot_times(rows: list[dict], path: Path) -> None:
 
 def write_compare_outputs(result, progs, rows, out_dir) -> Path:
     """``<strategy>.nc`` per row, surface.stl, compare.json, compare.md, compare.png."""
+    from ofdpath.report.outputs import write_compare_report
     from ofdpath.surface.mesh import write_stl
-    from ofdpath.outputs import Outputs
 
     out_dir = Path(out_dir)
     with Outputs(out_dir) as out:
         for p, r in zip(progs, rows):
-            out.path(f"{r['strategy']}.nc").write_text(p.program)
-        write_stl(result.mesh, out.path("surface.stl"))
+            out.path(f"{r['strategy']}.nc").write_text(p.gcode)
+        write_stl(result.analysis.mesh, out.path("surface.stl"))
         out.path("compare.json").write_text(json.dumps(rows, indent=2) + "\n")
         out.path("compare.md").write_text(table_markdown(rows))
-        from ofdpath.report.outputs import write_compare_report
-
-        write_compare_report(rows, out, plan=result, title=f"ofdpath compare: {result.mesh.path}")
+        write_compare_report(rows, out, plan=result, title=f"ofdpath compare: {result.analysis.mesh.path}")
         plot_times(rows, out.path("compare.png"))
     return out_dir
 
 
 def run(args: argparse.Namespace) -> int:
     from ofdpath.paths.baselines import BASELINES
-    from ofdpath.cli import load_mesh_from_args
-    from ofdpath.commands.plan import config_from_args, progress_printer
+    from ofdpath.plan.compare import compare
+    from ofdpath.surface.builtin import demo_surface
+    from ofdpath.surface.mesh import from_arrays
 
     strategies = list(dict.fromkeys(args.strategies))
     bad = [s for s in strategies if s not in BASELINES]
     if bad:
         raise ConfigError(f"--strategies: unknown {bad[0]!r} (choose from {', '.join(BASELINES)})")
     config = config_from_args(args)
-    from ofdpath.outputs import check_out_dir
-
     check_out_dir(args.out)
     if args.mesh == "demo" and not Path(args.mesh).exists():
-        from ofdpath.surface.mesh import from_arrays
-        from ofdpath.surface.builtin import demo_surface
-
         V, F = demo_surface()
         mesh = from_arrays(V, F, name="<built-in demo surface>", units=args.units,
                            scale=args.scale, fit_mm=args.fit, tool_side=args.tool_side)
@@ -229,8 +127,9 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(rows, indent=2))
     else:
-        print(f"pattern {result.detection.pattern}; auto = {result.strategy}"
-              + (f" at {result.alpha_deg:.2f} deg" if result.alpha_deg is not None else ""))
+        kept = result.program
+        print(f"pattern {result.analysis.detection.pattern}; auto = {kept.strategy}"
+              + (f" at {kept.alpha_deg:.2f} deg" if kept.alpha_deg is not None else ""))
         print(table_markdown(rows), end="")
         if len(rows) > 1:
             base = [r for r in rows[1:] if not r["strategy"].startswith("auto-axis-")]
@@ -244,8 +143,8 @@ def run(args: argparse.Namespace) -> int:
 
 
 def register(sub) -> None:
+    from ofdpath.machine.axis import AXIS_MODES as AXIS_ROWS
     from ofdpath.paths.baselines import BASELINES
-    from ofdpath.commands.plan import add_plan_options
 
     p = sub.add_parser("compare", help="auto and every baseline on identical settings",
                        description="Plan MESH with auto and with every baseline strategy on the "

@@ -63,7 +63,7 @@ def run(args: argparse.Namespace) -> int:
     feed = optimal_feed(curv, tool=tool, mode=args.ofd, points=V, machine=machine)
     method = args.flatten
     if method == "auto":
-        from ofdpath.plan.pipeline import choose_flatten
+        from ofdpath.plan import choose_flatten
 
         method = choose_flatten(mesh)
     boundary = "square" if method == "harmonic-square" else "circle"

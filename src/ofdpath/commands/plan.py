@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -92,9 +93,10 @@ def write_plan_outputs(result, out_dir: str | Path, *, progress=None) -> Path:
 
     out_dir = Path(out_dir)
     with Outputs(out_dir) as out:
-        out.path("toolpath.nc").write_text(result.program)
-        write_stl(result.mesh, out.path("surface.stl"))
-        cc = np.column_stack([result.track, result.cc, result.normal, result.axis])
+        prog = result.program
+        out.path("toolpath.nc").write_text(prog.gcode)
+        write_stl(result.analysis.mesh, out.path("surface.stl"))
+        cc = np.column_stack([prog.track, prog.cc, prog.normal, prog.axis])
         header = "track,x,y,z,nx,ny,nz,tx,ty,tz"
         np.savetxt(out.path("cc.csv"), cc, delimiter=",", header=header, comments="",
                    fmt=["%d"] + ["%.6f"] * 3 + ["%.8f"] * 6)
@@ -131,7 +133,7 @@ def print_summary(result, out_dir: Path) -> None:
 
 def execute(args: argparse.Namespace, mesh) -> int:
     """Plan ``mesh`` with the options of ``args``, write the outputs and print the summary."""
-    from ofdpath.plan.pipeline import plan
+    from ofdpath.plan import plan
 
     from ofdpath.surface.mesh import INTAKE_OPTIONS
     from ofdpath.outputs import check_out_dir
@@ -141,12 +143,13 @@ def execute(args: argparse.Namespace, mesh) -> int:
     check_out_dir(args.out)
     with progress_from_args(args) as progress:
         result = plan(mesh, config, progress=progress)
-        result.intake_options = {dest: getattr(args, dest) for dest in INTAKE_OPTIONS.values()}
+        result = dataclasses.replace(
+            result, intake_options={dest: getattr(args, dest) for dest in INTAKE_OPTIONS.values()})
         out_dir = write_plan_outputs(result, args.out, progress=progress)
     if args.save_field:
         from ofdpath.field.raster import save
 
-        save(result.field, args.save_field)
+        save(result.analysis.field, args.save_field)
     if args.json:
         print(json.dumps(result.summary(), indent=2))
     else:

@@ -2,13 +2,13 @@
 
 Every baseline returns a :class:`ofdpath.paths.tracks.Toolpath`; the caller carries it through the
 same tool-axis, kinematics, time and G-code stages as the planned strategies
-(:func:`ofdpath.plan.pipeline.realise`), so a comparison differs only in the tracks.
+(:func:`ofdpath.plan.realise.realise`), so a comparison differs only in the tracks.
 
 - ``iso-u`` / ``iso-v``: zigzag along the coordinate lines ``v = const`` / ``u = const`` of the
   harmonic SQUARE map, spaced by the strip-width rule (:func:`ofdpath.paths.tracks.level_tracks`).
 - ``iso-planar``: the "parallel finishing" of commercial CAM: the surface cut by parallel
-  vertical planes (normal ``(cos θ, sin θ, 0)``), at the best of several angles θ by machining
-  time (eq 2.8). The planes are spaced so that the 3D gap between neighbouring cuts ALONG THE
+  vertical planes (normal ``(cos θ, sin θ, 0)``); the planner weighs several angles θ by
+  machining time (eq 2.8) as it weighs zigzag angles. The planes are spaced so that the 3D gap between neighbouring cuts ALONG THE
   SURFACE stays within the strip width: ``Δc = w · |∇_S φ|`` (``φ = d·x``).
 - ``sfc``: an adaptive Hilbert curve in UV through quadtree cells whose 3D size is about the
   strip width (after Anotaipaiboon & Makhanov), clipped to the domain and linked.
@@ -37,7 +37,7 @@ from ofdpath.paths.tracks import (
     track_widths,
 )
 
-__all__ = ["BASELINES", "PLANAR_ANGLES_DEG", "baseline_tracks", "square_map", "iso_tracks",
+__all__ = ["BASELINES", "PLANAR_ANGLES_DEG", "baseline_tracks", "iso_tracks",
            "planar_tracks", "sfc_tracks", "offset_tracks", "level_set_tracks", "hilbert_curve",
            "adaptive_hilbert",
            "boundary_distance"]
@@ -59,78 +59,43 @@ WidthFn = Callable[[FloatArray], FloatArray]
 # Entry point
 # ----------------------------------------------------------------------------------------------
 
-def baseline_tracks(result, strategy: str, *, width_fn: WidthFn | None = None) -> Toolpath:
-    """Tracks of baseline ``strategy`` on a planned surface.
+def baseline_tracks(analysis, strategy: str, *, angle_deg: float | None = None,
+                    width_fn: WidthFn | None = None) -> Toolpath:
+    """Tracks of baseline ``strategy`` on an analysed surface.
 
     Parameters
     ----------
-    result : pipeline.Plan
-        After :func:`ofdpath.plan.pipeline.analyse` (mesh, config, smap, curvature, flattening).
+    analysis : ofdpath.plan.products.Analysis
+        Its ``mesh``, ``config``, ``curvature``, ``smap`` and, for ``iso-u`` / ``iso-v``,
+        ``square_smap`` (the harmonic square map) are used.
     strategy : one of :data:`BASELINES`.
+    angle_deg : plane angle of ``iso-planar``, degrees from +X (required there; the planner
+        chooses it among :data:`PLANAR_ANGLES_DEG` unless the user gave one).
     width_fn : ``kappa (k,) -> w (k,)`` mm, override of the strip width (the repair loop passes
         a multiple of :func:`ofdpath.field.ofd.strip_width`).
 
     Returns
     -------
     Toolpath
-        ``meta["angle_deg"]`` holds the chosen plane angle for ``iso-planar``.
+        ``meta["angle_deg"]`` holds the plane angle for ``iso-planar``.
     """
     if strategy not in BASELINES:
         raise ConfigError(f"--strategy: expected one of {', '.join(BASELINES)}, got {strategy!r}")
-    cfg = result.config
-    width = WidthModel(cfg.tool, result.curvature, result.mesh.F, width_fn=width_fn)
+    cfg = analysis.config
+    width = WidthModel(cfg.tool, analysis.curvature, analysis.mesh.F, width_fn=width_fn)
     kw = dict(chord_tol_mm=cfg.chord_tol_mm, max_step_mm=cfg.max_step_mm)
     if strategy in ("iso-u", "iso-v"):
-        return iso_tracks(square_map(result), width, along=strategy[-1], **kw)
+        if analysis.square_smap is None:
+            raise ValueError(f"{strategy} needs the analysis' square map (analyse(..., square=True))")
+        return iso_tracks(analysis.square_smap, width, along=strategy[-1], **kw)
     if strategy == "sfc":
-        return sfc_tracks(result.smap, width, **kw)
+        return sfc_tracks(analysis.smap, width, **kw)
     if strategy == "offset":
-        phi = boundary_distance(result.mesh.V, result.mesh.F, result.mesh.boundary_loops)
-        return offset_tracks(result.smap, width, phi, **kw)
-    # iso-planar: the user's angle when planning this strategy alone, else the fastest angle.
-    if cfg.strategy == "iso-planar" and cfg.angle_deg is not None:
-        angles = (float(cfg.angle_deg),)
-    else:
-        cache = _cache(result)
-        angles = (cache["planar_angle"],) if "planar_angle" in cache else PLANAR_ANGLES_DEG
-    best = None
-    if len(angles) == 1:
-        return planar_tracks(result.smap, width, angles[0], **kw)
-    from ofdpath.plan.pipeline import _Stages, realise
-
-    for a in angles:
-        tp = planar_tracks(result.smap, width, a, **kw)
-        t = realise(result, tp, "iso-planar", a, _Stages({}, None), verify=False,
-                    quick=True).timing.time_s
-        if best is None or t < best[0]:
-            best = (t, a, tp)
-    _cache(result)["planar_angle"] = best[1]
-    return best[2]
-
-
-def _cache(result) -> dict:
-    c = getattr(result, "_baseline_cache", None)
-    if c is None:
-        c = {}
-        result._baseline_cache = c
-    return c
-
-
-def square_map(result):
-    """The harmonic square map of the plan's mesh (the plan's own when it is square).
-
-    Computed once and cached on ``result``.
-    """
-    if getattr(result.flattening, "boundary", None) == "square":
-        return result.smap
-    cache = _cache(result)
-    if "square_smap" not in cache:
-        from ofdpath.surface.flatten import SurfaceMap, harmonic
-
-        m = result.mesh
-        fl = harmonic(m.V, m.F, m.boundary_loops[0], boundary="square")
-        cache["square_smap"] = SurfaceMap(m.V, m.F, fl.uv, m.vertex_normals, loops=m.boundary_loops)
-    return cache["square_smap"]
+        phi = boundary_distance(analysis.mesh.V, analysis.mesh.F, analysis.mesh.boundary_loops)
+        return offset_tracks(analysis.smap, width, phi, **kw)
+    if angle_deg is None:
+        raise ValueError("iso-planar needs its plane angle")
+    return planar_tracks(analysis.smap, width, float(angle_deg), **kw)
 
 
 # ----------------------------------------------------------------------------------------------

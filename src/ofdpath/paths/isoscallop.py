@@ -26,7 +26,7 @@ Eq 2.1 is a model; the simulation measures. :func:`local_factors` turns a simula
 residual heights into a factor on the strip width face by face (``sqrt(h / e)`` where the
 highest residual near a face is ``e``, the top of the range where the ball cannot reach the
 surface at all), and the planner re-plans the rings with it
-(:func:`ofdpath.plan.pipeline.settle_spacing`).
+(:func:`ofdpath.plan.settle.settle_spacing`).
 """
 
 from __future__ import annotations

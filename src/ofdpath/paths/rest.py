@@ -14,6 +14,8 @@ from __future__ import annotations
 import numpy as np
 
 from ofdpath._types import FloatArray, IntArray
+from ofdpath.paths.baselines import hilbert_curve
+from ofdpath.paths.tracks import Toolpath
 
 #: Hilbert order of the parameter-plane grid that orders the rest points.
 HILBERT_ORDER = 10
@@ -43,8 +45,6 @@ def _barycentric(P: FloatArray, tri: FloatArray) -> FloatArray:
 def hilbert_rank(uv: FloatArray, order: int = HILBERT_ORDER) -> IntArray:
     """Position of each point ``uv (k, 2)`` along a Hilbert curve over the points' bounding
     square (``2**order`` cells a side)."""
-    from ofdpath.paths.baselines import hilbert_curve
-
     uv = np.asarray(uv, float)
     lo = uv.min(axis=0)
     span = max(float(np.ptp(uv, axis=0).max()), 1e-12)
@@ -56,7 +56,7 @@ def hilbert_rank(uv: FloatArray, order: int = HILBERT_ORDER) -> IntArray:
     return d_of[ij[:, 0] * n + ij[:, 1]]
 
 
-def rest_points(result, verify, *, spacing_mm: float | None = None,
+def rest_points(analysis, verify, *, spacing_mm: float | None = None,
                 target_ok: float | None = None):
     """The failing samples of ``verify``, thinned and ordered for a rest pass.
 
@@ -76,15 +76,15 @@ def rest_points(result, verify, *, spacing_mm: float | None = None,
     bad = use & ~(verify.residual <= h)
     if not bad.any():
         return None
-    s = 0.5 * result.config.tool.flat_strip_mm if spacing_mm is None else float(spacing_mm)
+    s = 0.5 * analysis.config.tool.flat_strip_mm if spacing_mm is None else float(spacing_mm)
     P = verify.points[bad]
     key = np.floor(P / s).astype(np.int64)
     _, first, inv = np.unique(key, axis=0, return_index=True, return_inverse=True)
     held = np.bincount(inv.reshape(-1), minlength=len(first))  # failing samples per cube
     keep_order = np.argsort(first)
     P, held = P[first[keep_order]], held[keep_order]
-    _, face, C = result.distance.closest(P)
-    smap = result.smap
+    _, face, C = analysis.distance.closest(P)
+    smap = analysis.smap
     bary = _barycentric(C, smap.V[smap.F[face]])
     uv = smap.to_uv(face, bary)
     normal = smap.normals_at(face, bary)
@@ -97,7 +97,7 @@ def rest_points(result, verify, *, spacing_mm: float | None = None,
     cc, normal, uv, face, held = cc[order], normal[order], uv[order], face[order], held[order]
     if target_ok is not None:
         need = (float(target_ok) - float(verify.scallop_ok_fraction)) * int(use.sum())
-        take = _enough_stretches(cc, held, 2.5 * s, need)
+        take = enough_stretches(cc, held, 2.5 * s, need)
         if not take.any():
             return None
         cc, normal, uv, face = cc[take], normal[take], uv[take], face[take]
@@ -111,7 +111,7 @@ STRETCH_POINTS = 8
 STRETCH_LINK_POINTS = 4
 
 
-def _enough_stretches(P: FloatArray, held: IntArray, reach: float, need: float) -> np.ndarray:
+def enough_stretches(P: FloatArray, held: IntArray, reach: float, need: float) -> np.ndarray:
     """Mask of the ordered points ``P`` of the stretches that hold at least ``need`` failing
     samples (``held`` per point), the stretches with the most samples per point (and way
     there) first; all points when they hold fewer, none when nothing is needed."""
@@ -133,7 +133,7 @@ def _enough_stretches(P: FloatArray, held: IntArray, reach: float, need: float) 
     return np.isin(part, take)
 
 
-def with_rest_pass(result, toolpath, verify, *, spacing_mm: float | None = None,
+def with_rest_pass(analysis, toolpath, verify, *, spacing_mm: float | None = None,
                    target_ok: float | None = None, retract_s: float | None = None):
     """``toolpath`` followed by a rest pass through the samples ``verify`` found above h
     (:func:`rest_points`, as many as ``target_ok`` needs), or None when there are none.
@@ -143,17 +143,15 @@ def with_rest_pass(result, toolpath, verify, *, spacing_mm: float | None = None,
     and so are gaps a fed link at F0 would take longer over than ``retract_s`` (the time of a
     retract of the program, say).
     """
-    from ofdpath.paths.tracks import Toolpath
-
-    pts = rest_points(result, verify, spacing_mm=spacing_mm, target_ok=target_ok)
+    pts = rest_points(analysis, verify, spacing_mm=spacing_mm, target_ok=target_ok)
     if pts is None:
         return None
     cc, normal, uv, face = pts
-    w = result.config.tool.flat_strip_mm
+    w = analysis.config.tool.flat_strip_mm
     s = 0.5 * w if spacing_mm is None else float(spacing_mm)
     fed_max = LINK_WIDTHS * w
     if retract_s is not None and retract_s > 0:
-        fed_max = min(fed_max, max(2.5 * s, float(retract_s) * result.config.tool.feed_mm_s))
+        fed_max = min(fed_max, max(2.5 * s, float(retract_s) * analysis.config.tool.feed_mm_s))
     gap = np.linalg.norm(np.diff(cc, axis=0), axis=1)
     link = np.full(len(cc), 2, np.int8)
     link[1:] = np.where(gap <= 2.5 * s, 0, np.where(gap <= fed_max, 1, 2))

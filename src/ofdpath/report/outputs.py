@@ -15,6 +15,14 @@ from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
+from ofdpath.report.html import write_report
+from ofdpath.report.plot_detect import plot_detection
+from ofdpath.report.plot_field import plot_all
+from ofdpath.report.plot_mesh import plot_mesh
+from ofdpath.report.plot_path import plot_compare, plot_feed_along, plot_toolpath_feed
+from ofdpath.report.plot_tracks import plot_tracks
+from ofdpath.report.plot_verify import plot_verify
+
 #: (section of the page, caption) per PNG file name, in page order.
 CAPTIONS: dict[str, tuple[str, str]] = {
     "toolpath_feed.png": ("Toolpath", "toolpath coloured by feed (UV and 3D)"),
@@ -40,92 +48,68 @@ def _where(out: Any) -> Callable[[str], Path]:
 
 def _feed_per_point(result) -> np.ndarray:
     """(N,) feed into each point: F0 at the first point, then eq 2.8 per segment."""
-    f0 = float(result.config.tool.feed_mm_s)
-    seg = np.asarray(getattr(result.timing, "feed_mm_s", np.zeros(0)), dtype=float)
+    prog = result.program
+    f0 = float(result.analysis.config.tool.feed_mm_s)
+    seg = np.asarray(prog.timing.feed_mm_s, dtype=float)
     feed = np.concatenate([[f0], seg])
-    n = len(result.cc)
+    n = len(prog.cc)
     if len(feed) != n:  # be tolerant of a timing that does not match the kept points
         feed = np.resize(feed, n) if len(feed) else np.full(n, f0)
     return feed
 
 
-def _kept_uv(result) -> np.ndarray | None:
-    """UV of the kept CC points (the pipeline drops unreachable ones from the toolpath)."""
-    tp = result.toolpath
-    uv = getattr(tp, "uv", None)
-    if uv is None:
-        return None
-    if len(uv) == len(result.cc):
+def _kept_uv(prog) -> np.ndarray | None:
+    """UV of the kept CC points of a program (realise drops unreachable ones)."""
+    uv = prog.toolpath.uv
+    if len(uv) == len(prog.cc):
         return np.asarray(uv)
-    reach = getattr(result.axes, "reachable", None)
-    if reach is not None and len(reach) == len(uv) and int(np.sum(reach)) == len(result.cc):
+    reach = prog.axes.reachable
+    if len(reach) == len(uv) and int(np.sum(reach)) == len(prog.cc):
         return np.asarray(uv)[np.asarray(reach, bool)]
     return None
 
 
 def _plot_jobs(result, where) -> list[tuple[str, Callable[[], Any]]]:
-    """(file name, thunk) for every plot this result supports."""
+    """(file name, thunk) for every plot this plan supports."""
+
     jobs: list[tuple[str, Callable[[], Any]]] = []
-    mesh = result.mesh
+    a, prog = result.analysis, result.program
+    mesh = a.mesh
     V, F = mesh.V, mesh.F
     feed = _feed_per_point(result)
 
     def feed_path():
-        from ofdpath.report.plot_path import plot_toolpath_feed
-
-        smap = result.smap
-        plot_toolpath_feed(result.cc, result.link, feed, where("toolpath_feed.png"),
-                           uv=_kept_uv(result),
-                           boundary_uv=getattr(smap, "boundary_uv", []) if smap is not None else [],
-                           title=f"{result.strategy}: toolpath coloured by feed")
+        plot_toolpath_feed(prog.cc, prog.link, feed, where("toolpath_feed.png"),
+                           uv=_kept_uv(prog), boundary_uv=a.smap.boundary_uv,
+                           title=f"{prog.strategy}: toolpath coloured by feed")
 
     def feed_along():
-        from ofdpath.report.plot_path import plot_feed_along
-
-        plot_feed_along(result.cc, result.link, feed, where("feed.png"),
-                        feed0_mm_s=float(result.config.tool.feed_mm_s),
-                        limiting_axis=getattr(result.timing, "limiting_axis", None),
-                        capped_s=getattr(result.timing, "capped_s", None),
-                        axis_names=tuple(getattr(result.machine, "axis_names", ("X", "Y", "Z", "rot 1", "rot 2"))))
+        plot_feed_along(prog.cc, prog.link, feed, where("feed.png"),
+                        feed0_mm_s=float(a.config.tool.feed_mm_s),
+                        limiting_axis=prog.timing.limiting_axis, capped_s=prog.timing.capped_s,
+                        axis_names=tuple(a.machine.axis_names))
 
     def tracks():
-        from ofdpath.report.plot_tracks import plot_tracks
-
-        plot_tracks(result.toolpath, result.smap, where("tracks.png"),
+        plot_tracks(prog.toolpath, a.smap, where("tracks.png"),
                     title="planned tracks, before cutter location and kinematic refinement")
 
     def field():
-        from ofdpath.report.plot_field import plot_all
-
-        plot_all(V, F, result.feed, result.field, _Named(where))
+        plot_all(V, F, a.feed, a.field, _Named(where))
 
     def detection():
-        from ofdpath.report.plot_detect import plot_detection
-
-        fld = result.field
-        plot_detection(fld.vx, fld.vy, fld.mask, result.detection, where("detection.png"))
+        fld = a.field
+        plot_detection(fld.vx, fld.vy, fld.mask, a.detection, where("detection.png"))
 
     def scallop():
-        from ofdpath.report.plot_verify import plot_verify
-
-        plot_verify(result.verify, where("scallop.png"))
+        plot_verify(prog.verify, where("scallop.png"))
 
     def mesh_plot():
-        from ofdpath.report.plot_mesh import plot_mesh
+        plot_mesh(V, F, where("mesh.png"), uv=a.flattening.uv, loops=list(mesh.boundary_loops))
 
-        fl = result.flattening
-        plot_mesh(V, F, where("mesh.png"), uv=getattr(fl, "uv", None),
-                  loops=list(getattr(mesh, "boundary_loops", []) or []))
-
-    if result.cc is not None and len(result.cc):
+    if len(prog.cc):
         jobs += [("toolpath_feed.png", feed_path), ("feed.png", feed_along)]
-    if result.toolpath is not None and result.smap is not None:
-        jobs.append(("tracks.png", tracks))
-    if result.feed is not None and result.field is not None:
-        jobs.append(("field_uv.png", field))
-    if result.field is not None and result.detection is not None:
-        jobs.append(("detection.png", detection))
-    if result.verify is not None and len(getattr(result.verify, "points", ())):
+    jobs += [("tracks.png", tracks), ("field_uv.png", field), ("detection.png", detection)]
+    if prog.verify is not None and len(prog.verify.points):
         jobs.append(("scallop.png", scallop))
     jobs.append(("mesh.png", mesh_plot))
     return jobs
@@ -175,7 +159,7 @@ def write_report_files(result, out: Any, *, compare: Sequence[Mapping] | None = 
 
     Parameters
     ----------
-    result : ofdpath.plan.pipeline.Plan
+    result : ofdpath.plan.Plan
     out : Outputs or str or Path
         Staging area (``out.path(name)``) or a directory.
     compare : compare.json rows, optional (adds the compare table, chart and compare.png).
@@ -193,13 +177,10 @@ def write_report_files(result, out: Any, *, compare: Sequence[Mapping] | None = 
     ``field_uv.png``, ``strip_width.png``, ``detection.png``, ``scallop.png`` (with a
     verification), ``mesh.png``, ``compare.png`` (with ``compare``), ``report.html``.
     """
-    from ofdpath.report.html import write_report
 
     where = _where(out)
     jobs = _plot_jobs(result, where)
     if compare:
-        from ofdpath.report.plot_path import plot_compare
-
         jobs.append(("compare.png", lambda: plot_compare(compare, where("compare.png"))))
     t0 = time.perf_counter()
     warnings, _ = _run_plots(jobs, progress)
@@ -209,11 +190,12 @@ def write_report_files(result, out: Any, *, compare: Sequence[Mapping] | None = 
     summary["timings_s"] = timings
     if progress is not None:
         progress("report.html")
-    name = getattr(result.mesh, "path", "") or ""
+    mesh, prog = result.analysis.mesh, result.program
+    name = mesh.path or ""
     return write_report(
-        where("report.html"), summary, V=result.mesh.V, F=result.mesh.F, cc=result.cc,
-        link=result.link, feed_mm_s=_feed_per_point(result), axis=result.axis,
-        verify=result.verify,
+        where("report.html"), summary, V=mesh.V, F=mesh.F, cc=prog.cc,
+        link=prog.link, feed_mm_s=_feed_per_point(result), axis=prog.axis,
+        verify=prog.verify,
         figures=_figures(where, [n for n, _ in jobs]), compare=compare, warnings=warnings,
         title=title or f"ofdpath plan: {Path(str(name)).name or name}")
 
@@ -227,7 +209,7 @@ def write_compare_report(rows: Sequence[Mapping], out: Any, *, plan=None,
     ----------
     rows : compare.json rows, one per strategy.
     out : Outputs or str or Path
-    plan : ofdpath.plan.pipeline.Plan, optional
+    plan : ofdpath.plan.Plan, optional
         The auto plan: when given, the page also holds its 3D view and every plot of
         :func:`write_report_files`.
     summary : dict, optional
@@ -240,8 +222,6 @@ def write_compare_report(rows: Sequence[Mapping], out: Any, *, plan=None,
     Path
         The report.html written.
     """
-    from ofdpath.report.html import write_report
-    from ofdpath.report.plot_path import plot_compare
 
     rows = list(rows)
     if plan is not None:

@@ -1,0 +1,118 @@
+"""The paper's comparison (Tables 3, 5): auto and every baseline on identical settings.
+
+Every row goes through the same stages as ``plan`` (tracks -> :func:`realise` -> verification
+-> :func:`settle_spacing`), so a baseline that misses the scallop bar is repaired as ``plan``
+repairs its own program and every row is compared at the same quality.
+"""
+
+from __future__ import annotations
+
+import time
+
+from ofdpath.config import PlanConfig
+from ofdpath.machine.axis import AXIS_MODES
+from ofdpath.plan.planner import plan, tracks_for
+from ofdpath.plan.products import Analysis, Plan, Program
+from ofdpath.plan.realise import realise
+from ofdpath.plan.settle import settle_spacing
+from ofdpath.plan.stages import ProgressFn, StageTimer
+from ofdpath.surface.mesh import Mesh
+
+__all__ = ["compare", "baseline_program", "axis_mode_program", "improvement_pct", "AXIS_ROWS"]
+
+#: Tool-axis modes that ``compare`` adds as rows on auto's tracks: every mode.
+AXIS_ROWS = AXIS_MODES
+
+
+def improvement_pct(t_row: float, t_auto: float) -> float:
+    """The paper's improvement of auto over a row: ``100 (T_row − T_auto) / T_row``."""
+    return 100.0 * (t_row - t_auto) / t_row if t_row > 0 else 0.0
+
+
+def baseline_program(analysis: Analysis, strategy: str, *, verify: bool,
+                     timings: dict | None = None) -> tuple[Program, list[str]]:
+    """One baseline's program; with ``verify`` simulated and settled as ``plan`` settles its
+    own. Returns ``(Program, notes)``."""
+    stage = StageTimer(timings)
+    alpha, tp = tracks_for(analysis, strategy, None, stage)
+    alpha = alpha if alpha is not None else tp.meta.get("angle_deg")
+    prog = realise(analysis, tp, strategy, alpha, stage, verify=verify)
+    notes: list[str] = []
+    if verify:
+        prog, notes = settle_spacing(analysis, prog, stage, label=f"{strategy}: ")
+    return prog, notes
+
+
+def axis_mode_program(result: Plan, mode: str, *, verify: bool,
+                      timings: dict | None = None) -> Program:
+    """The kept program's tracks with another tool-axis mode (``normal``, ``fixed``,
+    ``indexed``, ``min-rotation``)."""
+    auto = result.program
+    return realise(result.analysis, auto.toolpath, auto.strategy, auto.alpha_deg,
+                   StageTimer(timings), verify=verify, axis_mode=mode)
+
+
+def compare(mesh: Mesh, config: PlanConfig, strategies, *, progress: ProgressFn | None = None,
+            axis_modes=AXIS_ROWS) -> tuple[Plan, list[Program], list[dict]]:
+    """Plan ``mesh`` (auto unless ``config.strategy``) and run every baseline in ``strategies``.
+
+    Returns
+    -------
+    result : the Plan of the first row
+    programs : the programs of the rows, the plan's own first
+    rows : the compare.json rows (``improvement_pct`` of auto over each row)
+    """
+    strategies = tuple(strategies)
+    t0 = time.perf_counter()
+    result = plan(mesh, config, progress=progress, also=strategies)
+    auto = result.program
+    progs = [auto]
+    walls = [time.perf_counter() - t0]
+    stage_times = [dict(result.timings_s)]
+    notes = [list(result.notes)]
+    for s in strategies:
+        if progress:
+            progress(s)
+        t0 = time.perf_counter()
+        tm: dict = {}
+        prog, nt = baseline_program(result.analysis, s, verify=config.verify, timings=tm)
+        progs.append(prog)
+        walls.append(time.perf_counter() - t0)
+        stage_times.append(tm)
+        notes.append(nt)
+    names = ["auto"] + list(strategies)
+    for mode in axis_modes:
+        if mode == auto.axes.mode:
+            continue
+        if progress:
+            progress(f"axis {mode}")
+        t0 = time.perf_counter()
+        tm = {}
+        progs.append(axis_mode_program(result, mode, verify=config.verify, timings=tm))
+        walls.append(time.perf_counter() - t0)
+        stage_times.append(tm)
+        notes.append([])
+        names.append(f"auto-axis-{mode}")
+    rows = []
+    for i, p in enumerate(progs):
+        row = p.row()
+        row["strategy"] = names[i]
+        if i == 0 or names[i].startswith("auto-axis-"):
+            row["auto_strategy"] = p.strategy
+        rows.append(row)
+    # From the times as written, so that the file is consistent with itself (as the paper's).
+    t_auto, ta_auto = rows[0]["time_s"], rows[0]["time_accel_s"]
+    floor = result.analysis.time_floor_s
+    for row, p, wall, tm, nt in zip(rows, progs, walls, stage_times, notes):
+        row["improvement_pct"] = round(improvement_pct(row["time_s"], t_auto), 2)
+        row["improvement_accel_pct"] = round(improvement_pct(row["time_accel_s"], ta_auto), 2)
+        v = p.verify.to_json() if p.verify is not None else {}
+        row["reachable_fraction"] = v.get("reachable_fraction")
+        row["width_factor"] = p.width_factor
+        row["ok"] = p.verify is None or p.verify.passed
+        row["time_floor_s"] = round(floor, 3)
+        row["floor_ratio"] = round(floor / row["time_s"], 4) if row["time_s"] else None
+        row["wall_s"] = round(wall, 3)
+        row["stages_s"] = {k: round(v, 3) for k, v in tm.items()}
+        row["notes"] = nt
+    return result, progs, rows

@@ -1,0 +1,195 @@
+"""``plan(mesh, config) -> Plan``: the only place where the stages meet.
+
+intake (done by the caller) -> :func:`analyse` (curvature, flattening, feed directions,
+orientation field, detection, regions) -> the candidates' tracks (:func:`make_tracks`) ->
+:func:`realise` (tool axes, cutter location, kinematics, time, G-code) -> verification and
+:func:`settle_spacing` -> the program kept.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from ofdpath.check.verify import GOUGE_BAR_MM, verify_program
+from ofdpath.config import PlanConfig
+from ofdpath.errors import MeshError
+from ofdpath.field.regions import dominant_angle_deg
+from ofdpath.machine.kinematics import load_machine
+from ofdpath.plan.analyse import analyse
+from ofdpath.plan.candidates import auto_candidates, make_tracks, needs_square_map, planar_angle
+from ofdpath.plan.products import Analysis, Plan, Program, rounded
+from ofdpath.plan.realise import realise
+from ofdpath.plan.settle import settle_spacing
+from ofdpath.plan.stages import ProgressFn, StageTimer
+from ofdpath.surface.mesh import Mesh, place_on_table
+
+__all__ = ["plan", "prepare", "choose", "tracks_for", "QUICK_MARGIN", "SETTLE_MARGIN", "SETTLE_MAX"]
+
+# Candidates whose quick estimate is within this factor of the fastest are planned in full.
+QUICK_MARGIN = 1.2
+# After the choice, runners-up whose time is within this factor of the fastest settled
+# program are settled as well, at most SETTLE_MAX programs in all (a rest pass may cost a
+# candidate its lead: on nefertiti iso-scallop's 161.6 s became 196.4 s, iso-planar's 188.4 s
+# became 180.6 s).
+SETTLE_MARGIN = 1.1
+SETTLE_MAX = 3
+
+
+def plan(mesh: Mesh, config: PlanConfig = PlanConfig(), *, progress: ProgressFn | None = None,
+         also: tuple[str, ...] = ()) -> Plan:
+    """Run the whole pipeline on an intake-validated mesh (part coordinates, +Z toward the tool).
+
+    The mesh is placed on the table (bounding-box bottom centre at the pivot) unless
+    ``config.origin == "as-is"``. With ``strategy="auto"`` the candidates of
+    :func:`auto_candidates` are each planned and timed (eq 2.8-2.9) and the fastest is kept
+    (:func:`choose`). The kept program is verified by simulation and settled
+    (:func:`settle_spacing`). ``also`` names strategies a caller will ask for tracks of later
+    (``compare``), so that the analysis holds what they need.
+    """
+    timings: dict[str, float] = {}
+    stage = StageTimer(timings, progress)
+    analysis = prepare(mesh, config, also=also, stage=stage)
+    program, candidates, notes = choose(analysis, stage)
+    return Plan(analysis=analysis, program=program, candidates=tuple(candidates),
+                notes=tuple(notes), timings_s=timings)
+
+
+def prepare(mesh: Mesh, config: PlanConfig = PlanConfig(), *, also: tuple[str, ...] = (),
+            stage: StageTimer | None = None) -> Analysis:
+    """The machine loaded, the mesh placed on the table and analysed: everything
+    :func:`plan` does before the first track. ``also``: as in :func:`plan`."""
+    stage = stage or StageTimer()
+    with stage("setup"):
+        machine = load_machine(config.machine)
+        mesh = place_on_table(mesh, origin=config.origin)
+    return analyse(mesh, config, machine, stage=stage,
+                   square=needs_square_map((config.strategy, *also)))
+
+
+def tracks_for(analysis: Analysis, strategy: str, alpha_deg: float | None, stage: StageTimer):
+    """``(alpha_deg, Toolpath)`` of one candidate; iso-planar without an angle gets the one
+    :func:`planar_angle` chooses."""
+    if strategy == "iso-planar" and alpha_deg is None:
+        return planar_angle(analysis, stage)
+    with stage("tracks"):
+        return alpha_deg, make_tracks(analysis, strategy, alpha_deg)
+
+
+def choose(analysis: Analysis, stage: StageTimer) -> tuple[Program, list[dict], list[str]]:
+    """The program to keep, the candidate rows of plan.json and the notes.
+
+    With ``auto``: every candidate is ranked by a quick estimate; those within
+    :data:`QUICK_MARGIN` of the fastest are carried through the full stages (collisions,
+    centre-segment refinement, kinematic error); the other multi-axis modes are weighed on the
+    fastest one's tracks; the runners-up within :data:`SETTLE_MARGIN` are verified and settled
+    too (at most :data:`SETTLE_MAX`), and the fastest that meets both bars is kept.
+    """
+    config, det = analysis.config, analysis.detection
+    notes: list[str] = []
+    candidates: list[dict] = []
+    if config.strategy == "auto":
+        cands = auto_candidates(analysis)
+        if config.angle_deg is not None:
+            cands = [(s, config.angle_deg if s == "zigzag" else a) for s, a in cands]
+        if det.pattern == "none":
+            notes.append("no template matched within the threshold: auto weighed the "
+                         "nearest template's strategy and zigzag along/across the field")
+    else:
+        a = config.angle_deg
+        if a is None and config.strategy == "zigzag":
+            a = det.alpha_deg if det.alpha_deg is not None else dominant_angle_deg(analysis.field)
+        cands = [(config.strategy, a)]
+
+    full: dict[int, Program] = {}
+    if len(cands) == 1:
+        alpha, tp = tracks_for(analysis, *cands[0], stage)
+        best = realise(analysis, tp, cands[0][0], alpha, stage, verify=False)
+    else:
+        quick = []
+        for strategy, alpha in cands:
+            alpha, tp = tracks_for(analysis, strategy, alpha, stage)
+            quick.append((realise(analysis, tp, strategy, alpha, stage, verify=False, quick=True), tp))
+        order = sorted(range(len(quick)), key=lambda i: quick[i][0].timing.time_s)
+        t_best = quick[order[0]][0].timing.time_s
+        finalists = [i for i in order if quick[i][0].timing.time_s <= QUICK_MARGIN * t_best][:4]
+        full = {i: realise(analysis, quick[i][1], quick[i][0].strategy, quick[i][0].alpha_deg,
+                           stage, verify=False) for i in finalists}
+        bi = min(full, key=lambda i: full[i].timing.time_s)
+        best = full[bi]
+        for i, (qp, _) in enumerate(quick):
+            row = (full[i] if i in full else qp).row()
+            row["estimate"] = i not in full
+            row["chosen"] = i == bi
+            if i not in full:
+                for k in ("max_scallop_mm", "scallop_ok_fraction", "max_gouge_mm"):
+                    row.pop(k, None)
+            candidates.append(row)
+
+    others: list[Program] = []
+    if config.strategy == "auto" and config.axis == "min-rotation":
+        # auto also weighs the other multi-axis modes on the chosen tracks (3-axis "fixed"
+        # is left to an explicit --axis: it leaves steep walls unreachable).
+        others = [realise(analysis, best.toolpath, best.strategy, best.alpha_deg, stage,
+                          verify=False, axis_mode=m) for m in ("normal", "indexed")]
+        for o in others:
+            candidates.append(o.row() | {"estimate": False, "chosen": False})
+        fastest = min([best] + others, key=lambda p: p.timing.time_s)
+        if fastest is not best:
+            for c in candidates:
+                c["chosen"] = (c["strategy"] == fastest.strategy and c["axis_mode"] == fastest.axes.mode
+                               and c["time_s"] == rounded(fastest.timing.time_s, 2))
+            best = fastest
+
+    if not config.verify:
+        return best, candidates, notes
+    # Settling may change a program's time either way (a rest pass, a tightened or widened
+    # spacing): the runners-up within SETTLE_MARGIN of the fastest settled program are
+    # settled too (at most SETTLE_MAX programs), and the fastest that meets both bars is kept.
+    pool = [best]
+    if config.strategy == "auto":
+        progs = list(full.values()) if len(cands) > 1 else [best]
+        progs += others
+        pool = sorted(progs, key=lambda p: p.timing.time_s)
+        # Another axis mode may give the very same program (on a gentle surface indexed
+        # and min-rotation both keep the axis vertical): settle it once.
+        uniq: list[Program] = []
+        for p in pool:
+            if not any(q.strategy == p.strategy and q.joints.shape == p.joints.shape
+                       and np.array_equal(q.joints, p.joints) for q in uniq):
+                uniq.append(p)
+        pool = uniq
+    settled: list[tuple[Program, list[str]]] = []
+    for p in pool[:SETTLE_MAX]:
+        done = [q for q, _ in settled if q.verify.passed]
+        if done and p.timing.time_s > SETTLE_MARGIN * min(q.timing.time_s for q in done):
+            break
+        with stage("verify"):
+            p = dataclasses.replace(p, verify=verify_program(
+                analysis.mesh, p.gcode, tool=config.tool, machine=analysis.machine,
+                samples=config.verify_samples, seed=config.seed))
+        settled.append(settle_spacing(analysis, p, stage))
+    ok = [sn for sn in settled if sn[0].verify.passed] or settled[:1]
+    best, snotes = min(ok, key=lambda sn: sn[0].timing.time_s)
+    notes.extend(snotes)
+    if len(settled) > 1:
+        notes.append(
+            "auto: settled " + ", ".join(
+                f"{q.strategy} ({q.axes.mode}) {q.timing.time_s:.1f} s"
+                + ("" if q.verify.passed else " [misses a bar]") for q, _ in settled)
+            + f"; kept {best.strategy} ({best.axes.mode})")
+        for c in candidates:
+            c["chosen"] = (c["strategy"] == best.strategy and c["axis_mode"] == best.axes.mode
+                           and c["angle_deg"] == rounded(best.alpha_deg, 2))
+    v = best.verify
+    if v.max_gouge_mm > GOUGE_BAR_MM or v.rapid_contacts:
+        # Never hand out a program the simulation finds cutting into the part.
+        what = [f"gouges {v.max_gouge_mm:.3f} mm (bar {GOUGE_BAR_MM:g} mm) on "
+                f"{100 * v.gouge_fraction:.2f} % of the surface"] if v.max_gouge_mm > GOUGE_BAR_MM else []
+        if v.rapid_contacts:
+            what.append(f"{v.rapid_contacts} rapid moves touch the part")
+        raise MeshError(f"{analysis.mesh.name}: the simulated {best.strategy} program "
+                        f"{' and '.join(what)}: nothing written (parts of the surface face "
+                        "away from the tool; try another --tool-side)")
+    return best, candidates, notes

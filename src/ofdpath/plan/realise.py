@@ -1,0 +1,192 @@
+"""Realise a toolpath: tool axes -> cutter location -> kinematics -> time -> G-code
+(-> verification). The one place where a :class:`Toolpath` becomes a :class:`Program`; every
+strategy, baseline and repair goes through it, so programs differ only in their tracks."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from ofdpath.check.verify import verify_program
+from ofdpath.errors import ConfigError, MachineError
+from ofdpath.machine.axis import AxisConfig, Clearance, tool_axes
+from ofdpath.machine.cutter import clear_retracts, lift_clear, ray_clear, refine_segments, retract_ends
+from ofdpath.machine.gcode import write_program
+from ofdpath.machine.kinematics import ik, refine_path, tool_axis
+from ofdpath.machine.timing import machining_time
+from ofdpath.paths.tracks import Toolpath
+from ofdpath.plan.products import Analysis, Program
+from ofdpath.plan.stages import StageTimer
+
+__all__ = ["realise", "TURN_MM"]
+
+# A segment whose contact moves less than this (mm) is a turn of the tool in place.
+TURN_MM = 1e-3
+
+
+def realise(analysis: Analysis, toolpath: Toolpath, strategy: str, alpha_deg: float | None,
+            stage: StageTimer, *, verify: bool, quick: bool = False, axis_mode: str | None = None) -> Program:
+    """Tool axes -> cutter location -> kinematics -> time -> G-code (-> verification).
+
+    ``quick=True`` ranks a candidate only: no collision check, no refinement of centre
+    segments and no G-code; the time (eq 2.8) is then an estimate of the full program's.
+    Should the min-rotation axes spread for an even table turn (``AxisConfig.spread_c``) leave
+    the machine's range where the plain ones stay inside it, the plain ones are used.
+    """
+    kw = dict(verify=verify, quick=quick, axis_mode=axis_mode)
+    try:
+        return _realise(analysis, toolpath, strategy, alpha_deg, stage, spread_c=True, **kw)
+    except MachineError:
+        if (axis_mode or analysis.config.axis) != "min-rotation":
+            raise
+    return _realise(analysis, toolpath, strategy, alpha_deg, stage, spread_c=False, **kw)
+
+
+def _realise(analysis: Analysis, toolpath: Toolpath, strategy: str, alpha_deg: float | None,
+             stage: StageTimer, *, verify: bool, quick: bool, axis_mode: str | None, spread_c: bool) -> Program:
+    config, machine, mesh = analysis.config, analysis.machine, analysis.mesh
+    r = config.tool.radius_mm
+    tp = toolpath
+    with stage("tool_axis"):
+        axis_cfg = AxisConfig(mode=axis_mode or config.axis, lead_deg=config.lead_deg,
+                              tilt_deg=config.tilt_deg,
+                              collision_check=config.collision_check and not quick,
+                              max_tilt_deg=config.max_tilt_deg, min_lead_deg=config.min_lead_deg,
+                              axis_tol_deg=config.axis_tol_deg, spread_c=spread_c)
+        piece = np.cumsum(tp.link != 0)
+        axes = tool_axes(tp.cc, tp.normal, piece, V=mesh.V, F=mesh.F, tool=config.tool,
+                         config=axis_cfg, tilt_limits_deg=tuple(machine.tilt_limits_deg),
+                         run=np.cumsum(tp.link == 2))
+    with stage("cutter_location"):
+        lifted = lift_clear(tp.cc + r * tp.normal, axes.axis, analysis.distance, r)
+        # Points in cut order; a point left out (unreachable, or no clear lift) forces a
+        # retract before the next one kept, as does every patch change of an indexed program.
+        sel, link = dataclasses.replace(axes, reachable=axes.reachable & lifted.ok).select(tp.link)
+        if not len(sel):
+            raise ConfigError("no CC point can be reached by the tool without collision "
+                              "(check --tool-radius and the tool sizes)")
+        cc, normal, axis = tp.cc[sel], tp.normal[sel], axes.axis[sel]
+        centre, lift_mm = lifted.centre[sel], lifted.lift_mm[sel]
+        track = tp.track[sel]
+        if quick:
+            pos = np.arange(len(centre), dtype=float)
+            contact, cnormal = cc, normal
+            broken = np.zeros(len(centre), bool)
+        else:
+            zmax = max(abs(float(a)) for a in machine.tilt_limits_deg)
+            pos, centre, axis, contact, cnormal, broken = refine_segments(
+                centre, axis, link, analysis.distance, r, max_tilt_from_z_deg=zmax)
+        inserted = pos != np.floor(pos)
+        prev_i, next_i = np.floor(pos).astype(np.int64), np.ceil(pos).astype(np.int64)
+        lift_mm = np.where(inserted, np.linalg.norm(centre - (contact + r * cnormal), axis=1),
+                           lift_mm[prev_i])
+        # Where the ball was lifted (or a point inserted) the contact is no longer the planned
+        # CC point but the closest point of the surface to the ball centre.
+        moved = inserted | (lift_mm > 0)
+        cc = np.where(moved[:, None], contact, cc[prev_i])
+        normal = np.where(moved[:, None], cnormal, normal[prev_i])
+        track = track[prev_i]
+        link = np.where(inserted, link[next_i], link[prev_i]).astype(np.int8)
+        link[broken] = 2      # a fed move nothing clears: retract over it instead
+        # Consecutive coincident centres (a lift that met the previous one) are one point.
+        step = np.linalg.norm(np.diff(centre, axis=0), axis=1)
+        keep = np.concatenate([[True], (step > 1e-6) | (link[1:] == 2)])
+        cc, normal, axis, centre = cc[keep], normal[keep], axis[keep], centre[keep]
+        lift_mm, track, link = lift_mm[keep], track[keep], link[keep]
+        if not quick:
+            # Retracts, approaches and plunges run straight along the tool axis: turn the
+            # tool in place where that line would meet the part.
+            collides = Clearance(mesh.V, mesh.F, config.tool).collides \
+                if config.collision_check else None
+            box = (mesh.V.min(axis=0), mesh.V.max(axis=0))
+            n_blocked = 0
+            for attempt in range(4):
+                src, axis2, link2, turned, left = clear_retracts(
+                    centre, axis, normal, link, analysis.distance, r, box=box,
+                    max_tilt_from_z_deg=zmax, collides=collides)
+                if not len(left) or attempt == 3 or len(left) >= len(centre):
+                    break
+                # An end no axis clears is left out: the tool retracts from (or plunges to)
+                # its neighbour instead, whose line is checked in the next round.
+                n_blocked += len(left)
+                keep = np.ones(len(centre), bool)
+                keep[left] = False
+                after_gap = np.concatenate([[True], ~keep[:-1]])[keep]
+                cc, normal, axis, centre = cc[keep], normal[keep], axis[keep], centre[keep]
+                lift_mm, track, link = lift_mm[keep], track[keep], link[keep]
+                link[after_gap] = 2
+            axis, link = axis2, link2
+            cc, normal, centre = cc[src], normal[src], centre[src]
+            lift_mm, track = lift_mm[src], track[src]
+    with stage("kinematics"):
+        tip = centre - r * axis
+        # The axis tolerance of the IK bends axes by up to axis_tol_deg; where the tool leaves
+        # or reaches the part along its axis, a bent line may meet the part although the
+        # planned one is clear. Such ends (and the turned ones) keep their exact axis.
+        exact = np.zeros(len(link), bool) if quick else turned.copy()
+        if not quick:
+            ends = np.unique(np.concatenate(retract_ends(link)))
+        for _ in range(3):
+            try:
+                joints = ik(machine, tip, axis, tool_radius_mm=r,
+                            axis_tol_deg=axis_cfg.axis_tol_deg, link=link, exact=exact)
+            except MachineError as exc:
+                # A surface that wraps past the table's tilt range: say which part and what
+                # to try.
+                raise MachineError(f"{mesh.name}: {strategy} toolpath: {exc} (the surface wraps "
+                                   "past the tilt range; try another --tool-side)") from None
+            if quick:
+                break
+            a_end = tool_axis(machine, joints[ends])
+            bent = ends[~exact[ends] & ~ray_clear(centre[ends], a_end, analysis.distance, r, box=box)]
+            if not len(bent):
+                break
+            exact[bent] = True
+        # Kinematic error: insert points where the joint-linear motion leaves the path.
+        ref = refine_path(machine, joints, link, tool_radius_mm=r, centres=centre, tol_mm=config.kin_tol_mm)
+        joints = ref.joints
+        cc, normal, centre = ref.take(cc), ref.take(normal, unit=True), ref.take(centre)
+        lift_mm, track, link = ref.take(lift_mm), ref.take_int(track), ref.take_link(link)
+        axis = tool_axis(machine, joints)
+        # Above this machine Z any table rotation is clear: the part's radius about the pivot,
+        # the ball, the approach distance and a clearance.
+        pivot = np.asarray(machine.pivot_offset_mm, float)
+        safe_z = float(np.linalg.norm(mesh.V - pivot, axis=1).max() + pivot[2]) + 2 * r + 2.0 + 10.0
+    with stage("time"):
+        # l_k between CC points (eq 2.8); where the ball is lifted out of a groove its contact
+        # jumps between the rims or stands still, and the ball-centre step is the path length.
+        l_cc = np.linalg.norm(np.diff(cc, axis=0), axis=1)
+        l_c = np.linalg.norm(np.diff(centre, axis=0), axis=1)
+        big = lift_mm > 0.05 * r
+        lifted_seg = big[1:] | big[:-1]
+        length = np.where(lifted_seg | (l_cc <= 0.05 * l_c), l_c, l_cc)
+        timing = machining_time(machine, cc, joints, config.tool.feed_mm_s, link, safe_z_mm=safe_z,
+                                length_mm=length)
+    if quick:
+        return Program(strategy=strategy, alpha_deg=alpha_deg, toolpath=tp, axes=axes, cc=cc,
+                       normal=normal, axis=axis, track=track, link=link, joints=joints,
+                       timing=timing, gcode="", safe_z_mm=safe_z, centre=centre,
+                       lift_mm=lift_mm, n_dropped=int(len(tp.cc) - len(sel)))
+    with stage("gcode"):
+        comments = [f"ofdpath plan: {mesh.path}",
+                    f"strategy {strategy}" + (f" at {alpha_deg:.2f} deg" if alpha_deg is not None else ""),
+                    f"ball r {r:g} mm, scallop {config.tool.scallop_mm:g} mm, "
+                    f"F0 {config.tool.feed_mm_s:g} mm/s, machine {machine.name}"]
+        # A turn of the tool in place (its contact moves less than TURN_MM) is timed by its
+        # rotary axes; its F word is F0, not its length over its time (which prints as ~0).
+        feed_in = np.concatenate([[config.tool.feed_mm_s],
+                                  np.where(length > TURN_MM, timing.feed_mm_s,
+                                           config.tool.feed_mm_s)])
+        text = write_program(joints, feed_in, link, machine=machine, safe_z_mm=safe_z,
+                             inverse_time=config.inverse_time, comments=comments)
+    checked = None
+    if verify:
+        with stage("verify"):
+            checked = verify_program(mesh, text, tool=config.tool, machine=machine,
+                                     samples=config.verify_samples, seed=config.seed)
+    return Program(strategy=strategy, alpha_deg=alpha_deg, toolpath=tp, axes=axes, cc=cc,
+                   normal=normal, axis=axis, track=track, link=link, joints=joints, timing=timing,
+                   gcode=text, safe_z_mm=safe_z, centre=centre, lift_mm=lift_mm,
+                   n_dropped=int(len(tp.cc) - len(sel)), n_turned=int(turned.sum()),
+                   n_blocked_ends=n_blocked, verify=checked)
