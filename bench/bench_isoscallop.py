@@ -23,7 +23,7 @@ from ofdpath.surface.curvature import principal_curvature
 from ofdpath.surface.flatten import SurfaceMap, harmonic
 from ofdpath.surface.mesh import from_arrays
 from ofdpath.surface.builtin import grid_faces
-from ofdpath.paths.tracks import WidthModel
+from ofdpath.paths.width import WidthModel
 
 from bench_plan import demo_like
 

@@ -93,7 +93,7 @@ def test_iso_tracks_run_along_their_coordinate(toolpaths):
 
 @pytest.mark.parametrize("angle", [0.0, 30.0, 90.0, 135.0])
 def test_planar_tracks_lie_in_their_planes(flat, angle):
-    from ofdpath.paths.tracks import WidthModel
+    from ofdpath.paths.width import WidthModel
 
     width = WidthModel(TOOL, flat.curvature, flat.mesh.F)
     tp = B.planar_tracks(flat.smap, width, angle)
@@ -115,7 +115,7 @@ def test_planar_spacing_follows_the_slope():
                         21, 21)
     cfg = PlanConfig(tool=TOOL, strategy="zigzag", angle_deg=0.0, verify=False)
     res = plan(from_arrays(V, F, name="ramp"), cfg)
-    from ofdpath.paths.tracks import WidthModel
+    from ofdpath.paths.width import WidthModel
 
     tp = B.planar_tracks(res.smap, WidthModel(TOOL, res.curvature, res.mesh.F), 0.0)
     step = np.diff(np.sort(tp.meta["levels"]))

@@ -219,7 +219,7 @@ def test_narrowest_width_on_a_cylinder(concave):
     from ofdpath.surface.curvature import principal_curvature
     from ofdpath.surface.flatten import SurfaceMap
     from ofdpath.surface.builtin import cylinder_patch
-    from ofdpath.paths.tracks import WidthModel
+    from ofdpath.paths.width import WidthModel
 
     R = 8.0
     m = from_arrays(*cylinder_patch(radius=R, concave=concave, axis="y"), name="cyl")

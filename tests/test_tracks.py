@@ -14,7 +14,10 @@ from ofdpath.surface import builtin as surfaces
 from ofdpath.config import ToolConfig
 from ofdpath.errors import ConfigError
 from ofdpath.surface.flatten import SurfaceMap
-from ofdpath.paths.tracks import Toolpath, plan_tracks, predict_levels, family_from_grid, WidthModel
+from ofdpath.paths.spacing import family_from_grid, predict_levels
+from ofdpath.paths.strategies import plan_tracks
+from ofdpath.paths.toolpath import Toolpath
+from ofdpath.paths.width import WidthModel
 
 TOOL = ToolConfig(radius_mm=2.0, scallop_mm=0.1)
 STL19 = Path("/work/shared/data/19.stl")
@@ -262,7 +265,7 @@ def test_hole_splits_tracks_and_is_never_entered():
         # No cutting move passes over the hole; fed links hug the (jagged) hole boundary and
         # may graze its corners by a small fraction of a strip, never cross it.
         import shapely
-        from ofdpath.paths.tracks import domain_polygon
+        from ofdpath.paths.linking import domain_polygon
         dom = domain_polygon(sm)
         for kind, tol in ((0, 1e-9), (1, 0.1 * TOOL.flat_strip_mm)):
             sel = np.flatnonzero(tp.link[1:] == kind)

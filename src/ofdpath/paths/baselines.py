@@ -1,11 +1,12 @@
-"""The competing strategies of the paper's comparisons, built on :mod:`ofdpath.paths.tracks`.
+"""The competing strategies of the paper's comparisons, built on the track stage
+(:mod:`ofdpath.paths.spacing`, :mod:`ofdpath.paths.linking`).
 
-Every baseline returns a :class:`ofdpath.paths.tracks.Toolpath`; the caller carries it through the
-same tool-axis, kinematics, time and G-code stages as the planned strategies
+Every baseline returns a :class:`ofdpath.paths.toolpath.Toolpath`; the caller carries it through
+the same tool-axis, kinematics, time and G-code stages as the planned strategies
 (:func:`ofdpath.plan.pipeline.realise`), so a comparison differs only in the tracks.
 
 - ``iso-u`` / ``iso-v``: zigzag along the coordinate lines ``v = const`` / ``u = const`` of the
-  harmonic SQUARE map, spaced by the strip-width rule (:func:`ofdpath.paths.tracks.level_tracks`).
+  harmonic SQUARE map, spaced by the strip-width rule (:func:`ofdpath.paths.spacing.level_tracks`).
 - ``iso-planar``: the "parallel finishing" of commercial CAM: the surface cut by parallel
   vertical planes (normal ``(cos θ, sin θ, 0)``), at the best of several angles θ by machining
   time (eq 2.8). The planes are spaced so that the 3D gap between neighbouring cuts ALONG THE
@@ -27,15 +28,19 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import dijkstra
 
+from ofdpath import _jit
 from ofdpath._types import FloatArray, IntArray
 from ofdpath.errors import ConfigError
 from ofdpath.geom import face_gradients, unit
-from ofdpath.paths.tracks import (
-    Piece, Toolpath, TrackFamily, TrackSamples, WidthModel, build_toolpath, cut_pieces,
-    decimate, domain_polygon, level_tracks, link_pieces, order_pieces, sample_tracks,
-    track_widths,
+from ofdpath.paths.linking import domain_polygon, link_pieces, order_pieces
+from ofdpath.paths.spacing import (
+    TrackFamily, TrackSamples, cut_pieces, decimate, level_tracks, sample_tracks,
 )
+from ofdpath.paths.toolpath import Piece, Toolpath, build_toolpath
+from ofdpath.paths.width import WidthModel, track_widths
 
 __all__ = ["BASELINES", "PLANAR_ANGLES_DEG", "baseline_tracks", "square_map", "iso_tracks",
            "planar_tracks", "sfc_tracks", "offset_tracks", "level_set_tracks", "hilbert_curve",
@@ -46,7 +51,7 @@ BASELINES = ("iso-u", "iso-v", "iso-planar", "sfc", "offset")
 PLANAR_ANGLES_DEG = (0.0, 45.0, 90.0, 135.0)
 
 # Share of the strip width the level spacing uses (the level-set baselines have no
-# bisection check, so the margin is a little larger than tracks' 0.995).
+# bisection check, so the margin is a little larger than spacing.SAFETY, 0.995).
 _SAFETY = 0.95
 # Smallest surface gradient of a level-set scalar that the spacing honours (a wall within
 # about 11 degrees of facing the planes is cut at the spacing of this gradient).
@@ -138,7 +143,8 @@ def square_map(result):
 # ----------------------------------------------------------------------------------------------
 
 def _defaults(width: WidthModel, max_step_mm: float | None) -> tuple[float, float, float]:
-    """(max step, dense sampling step, longest fed link), mm — as :func:`tracks.plan_tracks`."""
+    """(max step, dense sampling step, longest fed link), mm — as
+    :func:`ofdpath.paths.strategies.plan_tracks`."""
     wflat = width.flat
     max_step = float(max_step_mm) if max_step_mm is not None else min(2.0, 2.0 * wflat)
     return max_step, min(max_step, wflat) / 4.0, 2.0 * wflat
@@ -179,7 +185,8 @@ def iso_tracks(smap, width: WidthModel, *, along: str, chord_tol_mm: float = 0.0
     """Zigzag along the coordinate lines of a square map ``smap`` (UV domain ``[0, 1]^2``).
 
     ``along="u"``: tracks are the lines ``v = s`` (they run along ``u``); ``along="v"``: the
-    lines ``u = s``. Levels follow the strip-width rule of :func:`tracks.level_tracks`.
+    lines ``u = s``. Levels follow the strip-width rule of
+    :func:`ofdpath.paths.spacing.level_tracks`.
     """
     if along not in ("u", "v"):
         raise ConfigError(f"iso tracks: along must be 'u' or 'v', got {along!r}")
@@ -209,9 +216,6 @@ def iso_tracks(smap, width: WidthModel, *, along: str, chord_tol_mm: float = 0.0
 
 def boundary_distance(V: FloatArray, F: IntArray, loops: list[IntArray]) -> FloatArray:
     """Distance (mm) of every vertex to the mesh boundary along the edge graph (Dijkstra)."""
-    import scipy.sparse as sp
-    from scipy.sparse.csgraph import dijkstra
-
     e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]).astype(np.int64)
     n = len(V)
     # Unique undirected edges, in (min, max) lexicographic order, through one integer key.
@@ -320,8 +324,6 @@ def _contours(smap, phi: FloatArray, levels: FloatArray) -> list[list[FloatArray
     are chained into paths and loops. O(faces + crossings); every polyline has the higher
     ``phi`` on its left in UV.
     """
-    from ofdpath import _jit
-
     levels = np.asarray(levels, float)
     L = len(levels)
     out: list[list[FloatArray]] = [[] for _ in range(L)]
@@ -405,7 +407,8 @@ def _contours(smap, phi: FloatArray, levels: FloatArray) -> list[list[FloatArray
 
 
 def _pieces_from_polylines(smap, polys: list[list[FloatArray]]) -> list[list[Piece]]:
-    """UV polylines -> :class:`tracks.Piece` per track (one batch through ``locate``)."""
+    """UV polylines -> :class:`ofdpath.paths.toolpath.Piece` per track (one batch through
+    ``locate``)."""
     flat = [(k, p) for k, ps in enumerate(polys) for p in ps]
     if not flat:
         raise ConfigError("tracks: no level set meets the surface domain")

@@ -32,11 +32,16 @@ surface at all), and the planner re-plans the rings with it
 from __future__ import annotations
 
 import numpy as np
+import scipy.sparse as sp
+from scipy.spatial import cKDTree
 
 from ofdpath import _jit
 from ofdpath._types import FloatArray, IntArray
 from ofdpath.errors import ConfigError
 from ofdpath.geom import face_gradients, unit
+from ofdpath.paths.baselines import face_centres, level_set_tracks
+from ofdpath.paths.width import track_widths
+from ofdpath.surface.curvature import interpolate, tangent_frame
 
 __all__ = ["weighted_distance", "isoscallop_phi", "isoscallop_tracks", "local_factors",
            "SAFETY", "MIN_WIDTH_FACTOR", "ADAPT_RANGE"]
@@ -203,8 +208,6 @@ def _floor(width, w: FloatArray) -> FloatArray:
 
 
 def _face_widths(smap, width, fid, centre, nrm, tangent) -> FloatArray:
-    from ofdpath.paths.tracks import track_widths
-
     return _floor(width, track_widths(smap, width, fid, centre, nrm, tangent))
 
 
@@ -214,8 +217,6 @@ def isoscallop_phi(smap, width, local_factor: FloatArray | None = None) -> Float
     ``local_factor (m,)`` scales the strip width of every face (the simulation's own measure
     of the spacing it allows there, :func:`local_factors`); default 1.
     """
-    from ofdpath.paths.baselines import face_centres
-
     V, F = smap.V, smap.F
     loops = smap.boundary_loops
     if not loops:
@@ -247,8 +248,6 @@ def _narrowest(smap, width, fid, centre, nrm) -> FloatArray:
     """
     if width.curv is None:
         return _floor(width, width.of_curvature(np.zeros(len(fid))))
-    from ofdpath.surface.curvature import tangent_frame, interpolate
-
     u, v = tangent_frame(nrm.T)
     t0, t1 = u.T, v.T
     k = [interpolate(width.curv, width.F, fid, centre, t)
@@ -265,8 +264,6 @@ def isoscallop_tracks(smap, width, *, chord_tol_mm: float = 0.005,
 
     ``meta["local_factor"]`` keeps ``local_factor`` (None: eq 2.1 everywhere).
     """
-    from ofdpath.paths.baselines import level_set_tracks
-
     phi = isoscallop_phi(smap, width, local_factor)
     phi = np.where(np.isfinite(phi), phi, 0.0)
     step = (SAFETY if safety is None else safety) * width.flat
@@ -309,9 +306,6 @@ def local_factors(V: FloatArray, F: IntArray, verify, *, scallop_mm: float, radi
     any sample keep their factor. The result is ``previous`` (default 1) times that, within
     :data:`ADAPT_RANGE`.
     """
-    import scipy.sparse as sp
-    from scipy.spatial import cKDTree
-
     n, m = len(V), len(F)
     prev = np.ones(m) if previous is None else np.asarray(previous, float)
     use = verify.reachable & verify.counted

@@ -30,7 +30,7 @@ Planning
 Each region's faces are those whose UV centroid falls in it, grown by a band of half a strip
 (plus one face) into the neighbours so that the tracks of neighbouring regions overlap and
 leave no gap at the border. The sub-mesh keeps the full mesh's UV (neighbours meet), is
-planned with :func:`ofdpath.paths.tracks.plan_tracks`, and the toolpaths are joined nearest region
+planned with :func:`ofdpath.paths.strategies.plan_tracks`, and the toolpaths are joined nearest region
 next with a retract between regions.
 """
 
@@ -523,7 +523,7 @@ def plan_regions(result, regions: list[Region], *, width_fn=None, band_mm: float
     regions : list of Region
         From :func:`segment` on ``result.field``.
     width_fn : callable ``kappa -> w`` mm, optional
-        Strip-width override passed to :func:`ofdpath.paths.tracks.plan_tracks`.
+        Strip-width override passed to :func:`ofdpath.paths.strategies.plan_tracks`.
     band_mm : float, optional
         How far each region's faces reach into its neighbours (default half the flat strip
         width plus the longest mesh edge), mm.
@@ -537,7 +537,9 @@ def plan_regions(result, regions: list[Region], *, width_fn=None, band_mm: float
     """
     from scipy.spatial import cKDTree
 
-    from ofdpath.paths.tracks import Toolpath, WidthModel, plan_tracks
+    from ofdpath.paths.strategies import plan_tracks
+    from ofdpath.paths.toolpath import Toolpath
+    from ofdpath.paths.width import WidthModel
 
     if not regions:
         raise ConfigError("regions: no region to plan")

@@ -143,7 +143,7 @@ def with_rest_pass(result, toolpath, verify, *, spacing_mm: float | None = None,
     and so are gaps a fed link at F0 would take longer over than ``retract_s`` (the time of a
     retract of the program, say).
     """
-    from ofdpath.paths.tracks import Toolpath
+    from ofdpath.paths.toolpath import Toolpath
 
     pts = rest_points(result, verify, spacing_mm=spacing_mm, target_ok=target_ok)
     if pts is None:

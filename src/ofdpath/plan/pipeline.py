@@ -341,7 +341,7 @@ def make_tracks(result: "Plan", strategy: str, alpha_deg: float | None, *, width
     """Tracks of any strategy (pattern strategies from ``tracks``, baselines from ``baselines``).
 
     ``local_factor (m,)``: per-face factor on the strip width (iso-scallop only)."""
-    from ofdpath.paths.tracks import STRATEGIES as TRACK_STRATEGIES, plan_tracks
+    from ofdpath.paths.strategies import STRATEGIES as TRACK_STRATEGIES, plan_tracks
 
     config = result.config
     width_fn = None
@@ -363,7 +363,7 @@ def make_tracks(result: "Plan", strategy: str, alpha_deg: float | None, *, width
                            width_fn=width_fn)
     if strategy == "iso-scallop":
         from ofdpath.paths.isoscallop import isoscallop_tracks
-        from ofdpath.paths.tracks import WidthModel
+        from ofdpath.paths.width import WidthModel
 
         width = WidthModel(config.tool, result.curvature, result.mesh.F, width_fn=width_fn)
         return isoscallop_tracks(result.smap, width, chord_tol_mm=config.chord_tol_mm,

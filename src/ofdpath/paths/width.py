@@ -1,0 +1,77 @@
+"""The strip width along tracks (eq 2.1 with the normal curvature ACROSS the feed): the track
+stage's spacing rule reads it through :class:`WidthModel`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from ofdpath._types import FloatArray, IntArray
+from ofdpath.config import ToolConfig
+from ofdpath.field.ofd import strip_width
+from ofdpath.surface.curvature import interpolate
+
+__all__ = ["WidthModel", "track_widths"]
+
+
+class WidthModel:
+    """Strip width at points of the surface for a feed along ``tangent`` (eq 2.1).
+
+    Parameters
+    ----------
+    tool : ToolConfig
+    curv : Curvature or None
+        Per-vertex curvature of ``F``'s mesh; None = flat everywhere (``w = sqrt(8 h r)``).
+    F : (m, 3) int64, faces the curvature belongs to.
+    width_fn : callable ``kappa (k,) -> w (k,)`` in mm; default :func:`ofdpath.field.ofd.strip_width`.
+    min_factor, max_factor : the width is clipped to ``[min, max] * sqrt(8 h r)`` (guards
+        ``r κ → 1`` where eq 2.1 grows without bound and very sharp convex edges).
+    """
+
+    def __init__(self, tool: ToolConfig, curv=None, F: IntArray | None = None, *,
+                 width_fn: Callable[[FloatArray], FloatArray] | None = None,
+                 min_factor: float = 0.1, max_factor: float = 3.0) -> None:
+        self.tool = tool
+        self.curv = curv
+        self.F = F
+        self.flat = float(np.sqrt(8.0 * tool.scallop_mm * tool.radius_mm))
+        if width_fn is None:
+            def width_fn(kappa):
+                return strip_width(kappa, tool=tool)
+        self.width_fn = width_fn
+        self.lo, self.hi = min_factor * self.flat, max_factor * self.flat
+
+    def across(self, face: IntArray, bary: FloatArray, normal: FloatArray,
+               tangent: FloatArray) -> FloatArray:
+        """Widths ``(k,)`` mm at points ``(face, bary)`` for feeds along ``tangent (k, 3)``."""
+        k = len(face)
+        kappa = np.zeros(k)
+        ok = face >= 0
+        if self.curv is not None and ok.any():
+            perp = np.cross(normal[ok], tangent[ok])
+            kappa[ok] = interpolate(self.curv, self.F, face[ok], bary[ok], perp)
+        return self.of_curvature(kappa)
+
+    def of_curvature(self, kappa: FloatArray) -> FloatArray:
+        """Widths ``(k,)`` mm for normal curvatures ``kappa (k,)`` across the feed (eq 2.1,
+        the paper's sign), clipped like :meth:`across`."""
+        kappa = np.asarray(kappa, dtype=float).ravel()
+        w = np.asarray(self.width_fn(np.nan_to_num(kappa, nan=0.0)), dtype=float).reshape(len(kappa))
+        # NaN: the ball does not fit (r κ >= 1); those samples are unreachable anyway.
+        w = np.where(np.isfinite(w), w, self.hi)
+        return np.clip(w, self.lo, self.hi)
+
+
+def track_widths(smap, width: WidthModel, face, bary, normal, tangent) -> FloatArray:
+    """Strip width at samples of any shape ``(...)`` (NaN outside)."""
+    shp = face.shape
+    f = face.reshape(-1)
+    w = np.full(len(f), np.nan)
+    ok = f >= 0
+    ok &= np.isfinite(tangent.reshape(-1, 3)).all(1)
+    if ok.any():
+        w[ok] = width.across(f[ok], bary.reshape(-1, 3)[ok], normal.reshape(-1, 3)[ok],
+                             tangent.reshape(-1, 3)[ok])
+    return w.reshape(shp)
