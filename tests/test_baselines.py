@@ -7,13 +7,14 @@ from scipy.spatial import cKDTree
 from ofdpath.paths import baselines as B
 from ofdpath.config import PlanConfig, ToolConfig
 from ofdpath.errors import ConfigError
+from ofdpath.field.ofd import flat_strip_width
 from ofdpath.surface.mesh import from_arrays
 from ofdpath.plan.pipeline import make_tracks, plan
 from ofdpath.surface.builtin import height_field, plane
 
 SIZE = 20.0
 TOOL = ToolConfig(radius_mm=2.0, scallop_mm=0.1, feed_mm_s=35.0)
-W = float(np.sqrt(8 * 0.1 * 2.0))
+W = flat_strip_width(TOOL)
 
 
 @pytest.fixture(scope="module")

@@ -8,12 +8,12 @@ from ofdpath.paths import isoscallop as S
 from ofdpath.config import PlanConfig, ToolConfig
 from ofdpath.errors import ConfigError
 from ofdpath.surface.mesh import from_arrays
-from ofdpath.field.ofd import strip_width
+from ofdpath.field.ofd import flat_strip_width, strip_width
 from ofdpath.plan.pipeline import auto_candidates, make_tracks, plan
 from ofdpath.surface.builtin import plane, sphere_cap
 
 TOOL = ToolConfig(radius_mm=2.0, scallop_mm=0.1, feed_mm_s=35.0)
-W_FLAT = float(np.sqrt(8 * 0.1 * 2.0))
+W_FLAT = flat_strip_width(TOOL)
 
 
 def _flat(n: int = 41, size: float = 20.0):

@@ -13,6 +13,7 @@ from scipy.spatial import cKDTree
 from ofdpath.surface import builtin as surfaces
 from ofdpath.config import ToolConfig
 from ofdpath.errors import ConfigError
+from ofdpath.field.ofd import flat_strip_width
 from ofdpath.surface.flatten import SurfaceMap
 from ofdpath.paths.spacing import family_from_grid, predict_levels
 from ofdpath.paths.strategies import plan_tracks
@@ -114,8 +115,8 @@ def test_rotated_flat_zigzag_keeps_the_spacing():
     off = np.array([np.median(tp.cc[(tp.track == k) & (tp.link == 0), :2] @ nrm)
                     for k in range(tp.n_tracks)])
     gaps = np.diff(np.sort(off))
-    assert np.all(gaps <= TOOL.flat_strip_mm * (1 + 1e-6))
-    assert np.median(gaps) == pytest.approx(TOOL.flat_strip_mm, rel=0.01)
+    assert np.all(gaps <= flat_strip_width(TOOL) * (1 + 1e-6))
+    assert np.median(gaps) == pytest.approx(flat_strip_width(TOOL), rel=0.01)
     # Each track runs along α.
     k = tp.n_tracks // 2
     seg = np.diff(tp.cc[(tp.track == k) & (tp.link == 0), :2], axis=0)
@@ -267,7 +268,7 @@ def test_hole_splits_tracks_and_is_never_entered():
         import shapely
         from ofdpath.paths.linking import domain_polygon
         dom = domain_polygon(sm)
-        for kind, tol in ((0, 1e-9), (1, 0.1 * TOOL.flat_strip_mm)):
+        for kind, tol in ((0, 1e-9), (1, 0.1 * flat_strip_width(TOOL))):
             sel = np.flatnonzero(tp.link[1:] == kind)
             segs = shapely.linestrings(np.stack([tp.uv[sel], tp.uv[sel + 1]], 1))
             out = shapely.difference(segs, dom.buffer(tol))

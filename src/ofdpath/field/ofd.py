@@ -72,6 +72,21 @@ def strip_width(kappa: float | FloatArray, *, tool: ToolConfig) -> float | Float
     return w
 
 
+def flat_strip_width(tool: ToolConfig) -> float:
+    """Strip width on a plane in mm: ``sqrt(8 h r)`` (eq 2.1 with ``κ = 0``, ``R`` infinite).
+
+    The one source of the flat width: the width model's clip range, the default CC step and
+    link length of the tracks and the reach of the iso-scallop adaptation are given in it.
+
+    Examples
+    --------
+    >>> from ofdpath.config import ToolConfig
+    >>> t = ToolConfig(radius_mm=2.0, scallop_mm=0.1)
+    >>> flat_strip_width(t) == strip_width(0.0, tool=t)
+    True
+    """
+    return float(np.sqrt(8.0 * tool.scallop_mm * tool.radius_mm))
+
 def tool_fits(kappa: float | FloatArray, *, tool: ToolConfig) -> bool | BoolArray:
     """True where the ball fits the curvature ``kappa`` (1/mm, concave > 0): ``r κ < 1``."""
     fits = tool.radius_mm * np.asarray(kappa, dtype=np.float64) < 1.0

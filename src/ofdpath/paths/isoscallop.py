@@ -37,7 +37,9 @@ from scipy.spatial import cKDTree
 
 from ofdpath import _jit
 from ofdpath._types import FloatArray, IntArray
+from ofdpath.config import ToolConfig
 from ofdpath.errors import ConfigError
+from ofdpath.field.ofd import flat_strip_width
 from ofdpath.geom import face_gradients, unit
 from ofdpath.paths.baselines import face_centres, level_set_tracks
 from ofdpath.paths.width import track_widths
@@ -324,7 +326,7 @@ def local_factors(V: FloatArray, F: IntArray, verify, *, scallop_mm: float, radi
     A = sp.csr_matrix((np.ones(len(e), bool), (e[:, 0], e[:, 1])), shape=(n, n))
     A.sum_duplicates()
     edge = float(np.median(np.linalg.norm(V[e[:, 0]] - V[e[:, 1]], axis=1)))
-    w = float(np.sqrt(8.0 * scallop_mm * radius_mm))
+    w = flat_strip_width(ToolConfig(radius_mm=radius_mm, scallop_mm=scallop_mm))
     rounds = int(np.clip(np.ceil(DILATE * w / max(edge, 1e-9)), 1, 64))
     indptr, indices = A.indptr, A.indices
     has = np.diff(indptr) > 0

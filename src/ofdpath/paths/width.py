@@ -10,7 +10,7 @@ import numpy as np
 
 from ofdpath._types import FloatArray, IntArray
 from ofdpath.config import ToolConfig
-from ofdpath.field.ofd import strip_width
+from ofdpath.field.ofd import flat_strip_width, strip_width
 from ofdpath.surface.curvature import interpolate
 
 __all__ = ["WidthModel", "track_widths"]
@@ -36,7 +36,7 @@ class WidthModel:
         self.tool = tool
         self.curv = curv
         self.F = F
-        self.flat = float(np.sqrt(8.0 * tool.scallop_mm * tool.radius_mm))
+        self.flat = flat_strip_width(tool)
         if width_fn is None:
             def width_fn(kappa):
                 return strip_width(kappa, tool=tool)
