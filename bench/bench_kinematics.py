@@ -9,7 +9,8 @@ import time
 import numpy as np
 
 from ofdpath.machine.gcode import read_program, write_program
-from ofdpath.machine.kinematics import fk, ik, load_machine
+from ofdpath.machine.ik import fk, ik
+from ofdpath.machine.machines import load_machine
 from ofdpath.machine.timing import machining_time
 
 

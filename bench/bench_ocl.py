@@ -304,7 +304,8 @@ def realise_cl(res, tip, link, *, samples: int, verify: bool = True) -> dict:
     """A 3-axis program from tool tips (axis +Z) through our kinematics, time, G-code and
     verifier, as ``pipeline.realise`` does after the cutter-location stage."""
     from ofdpath.machine.gcode import write_program
-    from ofdpath.machine.kinematics import ik, refine_path
+    from ofdpath.machine.ik import ik
+    from ofdpath.machine.refine import refine_path
     from ofdpath.machine.timing import machining_time
     from ofdpath.check.verify import verify_program
 

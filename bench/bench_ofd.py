@@ -36,7 +36,7 @@ def run(n_tri: int, *, kinematic: bool, size: int) -> dict[str, float]:
     t["ofd strip"] = time.perf_counter() - t0
 
     if kinematic:
-        from ofdpath.machine.kinematics import load_machine
+        from ofdpath.machine.machines import load_machine
 
         machine = load_machine("haas-vf2tr")
         P = V - [50.0, 50.0, V[:, 2].min()]

@@ -37,7 +37,7 @@ def main() -> None:
     args = ap.parse_args()
 
     from ofdpath.config import ToolConfig
-    from ofdpath.machine.kinematics import load_machine
+    from ofdpath.machine.machines import load_machine
     from ofdpath.surface.builtin import plane
     from ofdpath.check.verify import verify_moves
 

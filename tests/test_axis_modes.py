@@ -9,7 +9,9 @@ import numpy as np
 import pytest
 
 from ofdpath.config import ToolConfig
-from ofdpath.machine.kinematics import ik, load_machine, refine_path
+from ofdpath.machine.ik import ik
+from ofdpath.machine.machines import load_machine
+from ofdpath.machine.refine import refine_path
 from ofdpath.machine.axis import AXIS_MODES, AxisConfig, tool_axes
 from ofdpath.surface.builtin import cylinder_patch, demo_surface, height_field
 from ofdpath.machine.timing import machining_time

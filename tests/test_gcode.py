@@ -14,7 +14,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from ofdpath.machine import gcode as G
-from ofdpath.machine import kinematics as K
+from ofdpath.machine.machines import load_machine
 from ofdpath.errors import ProgramError
 
 RS274 = shutil.which("rs274") or ("/usr/bin/rs274" if shutil.os.path.exists("/usr/bin/rs274")
@@ -23,8 +23,8 @@ needs_rs274 = pytest.mark.skipif(
     RS274 is None, reason="rs274 (LinuxCNC standalone interpreter, Debian package "
                           "linuxcnc-uspace) is not installed")
 
-HAAS = K.load_machine("haas-vf2tr")
-BC = K.load_machine("xyzbc-trt")
+HAAS = load_machine("haas-vf2tr")
+BC = load_machine("xyzbc-trt")
 _CANON = re.compile(r"(STRAIGHT_FEED|STRAIGHT_TRAVERSE)\(([^)]*)\)")
 
 

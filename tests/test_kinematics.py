@@ -8,13 +8,20 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from scipy.optimize import minimize
 
-from ofdpath.machine import kinematics as K
+from ofdpath.machine.ik import (
+    LIMIT_PENALTY, branch_joints, c_candidates, choose_branch, compose_maps, fk, ik, ik_checked,
+    ik_pointwise, machine_coords, part_coords, prefix_scan, tool_axis, wrap_deg,
+)
+from ofdpath.machine.machines import Machine, builtin_machines, load_machine
+from ofdpath.machine.refine import refine_path
+from ofdpath.machine.taut import taut_string, taut_vertices
 from ofdpath.errors import MachineError
 
 
 def _machine(kind="xyzac-trt", offset=(0.0, 0.0, 0.0), tilt=(-120.0, 120.0), cone=0.01):
-    return K.Machine(name=f"test-{kind}", kind=kind, pivot_offset_mm=offset,
+    return Machine(name=f"test-{kind}", kind=kind, pivot_offset_mm=offset,
                      tilt_limits_deg=tilt, singular_cone_deg=cone)
 
 
@@ -37,15 +44,15 @@ def _rot(kind, tilt, c):
 # --------------------------------------------------------------------------- machine files
 
 def test_builtin_machines_load():
-    names = K.builtin_machines()
+    names = builtin_machines()
     assert {"haas-vf2tr", "xyzbc-trt"} <= set(names)
-    m = K.load_machine("haas-vf2tr")
+    m = load_machine("haas-vf2tr")
     assert m.kind == "xyzac-trt" and m.axis_names == ("X", "Y", "Z", "A", "C")
     np.testing.assert_array_equal(m.vmax, [275, 275, 275, 100, 150])
     np.testing.assert_array_equal(m.amax, [5000, 5000, 5000, 1000, 1000])
     assert m.tilt_limits_deg == (-120.0, 120.0)
     np.testing.assert_array_equal(m.pivot_offset_mm, 0.0)
-    b = K.load_machine("xyzbc-trt")
+    b = load_machine("xyzbc-trt")
     assert b.axis_names == ("X", "Y", "Z", "B", "C") and b.tilt_name == "B"
 
 
@@ -55,7 +62,7 @@ def test_load_machine_from_path(tmp_path):
                  'acceleration_max = [10, 20, 30, 40, 50]\npivot_offset_mm = [1, 2, 3]\n'
                  'tilt_limits_deg = [-30, 110]\n'
                  '[travel_mm]\nx = [-1, 1]\ny = [-2, 2]\nz = [-3, 3]\n')
-    m = K.load_machine(str(p))
+    m = load_machine(str(p))
     assert m.name == "mine" and m.kind == "xyzbc-trt"
     np.testing.assert_array_equal(m.rapid, [1, 2, 3, 4, 5])
     np.testing.assert_array_equal(m.pivot_offset_mm, [1, 2, 3])
@@ -79,20 +86,20 @@ def test_bad_machine_files(tmp_path, text, needle):
     p = tmp_path / "bad.toml"
     p.write_text(text)
     with pytest.raises(MachineError) as exc:
-        K.load_machine(str(p))
+        load_machine(str(p))
     msg = str(exc.value)
     assert str(p) in msg and needle in msg and "\n" not in msg
 
 
 def test_unknown_and_unreadable_machine(tmp_path):
     with pytest.raises(MachineError, match="unknown machine 'nope'"):
-        K.load_machine("nope")
+        load_machine("nope")
     with pytest.raises(MachineError, match="cannot read"):
-        K.load_machine(str(tmp_path / "missing.toml"))
+        load_machine(str(tmp_path / "missing.toml"))
     p = tmp_path / "bin.toml"
     p.write_bytes(b"\xff\xfe\x00kind")
     with pytest.raises(MachineError, match="bin.toml"):
-        K.load_machine(str(p))
+        load_machine(str(p))
 
 
 # --------------------------------------------------------------------------- conventions
@@ -106,17 +113,17 @@ def test_convention_matches_rotation_matrices(kind):
     j = np.column_stack([rng.normal(size=(20, 3)) * 50, rng.uniform(-120, 120, 20),
                          rng.uniform(-720, 720, 20)])
     p = rng.normal(size=(20, 3)) * 30
-    got = K.machine_coords(m, p, j)
+    got = machine_coords(m, p, j)
     for i in range(20):
         R = _rot(kind, j[i, 3], j[i, 4])
         np.testing.assert_allclose(got[i], R @ (p[i] - off) + off, atol=1e-12)
-        np.testing.assert_allclose(K.tool_axis(m, j[i:i + 1])[0], R.T @ [0, 0, 1], atol=1e-15)
+        np.testing.assert_allclose(tool_axis(m, j[i:i + 1])[0], R.T @ [0, 0, 1], atol=1e-15)
     if kind == "xyzac-trt":
         a, c = np.radians(j[:, 3]), np.radians(j[:, 4])
         np.testing.assert_allclose(
-            K.tool_axis(m, j), np.column_stack([np.sin(a) * np.sin(c), np.sin(a) * np.cos(c),
+            tool_axis(m, j), np.column_stack([np.sin(a) * np.sin(c), np.sin(a) * np.cos(c),
                                                 np.cos(a)]), atol=1e-15)
-    np.testing.assert_allclose(K.part_coords(m, got, j), p, atol=1e-12)
+    np.testing.assert_allclose(part_coords(m, got, j), p, atol=1e-12)
 
 
 # --------------------------------------------------------------------------- round trips
@@ -135,9 +142,9 @@ def test_fk_ik_round_trip_random_poses(seed, kind, offset, n):
     m = _machine(kind, offset=offset)
     tip = rng.normal(size=(n, 3)) * 100
     axis = _random_axes(rng, n)
-    for joints in (K.ik(m, tip, axis), K.ik_pointwise(m, tip, axis),
-                   K.ik_pointwise(m, tip, axis, ref=rng.uniform(-400, 400, (n, 5)))):
-        t2, a2 = K.fk(m, joints)
+    for joints in (ik(m, tip, axis), ik_pointwise(m, tip, axis),
+                   ik_pointwise(m, tip, axis, ref=rng.uniform(-400, 400, (n, 5)))):
+        t2, a2 = fk(m, joints)
         np.testing.assert_allclose(t2, tip, atol=1e-9)
         np.testing.assert_allclose(a2, axis, atol=1e-9)
         lo, hi = m.tilt_limits_deg
@@ -153,8 +160,8 @@ def test_ik_fk_round_trip_joints(seed, kind, offset):
     m = _machine(kind, offset=offset)
     j = np.column_stack([rng.normal(size=(30, 3)) * 80, rng.uniform(1, 119, 30) *
                          rng.choice([-1, 1], 30), rng.uniform(-1000, 1000, 30)])
-    tip, axis = K.fk(m, j)
-    j2 = K.ik_pointwise(m, tip, axis, ref=j)
+    tip, axis = fk(m, j)
+    j2 = ik_pointwise(m, tip, axis, ref=j)
     np.testing.assert_allclose(j2, j, atol=1e-8)  # nearest the reference = the same joints
 
 
@@ -163,8 +170,8 @@ def test_smooth_path_is_continuous():
     s = np.linspace(0, 8 * np.pi, 5000)
     axis = _unit(np.column_stack([0.6 * np.sin(s), 0.6 * np.cos(3 * s), np.ones_like(s)]))
     tip = np.column_stack([s, np.sin(s), np.cos(s)]) * 10
-    j = K.ik(m, tip, axis)
-    t2, a2 = K.fk(m, j)
+    j = ik(m, tip, axis)
+    t2, a2 = fk(m, j)
     np.testing.assert_allclose(t2, tip, atol=1e-9)
     np.testing.assert_allclose(a2, axis, atol=1e-9)
     # Axis steps are ~0.01 rad: joints must move by comparable amounts, no jumps.
@@ -178,7 +185,7 @@ def test_c_unwraps_across_180():
     az = np.linspace(0, 6 * np.pi, 721)
     axis = np.column_stack([np.sin(0.5) * np.cos(az), np.sin(0.5) * np.sin(az),
                             np.full_like(az, np.cos(0.5))])
-    j = K.ik(m, np.zeros((len(az), 3)), axis)
+    j = ik(m, np.zeros((len(az), 3)), axis)
     dc = np.diff(j[:, 4])
     assert np.abs(dc).max() <= 180.0
     assert (np.sign(dc) == np.sign(dc[0])).all()
@@ -191,11 +198,11 @@ def test_branch_flips_through_vertical_instead_of_spinning():
     m = _machine()
     ang = np.radians(np.linspace(30, -30, 601))
     axis = np.column_stack([np.zeros_like(ang), np.sin(ang), np.cos(ang)])
-    j = K.ik(m, np.zeros((len(ang), 3)), axis)
+    j = ik(m, np.zeros((len(ang), 3)), axis)
     assert np.ptp(j[:, 4]) < 1e-9  # C steady
     np.testing.assert_allclose(np.abs(j[:, 3]), np.abs(np.degrees(ang)), atol=1e-9)
     assert np.abs(np.diff(j[:, 3])).max() < 0.2
-    _, a2 = K.fk(m, j)
+    _, a2 = fk(m, j)
     np.testing.assert_allclose(a2, axis, atol=1e-9)
 
 
@@ -205,7 +212,7 @@ def test_no_c_step_over_180(seed):
     rng = np.random.default_rng(seed)
     m = _machine()
     axis = _random_axes(rng, 200, min_polar_deg=0.0, max_polar_deg=90.0)
-    j = K.ik(m, rng.normal(size=(200, 3)), axis)
+    j = ik(m, rng.normal(size=(200, 3)), axis)
     assert np.abs(np.diff(j[:, 4])).max() <= 180.0 + 1e-9
 
 
@@ -221,31 +228,31 @@ def test_singular_cone_holds_c():
     axis[200:] = _unit([0.0, np.sin(0.3), np.cos(0.3)])  # defined, C = 0
     r = 2.0
     tip = rng.normal(size=(n, 3))
-    j = K.ik(m, tip, axis, tool_radius_mm=r)
+    j = ik(m, tip, axis, tool_radius_mm=r)
     np.testing.assert_allclose(j[100:200, 4], j[99, 4], atol=1e-12)  # held
-    t2, a2 = K.fk(m, j)
+    t2, a2 = fk(m, j)
     err = np.degrees(np.arccos(np.clip((a2 * axis).sum(1), -1, 1)))
     assert err.max() <= 0.5 + 1e-9
     np.testing.assert_allclose(t2 + r * a2, tip + r * axis, atol=1e-9)  # ball centre exact
     assert np.abs(np.diff(j[:, 4])).max() <= 90.0 + 1e-9
     # A path that starts inside the cone takes the next defined C.
-    j2 = K.ik(m, tip[100:], axis[100:])
+    j2 = ik(m, tip[100:], axis[100:])
     np.testing.assert_allclose(j2[:100, 4], j2[100, 4], atol=1e-12)
 
 
 def test_all_vertical_path():
     m = _machine()
-    j = K.ik(m, np.zeros((5, 3)), np.tile([0, 0, 1.0], (5, 1)))
+    j = ik(m, np.zeros((5, 3)), np.tile([0, 0, 1.0], (5, 1)))
     np.testing.assert_array_equal(j[:, 3:], 0.0)
 
 
 def test_unreachable_detected():
     m = _machine(tilt=(-120.0, 120.0))
     axis = _unit([[0, 0.5, 1], [0, 1, -0.9], [0, 0.5, 1]])  # middle one: 138 deg from +Z
-    j, ok = K.ik_checked(m, np.zeros((3, 3)), axis)
+    j, ok = ik_checked(m, np.zeros((3, 3)), axis)
     assert ok.tolist() == [True, False, True]
     with pytest.raises(MachineError, match="index 1"):
-        K.ik(m, np.zeros((3, 3)), axis)
+        ik(m, np.zeros((3, 3)), axis)
 
 
 def test_asymmetric_limits_choose_feasible_branch():
@@ -256,23 +263,23 @@ def test_asymmetric_limits_choose_feasible_branch():
     az = np.pi * s  # azimuth sweeps 180 deg
     axis = np.column_stack([np.sin(ang) * np.cos(az), np.sin(ang) * np.sin(az),
                             np.full_like(s, np.cos(ang))])
-    j, ok = K.ik_checked(m, np.zeros((200, 3)), axis)
+    j, ok = ik_checked(m, np.zeros((200, 3)), axis)
     assert ok.all() and (j[:, 3] > 0).all()
-    _, a2 = K.fk(m, j)
+    _, a2 = fk(m, j)
     np.testing.assert_allclose(a2, axis, atol=1e-9)
 
 
 def test_travel_limits_flagged():
-    m = K.Machine(name="small", travel_mm=[[-10, 10], [-10, 10], [-10, 10]])
+    m = Machine(name="small", travel_mm=[[-10, 10], [-10, 10], [-10, 10]])
     tip = np.array([[0.0, 0.0, 0.0], [50.0, 0.0, 0.0]])
-    _, ok = K.ik_checked(m, tip, np.tile([0, 0, 1.0], (2, 1)))
+    _, ok = ik_checked(m, tip, np.tile([0, 0, 1.0], (2, 1)))
     assert ok.tolist() == [True, False]
 
 
 def _viterbi_reference(cand, bad, machine):
     """Plain sequential 2-state Viterbi with the same costs (the test oracle)."""
     n = len(cand[0])
-    u = [b * K._LIMIT_PENALTY + (1e-9 if s else 0.0) for s, b in enumerate(bad)]
+    u = [b * LIMIT_PENALTY + (1e-9 if s else 0.0) for s, b in enumerate(bad)]
     vt, vc = machine.vmax[3], machine.vmax[4]
     cost = np.array([u[0][0], u[1][0]])
     back = np.zeros((n, 2), int)
@@ -280,7 +287,7 @@ def _viterbi_reference(cand, bad, machine):
         new = np.empty(2)
         for t in range(2):
             opts = [cost[s] + abs(cand[t][i, 3] - cand[s][i - 1, 3]) / vt
-                    + abs(K._wrap(cand[t][i, 4] - cand[s][i - 1, 4])) / vc + u[t][i]
+                    + abs(wrap_deg(cand[t][i, 4] - cand[s][i - 1, 4])) / vc + u[t][i]
                     for s in range(2)]
             back[i, t] = int(np.argmin(opts))
             new[t] = min(opts)
@@ -296,15 +303,15 @@ def test_branch_choice_is_optimal(seed, n, lo):
     rng = np.random.default_rng(seed)
     m = _machine(tilt=(lo, 120.0))
     axis = _random_axes(rng, n, 0.0, 100.0)
-    c0, _, _ = K._candidates(m, axis, m.singular_cone_deg, None)
-    cand, bad = K._branches(m, np.zeros((n, 3)), axis, c0, 0.0)
-    state = K._choose_branch(cand, bad, m)
-    u = [b * K._LIMIT_PENALTY + (1e-9 if s else 0.0) for s, b in enumerate(bad)]
+    c0, _, _ = c_candidates(m, axis, m.singular_cone_deg, None)
+    cand, bad = branch_joints(m, np.zeros((n, 3)), axis, c0, 0.0)
+    state = choose_branch(cand, bad, m)
+    u = [b * LIMIT_PENALTY + (1e-9 if s else 0.0) for s, b in enumerate(bad)]
     pick = [cand[s][i] for i, s in enumerate(state)]
     total = sum(u[s][i] for i, s in enumerate(state))
     for i in range(1, n):
         total += (abs(pick[i][3] - pick[i - 1][3]) / m.vmax[3]
-                  + abs(K._wrap(pick[i][4] - pick[i - 1][4])) / m.vmax[4])
+                  + abs(wrap_deg(pick[i][4] - pick[i - 1][4])) / m.vmax[4])
     assert total == pytest.approx(_viterbi_reference(cand, bad, m), rel=1e-9, abs=1e-9)
 
 
@@ -312,11 +319,11 @@ def test_scan_matches_sequential():
     rng = np.random.default_rng(0)
     for n in list(range(1, 12)) + [37, 64, 100]:
         x = rng.integers(0, 2, size=(2, n)).astype(np.int8)
-        got = K._scan((x[0], x[1]), K._after)
+        got = prefix_scan((x[0], x[1]), compose_maps)
         acc = (x[0][:1], x[1][:1])
         ref = [acc]
         for i in range(1, n):
-            acc = K._after(acc, (x[0][i:i + 1], x[1][i:i + 1]))
+            acc = compose_maps(acc, (x[0][i:i + 1], x[1][i:i + 1]))
             ref.append(acc)
         np.testing.assert_array_equal(got[0], [r[0][0] for r in ref])
         np.testing.assert_array_equal(got[1], [r[1][0] for r in ref])
@@ -326,34 +333,34 @@ def test_pointwise_follows_reference():
     m = _machine()
     axis = _unit([[0.0, 0.5, 1.0]] * 3)  # C = 0, A = +26.6 or A = -26.6, C = 180
     ref = np.array([[0, 0, 0, -20.0, 175.0], [0, 0, 0, 20.0, 715.0], [0, 0, 0, 0.0, -360.0]])
-    j = K.ik_pointwise(m, np.zeros((3, 3)), axis, ref=ref)
+    j = ik_pointwise(m, np.zeros((3, 3)), axis, ref=ref)
     np.testing.assert_allclose(j[:, 3], [-26.565051177, 26.565051177, 26.565051177], atol=1e-8)
     np.testing.assert_allclose(j[:, 4], [180.0, 720.0, -360.0], atol=1e-9)
     # Vertical axis: C is the reference C.
-    jv = K.ik_pointwise(m, np.zeros((1, 3)), [[0, 0, 1.0]], ref=[[0, 0, 0, 5, 400.0]])
+    jv = ik_pointwise(m, np.zeros((1, 3)), [[0, 0, 1.0]], ref=[[0, 0, 0, 5, 400.0]])
     np.testing.assert_allclose(jv[0, 3:], [0.0, 400.0], atol=1e-12)
 
 
 def test_c_start():
     m = _machine()
-    j = K.ik(m, np.zeros((2, 3)), _unit([[0.0, 0.5, 1.0]] * 2), c_start_deg=725.0)
+    j = ik(m, np.zeros((2, 3)), _unit([[0.0, 0.5, 1.0]] * 2), c_start_deg=725.0)
     np.testing.assert_allclose(j[:, 4], 720.0, atol=1e-9)
 
 
 def test_bad_shapes():
     m = _machine()
     with pytest.raises(ValueError):
-        K.ik(m, np.zeros((3, 3)), np.zeros((2, 3)))
+        ik(m, np.zeros((3, 3)), np.zeros((2, 3)))
     with pytest.raises(ValueError):
-        K.ik(m, np.zeros((1, 3)), np.zeros((1, 3)))
+        ik(m, np.zeros((1, 3)), np.zeros((1, 3)))
 
 
 def test_machine_validation():
     with pytest.raises(MachineError, match="kind"):
-        K.Machine(name="x", kind="xyz")
+        Machine(name="x", kind="xyz")
     with pytest.raises(MachineError, match="amax"):
-        K.Machine(name="x", amax=(1, 1, 1, 1, -1))
-    m = K.Machine(name="x")
+        Machine(name="x", amax=(1, 1, 1, 1, -1))
+    m = Machine(name="x")
     assert not m.vmax.flags.writeable
     assert list(itertools.islice(m.axis_names, 5)) == ["X", "Y", "Z", "A", "C"]
 
@@ -376,9 +383,9 @@ def test_axis_tol_keeps_c_steady_near_pole_and_ball_centre_exact(kind, noise):
     m = _machine(kind)
     tip, axis = _near_pole_path(noise=noise)
     r, tol = 2.0, 1.0
-    exact = K.ik(m, tip, axis, tool_radius_mm=r)
-    j = K.ik(m, tip, axis, tool_radius_mm=r, axis_tol_deg=tol)
-    t2, a2 = K.fk(m, j)
+    exact = ik(m, tip, axis, tool_radius_mm=r)
+    j = ik(m, tip, axis, tool_radius_mm=r, axis_tol_deg=tol)
+    t2, a2 = fk(m, j)
     err = np.degrees(np.arccos(np.clip((a2 * axis).sum(1), -1, 1)))
     assert err.max() <= tol + 1e-6
     np.testing.assert_allclose(t2 + r * a2, tip + r * axis, atol=1e-9)
@@ -401,8 +408,8 @@ def test_axis_tol_respects_retracts():
     axis[100:] = [np.sin(ang), 0.0, np.cos(ang)]  # C = 90
     link = np.zeros(n, np.int8)
     link[0] = link[100] = 2
-    j = K.ik(m, np.zeros((n, 3)), axis, axis_tol_deg=1.0, link=link)
-    _, a2 = K.fk(m, j)
+    j = ik(m, np.zeros((n, 3)), axis, axis_tol_deg=1.0, link=link)
+    _, a2 = fk(m, j)
     err = np.degrees(np.arccos(np.clip((a2 * axis).sum(1), -1, 1)))
     assert err.max() <= 1.0 + 1e-6
     assert np.ptp(j[:100, 4]) < 1e-6 and np.ptp(j[100:, 4]) < 1e-6
@@ -416,7 +423,7 @@ def _dense_deviation(m, joints, centres, link, r, k=200):
     s = np.linspace(0, 1, k + 1)[1:-1]
     j0, j1 = joints[seg], joints[seg + 1]
     J = (j0[:, None] + s[None, :, None] * (j1 - j0)[:, None]).reshape(-1, 5)
-    tip, ax = K.fk(m, J)
+    tip, ax = fk(m, J)
     c = (tip + r * ax).reshape(len(seg), len(s), 3)
     a, b = centres[seg], centres[seg + 1]
     ab = b - a
@@ -440,9 +447,9 @@ def test_refine_path_bounds_joint_linear_deviation(seed, tol, kind):
     link = np.zeros(n, np.int8)
     link[0] = 2
     link[n // 2] = 2  # a retract is never refined
-    j = K.ik(m, centres - r * axis, axis, tool_radius_mm=r)
+    j = ik(m, centres - r * axis, axis, tool_radius_mm=r)
     before = _dense_deviation(m, j, centres, link, r)
-    ref = K.refine_path(m, j, link, tool_radius_mm=r, centres=centres, tol_mm=tol)
+    ref = refine_path(m, j, link, tool_radius_mm=r, centres=centres, tol_mm=tol)
     c2 = ref.take(centres)
     l2 = ref.take_link(link)
     after = _dense_deviation(m, ref.joints, c2, l2, r)
@@ -457,7 +464,7 @@ def test_refine_path_bounds_joint_linear_deviation(seed, tol, kind):
     assert (np.diff(ref.index) >= 0).all() and ((ref.frac > 0) & (ref.frac <= 1)).all()
     assert not np.isin(ref.index[ref.inserted], [0, n // 2]).any()
     # Ball centres of all points on the intended chords.
-    tip, ax = K.fk(m, ref.joints)
+    tip, ax = fk(m, ref.joints)
     np.testing.assert_allclose(tip + r * ax, c2, atol=1e-9)
 
 
@@ -465,11 +472,11 @@ def test_refine_path_leaves_linear_moves_alone():
     m = _machine()
     n = 50
     j = np.column_stack([np.linspace(0, 40, n), np.zeros((n, 4))])
-    ref = K.refine_path(m, j, np.zeros(n, int), tool_radius_mm=2.0)
+    ref = refine_path(m, j, np.zeros(n, int), tool_radius_mm=2.0)
     assert ref.n_inserted == 0 and ref.max_dev_mm < 1e-12
     np.testing.assert_array_equal(ref.joints, j)
     with pytest.raises(ValueError):
-        K.refine_path(m, j, np.zeros(3, int), tool_radius_mm=2.0)
+        refine_path(m, j, np.zeros(3, int), tool_radius_mm=2.0)
 
 
 def test_axis_tol_never_pushes_tilt_past_its_limit():
@@ -480,10 +487,10 @@ def test_axis_tol_never_pushes_tilt_past_its_limit():
     polar = np.radians(np.clip(119.5 + rng.normal(0, 0.4, n), 100, 119.999))
     az = np.linspace(0, np.pi, n) + rng.normal(0, 0.05, n)
     axis = np.column_stack([np.sin(polar) * np.cos(az), np.sin(polar) * np.sin(az), np.cos(polar)])
-    j, ok = K.ik_checked(m, np.zeros((n, 3)), axis, axis_tol_deg=1.0)
+    j, ok = ik_checked(m, np.zeros((n, 3)), axis, axis_tol_deg=1.0)
     assert ok.all()
     assert np.abs(j[:, 3]).max() <= 120.0
-    _, a2 = K.fk(m, j)
+    _, a2 = fk(m, j)
     assert np.degrees(np.arccos(np.clip((a2 * axis).sum(1), -1, 1))).max() <= 1.0 + 1e-6
 
 
@@ -500,13 +507,13 @@ def test_axis_tol_leaves_exact_points_exact():
     r = 2.0
     pin = np.zeros(n, bool)
     pin[[0, 57, 200, n - 1]] = True
-    free = K.ik(m, tip, axis, tool_radius_mm=r, axis_tol_deg=1.0)
-    j = K.ik(m, tip, axis, tool_radius_mm=r, axis_tol_deg=1.0, exact=pin)
+    free = ik(m, tip, axis, tool_radius_mm=r, axis_tol_deg=1.0)
+    j = ik(m, tip, axis, tool_radius_mm=r, axis_tol_deg=1.0, exact=pin)
     for joints in (free, j):
-        t2, a2 = K.fk(m, joints)
+        t2, a2 = fk(m, joints)
         np.testing.assert_allclose(t2 + r * a2, tip + r * axis, atol=1e-9)
-    err_free = np.degrees(np.arccos(np.clip((K.fk(m, free)[1] * axis).sum(1), -1, 1)))
-    err = np.degrees(np.arccos(np.clip((K.fk(m, j)[1] * axis).sum(1), -1, 1)))
+    err_free = np.degrees(np.arccos(np.clip((fk(m, free)[1] * axis).sum(1), -1, 1)))
+    err = np.degrees(np.arccos(np.clip((fk(m, j)[1] * axis).sum(1), -1, 1)))
     assert err_free[pin].max() > 0.2            # unpinned, the tolerance is used there
     assert err[pin].max() < 1e-6
     assert err.max() <= 1.0 + 1e-6
@@ -514,9 +521,6 @@ def test_axis_tol_leaves_exact_points_exact():
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_taut_string_is_the_shortest_path_through_the_tube(seed):
-    from scipy.optimize import minimize
-
-    from ofdpath.machine.kinematics import taut_string
 
     rng = np.random.default_rng(seed)
     n = 30
@@ -540,9 +544,6 @@ def test_taut_string_is_the_shortest_path_through_the_tube(seed):
 
 
 def test_taut_string_keeps_a_feasible_rate_runs_apart_and_compiled_equals_python():
-    from ofdpath import _jit
-    from ofdpath.machine.kinematics import _taut_py, taut_string
-
     # A staircase wanted path (90 deg steps every 10 mm) in a +-50 deg tube, two runs. The
     # string's steepest slope is the least any path through the tube can keep: the largest
     # rise between two gates over their distance, max (lo_j - hi_i) / (s_j - s_i).
@@ -566,15 +567,10 @@ def test_taut_string_keeps_a_feasible_rate_runs_apart_and_compiled_equals_python
     lo[300:700], hi[300:700] = -np.inf, np.inf
     y2 = taut_string(s, np.zeros_like(piece), lo, hi, c, c)
     assert np.allclose(np.diff(y2[300:700], 2), 0.0, atol=1e-9)
-    kern = _jit.compiled(vars(K), ("_taut_py",), helpers={"_taut_side_jit": "_taut_side"})
-    if kern is not None:
-        x = s + 1e-9 * np.arange(len(s))
-        g_lo, g_hi = c - 50.0, c + 50.0
-        g_lo[0] = g_hi[0] = c[0]
-        g_lo[-1] = g_hi[-1] = c[-1]
-        out = []
-        for f in (kern[0], _taut_py):
-            vx, vy = np.empty(3 * len(x) + 3), np.empty(3 * len(x) + 3)
-            m = f(x, g_lo, g_hi, vx, vy)
-            out.append((vx[:m].copy(), vy[:m].copy()))
-        assert np.allclose(out[0][0], out[1][0]) and np.allclose(out[0][1], out[1][1])
+    # The compiled kernel and its Python source give the same string.
+    x = s + 1e-9 * np.arange(len(s))
+    g_lo, g_hi = c - 50.0, c + 50.0
+    g_lo[0] = g_hi[0] = c[0]
+    g_lo[-1] = g_hi[-1] = c[-1]
+    (cx, cy), (px, py) = (taut_vertices(x, g_lo, g_hi, compiled=flag) for flag in (True, False))
+    assert np.allclose(cx, px) and np.allclose(cy, py)

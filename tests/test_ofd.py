@@ -191,7 +191,7 @@ def test_meshed_cylinder_with_estimated_curvature(concave):
 
 
 def _machine_toml(tmp_path, rotary_deg_s: float):
-    from ofdpath.machine.kinematics import load_machine
+    from ofdpath.machine.machines import load_machine
 
     p = tmp_path / f"m{rotary_deg_s:g}.toml"
     p.write_text(

@@ -22,7 +22,7 @@ RS274 = shutil.which("rs274")
 
 def _check_program(result, tmp_path):
     from ofdpath.machine.gcode import read_program
-    from ofdpath.machine.kinematics import fk
+    from ofdpath.machine.ik import fk
 
     r = result.config.tool.radius_mm
     moves = read_program(result.program, result.machine)

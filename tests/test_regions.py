@@ -102,7 +102,7 @@ def trough_dome(x, y):
 def _analysed():
     from ofdpath.plan import pipeline
     from ofdpath.surface import builtin as surfaces
-    from ofdpath.machine.kinematics import load_machine
+    from ofdpath.machine.machines import load_machine
     from ofdpath.surface.mesh import from_arrays, place_on_table
 
     V, F = surfaces.height_field(trough_dome, (-50.0, 50.0), (-30.0, 30.0), 101, 61)

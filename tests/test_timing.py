@@ -9,16 +9,16 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from ofdpath.machine import kinematics as K
+from ofdpath.machine.machines import Machine, load_machine
 from ofdpath.machine import timing as T
 
-HAAS = K.load_machine("haas-vf2tr")
+HAAS = load_machine("haas-vf2tr")
 
 
 def _with(machine, **kw):
     fields = {f.name: getattr(machine, f.name) for f in dataclasses.fields(machine)}
     fields.update(kw)
-    return K.Machine(**fields)
+    return Machine(**fields)
 
 
 def test_straight_move_without_rotation_takes_l_over_f0():

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from ofdpath.config import ToolConfig
-from ofdpath.machine.kinematics import load_machine
+from ofdpath.machine.machines import load_machine
 from ofdpath.surface.builtin import cylinder_patch, height_field, plane
 from ofdpath.check.verify import (
     VerifyResult,
@@ -133,7 +133,7 @@ def test_tilted_axis_gives_the_same_scallop(flat, machine):
 
 def test_tilted_axis_on_a_bc_table_machine(flat):
     """The same check on the B-C table machine, joints built with its own coordinates."""
-    from ofdpath.machine.kinematics import machine_coords, tool_axis
+    from ofdpath.machine.ik import machine_coords, tool_axis
 
     bc = load_machine("xyzbc-trt")
     V, F, N = flat

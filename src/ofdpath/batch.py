@@ -318,7 +318,7 @@ def run_batch(paths: Sequence[str | os.PathLike], out_dir: str | os.PathLike,
     MachineError
         ``config.machine`` cannot be loaded (checked once, before any part starts).
     """
-    from ofdpath.machine.kinematics import load_machine
+    from ofdpath.machine.machines import load_machine
 
     if jobs is not None and jobs < 1:
         raise ConfigError(f"--jobs {jobs}: must be at least 1")

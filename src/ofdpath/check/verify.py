@@ -268,7 +268,7 @@ def _subdivide(machine, j0: FloatArray, j1: FloatArray, *, radius_mm: float, tol
 
 
 def _centres(machine, J: FloatArray, radius_mm: float) -> tuple[FloatArray, FloatArray]:
-    from ofdpath.machine.kinematics import fk
+    from ofdpath.machine.ik import fk
 
     tip, axis = fk(machine, J)
     tip = np.asarray(tip, float)

@@ -54,7 +54,7 @@ def run(args: argparse.Namespace) -> int:
     tool = tool_config(args)
     machine = None
     if args.ofd == "kinematic":
-        from ofdpath.machine.kinematics import load_machine
+        from ofdpath.machine.machines import load_machine
 
         machine = load_machine(args.machine)
     mesh = place_on_table(load_mesh_from_args(args, args.mesh))

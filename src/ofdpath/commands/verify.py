@@ -35,7 +35,7 @@ def register(subparsers) -> None:
 def run(args: argparse.Namespace) -> int:
     from ofdpath.errors import ConfigError, ProgramError
     from ofdpath.machine.gcode import read_program
-    from ofdpath.machine.kinematics import load_machine
+    from ofdpath.machine.machines import load_machine
     from ofdpath.check.verify import verify_program
 
     if args.samples < 1:

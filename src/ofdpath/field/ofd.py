@@ -329,7 +329,7 @@ class _KinematicModel:
     _POLE_DEG = 1.0
 
     def __init__(self, points, nrm, d1, d2, k1, k2, *, tool, machine, step_mm):
-        from ofdpath.machine.kinematics import ik_pointwise
+        from ofdpath.machine.ik import ik_pointwise
 
         self.p, self.n, self.d1, self.d2, self.k1, self.k2 = points, nrm, d1, d2, k1, k2
         self.tool, self.machine, self.eps = tool, machine, step_mm
@@ -430,7 +430,7 @@ def kinematic_feed(
     -------
     feed_mm_s : (m, k) float
     """
-    from ofdpath.machine.kinematics import ik_pointwise
+    from ofdpath.machine.ik import ik_pointwise
     from ofdpath.machine.timing import segment_feed
 
     m, k = f.shape[0], f.shape[1]

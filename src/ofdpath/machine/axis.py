@@ -387,13 +387,13 @@ def _spread_azimuth(cc: FloatArray, normal: FloatArray, axis: FloatArray, piece:
     surface: the azimuth may move off the normal's by the offsets whose least tilt
     (:func:`_cone_axis`, the tilt kept as near the chosen one as the cone allows) differs
     from the chosen tilt by at most ``SPREAD_TILT_DEG`` and whose shank and holder clear the
-    part. Within that tube :func:`ofdpath.machine.kinematics.taut_string` draws the azimuth that
+    part. Within that tube :func:`ofdpath.machine.taut.taut_string` draws the azimuth that
     turns as evenly as the tube allows (the least C time of eq 2.8 through the tube), and
     then the tilt through the tilts the cone allows there. Vertical axes stay vertical; an
     axis whose new direction collides keeps its old one. Returns the axes and how many
     changed.
     """
-    from ofdpath.machine.kinematics import taut_string
+    from ofdpath.machine.taut import taut_string
 
     lo_c, hi_c = cone
     n = len(axis)

@@ -39,7 +39,7 @@ import numpy as np
 
 from ofdpath._types import BoolArray, FloatArray, IntArray
 from ofdpath.errors import ProgramError
-from ofdpath.machine.kinematics import Machine, load_machine
+from ofdpath.machine.machines import Machine, load_machine
 
 __all__ = ["write_program", "read_program", "Moves", "LINEAR_DECIMALS", "ANGLE_DECIMALS"]
 
@@ -220,7 +220,7 @@ def write_program(
     # Feed words (mm/min or inverse minutes) of the cut lines and of the plunges.
     if inverse_time:
         if length_mm is None:
-            from ofdpath.machine.kinematics import part_coords
+            from ofdpath.machine.ik import part_coords
 
             tip = part_coords(machine, j[:, :3], j)
             seg = np.zeros(n)
@@ -640,7 +640,7 @@ def read_program(text: str, machine: Machine | str | None = None, *,
     inv = inverse[sel] & ~rapid
     feed_mm_s = fword / 60.0
     if inv.any():
-        from ofdpath.machine.kinematics import part_coords
+        from ofdpath.machine.ik import part_coords
 
         tip = part_coords(mach, joints[:, :3], joints)
         prev = np.vstack([part_coords(mach, np.zeros((1, 3)), np.zeros(5)), tip[:-1]])

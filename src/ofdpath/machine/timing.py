@@ -34,7 +34,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ofdpath._types import FloatArray, IntArray
-from ofdpath.machine.kinematics import Machine
+from ofdpath.machine.machines import Machine
 
 __all__ = ["segment_feed", "segment_time", "machining_time", "Timing", "trapezoid_time",
            "LIMIT_FEED", "LIMIT_RAPID"]
@@ -214,7 +214,7 @@ def machining_time(machine: Machine, cc: FloatArray, joints: FloatArray,
     cc : (N, 3) float
         CC points (mm); l_k = |cc[k+1] - cc[k]|.
     joints : (N, 5) float
-        Machine joints of the points (from :func:`ofdpath.machine.kinematics.ik`).
+        Machine joints of the points (from :func:`ofdpath.machine.ik.ik`).
     feed_mm_s : float or (N,) float
         Programmed feed F0 into each point (mm/s).
     link : (N,) int

@@ -394,7 +394,8 @@ def realise(result: "Plan", toolpath, strategy: str, alpha_deg: float | None, st
 def _realise(result: "Plan", toolpath, strategy: str, alpha_deg: float | None, stage: "_Stages", *,
              verify: bool, quick: bool, axis_mode: str | None, spread_c: bool) -> Program:
     from ofdpath.machine.gcode import write_program
-    from ofdpath.machine.kinematics import ik, refine_path, tool_axis
+    from ofdpath.machine.ik import ik, tool_axis
+    from ofdpath.machine.refine import refine_path
     from ofdpath.machine.axis import AxisConfig, tool_axes
     from ofdpath.machine.timing import machining_time
 
@@ -830,7 +831,7 @@ def plan(mesh, config: PlanConfig = PlanConfig(), *, progress: ProgressFn | None
     kept program is verified by simulation; if it misses the scallop bar the spacing is
     tightened and the program planned again (recorded in ``notes``).
     """
-    from ofdpath.machine.kinematics import load_machine
+    from ofdpath.machine.machines import load_machine
     from ofdpath.surface.mesh import place_on_table
 
     timings: dict[str, float] = {}
