@@ -21,7 +21,7 @@ def test_normal_mode_follows_normal_on_convex_cylinder():
     cc = np.column_stack([np.zeros_like(a), 10 * np.sin(a), 10 * np.cos(a)])
     nrm = cc / 10.0
     res = tool_axes(cc, nrm, np.zeros(len(a), int), V=V, F=F, tool=TOOL,
-                    config=AxisConfig(smooth_mm=0.0))
+                    config=AxisConfig(mode="normal", smooth_mm=0.0))
     assert res.reachable.all()
     assert np.allclose(res.axis, nrm, atol=1e-12)
 
@@ -29,7 +29,7 @@ def test_normal_mode_follows_normal_on_convex_cylinder():
 def test_lead_angle_tilts_against_feed_by_the_angle():
     V, F = plane()
     cc, nrm, piece = _line_on_plane()
-    res = tool_axes(cc, nrm, piece, V=V, F=F, tool=TOOL, config=AxisConfig(lead_deg=10, smooth_mm=0))
+    res = tool_axes(cc, nrm, piece, V=V, F=F, tool=TOOL, config=AxisConfig(mode="normal", lead_deg=10, smooth_mm=0))
     ang = np.degrees(np.arccos(res.axis[:, 2]))
     assert np.allclose(ang, 10.0, atol=1e-9)
     # Feed is +x: the spindle leans back, toward -x.
@@ -59,7 +59,7 @@ def test_holder_collision_in_a_pocket_is_tilted_clear_or_reported():
     idx = np.flatnonzero((np.abs(V[:, 1]) < 1e-9) & (np.abs(V[:, 0]) < 20))
     cc, nrm = m.V[idx], m.vertex_normals[idx]
     res = tool_axes(cc, nrm, np.zeros(len(idx), int), V=m.V, F=m.F, tool=TOOL,
-                    config=AxisConfig(smooth_mm=0.0))
+                    config=AxisConfig(mode="normal", smooth_mm=0.0))
     from ofdpath.machine.axis import Clearance
 
     clear = Clearance(m.V, m.F, TOOL)

@@ -45,9 +45,14 @@ AXIS_MODES = ("normal", "min-rotation", "fixed", "indexed")
 class AxisConfig:
     """Options of the tool-axis stage (angles in degrees, lengths in mm).
 
+    The command line sets ``mode`` (``--axis``), ``lead_deg`` (``--lead``), ``tilt_deg``
+    (``--tilt``), ``max_tilt_deg`` (``--max-tilt``), ``min_lead_deg`` (``--min-lead``),
+    ``axis_tol_deg`` (``--axis-tol``) and ``collision_check`` (``--no-collision-check``); the
+    other fields have no option and keep their defaults there.
+
     Attributes
     ----------
-    mode : one of ``AXIS_MODES``.
+    mode : one of ``AXIS_MODES`` (``--axis``; default ``min-rotation``, as the command line's).
     lead_deg, tilt_deg : ``normal`` mode: lean against the feed / to the side.
     smooth_mm : ``normal`` mode: moving-average window of the axis along the path.
     max_contact_deg : ``fixed``/``indexed``/``normal``: largest angle between axis and normal
@@ -59,14 +64,14 @@ class AxisConfig:
         surface).
     rotation_smooth_mm : ``min-rotation``: smoothing window where the cone forces a tilt.
     axis_tol_deg : deviation of the programmed axis the kinematics may use near A = 0 to keep
-        C from swinging (``kinematics.ik(..., axis_tol_deg=)``); harmless for a ball-end mill
+        C from swinging (``ofdpath.machine.ik.ik(..., axis_tol_deg=)``); harmless for a ball-end mill
         since the ball centre is kept exact.
     max_patches : ``indexed``: most fixed-axis patches.
     spread_c : ``min-rotation``: where the cone forces a tilt, move its azimuth within the
         cone so that the table turns evenly (:func:`_spread_azimuth`).
     """
 
-    mode: str = "normal"
+    mode: str = "min-rotation"
     lead_deg: float = 0.0
     tilt_deg: float = 0.0
     smooth_mm: float = 2.0
@@ -88,22 +93,24 @@ class AxisConfig:
             if not np.isfinite(v) or abs(v) >= 45.0:
                 raise ConfigError(f"--{name[:-4]}: {v!r} deg must be finite and below 45 deg")
         if not np.isfinite(self.smooth_mm) or self.smooth_mm < 0:
-            raise ConfigError(f"--axis-smooth: {self.smooth_mm!r} mm must be >= 0")
+            raise ConfigError(f"AxisConfig.smooth_mm: {self.smooth_mm!r} mm must be >= 0")
         if not np.isfinite(self.max_tilt_deg) or not (0.0 < self.max_tilt_deg < 90.0):
             raise ConfigError(f"--max-tilt: {self.max_tilt_deg!r} deg must be in (0, 90)")
         if not np.isfinite(self.min_lead_deg) or not (0.0 <= self.min_lead_deg < self.max_tilt_deg):
             raise ConfigError(f"--min-lead: {self.min_lead_deg!r} deg must be in [0, --max-tilt)")
         if not np.isfinite(self.rotation_smooth_mm) or self.rotation_smooth_mm < 0:
-            raise ConfigError(f"--rotation-smooth: {self.rotation_smooth_mm!r} mm must be >= 0")
+            raise ConfigError(f"AxisConfig.rotation_smooth_mm: {self.rotation_smooth_mm!r} mm must "
+                              "be >= 0")
         if not np.isfinite(self.axis_tol_deg) or not (0.0 <= self.axis_tol_deg <= 5.0):
             raise ConfigError(f"--axis-tol: {self.axis_tol_deg!r} deg must be in [0, 5]")
         if not (1 <= int(self.max_patches) <= 32):
-            raise ConfigError(f"--max-patches: {self.max_patches!r} must be in 1..32")
+            raise ConfigError(f"AxisConfig.max_patches: {self.max_patches!r} must be in 1..32")
         if not (0.0 < self.max_contact_deg <= 90.0):
-            raise ConfigError(f"--max-contact: {self.max_contact_deg!r} deg must be in (0, 90]")
+            raise ConfigError(f"AxisConfig.max_contact_deg: {self.max_contact_deg!r} deg must be in "
+                              "(0, 90]")
         a = np.asarray(self.fixed_axis, float)
         if a.shape != (3,) or not np.all(np.isfinite(a)) or np.linalg.norm(a) < 1e-9:
-            raise ConfigError(f"--fixed-axis: {self.fixed_axis!r} is not a direction")
+            raise ConfigError(f"AxisConfig.fixed_axis: {self.fixed_axis!r} is not a direction")
 
 
 @dataclass(frozen=True)
