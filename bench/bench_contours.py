@@ -1,5 +1,5 @@
-"""Level-set contouring: our marching triangles (``baselines._contours``) against matplotlib's
-``tricontour``, on the flattened demo-like height field of ``bench_plan.py``.
+"""Level-set contouring: our marching triangles (``baselines.level_contours``) against
+matplotlib's ``tricontour``, on the flattened demo-like height field of ``bench_plan.py``.
 
 Run: ``.venv/bin/python bench/bench_contours.py [--sizes 20000 200000 1000000] [--levels 80]``
 
@@ -14,10 +14,12 @@ from __future__ import annotations
 import argparse
 import time
 
+import matplotlib.tri as mtri
 import numpy as np
+from matplotlib.figure import Figure
 from scipy.spatial import cKDTree
 
-from ofdpath.paths.baselines import _contours
+from ofdpath.paths.baselines import level_contours
 from ofdpath.surface.flatten import SurfaceMap, harmonic
 from ofdpath.surface.mesh import from_arrays
 
@@ -25,9 +27,6 @@ from bench_plan import demo_like
 
 
 def tricontour(smap, phi, levels):
-    import matplotlib.tri as mtri
-    from matplotlib.figure import Figure
-
     tri = mtri.Triangulation(smap.UV[:, 0], smap.UV[:, 1], smap.F)
     cs = Figure().add_subplot().tricontour(tri, phi, levels=levels)
     out = []
@@ -55,9 +54,9 @@ def main() -> None:
         smap = SurfaceMap(V, F, fl.uv, mesh.vertex_normals, loops=mesh.boundary_loops)
         phi = smap.V @ np.array([np.cos(0.5), np.sin(0.5), 0.0])
         levels = np.linspace(phi.min(), phi.max(), args.levels + 2)[1:-1]
-        _contours(smap, phi + 1.0, levels + 1.0)            # edge table, compiled walk
+        level_contours(smap, phi + 1.0, levels + 1.0)       # edge table, compiled walk
         t0 = time.perf_counter()
-        ours = _contours(smap, phi, levels)
+        ours = level_contours(smap, phi, levels)
         t1 = time.perf_counter()
         ref = tricontour(smap, phi, levels)
         t2 = time.perf_counter()

@@ -22,7 +22,7 @@ from ofdpath.config import ToolConfig
 from ofdpath.surface.curvature import principal_curvature
 from ofdpath.surface.flatten import SurfaceMap, harmonic
 from ofdpath.surface.mesh import from_arrays
-from ofdpath.surface.builtin import grid_faces
+from ofdpath.surface.builtin import sphere_cap
 from ofdpath.paths.width import WidthModel
 
 from bench_plan import demo_like
@@ -31,8 +31,6 @@ from bench_plan import demo_like
 def cap_error(n_faces: int) -> tuple[float, float]:
     """Largest and mean |d - exact| (mm) of the distance to the boundary of a sphere cap
     (R 50 mm, 60 deg) with about ``n_faces`` triangles: exactly R (θ_max - θ)."""
-    from ofdpath.surface.builtin import sphere_cap
-
     R, half = 50.0, np.radians(60.0)
     V, F = sphere_cap(radius=R, half_angle_deg=60.0, n_rings=max(int(np.sqrt(n_faces / 6.0)), 4))
     P = V - np.array([0.0, 0.0, V[:, 2].max() - R])

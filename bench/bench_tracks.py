@@ -12,10 +12,14 @@ import time
 
 import numpy as np
 
+from ofdpath.surface import builtin as surfaces
+from ofdpath.config import ToolConfig
+from ofdpath.surface.curvature import principal_curvature
+from ofdpath.surface.flatten import SurfaceMap
+from ofdpath.paths.strategies import plan_tracks
+
 
 def _surface(n_faces: int):
-    from ofdpath.surface import builtin as surfaces
-
     n = int(math.sqrt(n_faces / 2)) + 1
     a = np.radians(30.0)
 
@@ -34,11 +38,6 @@ def main(argv=None) -> None:
     ap.add_argument("--tool-radius", type=float, default=2.0)
     ap.add_argument("--scallop", type=float, default=0.1)
     args = ap.parse_args(argv)
-
-    from ofdpath.config import ToolConfig
-    from ofdpath.surface.curvature import principal_curvature
-    from ofdpath.surface.flatten import SurfaceMap
-    from ofdpath.paths.strategies import plan_tracks
 
     tool = ToolConfig(radius_mm=args.tool_radius, scallop_mm=args.scallop)
     for nf in args.faces:

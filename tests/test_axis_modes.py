@@ -8,13 +8,18 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ofdpath.config import ToolConfig
+from ofdpath.config import ToolConfig, PlanConfig
 from ofdpath.machine.ik import ik
 from ofdpath.machine.machines import load_machine
 from ofdpath.machine.refine import refine_path
 from ofdpath.machine.axis import AXIS_MODES, AxisConfig, tool_axes
 from ofdpath.surface.builtin import cylinder_patch, demo_surface, height_field
 from ofdpath.machine.timing import machining_time
+from ofdpath.machine.gcode import write_program
+from ofdpath.surface.mesh import from_arrays
+from ofdpath.plan.pipeline import plan
+from ofdpath.check.verify import verify_program
+from ofdpath.errors import ConfigError
 
 TOOL = ToolConfig()
 MACHINE = load_machine("haas-vf2tr")
@@ -22,8 +27,6 @@ MACHINE = load_machine("haas-vf2tr")
 
 def _program(plan_result, mode: str, **axis_kw):
     """The stages after the tracks as the pipeline runs them with the issue-9 edits."""
-    from ofdpath.machine.gcode import write_program
-
     res, tp = plan_result, plan_result.toolpath
     mesh, r = res.mesh, TOOL.radius_mm
     cfg = AxisConfig(mode=mode, **axis_kw)
@@ -42,18 +45,12 @@ def _program(plan_result, mode: str, **axis_kw):
 
 @pytest.fixture(scope="module")
 def demo_plan():
-    from ofdpath.config import PlanConfig
-    from ofdpath.surface.mesh import from_arrays
-    from ofdpath.plan.pipeline import plan
-
     V, F = demo_surface(n=81)
     return plan(from_arrays(V, F, name="demo"), PlanConfig(verify=False, collision_check=False))
 
 
 @pytest.mark.parametrize("mode", AXIS_MODES)
 def test_every_mode_verifies_without_gouge_on_demo(demo_plan, mode):
-    from ofdpath.check.verify import verify_program
-
     axes, ref, link, program = _program(demo_plan, mode)
     v = verify_program(demo_plan.mesh, program, tool=TOOL, machine=MACHINE, samples=50_000)
     assert v.max_gouge_mm <= 0.01, (mode, v.max_gouge_mm)
@@ -132,8 +129,6 @@ def _wall_surface():
 
 
 def test_fixed_mode_reports_steep_wall_unreachable_instead_of_gouging():
-    from ofdpath.surface.mesh import from_arrays
-
     V, F = _wall_surface()
     m = from_arrays(V, F)
     steep = np.degrees(np.arccos(np.clip(m.vertex_normals[:, 2], -1, 1)))
@@ -153,8 +148,6 @@ def test_fixed_mode_reports_steep_wall_unreachable_instead_of_gouging():
 
 
 def test_indexed_mode_patches_cover_wall_and_retract_between():
-    from ofdpath.surface.mesh import from_arrays
-
     V, F = _wall_surface()
     m = from_arrays(V, F)
     sel = np.flatnonzero(np.abs(m.V[:, 1]) < 1e-9)
@@ -176,8 +169,6 @@ def test_indexed_mode_patches_cover_wall_and_retract_between():
 
 
 def test_axis_config_new_options_checked():
-    from ofdpath.errors import ConfigError
-
     for kw in (dict(max_tilt_deg=0), dict(max_tilt_deg=95), dict(min_lead_deg=70), dict(min_lead_deg=30, max_tilt_deg=20),
                dict(axis_tol_deg=-1), dict(max_patches=0)):
         with pytest.raises(ConfigError):

@@ -11,6 +11,7 @@ from ofdpath.field.ofd import flat_strip_width
 from ofdpath.surface.mesh import from_arrays
 from ofdpath.plan.pipeline import make_tracks, plan
 from ofdpath.surface.builtin import height_field, plane
+from ofdpath.paths.width import WidthModel
 
 SIZE = 20.0
 TOOL = ToolConfig(radius_mm=2.0, scallop_mm=0.1, feed_mm_s=35.0)
@@ -94,8 +95,6 @@ def test_iso_tracks_run_along_their_coordinate(toolpaths):
 
 @pytest.mark.parametrize("angle", [0.0, 30.0, 90.0, 135.0])
 def test_planar_tracks_lie_in_their_planes(flat, angle):
-    from ofdpath.paths.width import WidthModel
-
     width = WidthModel(TOOL, flat.curvature, flat.mesh.F)
     tp = B.planar_tracks(flat.smap, width, angle)
     d = tp.meta["plane_normal"]
@@ -116,7 +115,6 @@ def test_planar_spacing_follows_the_slope():
                         21, 21)
     cfg = PlanConfig(tool=TOOL, strategy="zigzag", angle_deg=0.0, verify=False)
     res = plan(from_arrays(V, F, name="ramp"), cfg)
-    from ofdpath.paths.width import WidthModel
 
     tp = B.planar_tracks(res.smap, WidthModel(TOOL, res.curvature, res.mesh.F), 0.0)
     step = np.diff(np.sort(tp.meta["levels"]))

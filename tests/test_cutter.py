@@ -1,8 +1,13 @@
+import doctest
+
 import numpy as np
 
-from ofdpath.machine.cutter import lift_clear
+from ofdpath.machine.cutter import (
+    lift_clear, clamp_to_cone, refine_segments, push_clear, clear_retracts, ray_clear,
+)
 from ofdpath.surface.proximity import MeshDistance
-from ofdpath.surface.builtin import cylinder_patch, plane
+from ofdpath.surface.builtin import cylinder_patch, plane, height_field, sphere_cap
+import ofdpath.machine.cutter as cutter
 
 
 def test_plane_centres_are_left_alone():
@@ -44,11 +49,6 @@ def test_unclearable_points_are_reported():
 
 
 def test_clamp_to_cone_keeps_azimuth_and_leaves_axes_inside_alone():
-    import doctest
-
-    import ofdpath.machine.cutter as cutter
-    from ofdpath.machine.cutter import clamp_to_cone
-
     assert doctest.testmod(cutter).failed == 0
     rng = np.random.default_rng(1)
     a = rng.normal(size=(500, 3))
@@ -69,8 +69,6 @@ def test_clamp_to_cone_keeps_azimuth_and_leaves_axes_inside_alone():
 def test_inserted_midpoint_between_steep_axes_stays_in_the_tilt_range():
     """Two axes 120 deg from +Z on opposite sides average to straight down; the point that
     refine_segments inserts between them must still be one the table can tilt to."""
-    from ofdpath.machine.cutter import refine_segments
-
     V, F = cylinder_patch(10.0, 40.0, 80.0, n_around=81, n_along=11)
     dist = MeshDistance(V, F)
     # Two centres on the outside of the convex cylinder whose chord dips into it.
@@ -90,16 +88,12 @@ def test_inserted_midpoint_between_steep_axes_stays_in_the_tilt_range():
 def _floor_and_lip(lip_z: float = 4.5):
     """A floor z = 0 and, above its x < 0 half, an overhanging lip (a plate at ``lip_z`` whose
     faces look down at the floor)."""
-    from ofdpath.surface.builtin import height_field
-
     V0, F0 = plane(20.0, 41)
     V1, F1 = height_field(lambda x, y: 0.0 * x + lip_z, (-10.0, 0.0), (-10.0, 10.0), 21, 41)
     return np.vstack([V0, V1]), np.vstack([F0, F1[:, ::-1] + len(V0)])
 
 
 def test_push_clear_moves_out_along_the_gradient_and_never_through_the_surface():
-    from ofdpath.machine.cutter import push_clear
-
     V, F = plane(40.0, 21)
     d = MeshDistance(V, F)
     p = np.array([[1.0, 2.0, 0.5], [3.0, -1.0, 2.5], [0.0, 0.0, -0.5]])
@@ -121,8 +115,6 @@ def test_refined_chords_climbing_out_from_under_a_lip_clear_the_lip():
     """A ball under an overhang and one beyond it, with vertical axes: lifting inserted points
     up the axis runs them into the lip round after round; every fed chord of the refined path
     must stay clear (probed densely here)."""
-    from ofdpath.machine.cutter import refine_segments
-
     V, F = _floor_and_lip()
     dist = MeshDistance(V, F)
     r = 2.0
@@ -143,8 +135,6 @@ def test_a_retract_under_an_overhang_turns_the_tool_until_its_line_is_clear():
     """A ball on the floor under a lip 8 mm up: straight up the vertical axis the retract (and
     the plunge, reversed) would run into the lip. The point must get a turned copy whose line
     clears the part, reached by turning in place; points in the open are left alone."""
-    from ofdpath.machine.cutter import clear_retracts, ray_clear
-
     V, F = _floor_and_lip(8.0)
     dist = MeshDistance(V, F)
     r = 2.0
@@ -175,8 +165,6 @@ def test_a_retract_under_an_overhang_turns_the_tool_until_its_line_is_clear():
 
 
 def test_ray_clear_finds_a_wall_beside_the_line_but_not_one_beyond_the_ball():
-    from ofdpath.machine.cutter import ray_clear
-
     V, F = _floor_and_lip(8.0)
     dist = MeshDistance(V, F)
     box = (V.min(axis=0), V.max(axis=0))
@@ -189,9 +177,6 @@ def test_ray_clear_finds_a_wall_beside_the_line_but_not_one_beyond_the_ball():
 def test_an_end_no_axis_clears_is_reported():
     """A ball inside a nearly closed shell (open only straight down, past the tilt range): no
     retract line is clear, so the point is reported for the caller to leave out."""
-    from ofdpath.machine.cutter import clear_retracts
-    from ofdpath.surface.builtin import sphere_cap
-
     V, F = sphere_cap(radius=10.0, half_angle_deg=170.0, n_rings=60, concave=True)
     V, F = V * [1.0, 1.0, -1.0], F[:, ::-1]      # the opening at the bottom
     dist = MeshDistance(V, F)

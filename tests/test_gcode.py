@@ -125,7 +125,7 @@ def test_fixed_format_matches_python():
     rng = np.random.default_rng(0)
     v = np.concatenate([rng.normal(size=500) * 10.0 ** rng.integers(-6, 7, 500),
                         [0.0, -0.0, 0.5, -0.5, 1e-5, -4.9e-5, 5e-5, 99999.99995]])
-    got = [G._fmt(x, 4) for x in v]
+    got = [G.format_fixed(x, 4) for x in v]
     for x, s in zip(v, got):
         ref = f"{x:.4f}"
         if "." in ref:
@@ -249,16 +249,16 @@ def test_fast_reader_agrees_with_general_reader(pieces):
     text = "G21 G90\n" + "\n".join("".join(p) for p in pieces) + "\nM30\n"
 
     def outcome(disable):
-        orig = G._fast_records
+        orig = G.fast_records
         if disable:
-            G._fast_records = lambda data, starts, ends, letters: (
-                np.zeros(0, dtype=np.int64), np.zeros((0, G._NCOL)))
+            G.fast_records = lambda data, starts, ends, letters: (
+                np.zeros(0, dtype=np.int64), np.zeros((0, G.RECORD_COLUMNS)))
         try:
             return G.read_program(text, HAAS)
         except ProgramError as exc:
             return str(exc)
         finally:
-            G._fast_records = orig
+            G.fast_records = orig
 
     a, b = outcome(False), outcome(True)
     if isinstance(a, str) or isinstance(b, str):
@@ -280,11 +280,11 @@ def test_fast_reader_takes_the_writers_lines():
         nl = np.flatnonzero(data == 10)
         starts = np.concatenate([[0], nl + 1])
         ends = np.concatenate([nl, [len(data)]])
-        idx, rec = G._fast_records(data, starts, ends, HAAS.axis_names)
+        idx, rec = G.fast_records(data, starts, ends, HAAS.axis_names)
         lines = text.split("\n")
         motion = [i for i, s in enumerate(lines) if s.startswith(("G0 ", "G1 "))]
         assert idx.tolist() == motion
-        ref = np.array([G._parse_general(lines[i], i + 1, {c: k for k, c in
+        ref = np.array([G.parse_line(lines[i], i + 1, {c: k for k, c in
                                          enumerate(HAAS.axis_names)}, "B", HAAS.axis_names,
                                          None) for i in motion])
         np.testing.assert_array_equal(rec, ref)

@@ -3,6 +3,8 @@
 import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
+from shapely.geometry import LinearRing, Point
+from matplotlib.path import Path
 
 from ofdpath.paths import grid as G
 from ofdpath.errors import ConfigError
@@ -62,7 +64,6 @@ def test_o_grid_boundary_and_no_fold(loop, centre):
     assert np.allclose(g.uv[0], centre)                        # T_0 = O_R
     assert np.allclose(g.uv[:, 0], g.uv[:, -1])                # the cut: R_0 = R_1
     # T_1 is the boundary: every outer node lies on the loop polygon.
-    from shapely.geometry import LinearRing, Point
     ring = LinearRing(loop)
     assert max(ring.distance(Point(p)) for p in g.uv[-1]) < 1e-9
     assert np.all(G.jacobian(g) > 0)
@@ -100,7 +101,6 @@ def test_h_grid_covers_the_domain_without_fold(alpha, shape):
     assert abs(d[0] * np.sin(a) - d[1] * np.cos(a)) < 1e-9 * np.linalg.norm(d)
     assert d @ np.array([np.cos(a), np.sin(a)]) > 0
     # Every boundary point lies in the box (the grid covers the domain).
-    from matplotlib.path import Path
     box = Path(np.array([g.uv[0, 0], g.uv[-1, 0], g.uv[-1, -1], g.uv[0, -1]]))
     assert box.contains_points(loop, radius=1e-6).all() or \
         box.contains_points(loop, radius=-1e-6).all()

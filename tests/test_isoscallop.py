@@ -1,5 +1,7 @@
 """Iso-scallop rings: the fast-marching distance, and rings one local strip width apart."""
 
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 from scipy.spatial import Delaunay
@@ -10,7 +12,12 @@ from ofdpath.errors import ConfigError
 from ofdpath.surface.mesh import from_arrays
 from ofdpath.field.ofd import flat_strip_width, strip_width
 from ofdpath.plan.pipeline import auto_candidates, make_tracks, plan
-from ofdpath.surface.builtin import plane, sphere_cap
+from ofdpath.surface.builtin import plane, sphere_cap, cylinder_patch
+from ofdpath.plan import pipeline
+from ofdpath.paths.baselines import face_centres
+from ofdpath.surface.curvature import principal_curvature
+from ofdpath.surface.flatten import SurfaceMap
+from ofdpath.paths.width import WidthModel
 
 TOOL = ToolConfig(radius_mm=2.0, scallop_mm=0.1, feed_mm_s=35.0)
 W_FLAT = flat_strip_width(TOOL)
@@ -170,8 +177,6 @@ class _V:
 
 class _P:
     def __init__(self, ok, t):
-        from types import SimpleNamespace
-
         self.verify = _V(ok)
         self.timing = SimpleNamespace(time_s=t)
         self.toolpath = SimpleNamespace(meta={})
@@ -179,10 +184,6 @@ class _P:
 
 
 def _adapt(monkeypatch, start, trials):
-    from types import SimpleNamespace
-
-    from ofdpath.plan import pipeline
-
     monkeypatch.setattr(S, "local_factors", lambda V, F, v, **kw: np.ones(len(F)))
     seq = iter(trials)
     result = SimpleNamespace(mesh=SimpleNamespace(V=np.zeros((3, 3)), F=np.array([[0, 1, 2]])),
@@ -215,19 +216,13 @@ def test_narrowest_width_on_a_cylinder(concave):
     # Across the axis the curvature is ∓1/R, along it 0: the narrowest strip of the convex bar
     # is eq 2.1 at -1/R (narrower than flat), of the concave half-pipe the flat one (0 along
     # the axis), whatever direction the faces' tangent basis starts from.
-    from ofdpath.paths.baselines import face_centres
-    from ofdpath.surface.curvature import principal_curvature
-    from ofdpath.surface.flatten import SurfaceMap
-    from ofdpath.surface.builtin import cylinder_patch
-    from ofdpath.paths.width import WidthModel
-
     R = 8.0
     m = from_arrays(*cylinder_patch(radius=R, concave=concave, axis="y"), name="cyl")
     curv = principal_curvature(m.V, m.F, m.vertex_normals)
     smap = SurfaceMap(m.V, m.F, m.V[:, :2], m.vertex_normals, loops=m.boundary_loops)
     width = WidthModel(TOOL, curv, m.F)
     fid, centre, nrm = face_centres(smap)
-    w = S._narrowest(smap, width, fid, centre, nrm)
+    w = S.narrowest_widths(smap, width, fid, centre, nrm)
     inner = np.abs(m.V[m.F].mean(axis=1)[:, 1]) < 15.0
     inner &= np.abs(np.arcsin(np.clip(m.V[m.F].mean(axis=1)[:, 0] / R, -1, 1))) < np.radians(45)
     expect = float(strip_width(0.0 if concave else -1.0 / R, tool=TOOL))
@@ -238,7 +233,7 @@ def test_narrowest_width_on_a_cylinder(concave):
     t1 = np.cross(nrm, t0)
     for a in np.linspace(0.0, np.pi, 16, endpoint=False):
         t = np.cos(a) * t0 + np.sin(a) * t1
-        assert np.all(w <= S._face_widths(smap, width, fid, centre, nrm, t) * (1 + 1e-6))
+        assert np.all(w <= S.face_widths(smap, width, fid, centre, nrm, t) * (1 + 1e-6))
 
 
 def test_rings_round_a_hole_meet_the_bars():

@@ -1,10 +1,15 @@
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from ofdpath.config import ToolConfig
 from ofdpath.errors import ConfigError
-from ofdpath.machine.axis import AxisConfig, feed_directions, smooth_along, tool_axes
+from ofdpath.machine.axis import (
+    AxisConfig, feed_directions, smooth_along, tool_axes, AXIS_MODES, project_to_cone, Clearance,
+)
 from ofdpath.surface.builtin import cylinder_patch, height_field, plane
+from ofdpath.surface.mesh import from_arrays
 
 TOOL = ToolConfig()
 
@@ -53,14 +58,12 @@ def test_holder_collision_in_a_pocket_is_tilted_clear_or_reported():
         return -25.0 * np.exp(-((x / 12.0) ** 2 + (y / 12.0) ** 2))
 
     V, F = height_field(z, (-40, 40), (-40, 40), 121, 121)
-    from ofdpath.surface.mesh import from_arrays
 
     m = from_arrays(V, F)
     idx = np.flatnonzero((np.abs(V[:, 1]) < 1e-9) & (np.abs(V[:, 0]) < 20))
     cc, nrm = m.V[idx], m.vertex_normals[idx]
     res = tool_axes(cc, nrm, np.zeros(len(idx), int), V=m.V, F=m.F, tool=TOOL,
                     config=AxisConfig(mode="normal", smooth_mm=0.0))
-    from ofdpath.machine.axis import Clearance
 
     clear = Clearance(m.V, m.F, TOOL)
     ok = res.reachable
@@ -92,11 +95,6 @@ def test_bad_axis_options_raise_config_error(kw):
 
 
 # --------------------------------------------------------------------------- cone projection, modes
-
-from hypothesis import given, settings
-from hypothesis import strategies as st
-
-from ofdpath.machine.axis import AXIS_MODES, project_to_cone
 
 
 @settings(max_examples=40, deadline=None)
@@ -156,7 +154,6 @@ def test_a_point_under_an_overhang_gets_a_clear_axis_off_the_swing_plane(mode):
     a = res.axis[0]
     tilt = np.degrees(np.arccos(a[2]))
     assert a[0] > 0.5 and 20.0 < tilt <= res_cone(mode) + 1e-6
-    from ofdpath.machine.axis import Clearance
 
     assert not Clearance(V, F, TOOL).collides(cc[:1] + TOOL.radius_mm * nrm[:1], a[None])[0]
 

@@ -17,7 +17,9 @@ from ofdpath.field.moments import synthetic_field
 from ofdpath.paths.regions import Region, plan_regions, segment, submesh_map
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from test_tracks import _check_toolpath, _coverage_ratio  # noqa: E402
+from test_tracks import (  # noqa: E402
+    check_toolpath as _check_toolpath, coverage_ratio as _coverage_ratio,
+)
 
 
 def _field(vx, vy, mask) -> OrientationField:
@@ -157,7 +159,7 @@ def _border_ratio(res, regs, tp, n_samples=20000, seed=1, union=False):
     from scipy.spatial import cKDTree
 
     from ofdpath.paths.regions import _face_labels
-    from test_tracks import _cut_polyline
+    from test_tracks import cut_polyline as _cut_polyline
 
     sm = res.smap
     lab = _face_labels(sm, res.field, regs)

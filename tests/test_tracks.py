@@ -9,16 +9,23 @@ from pathlib import Path
 import numpy as np
 import pytest
 from scipy.spatial import cKDTree
+from shapely.geometry import LineString, Polygon
+import shapely
 
 from ofdpath.surface import builtin as surfaces
 from ofdpath.config import ToolConfig
 from ofdpath.errors import ConfigError
 from ofdpath.field.ofd import flat_strip_width
-from ofdpath.surface.flatten import SurfaceMap
+from ofdpath.surface.flatten import SurfaceMap, harmonic
 from ofdpath.paths.spacing import family_from_grid, predict_levels
 from ofdpath.paths.strategies import plan_tracks
 from ofdpath.paths.toolpath import Toolpath
 from ofdpath.paths.width import WidthModel
+from ofdpath.surface.curvature import principal_curvature
+from ofdpath.paths.grid import o_grid
+from ofdpath.surface.mesh import load_mesh
+from ofdpath.report.plot_tracks import plot_tracks
+from ofdpath.paths.linking import domain_polygon
 
 TOOL = ToolConfig(radius_mm=2.0, scallop_mm=0.1)
 STL19 = Path("/work/shared/data/19.stl")
@@ -32,8 +39,6 @@ def _plane_map(size=50.0, n=41):
 
 @lru_cache(maxsize=None)
 def _cap(concave=False):
-    from ofdpath.surface.curvature import principal_curvature
-
     V, F = surfaces.sphere_cap(50.0, 40.0, 50, concave=concave)
     sm = SurfaceMap(V, F, V[:, :2])
     return sm, principal_curvature(V, F, sm.N)
@@ -41,8 +46,6 @@ def _cap(concave=False):
 
 @lru_cache(maxsize=None)
 def _demo():
-    from ofdpath.surface.curvature import principal_curvature
-
     V, F = surfaces.demo_surface(81)
     sm = SurfaceMap(V, F, V[:, :2])
     return sm, principal_curvature(V, F, sm.N)
@@ -62,7 +65,7 @@ def _holed_plane():
     return SurfaceMap(V, F, V[:, :2])
 
 
-def _cut_polyline(tp: Toolpath, step: float):
+def cut_polyline(tp: Toolpath, step: float):
     """Dense points on the cutting segments (arrivals with link 0) and their widths."""
     a = np.flatnonzero(tp.link[1:] == 0)
     p0, p1 = tp.cc[a], tp.cc[a + 1]
@@ -74,7 +77,7 @@ def _cut_polyline(tp: Toolpath, step: float):
     return np.vstack([pts, tp.cc[-1:]]), np.append(w, tp.width_mm[-1])
 
 
-def _coverage_ratio(tp: Toolpath, smap, r: float, n_samples: int = 20000, seed: int = 0):
+def coverage_ratio(tp: Toolpath, smap, r: float, n_samples: int = 20000, seed: int = 0):
     """Worst (distance to the cutting path) / (w/2) over surface samples farther than r from
     the boundary."""
     rng = np.random.default_rng(seed)
@@ -85,7 +88,7 @@ def _coverage_ratio(tp: Toolpath, smap, r: float, n_samples: int = 20000, seed: 
     bv = np.unique(np.concatenate(smap.boundary_loops))
     far = cKDTree(V[bv]).query(X)[0] > r
     # The boundary polygon is sampled at its vertices only; add a margin of the edge length.
-    pts, w = _cut_polyline(tp, 0.02)
+    pts, w = cut_polyline(tp, 0.02)
     d, j = cKDTree(pts).query(X[far])
     return float(np.max(d / (0.5 * w[j]))), int(far.sum())
 
@@ -147,7 +150,6 @@ def test_concave_bowl_rings_are_wider_than_flat():
 def test_prediction_is_not_quadratic_and_refine_only_bisects():
     # The refined levels are a superset-or-subset of the bisections of the predicted ones.
     sm, curv = _cap()
-    from ofdpath.paths.grid import o_grid
 
     g = o_grid((0.0, 0.0), sm.boundary_uv[0], 9, 65)
     fam = family_from_grid(g, along="eta", reverse_s=True)
@@ -162,7 +164,7 @@ def test_demo_surface_is_covered(strategy):
     sm, curv = _demo()
     tp = plan_tracks(sm, strategy=strategy, tool=TOOL, curv=curv, alpha_deg=30.0,
                      centre_uv=(50.0, 50.0))
-    worst, n = _coverage_ratio(tp, sm, TOOL.radius_mm)
+    worst, n = coverage_ratio(tp, sm, TOOL.radius_mm)
     assert n > 1000
     assert worst <= 1.01, worst
 
@@ -170,10 +172,6 @@ def test_demo_surface_is_covered(strategy):
 @pytest.mark.skipif(not STL19.exists(), reason="shared test mesh missing")
 @pytest.mark.parametrize("strategy", ["contour", "zigzag"])
 def test_crown_19_is_covered(strategy):
-    from ofdpath.surface.curvature import principal_curvature
-    from ofdpath.surface.flatten import harmonic
-    from ofdpath.surface.mesh import load_mesh
-
     m = load_mesh(STL19)
     fl = harmonic(m.V, m.F, m.boundary_loops[0])
     sm = SurfaceMap(m.V, m.F, fl.uv, m.vertex_normals, loops=m.boundary_loops)
@@ -181,14 +179,14 @@ def test_crown_19_is_covered(strategy):
     tool = ToolConfig(radius_mm=1.0, scallop_mm=0.01)
     tp = plan_tracks(sm, strategy=strategy, tool=tool, curv=curv, centre_uv=(0.0, 0.0),
                      alpha_deg=45.0)
-    worst, n = _coverage_ratio(tp, sm, tool.radius_mm)
+    worst, n = coverage_ratio(tp, sm, tool.radius_mm)
     assert n > 1000
     assert worst <= 1.02, worst
 
 
 # -- structure ------------------------------------------------------------------------------
 
-def _check_toolpath(tp: Toolpath, smap):
+def check_toolpath(tp: Toolpath, smap):
     N = tp.n_cc
     assert tp.cc.shape == (N, 3) and tp.normal.shape == (N, 3) and tp.uv.shape == (N, 2)
     assert tp.link[0] == 2 and tp.link.dtype == np.int8
@@ -203,11 +201,9 @@ def _check_toolpath(tp: Toolpath, smap):
 
 
 def test_contour_rings_are_closed_nested_and_do_not_cross():
-    from shapely.geometry import LineString, Polygon
-
     sm, curv = _demo()
     tp = plan_tracks(sm, strategy="contour", tool=TOOL, curv=curv, centre_uv=(45.0, 55.0))
-    _check_toolpath(tp, sm)
+    check_toolpath(tp, sm)
     assert tp.n_retracts == 0                        # rings joined on the surface
     rings = []
     for k in range(tp.n_tracks):
@@ -229,21 +225,18 @@ def test_spiral_is_one_piece():
     sm, curv = _demo()
     tp = plan_tracks(sm, strategy="contour", spiral=True, tool=TOOL, curv=curv,
                      centre_uv=(50.0, 50.0))
-    _check_toolpath(tp, sm)
+    check_toolpath(tp, sm)
     assert tp.strategy == "spiral"
     assert len(list(tp.pieces())) == 1
     assert np.all(tp.link[1:] == 0)
     # The spiral never crosses itself.
-    from shapely.geometry import LineString
     assert LineString(tp.uv).is_simple
 
 
 def test_zigzag_is_boustrophedon_and_tracks_do_not_cross():
-    from shapely.geometry import LineString
-
     sm, curv = _demo()
     tp = plan_tracks(sm, strategy="zigzag", tool=TOOL, curv=curv, alpha_deg=30.0)
-    _check_toolpath(tp, sm)
+    check_toolpath(tp, sm)
     d = np.array([np.cos(np.radians(30)), np.sin(np.radians(30))])
     heads = []
     for k in range(tp.n_tracks):
@@ -260,13 +253,11 @@ def test_hole_splits_tracks_and_is_never_entered():
     sm = _holed_plane()
     for strategy in ("zigzag", "contour"):
         tp = plan_tracks(sm, strategy=strategy, tool=TOOL, centre_uv=(-12.0, -12.0))
-        _check_toolpath(tp, sm)
+        check_toolpath(tp, sm)
         assert tp.segments_per_track().max() >= 2          # some track is cut by the hole
         assert np.linalg.norm(tp.uv - [6.0, 4.0], axis=1).min() >= 8.0 - 0.6
         # No cutting move passes over the hole; fed links hug the (jagged) hole boundary and
         # may graze its corners by a small fraction of a strip, never cross it.
-        import shapely
-        from ofdpath.paths.linking import domain_polygon
         dom = domain_polygon(sm)
         for kind, tol in ((0, 1e-9), (1, 0.1 * flat_strip_width(TOOL))):
             sel = np.flatnonzero(tp.link[1:] == kind)
@@ -274,7 +265,7 @@ def test_hole_splits_tracks_and_is_never_entered():
             out = shapely.difference(segs, dom.buffer(tol))
             assert shapely.is_empty(out).all(), (strategy, kind)
         # ... and the rest of the square is still covered.
-        worst, _ = _coverage_ratio(tp, sm, TOOL.radius_mm)
+        worst, _ = coverage_ratio(tp, sm, TOOL.radius_mm)
         assert worst <= 1.01
 
 
@@ -314,8 +305,6 @@ def test_hole_zigzag_cuts_cells_instead_of_retracting_every_track():
 
 
 def test_plot_tracks_writes_a_png(tmp_path):
-    from ofdpath.report.plot_tracks import plot_tracks
-
     sm = _holed_plane()
     tp = plan_tracks(sm, strategy="contour", tool=TOOL, centre_uv=(-12.0, -12.0))
     out = plot_tracks(tp, sm, tmp_path / "tracks.png")

@@ -37,6 +37,9 @@ from ofdpath._types import BoolArray, FloatArray, IntArray
 from ofdpath.config import ToolConfig
 from ofdpath.errors import ConfigError
 from ofdpath.geom import unit
+from ofdpath.machine.cutter import fibonacci_sphere, nearest_passing
+from ofdpath.machine.taut import taut_string
+from ofdpath.surface.proximity import ray_mesh
 
 AXIS_MODES = ("normal", "min-rotation", "fixed", "indexed")
 
@@ -239,8 +242,6 @@ class Clearance:
     N_RIM = 6
 
     def __init__(self, V: FloatArray, F: IntArray, tool: ToolConfig) -> None:
-        from ofdpath.surface.proximity import ray_mesh
-
         # The mesh and its Embree scene are built once per mesh and shared by every call
         # (each candidate strategy of a plan checks its own axes against the same part).
         self.mesh = ray_mesh(V, F)
@@ -400,8 +401,6 @@ def _spread_azimuth(cc: FloatArray, normal: FloatArray, axis: FloatArray, piece:
     axis whose new direction collides keeps its old one. Returns the axes and how many
     changed.
     """
-    from ofdpath.machine.taut import taut_string
-
     lo_c, hi_c = cone
     n = len(axis)
     tilt = np.arccos(np.clip(axis[:, 2], -1.0, 1.0))
@@ -466,6 +465,9 @@ def _spread_azimuth(cc: FloatArray, normal: FloatArray, axis: FloatArray, piece:
 
 def _kmeans_axes(normal: FloatArray, k: int, seed: int = 0) -> FloatArray:
     """k unit directions clustering the normals (k-means on the sphere, spherical means)."""
+    # Here, not at the top: scipy.cluster.vq adds about 0.27 s to the import of this module
+    # (python -X importtime), which every command line start pays (for AXIS_MODES), and only
+    # the indexed mode needs it.
     from scipy.cluster.vq import kmeans2
 
     if k == 1:
@@ -526,8 +528,6 @@ def _search_clear(axis: FloatArray, normal: FloatArray, centre: FloatArray, clea
 
     Returns the axes and a mask of the points where one was found (elsewhere ``axis``).
     """
-    from ofdpath.machine.cutter import fibonacci_sphere, nearest_passing
-
     cand = fibonacci_sphere(n_candidates)
     cand = cand[np.arccos(np.clip(cand[:, 2], -1, 1)) <= zmax + 1e-9]
     ang = np.arccos(np.clip(normal @ cand.T, -1.0, 1.0))

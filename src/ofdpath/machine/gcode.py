@@ -39,9 +39,11 @@ import numpy as np
 
 from ofdpath._types import BoolArray, FloatArray, IntArray
 from ofdpath.errors import ProgramError
+from ofdpath.machine.ik import part_coords
 from ofdpath.machine.machines import Machine, load_machine
 
-__all__ = ["write_program", "read_program", "Moves", "LINEAR_DECIMALS", "ANGLE_DECIMALS"]
+__all__ = ["write_program", "read_program", "Moves", "LINEAR_DECIMALS", "ANGLE_DECIMALS",
+           "format_fixed", "fast_records", "parse_line", "RECORD_COLUMNS"]
 
 LINEAR_DECIMALS = 4  # 0.1 µm
 ANGLE_DECIMALS = 4  # 0.0001 deg
@@ -220,8 +222,6 @@ def write_program(
     # Feed words (mm/min or inverse minutes) of the cut lines and of the plunges.
     if inverse_time:
         if length_mm is None:
-            from ofdpath.machine.ik import part_coords
-
             tip = part_coords(machine, j[:, :3], j)
             seg = np.zeros(n)
             seg[1:] = np.linalg.norm(np.diff(tip, axis=0), axis=1)
@@ -305,19 +305,19 @@ def write_program(
     head += [
         "G21 G90 G94 G17 G40 G49",
         f"T{int(tool_number)} M6",
-        f"S{_fmt(float(spindle_rpm), 1)} M3",
-        f"G0 Z{_fmt(safe, LINEAR_DECIMALS)}",
+        f"S{format_fixed(float(spindle_rpm), 1)} M3",
+        f"G0 Z{format_fixed(safe, LINEAR_DECIMALS)}",
     ]
     if blocks:
         head.append(blocks)
     tail = []
     if inverse_time:
         tail.append("G94")
-    tail += [f"G0 Z{_fmt(safe, LINEAR_DECIMALS)}", "M5", "M30"]
+    tail += [f"G0 Z{format_fixed(safe, LINEAR_DECIMALS)}", "M5", "M30"]
     return "\n".join(head) + "\n" + text_body + "\n".join(tail) + "\n"
 
 
-def _fmt(value: float, decimals: int) -> str:
+def format_fixed(value: float, decimals: int) -> str:
     """One fixed-point number as the writer prints it."""
     f = _fixed_field(np.array([value]), decimals).reshape(-1)
     return f[f != 0].tobytes().decode("ascii")
@@ -374,11 +374,11 @@ _POW10 = 10 ** np.arange(16, dtype=np.int64)
 
 # Record columns: motion (-1 none, 0, 1), 5 axes, F (NaN = absent), inverse event (-1 none,
 # 0 G94, 1 G93), scale event (NaN none, 1 or 25.4).
-_NCOL = 9
+RECORD_COLUMNS = 9
 
 
-def _parse_general(raw: str, lineno: int, axis_index: dict, other_rotary: str, letters,
-                   fail) -> list[float] | None:
+def parse_line(raw: str, lineno: int, axis_index: dict, other_rotary: str, letters,
+               fail) -> list[float] | None:
     """Tokenise and check one line; None for a line with nothing in it."""
     s = raw
     if "(" in s or ")" in s:
@@ -439,8 +439,8 @@ def _ffill(values: np.ndarray, start: float) -> np.ndarray:
     return np.where(idx >= 0, values[np.maximum(idx, 0)], start)
 
 
-def _fast_records(data: np.ndarray, starts: np.ndarray, ends: np.ndarray,
-                  letters: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
+def fast_records(data: np.ndarray, starts: np.ndarray, ends: np.ndarray,
+                 letters: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
     """Records of the lines in the writer's own form, parsed on the bytes with numpy.
 
     A line qualifies when it is ``G0`` or ``G1`` followed by words `` <L><number>`` with L in
@@ -451,7 +451,7 @@ def _fast_records(data: np.ndarray, starts: np.ndarray, ends: np.ndarray,
     -------
     lines : (k,) int
         Indices of the qualifying lines.
-    rec : (k, _NCOL) float
+    rec : (k, RECORD_COLUMNS) float
     """
     nb = len(data)
     nlines = len(starts)
@@ -463,7 +463,7 @@ def _fast_records(data: np.ndarray, starts: np.ndarray, ends: np.ndarray,
     allowed[[ord(ch) for ch in "0123456789.- "]] = True
     allowed[col_of >= 0] = True
     if nb == 0:
-        return np.zeros(0, dtype=np.int64), np.zeros((0, _NCOL))
+        return np.zeros(0, dtype=np.int64), np.zeros((0, RECORD_COLUMNS))
     pad = np.concatenate([data, np.zeros(3, dtype=np.uint8)])
     allowed[10] = True
     notallowed = ~allowed[data]
@@ -509,7 +509,7 @@ def _fast_records(data: np.ndarray, starts: np.ndarray, ends: np.ndarray,
         std[:] = False
         lpos = ws = we = ndig = wl = wc = np.zeros(0, dtype=np.int64)
     idx = np.flatnonzero(std)
-    rec = np.full((len(idx), _NCOL), np.nan)
+    rec = np.full((len(idx), RECORD_COLUMNS), np.nan)
     rec[:, 7] = -1.0
     rec[:, 0] = pad[starts[idx] + 1] - 48.0
     if len(lpos):
@@ -540,7 +540,7 @@ def read_program(text: str, machine: Machine | str | None = None, *,
     offsets, subroutines, ...) is refused. A line with G0/G1 or axis words is one move (as in
     ``rs274``, even without axis words). Changing between G93 and G94 resets F to 0.
 
-    Lines in the writer's own form are parsed on the bytes with numpy (:func:`_fast_records`),
+    Lines in the writer's own form are parsed on the bytes with numpy (:func:`fast_records`),
     the rest line by line; all modal state (positions, F, feed mode, units) is then resolved
     with numpy forward fills.
 
@@ -583,22 +583,23 @@ def read_program(text: str, machine: Machine | str | None = None, *,
         got = []
         for l0, l1 in zip(cuts[:-1].tolist(), cuts[1:].tolist()):
             b0, b1 = int(starts[l0]), int(ends[l1 - 1])
-            idx, r = _fast_records(data[b0:b1], starts[l0:l1] - b0, ends[l0:l1] - b0, letters)
+            idx, r = fast_records(data[b0:b1], starts[l0:l1] - b0, ends[l0:l1] - b0, letters)
             got.append((idx + l0, r))
         fast_idx = np.concatenate([g[0] for g in got]) if got else np.zeros(0, dtype=np.int64)
-        fast_rec = np.vstack([g[1] for g in got]) if got else np.zeros((0, _NCOL))
+        fast_rec = np.vstack([g[1] for g in got]) if got else np.zeros((0, RECORD_COLUMNS))
     else:
-        fast_idx, fast_rec = np.zeros(0, dtype=np.int64), np.zeros((0, _NCOL))
+        fast_idx, fast_rec = np.zeros(0, dtype=np.int64), np.zeros((0, RECORD_COLUMNS))
     is_fast = np.zeros(len(lines), dtype=bool)
     is_fast[fast_idx] = True
     slow_rows, slow_idx = [], []
     for i in np.flatnonzero(~is_fast).tolist():
-        r = _parse_general(lines[i], i + 1, axis_index, other_rotary, letters, fail)
+        r = parse_line(lines[i], i + 1, axis_index, other_rotary, letters, fail)
         if r is not None:
             slow_rows.append(r)
             slow_idx.append(i)
     where = np.concatenate([fast_idx, np.array(slow_idx, dtype=np.int64)])
-    rec = np.vstack([fast_rec, np.array(slow_rows, dtype=np.float64).reshape(-1, _NCOL)])
+    rec = np.vstack([fast_rec,
+                     np.array(slow_rows, dtype=np.float64).reshape(-1, RECORD_COLUMNS)])
     order = np.argsort(where, kind="stable")
     rec, lineno = rec[order], where[order] + 1
 
@@ -640,8 +641,6 @@ def read_program(text: str, machine: Machine | str | None = None, *,
     inv = inverse[sel] & ~rapid
     feed_mm_s = fword / 60.0
     if inv.any():
-        from ofdpath.machine.ik import part_coords
-
         tip = part_coords(mach, joints[:, :3], joints)
         prev = np.vstack([part_coords(mach, np.zeros((1, 3)), np.zeros(5)), tip[:-1]])
         dist = np.linalg.norm(tip - prev, axis=1)

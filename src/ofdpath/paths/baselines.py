@@ -44,8 +44,7 @@ from ofdpath.paths.width import WidthModel, track_widths
 
 __all__ = ["BASELINES", "PLANAR_ANGLES_DEG", "baseline_tracks", "square_map", "iso_tracks",
            "planar_tracks", "sfc_tracks", "offset_tracks", "level_set_tracks", "hilbert_curve",
-           "adaptive_hilbert",
-           "boundary_distance"]
+           "adaptive_hilbert", "boundary_distance", "level_contours", "face_centres"]
 
 BASELINES = ("iso-u", "iso-v", "iso-planar", "sfc", "offset")
 PLANAR_ANGLES_DEG = (0.0, 45.0, 90.0, 135.0)
@@ -315,7 +314,7 @@ def _chain_py(nbr, order, starts, closed):  # pragma: no cover - compiled by num
     return k
 
 
-def _contours(smap, phi: FloatArray, levels: FloatArray) -> list[list[FloatArray]]:
+def level_contours(smap, phi: FloatArray, levels: FloatArray) -> list[list[FloatArray]]:
     """Level-set polylines of ``phi`` in UV, one list per level (closed ones repeat the start).
 
     Marching triangles: a face is crossed by the levels between its lowest and highest vertex
@@ -492,7 +491,7 @@ def level_set_tracks(smap, width: WidthModel, phi: FloatArray, *, strategy: str,
 def _level_pieces(smap, width: WidthModel, phi: FloatArray, levels: FloatArray, *, strategy: str,
                   chord_tol_mm: float, max_step_mm: float | None, **meta) -> Toolpath:
     """The level sets ``levels`` of ``phi`` as pieces, ordered, linked and packed."""
-    per = _pieces_from_polylines(smap, _contours(smap, phi, levels))
+    per = _pieces_from_polylines(smap, level_contours(smap, phi, levels))
     max_step, _, link_max = _defaults(width, max_step_mm)
     order = order_pieces(per, link_max_mm=link_max, domain=domain_polygon(smap), smap=smap)
     return _finish(smap, order, width, strategy=strategy, chord_tol_mm=chord_tol_mm,

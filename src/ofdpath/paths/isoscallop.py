@@ -46,7 +46,7 @@ from ofdpath.paths.width import track_widths
 from ofdpath.surface.curvature import interpolate, tangent_frame
 
 __all__ = ["weighted_distance", "isoscallop_phi", "isoscallop_tracks", "local_factors",
-           "SAFETY", "MIN_WIDTH_FACTOR", "ADAPT_RANGE"]
+           "narrowest_widths", "face_widths", "SAFETY", "MIN_WIDTH_FACTOR", "ADAPT_RANGE"]
 
 #: Share of the flat strip width between neighbouring levels of φ (rounding of the solver).
 SAFETY = 0.95
@@ -209,7 +209,9 @@ def _floor(width, w: FloatArray) -> FloatArray:
     return np.maximum(np.where(np.isfinite(w), w, width.flat), MIN_WIDTH_FACTOR * width.flat)
 
 
-def _face_widths(smap, width, fid, centre, nrm, tangent) -> FloatArray:
+def face_widths(smap, width, fid, centre, nrm, tangent) -> FloatArray:
+    """Strip width ``(k,)`` mm of faces ``fid`` at their centres for feeds along ``tangent
+    (k, 3)``, no narrower than ``MIN_WIDTH_FACTOR`` flat widths."""
     return _floor(width, track_widths(smap, width, fid, centre, nrm, tangent))
 
 
@@ -228,7 +230,7 @@ def isoscallop_phi(smap, width, local_factor: FloatArray | None = None) -> Float
     # First solve: the narrowest strip over all directions (eq 2.1 at the larger normal
     # curvature, the sharper bend across any feed).
     lf = np.ones(len(F)) if local_factor is None else np.asarray(local_factor, float)
-    wmin = _narrowest(smap, width, fid, centre, nrm)
+    wmin = narrowest_widths(smap, width, fid, centre, nrm)
     phi = weighted_distance(V, F, src, width.flat / (wmin * lf))
     # Second solve: the width across the rings of the first.
     g = face_gradients(V, F, phi)
@@ -236,11 +238,11 @@ def isoscallop_phi(smap, width, local_factor: FloatArray | None = None) -> Float
     w2 = wmin.copy()
     if ok.any():
         tan = unit(np.cross(nrm[ok], g[ok]))
-        w2[ok] = _face_widths(smap, width, fid[ok], centre[ok], nrm[ok], tan)
+        w2[ok] = face_widths(smap, width, fid[ok], centre[ok], nrm[ok], tan)
     return weighted_distance(V, F, src, width.flat / (w2 * lf))
 
 
-def _narrowest(smap, width, fid, centre, nrm) -> FloatArray:
+def narrowest_widths(smap, width, fid, centre, nrm) -> FloatArray:
     """Strip width of every face at its narrowest over all feed directions.
 
     The normal curvature at a point is a quadratic form of the direction in the tangent plane
