@@ -32,14 +32,21 @@ surface at all), and the planner re-plans the rings with it
 from __future__ import annotations
 
 import numpy as np
+import scipy.sparse as sp
+from scipy.spatial import cKDTree
 
 from ofdpath import _jit
 from ofdpath._types import FloatArray, IntArray
+from ofdpath.config import ToolConfig
 from ofdpath.errors import ConfigError
+from ofdpath.field.ofd import flat_strip_width
 from ofdpath.geom import face_gradients, unit
+from ofdpath.paths.baselines import face_centres, level_set_tracks
+from ofdpath.paths.width import track_widths
+from ofdpath.surface.curvature import interpolate, tangent_frame
 
 __all__ = ["weighted_distance", "isoscallop_phi", "isoscallop_tracks", "local_factors",
-           "SAFETY", "MIN_WIDTH_FACTOR", "ADAPT_RANGE"]
+           "narrowest_widths", "face_widths", "SAFETY", "MIN_WIDTH_FACTOR", "ADAPT_RANGE"]
 
 #: Share of the flat strip width between neighbouring levels of φ (rounding of the solver).
 SAFETY = 0.95
@@ -202,9 +209,9 @@ def _floor(width, w: FloatArray) -> FloatArray:
     return np.maximum(np.where(np.isfinite(w), w, width.flat), MIN_WIDTH_FACTOR * width.flat)
 
 
-def _face_widths(smap, width, fid, centre, nrm, tangent) -> FloatArray:
-    from ofdpath.paths.tracks import track_widths
-
+def face_widths(smap, width, fid, centre, nrm, tangent) -> FloatArray:
+    """Strip width ``(k,)`` mm of faces ``fid`` at their centres for feeds along ``tangent
+    (k, 3)``, no narrower than ``MIN_WIDTH_FACTOR`` flat widths."""
     return _floor(width, track_widths(smap, width, fid, centre, nrm, tangent))
 
 
@@ -214,8 +221,6 @@ def isoscallop_phi(smap, width, local_factor: FloatArray | None = None) -> Float
     ``local_factor (m,)`` scales the strip width of every face (the simulation's own measure
     of the spacing it allows there, :func:`local_factors`); default 1.
     """
-    from ofdpath.paths.baselines import face_centres
-
     V, F = smap.V, smap.F
     loops = smap.boundary_loops
     if not loops:
@@ -225,7 +230,7 @@ def isoscallop_phi(smap, width, local_factor: FloatArray | None = None) -> Float
     # First solve: the narrowest strip over all directions (eq 2.1 at the larger normal
     # curvature, the sharper bend across any feed).
     lf = np.ones(len(F)) if local_factor is None else np.asarray(local_factor, float)
-    wmin = _narrowest(smap, width, fid, centre, nrm)
+    wmin = narrowest_widths(smap, width, fid, centre, nrm)
     phi = weighted_distance(V, F, src, width.flat / (wmin * lf))
     # Second solve: the width across the rings of the first.
     g = face_gradients(V, F, phi)
@@ -233,11 +238,11 @@ def isoscallop_phi(smap, width, local_factor: FloatArray | None = None) -> Float
     w2 = wmin.copy()
     if ok.any():
         tan = unit(np.cross(nrm[ok], g[ok]))
-        w2[ok] = _face_widths(smap, width, fid[ok], centre[ok], nrm[ok], tan)
+        w2[ok] = face_widths(smap, width, fid[ok], centre[ok], nrm[ok], tan)
     return weighted_distance(V, F, src, width.flat / (w2 * lf))
 
 
-def _narrowest(smap, width, fid, centre, nrm) -> FloatArray:
+def narrowest_widths(smap, width, fid, centre, nrm) -> FloatArray:
     """Strip width of every face at its narrowest over all feed directions.
 
     The normal curvature at a point is a quadratic form of the direction in the tangent plane
@@ -247,8 +252,6 @@ def _narrowest(smap, width, fid, centre, nrm) -> FloatArray:
     """
     if width.curv is None:
         return _floor(width, width.of_curvature(np.zeros(len(fid))))
-    from ofdpath.surface.curvature import tangent_frame, interpolate
-
     u, v = tangent_frame(nrm.T)
     t0, t1 = u.T, v.T
     k = [interpolate(width.curv, width.F, fid, centre, t)
@@ -265,8 +268,6 @@ def isoscallop_tracks(smap, width, *, chord_tol_mm: float = 0.005,
 
     ``meta["local_factor"]`` keeps ``local_factor`` (None: eq 2.1 everywhere).
     """
-    from ofdpath.paths.baselines import level_set_tracks
-
     phi = isoscallop_phi(smap, width, local_factor)
     phi = np.where(np.isfinite(phi), phi, 0.0)
     step = (SAFETY if safety is None else safety) * width.flat
@@ -309,9 +310,6 @@ def local_factors(V: FloatArray, F: IntArray, verify, *, scallop_mm: float, radi
     any sample keep their factor. The result is ``previous`` (default 1) times that, within
     :data:`ADAPT_RANGE`.
     """
-    import scipy.sparse as sp
-    from scipy.spatial import cKDTree
-
     n, m = len(V), len(F)
     prev = np.ones(m) if previous is None else np.asarray(previous, float)
     use = verify.reachable & verify.counted
@@ -330,7 +328,7 @@ def local_factors(V: FloatArray, F: IntArray, verify, *, scallop_mm: float, radi
     A = sp.csr_matrix((np.ones(len(e), bool), (e[:, 0], e[:, 1])), shape=(n, n))
     A.sum_duplicates()
     edge = float(np.median(np.linalg.norm(V[e[:, 0]] - V[e[:, 1]], axis=1)))
-    w = float(np.sqrt(8.0 * scallop_mm * radius_mm))
+    w = flat_strip_width(ToolConfig(radius_mm=radius_mm, scallop_mm=scallop_mm))
     rounds = int(np.clip(np.ceil(DILATE * w / max(edge, 1e-9)), 1, 64))
     indptr, indices = A.indptr, A.indices
     has = np.diff(indptr) > 0

@@ -4,7 +4,7 @@
 Each region's faces are those whose UV centroid falls in it, grown by a band of half a strip
 (plus one face) into the neighbours so that the tracks of neighbouring regions overlap and
 leave no gap at the border. The sub-mesh keeps the full mesh's UV (neighbours meet), is
-planned with :func:`ofdpath.paths.tracks.plan_tracks`, and the toolpaths are joined nearest region
+planned with :func:`ofdpath.paths.strategies.plan_tracks`, and the toolpaths are joined nearest region
 next with a retract between regions.
 """
 
@@ -20,7 +20,9 @@ from scipy.spatial import cKDTree
 from ofdpath._types import BoolArray, IntArray
 from ofdpath.errors import ConfigError
 from ofdpath.field.regions import Region, face_labels
-from ofdpath.paths.tracks import Toolpath, WidthModel, plan_tracks
+from ofdpath.paths.strategies import plan_tracks
+from ofdpath.paths.toolpath import Toolpath
+from ofdpath.paths.width import WidthModel
 from ofdpath.surface.flatten import SurfaceMap, boundary_edges
 
 __all__ = ["plan_regions", "submesh_map"]
@@ -112,7 +114,7 @@ def plan_regions(analysis, regions: list[Region], *, width_fn=None, band_mm: flo
     regions : list of Region
         From :func:`ofdpath.field.regions.segment` on ``analysis.field``.
     width_fn : callable ``kappa -> w`` mm, optional
-        Strip-width override passed to :func:`ofdpath.paths.tracks.plan_tracks`.
+        Strip-width override passed to :func:`ofdpath.paths.strategies.plan_tracks`.
     band_mm : float, optional
         How far each region's faces reach into its neighbours (default half the flat strip
         width plus the longest mesh edge), mm.

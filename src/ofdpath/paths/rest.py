@@ -15,7 +15,7 @@ import numpy as np
 
 from ofdpath._types import FloatArray, IntArray
 from ofdpath.paths.baselines import hilbert_curve
-from ofdpath.paths.tracks import Toolpath
+from ofdpath.paths.toolpath import Toolpath
 
 #: Hilbert order of the parameter-plane grid that orders the rest points.
 HILBERT_ORDER = 10

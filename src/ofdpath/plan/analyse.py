@@ -9,7 +9,7 @@ from ofdpath.field.ofd import optimal_feed
 from ofdpath.field.raster import rasterise
 from ofdpath.field.regions import segment
 from ofdpath.geom import sharp_corners
-from ofdpath.machine.kinematics import Machine
+from ofdpath.machine.machines import Machine
 from ofdpath.machine.timing import time_floor
 from ofdpath.plan.products import Analysis
 from ofdpath.plan.stages import StageTimer

@@ -1,7 +1,7 @@
 """The strategies the planner weighs, and the one door from a strategy name to its tracks.
 
 :func:`make_tracks` sends a strategy to its track generator (the pattern strategies of
-:mod:`ofdpath.paths.tracks`, the baselines, iso-scallop rings, regions); every generator
+:mod:`ofdpath.paths.strategies`, the baselines, iso-scallop rings, regions); every generator
 returns a :class:`Toolpath` and none builds a program. :func:`auto_candidates` lists what
 ``auto`` weighs; :func:`planar_angle` weighs iso-planar's plane angles the way zigzag angles
 are weighed, by the quick estimate of each angle's program.
@@ -16,8 +16,10 @@ from ofdpath.field.regions import dominant_angle_deg, segment
 from ofdpath.paths.baselines import BASELINES, PLANAR_ANGLES_DEG, baseline_tracks
 from ofdpath.paths.isoscallop import isoscallop_tracks
 from ofdpath.paths.regions import plan_regions
-from ofdpath.paths.tracks import STRATEGIES as TRACK_STRATEGIES
-from ofdpath.paths.tracks import Toolpath, WidthModel, plan_tracks
+from ofdpath.paths.strategies import STRATEGIES as TRACK_STRATEGIES
+from ofdpath.paths.strategies import plan_tracks
+from ofdpath.paths.toolpath import Toolpath
+from ofdpath.paths.width import WidthModel
 from ofdpath.plan.products import Analysis
 from ofdpath.plan.realise import realise
 from ofdpath.plan.stages import StageTimer

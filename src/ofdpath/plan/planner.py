@@ -16,7 +16,7 @@ from ofdpath.check.verify import GOUGE_BAR_MM, verify_program
 from ofdpath.config import PlanConfig
 from ofdpath.errors import MeshError
 from ofdpath.field.regions import dominant_angle_deg
-from ofdpath.machine.kinematics import load_machine
+from ofdpath.machine.machines import load_machine
 from ofdpath.plan.analyse import analyse
 from ofdpath.plan.candidates import auto_candidates, make_tracks, needs_square_map, planar_angle
 from ofdpath.plan.products import Analysis, Plan, Program, rounded

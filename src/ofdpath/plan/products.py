@@ -5,7 +5,7 @@ Each is a frozen dataclass made once by one stage and only read after that:
 - :class:`Analysis` (:func:`ofdpath.plan.analyse.analyse`): the surface and what the paper
   derives from it before any track exists: curvature, the harmonic map, the feed field, the
   orientation field, the detected pattern and the pattern regions.
-- :class:`ofdpath.paths.tracks.Toolpath` (a track generator of :mod:`ofdpath.paths`): CC points
+- :class:`ofdpath.paths.toolpath.Toolpath` (a track generator of :mod:`ofdpath.paths`): CC points
   in cut order.
 - :class:`Program` (:func:`ofdpath.plan.realise.realise`): a toolpath carried through the tool
   axis, cutter location, kinematics, time and G-code, and (once settled) its verification.
@@ -26,9 +26,9 @@ from ofdpath.field.ofd import FeedField
 from ofdpath.field.raster import OrientationField
 from ofdpath.field.regions import Region
 from ofdpath.machine.axis import AxisResult
-from ofdpath.machine.kinematics import Machine
+from ofdpath.machine.machines import Machine
 from ofdpath.machine.timing import Timing
-from ofdpath.paths.tracks import Toolpath
+from ofdpath.paths.toolpath import Toolpath
 from ofdpath.surface.curvature import Curvature
 from ofdpath.surface.flatten import Flattening, SurfaceMap
 from ofdpath.surface.mesh import Mesh

@@ -13,9 +13,10 @@ from ofdpath.errors import ConfigError, MachineError
 from ofdpath.machine.axis import AxisConfig, Clearance, tool_axes
 from ofdpath.machine.cutter import clear_retracts, lift_clear, ray_clear, refine_segments, retract_ends
 from ofdpath.machine.gcode import write_program
-from ofdpath.machine.kinematics import ik, refine_path, tool_axis
+from ofdpath.machine.ik import ik, tool_axis
+from ofdpath.machine.refine import refine_path
 from ofdpath.machine.timing import machining_time
-from ofdpath.paths.tracks import Toolpath
+from ofdpath.paths.toolpath import Toolpath
 from ofdpath.plan.products import Analysis, Program
 from ofdpath.plan.stages import StageTimer
 
