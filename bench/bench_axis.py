@@ -65,7 +65,7 @@ def tracks_only(mesh, **plan_kw):
 
 
 def _meshes(only: str | None):
-    from ofdpath.surface.mesh import from_arrays, load_mesh
+    from ofdpath.surface.intake import from_arrays, load_mesh
     from ofdpath.surface.builtin import demo_surface
 
     if only in (None, "demo"):

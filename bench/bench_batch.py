@@ -23,7 +23,8 @@ import numpy as np
 from ofdpath.batch import run_batch
 from ofdpath.commands.plan import write_plan_outputs
 from ofdpath.config import PlanConfig
-from ofdpath.surface.mesh import from_arrays, load_mesh, write_stl
+from ofdpath.surface.intake import from_arrays, load_mesh
+from ofdpath.surface.read import write_stl
 from ofdpath.surface.builtin import demo_surface
 
 DATA = Path("/work/shared/data")

@@ -19,7 +19,7 @@ if not DATA.exists():
 
 
 def _mesh(name: str):
-    from ofdpath.surface.mesh import from_arrays, load_mesh
+    from ofdpath.surface.intake import from_arrays, load_mesh
     from ofdpath.surface.builtin import demo_surface
 
     if name == "demo":

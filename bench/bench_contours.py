@@ -19,7 +19,7 @@ from scipy.spatial import cKDTree
 
 from ofdpath.paths.baselines import _contours
 from ofdpath.surface.flatten import SurfaceMap, harmonic
-from ofdpath.surface.mesh import from_arrays
+from ofdpath.surface.intake import from_arrays
 
 from bench_plan import demo_like
 

@@ -20,7 +20,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ofdpath.config import PlanConfig, ToolConfig
-from ofdpath.surface.mesh import load_mesh
+from ofdpath.surface.intake import load_mesh
 from ofdpath.plan.pipeline import plan
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"

@@ -46,7 +46,7 @@ def libigl(V, F, radius: int = 5):
 
 
 def sphere_errors(fn) -> tuple[float, float]:
-    from ofdpath.surface.mesh import from_arrays
+    from ofdpath.surface.intake import from_arrays
     from ofdpath.surface.builtin import sphere_cap
 
     V, F = sphere_cap(radius=20.0, n_rings=60)

@@ -42,7 +42,8 @@ def _generate(path: str, n: int) -> None:
     import numpy as np
 
     from ofdpath.surface import builtin as surfaces
-    from ofdpath.surface.mesh import Mesh, write_stl
+    from ofdpath.surface.intake import Mesh
+    from ofdpath.surface.read import write_stl
 
     def z(x, y):
         return 5.0 * np.sin(x / 15.0) * np.cos(y / 20.0) + 0.002 * x * y
@@ -83,17 +84,16 @@ def _run(path: str, points: int) -> dict:
 
     import scipy.sparse.csgraph  # noqa: F401  (one-time import, not a cost of any stage)
 
-    from ofdpath.surface import mesh as meshmod
+    from ofdpath.surface.intake import from_arrays
+    from ofdpath.surface.read import read_file
 
     out: dict = {}
     clock = _Clock(out)
     name = os.path.basename(path)
     with clock("read"):
-        V, F, fmt = meshmod._read(Path(path), name)
+        V, F, fmt = read_file(Path(path), name)
     with clock("intake"):
-        opts = meshmod._check_options("mm", 1.0, None, "+z")
-        m = meshmod._intake(V, F, path=path, name=name, fmt=fmt, opts=opts,
-                            largest_component=False, fill_holes=False)
+        m = from_arrays(V, F, name=name)
         loops = m.boundary_loops
         N = m.vertex_normals
     del V, F

@@ -58,7 +58,7 @@ def height_field_fn(x, y):
 
 
 def surfaces(only: str | None):
-    from ofdpath.surface.mesh import from_arrays, load_mesh
+    from ofdpath.surface.intake import from_arrays, load_mesh
     from ofdpath.surface.builtin import demo_surface, height_field
 
     if only in (None, "demo"):

@@ -13,7 +13,7 @@ import time
 import numpy as np
 
 from ofdpath.config import PlanConfig
-from ofdpath.surface.mesh import from_arrays
+from ofdpath.surface.intake import from_arrays
 from ofdpath.plan.pipeline import plan
 from ofdpath.surface.builtin import grid_faces
 

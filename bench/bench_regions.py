@@ -16,7 +16,7 @@ from ofdpath.plan import pipeline
 from ofdpath.surface import builtin as surfaces
 from ofdpath.config import PlanConfig
 from ofdpath.machine.kinematics import load_machine
-from ofdpath.surface.mesh import from_arrays, place_on_table
+from ofdpath.surface.intake import from_arrays, place_on_table
 from ofdpath.paths.regions import plan_regions, segment
 
 

@@ -41,7 +41,7 @@ def _program(plan_result, mode: str, **axis_kw):
 @pytest.fixture(scope="module")
 def demo_plan():
     from ofdpath.config import PlanConfig
-    from ofdpath.surface.mesh import from_arrays
+    from ofdpath.surface.intake import from_arrays
     from ofdpath.plan.pipeline import plan
 
     V, F = demo_surface(n=81)
@@ -130,7 +130,7 @@ def _wall_surface():
 
 
 def test_fixed_mode_reports_steep_wall_unreachable_instead_of_gouging():
-    from ofdpath.surface.mesh import from_arrays
+    from ofdpath.surface.intake import from_arrays
 
     V, F = _wall_surface()
     m = from_arrays(V, F)
@@ -151,7 +151,7 @@ def test_fixed_mode_reports_steep_wall_unreachable_instead_of_gouging():
 
 
 def test_indexed_mode_patches_cover_wall_and_retract_between():
-    from ofdpath.surface.mesh import from_arrays
+    from ofdpath.surface.intake import from_arrays
 
     V, F = _wall_surface()
     m = from_arrays(V, F)

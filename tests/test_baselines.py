@@ -7,7 +7,7 @@ from scipy.spatial import cKDTree
 from ofdpath.paths import baselines as B
 from ofdpath.config import PlanConfig, ToolConfig
 from ofdpath.errors import ConfigError
-from ofdpath.surface.mesh import from_arrays
+from ofdpath.surface.intake import from_arrays
 from ofdpath.plan.pipeline import make_tracks, plan
 from ofdpath.surface.builtin import height_field, plane
 

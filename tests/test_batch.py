@@ -19,7 +19,8 @@ from ofdpath.batch import (STATUS_BAD_INPUT, STATUS_INTERNAL, STATUS_OK, WORKER_
 from ofdpath.commands.plan import write_plan_outputs
 from ofdpath.config import PlanConfig
 from ofdpath.errors import ConfigError
-from ofdpath.surface.mesh import from_arrays, write_stl
+from ofdpath.surface.intake import from_arrays
+from ofdpath.surface.read import write_stl
 
 FAST = ["--verify-samples", "5000", "--quiet"]
 

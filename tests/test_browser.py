@@ -303,7 +303,7 @@ def test_synthetic_report_renders(browser, tmp_path):
 
 def test_demo_report_renders(browser, tmp_path):
     """The report of the real pipeline on the built-in surface."""
-    from ofdpath.surface.mesh import from_arrays
+    from ofdpath.surface.intake import from_arrays
     from ofdpath.plan.pipeline import plan
     from ofdpath.config import PlanConfig
     from ofdpath.report.outputs import write_report_files

@@ -118,7 +118,7 @@ if not DATA.exists():
                                   "nefertiti.off"])
 def test_every_shared_disk_flattens_alike_with_both_solvers(name):
     """Holes (beetle), irregular scans (19.stl, nefertiti): the multifrontal map is libigl's."""
-    from ofdpath.surface.mesh import load_mesh
+    from ofdpath.surface.intake import load_mesh
 
     path = DATA / name
     if not path.exists():

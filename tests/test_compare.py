@@ -7,7 +7,8 @@ import pytest
 
 from ofdpath.cli import main
 from ofdpath.commands.compare import ROW_KEYS, improvement_pct, table_markdown
-from ofdpath.surface.mesh import from_arrays, write_stl
+from ofdpath.surface.intake import from_arrays
+from ofdpath.surface.read import write_stl
 from ofdpath.surface.builtin import height_field
 
 STRATS = ["iso-u", "iso-v", "iso-planar", "sfc", "offset"]

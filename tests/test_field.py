@@ -130,7 +130,7 @@ def test_push_corners_agrees_with_push_to_uv():
 def _cylinder_field(size=64):
     from ofdpath.surface.curvature import principal_curvature
     from ofdpath.surface.flatten import harmonic
-    from ofdpath.surface.mesh import from_arrays
+    from ofdpath.surface.intake import from_arrays
     from ofdpath.field.ofd import optimal_feed
 
     mesh = from_arrays(*cylinder_patch(radius=10.0, axis="x", n_around=31, n_along=41))
@@ -168,7 +168,8 @@ def test_cylinder_field_is_coherent_and_saves(tmp_path):
 
 def test_field_command(tmp_path):
     from ofdpath.cli import main
-    from ofdpath.surface.mesh import from_arrays, write_stl
+    from ofdpath.surface.intake import from_arrays
+    from ofdpath.surface.read import write_stl
 
     stl = tmp_path / "bar.stl"
     write_stl(from_arrays(*cylinder_patch(radius=10.0, axis="x", n_around=21, n_along=31)), stl)

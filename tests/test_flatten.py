@@ -13,6 +13,7 @@ from hypothesis import strategies as st
 from ofdpath.surface import flatten as fl
 from ofdpath.errors import ConfigError, MeshError
 from ofdpath.surface.builtin import grid_faces, plane, sphere_cap
+from ofdpath.surface.intake import load_mesh
 
 DATA = Path("/work/shared/data")
 DISKS = ["nefertiti.off", "camelhead.off", "inspired_mesh.obj", "19.stl"]
@@ -61,9 +62,8 @@ def load_disk(name: str):
 
 @lru_cache(maxsize=None)
 def load_intake(name: str):
-    """(V, F, outer loop) as the pipeline sees them: through ``mesh.load_mesh``."""
-    mesh = pytest.importorskip("ofdpath.surface.mesh")
-    m = mesh.load_mesh(DATA / name)
+    """(V, F, outer loop) as the pipeline sees them: through ``intake.load_mesh``."""
+    m = load_mesh(DATA / name)
     return m.V, m.F, m.boundary_loops[0]
 
 

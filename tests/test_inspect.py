@@ -13,7 +13,8 @@ import pytest
 from ofdpath import cli
 
 from ofdpath.surface import builtin as surfaces
-from ofdpath.surface.mesh import Mesh, write_stl
+from ofdpath.surface.intake import Mesh
+from ofdpath.surface.read import write_stl
 
 DATA = Path("/work/shared/data")
 needs_data = pytest.mark.skipif(not DATA.is_dir(), reason="shared test meshes not present")
@@ -36,12 +37,10 @@ def test_json_on_a_bowl(tmp_path, capsys):
     assert rep["vertices"] == len(V) and rep["faces"] == len(F)
     assert rep["boundary_loops"] == 1 and rep["components"] == 1 and rep["manifold"] is True
     assert np.allclose(rep["bbox_mm"], [40, 40, 8], atol=1e-4)
-    if rep["curvature"]["k1_p50"] is not None:
-        # z = 0.01 r²: a bowl seen from above, curvature 2 * 0.01 at the bottom, positive.
-        assert rep["curvature"]["k2_p50"] > 0
-        assert 0.005 < rep["curvature"]["k1_p50"] < 0.025
-    if rep["flatten"]["method"] is not None:
-        assert rep["flatten"]["flipped"] == 0
+    # z = 0.01 r²: a bowl seen from above, curvature 2 * 0.01 at the bottom, positive.
+    assert rep["curvature"]["k2_p50"] > 0
+    assert 0.005 < rep["curvature"]["k1_p50"] < 0.025
+    assert rep["flatten"]["flipped"] == 0
 
 
 def test_options_reach_intake(tmp_path, capsys):

@@ -7,7 +7,7 @@ from scipy.spatial import Delaunay
 from ofdpath.paths import isoscallop as S
 from ofdpath.config import PlanConfig, ToolConfig
 from ofdpath.errors import ConfigError
-from ofdpath.surface.mesh import from_arrays
+from ofdpath.surface.intake import from_arrays
 from ofdpath.field.ofd import strip_width
 from ofdpath.plan.pipeline import auto_candidates, make_tracks, plan
 from ofdpath.surface.builtin import plane, sphere_cap

@@ -11,7 +11,9 @@ from hypothesis import given, settings, strategies as st
 
 from ofdpath.surface import builtin as surfaces
 from ofdpath.errors import ConfigError, MeshError
-from ofdpath.surface.mesh import Mesh, from_arrays, inspect_report, load_mesh, place_on_table, write_stl
+from ofdpath.surface.inspect import inspect_report
+from ofdpath.surface.intake import Mesh, from_arrays, load_mesh, place_on_table
+from ofdpath.surface.read import write_stl
 
 DATA = Path("/work/shared/data")
 needs_data = pytest.mark.skipif(not DATA.is_dir(), reason="shared test meshes not present")
@@ -508,6 +510,6 @@ def test_inspect_report_keys():
 def test_doctests():
     import doctest
 
-    import ofdpath.surface.mesh
+    import ofdpath.surface.intake
 
-    assert doctest.testmod(ofdpath.surface.mesh).failed == 0
+    assert doctest.testmod(ofdpath.surface.intake).failed == 0

@@ -53,7 +53,7 @@ def test_holder_collision_in_a_pocket_is_tilted_clear_or_reported():
         return -25.0 * np.exp(-((x / 12.0) ** 2 + (y / 12.0) ** 2))
 
     V, F = height_field(z, (-40, 40), (-40, 40), 121, 121)
-    from ofdpath.surface.mesh import from_arrays
+    from ofdpath.surface.intake import from_arrays
 
     m = from_arrays(V, F)
     idx = np.flatnonzero((np.abs(V[:, 1]) < 1e-9) & (np.abs(V[:, 0]) < 20))

@@ -10,7 +10,7 @@ import pytest
 
 from ofdpath.cli import main
 from ofdpath.config import PlanConfig, ToolConfig
-from ofdpath.surface.mesh import from_arrays, load_mesh
+from ofdpath.surface.intake import from_arrays, load_mesh
 from ofdpath.plan.pipeline import plan, sharp_corners
 from ofdpath.surface.builtin import demo_surface, sphere_cap
 

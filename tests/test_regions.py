@@ -103,7 +103,7 @@ def _analysed():
     from ofdpath.plan import pipeline
     from ofdpath.surface import builtin as surfaces
     from ofdpath.machine.kinematics import load_machine
-    from ofdpath.surface.mesh import from_arrays, place_on_table
+    from ofdpath.surface.intake import from_arrays, place_on_table
 
     V, F = surfaces.height_field(trough_dome, (-50.0, 50.0), (-30.0, 30.0), 101, 61)
     cfg = PlanConfig(verify_samples=20000)

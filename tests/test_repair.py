@@ -3,7 +3,7 @@
 import numpy as np
 
 from ofdpath.config import PlanConfig
-from ofdpath.surface.mesh import from_arrays
+from ofdpath.surface.intake import from_arrays
 from ofdpath.plan.pipeline import SCALLOP_OK_BAR, _Stages, make_tracks, plan, realise
 from ofdpath.paths.rest import hilbert_rank, rest_points, with_rest_pass
 from ofdpath.surface.builtin import plane

@@ -168,7 +168,7 @@ def test_demo_surface_is_covered(strategy):
 def test_crown_19_is_covered(strategy):
     from ofdpath.surface.curvature import principal_curvature
     from ofdpath.surface.flatten import harmonic
-    from ofdpath.surface.mesh import load_mesh
+    from ofdpath.surface.intake import load_mesh
 
     m = load_mesh(STL19)
     fl = harmonic(m.V, m.F, m.boundary_loops[0])

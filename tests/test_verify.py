@@ -151,7 +151,7 @@ def test_tilted_axis_on_a_bc_table_machine(flat):
 
 
 def test_convex_cap_is_reachable_everywhere():
-    from ofdpath.surface.mesh import from_arrays
+    from ofdpath.surface.intake import from_arrays
     from ofdpath.surface.builtin import sphere_cap
 
     mesh = from_arrays(*sphere_cap(radius=15.0, half_angle_deg=50.0), name="cap")
@@ -165,7 +165,7 @@ def test_convex_cap_is_reachable_everywhere():
 def test_concave_cylinder_tighter_than_the_ball_is_unreachable(machine):
     V, F = cylinder_patch(radius=1.5, length=20.0, half_angle_deg=70.0, n_around=41,
                           n_along=41, concave=True)
-    from ofdpath.surface.mesh import from_arrays
+    from ofdpath.surface.intake import from_arrays
 
     mesh = from_arrays(V, F, name="groove")
     P, Nrm, _ = surface_samples(mesh.V, mesh.F, mesh.vertex_normals, 5000)
@@ -181,7 +181,7 @@ def test_concave_cylinder_tighter_than_the_ball_is_unreachable(machine):
 def test_narrow_groove_is_unreachable():
     V, F = height_field(lambda x, y: -3.0 * np.exp(-(x / 0.5) ** 2), (-10, 10), (-10, 10),
                         161, 41)
-    from ofdpath.surface.mesh import from_arrays
+    from ofdpath.surface.intake import from_arrays
 
     mesh = from_arrays(V, F, name="groove")
     P, Nrm, _ = surface_samples(mesh.V, mesh.F, mesh.vertex_normals, 20000)
@@ -344,7 +344,7 @@ def flat_program(machine, s: float = 1.0, dz: float = 0.0):
 
 def test_end_to_end_through_gcode(flat, machine):
     from ofdpath.machine.gcode import read_program
-    from ofdpath.surface.mesh import from_arrays
+    from ofdpath.surface.intake import from_arrays
     from ofdpath.check.verify import verify_program
 
     V, F, _ = flat
@@ -360,7 +360,8 @@ def test_end_to_end_through_gcode(flat, machine):
 
 
 def _stl(tmp_path, V, F):
-    from ofdpath.surface.mesh import from_arrays, write_stl
+    from ofdpath.surface.intake import from_arrays
+    from ofdpath.surface.read import write_stl
 
     path = tmp_path / "surface.stl"
     write_stl(from_arrays(V, F, name="plane"), path)

@@ -200,7 +200,7 @@ def summary_row(summary: Mapping) -> dict:
 
 def _intake_record(load_options: Mapping[str, Any]) -> dict:
     """The intake options as plan.json records them (by command-line option name)."""
-    from ofdpath.surface.mesh import INTAKE_OPTIONS
+    from ofdpath.surface.intake import INTAKE_OPTIONS
 
     return {INTAKE_OPTIONS.get(k, k): v for k, v in load_options.items()}
 
@@ -236,7 +236,7 @@ def plan_part(task: PartTask) -> dict:
     out_dir = Path(task.out_dir)
     existed = out_dir.exists()
     try:
-        from ofdpath.surface.mesh import load_mesh
+        from ofdpath.surface.intake import load_mesh
         from ofdpath.plan.pipeline import plan
 
         mesh = load_mesh(task.path, **task.load_options)
@@ -302,7 +302,7 @@ def run_batch(paths: Sequence[str | os.PathLike], out_dir: str | os.PathLike,
     write : ``write(result, part_dir)``, a module-level function (it is pickled to the
         workers); the CLI passes :func:`ofdpath.commands.plan.write_plan_outputs` so that
         every part directory is exactly what ``ofdpath plan`` writes
-    load_options : keywords of :func:`ofdpath.surface.mesh.load_mesh` (units, scale, fit_mm, ...)
+    load_options : keywords of :func:`ofdpath.surface.intake.load_mesh` (units, scale, fit_mm, ...)
     jobs : worker processes (default :func:`default_jobs`), never more than there are parts
     on_done : ``on_done(row, n_done, n_total)`` in this process as each part finishes
 

@@ -63,15 +63,15 @@ def tool_config(args: argparse.Namespace):
 
 
 def intake_kwargs(args: argparse.Namespace) -> dict:
-    """Keywords of :func:`ofdpath.surface.mesh.load_mesh` from the intake options of ``args``."""
-    from ofdpath.surface.mesh import INTAKE_OPTIONS
+    """Keywords of :func:`ofdpath.surface.intake.load_mesh` from the intake options of ``args``."""
+    from ofdpath.surface.intake import INTAKE_OPTIONS
 
     return {kw: getattr(args, dest) for kw, dest in INTAKE_OPTIONS.items()}
 
 
 def load_mesh_from_args(args: argparse.Namespace, path: str):
     """Load and validate a mesh with the intake options of ``args``."""
-    from ofdpath.surface.mesh import load_mesh
+    from ofdpath.surface.intake import load_mesh
 
     return load_mesh(path, **intake_kwargs(args))
 

@@ -184,7 +184,7 @@ def plot_times(rows: list[dict], path: Path) -> None:
 
 def write_compare_outputs(result, progs, rows, out_dir) -> Path:
     """``<strategy>.nc`` per row, surface.stl, compare.json, compare.md, compare.png."""
-    from ofdpath.surface.mesh import write_stl
+    from ofdpath.surface.read import write_stl
     from ofdpath.outputs import Outputs
 
     out_dir = Path(out_dir)
@@ -215,7 +215,7 @@ def run(args: argparse.Namespace) -> int:
 
     check_out_dir(args.out)
     if args.mesh == "demo" and not Path(args.mesh).exists():
-        from ofdpath.surface.mesh import from_arrays
+        from ofdpath.surface.intake import from_arrays
         from ofdpath.surface.builtin import demo_surface
 
         V, F = demo_surface()

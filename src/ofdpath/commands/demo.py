@@ -7,7 +7,7 @@ import argparse
 
 def run(args: argparse.Namespace) -> int:
     from ofdpath.commands.plan import execute
-    from ofdpath.surface.mesh import from_arrays
+    from ofdpath.surface.intake import from_arrays
     from ofdpath.surface.builtin import demo_surface
 
     V, F = demo_surface()

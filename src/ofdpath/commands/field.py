@@ -44,7 +44,7 @@ def run(args: argparse.Namespace) -> int:
     from ofdpath.errors import ConfigError
     from ofdpath.field.raster import rasterise, save
     from ofdpath.surface.flatten import SurfaceMap, harmonic
-    from ofdpath.surface.mesh import place_on_table
+    from ofdpath.surface.intake import place_on_table
     from ofdpath.field.ofd import optimal_feed
 
     if not (16 <= args.size <= 4096):

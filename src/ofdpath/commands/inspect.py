@@ -24,7 +24,7 @@ def register(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ofdpath.surface.mesh import inspect_mesh
+    from ofdpath.surface.inspect import inspect_mesh
 
     mesh = load_mesh_from_args(args, args.mesh)
     rep, curv, flat = inspect_mesh(mesh)

@@ -87,7 +87,7 @@ def write_plan_outputs(result, out_dir: str | Path, *, progress=None) -> Path:
     """toolpath.nc, plan.json, cc.csv, surface.stl and plots, staged and moved into place."""
     import numpy as np
 
-    from ofdpath.surface.mesh import write_stl
+    from ofdpath.surface.read import write_stl
     from ofdpath.outputs import Outputs
 
     out_dir = Path(out_dir)
@@ -133,7 +133,7 @@ def execute(args: argparse.Namespace, mesh) -> int:
     """Plan ``mesh`` with the options of ``args``, write the outputs and print the summary."""
     from ofdpath.plan.pipeline import plan
 
-    from ofdpath.surface.mesh import INTAKE_OPTIONS
+    from ofdpath.surface.intake import INTAKE_OPTIONS
     from ofdpath.outputs import check_out_dir
     from ofdpath.progress import progress_from_args
 

@@ -831,7 +831,7 @@ def plan(mesh, config: PlanConfig = PlanConfig(), *, progress: ProgressFn | None
     tightened and the program planned again (recorded in ``notes``).
     """
     from ofdpath.machine.kinematics import load_machine
-    from ofdpath.surface.mesh import place_on_table
+    from ofdpath.surface.intake import place_on_table
 
     timings: dict[str, float] = {}
     stage = _Stages(timings, progress)

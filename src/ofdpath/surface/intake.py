@@ -1,4 +1,4 @@
-"""Mesh intake: read a surface file, repair what is safe to repair, refuse what is not.
+"""Mesh intake (the first stage): read a surface file, repair what is safe to repair, refuse what is not.
 
 Every path into the pipeline goes through :func:`_intake`, shared by :func:`load_mesh`
 (files) and :func:`from_arrays` (arrays), so a mesh is always welded, cleaned, consistently
@@ -41,13 +41,13 @@ from typing import Any
 
 import numpy as np
 
-from ofdpath.surface import graph
 from ofdpath._types import BoolArray, FloatArray, IntArray
 from ofdpath.errors import ConfigError, MeshError
+from ofdpath.surface import graph
+from ofdpath.surface.read import read_file
 
 UNITS_MM = {"mm": 1.0, "inch": 25.4, "m": 1000.0}
 TOOL_SIDES = ("+z", "-z", "+x", "-x", "+y", "-y")
-FORMATS = (".stl", ".obj", ".ply", ".off")
 
 # Rotations R (proper, det +1) with R @ side = +Z.
 _ROTATIONS = {
@@ -204,7 +204,7 @@ def load_mesh(path: str | os.PathLike, *, units: str = "mm", scale: float = 1.0,
     opts = _check_options(units, scale, fit_mm, tool_side)
     p = Path(path)
     name = p.name or str(path)
-    V, F, fmt = _read(p, name)
+    V, F, fmt = read_file(p, name)
     return _intake(V, F, path=str(path), name=name, fmt=fmt, opts=opts,
                    largest_component=largest_component, fill_holes=fill_holes)
 
@@ -271,145 +271,6 @@ def place_on_table(mesh: Mesh, origin: str = "table") -> Mesh:
     _seed_topology(out, mesh)
     return out
 
-
-def write_stl(mesh: Mesh, path: str | os.PathLike) -> None:
-    """Write ``mesh`` as binary STL (float32, face normals toward the tool), exactly as planned."""
-    tri = mesh.V[mesh.F]
-    rec = np.zeros(len(mesh.F), dtype=_STL_DTYPE)
-    rec["normal"] = mesh.face_normals
-    rec["v"] = tri
-    header = b"ofdpath surface (part coordinates, mm, normals toward the tool)".ljust(80, b" ")
-    with open(path, "wb") as fh:
-        fh.write(header)
-        fh.write(np.uint32(len(rec)).tobytes())
-        fh.write(rec.tobytes())
-
-
-def inspect_report(mesh: Mesh) -> dict[str, Any]:
-    """What intake found, with the keys of ``inspect --json`` (SPEC §3).
-
-    ``components`` counts the connected components of the file (after welding; more than one
-    only survives intake with ``largest_component``); ``manifold`` is always True because
-    intake refuses non-manifold input. Curvature (interior vertices) and flattening (harmonic
-    map onto the circle) come from ``ofdpath.surface.curvature`` / ``ofdpath.surface.flatten`` when those
-    modules are importable; otherwise their entries are ``None``.
-    """
-    return inspect_mesh(mesh)[0]
-
-
-def inspect_mesh(mesh: Mesh) -> tuple[dict[str, Any], Any, Any]:
-    """``(report, curvature or None, flattening or None)`` for :func:`inspect_report`."""
-    rep: dict[str, Any] = {
-        "vertices": int(len(mesh.V)),
-        "faces": int(len(mesh.F)),
-        "boundary_loops": len(mesh.boundary_loops),
-        "components": int(mesh.intake.get("components_in", 1)),
-        "manifold": True,
-        "bbox_mm": [round(float(x), 6) for x in mesh.bbox_mm],
-        "area_mm2": round(mesh.area_mm2, 6),
-        "curvature": {"k1_p50": None, "k2_p50": None, "abs_max": None},
-        "flatten": {"method": None, "flipped": None, "angle_distortion_p95": None},
-    }
-    curv = flat = None
-    try:
-        from ofdpath.surface.curvature import principal_curvature
-    except ImportError:
-        principal_curvature = None
-    if principal_curvature is not None:
-        curv = principal_curvature(mesh.V, mesh.F, mesh.vertex_normals)
-        inner = ~mesh.boundary_vertex
-        if not inner.any():
-            inner = np.ones(len(mesh.V), dtype=bool)
-        k1, k2 = np.asarray(curv.k1)[inner], np.asarray(curv.k2)[inner]
-        rep["curvature"] = {
-            "k1_p50": float(np.median(k1)),
-            "k2_p50": float(np.median(k2)),
-            "abs_max": float(max(np.abs(k1).max(), np.abs(k2).max())),
-        }
-    try:
-        from ofdpath.surface.flatten import harmonic
-    except ImportError:
-        harmonic = None
-    if harmonic is not None:
-        flat = harmonic(mesh.V, mesh.F, mesh.boundary_loops[0], boundary="circle")
-        rep["flatten"] = {
-            "method": str(flat.method),
-            "flipped": int(flat.flipped),
-            "angle_distortion_p95": float(flat.angle_distortion_p95),
-        }
-    return rep, curv, flat
-
-
-# --------------------------------------------------------------------------- reading
-
-_STL_DTYPE = np.dtype([("normal", "<f4", (3,)), ("v", "<f4", (3, 3)), ("attr", "<u2")])
-
-
-def _read(p: Path, name: str) -> tuple[FloatArray, IntArray, str]:
-    ext = p.suffix.lower()
-    if not p.exists():
-        raise MeshError(f"{name}: file not found")
-    if not p.is_file():
-        raise MeshError(f"{name}: not a regular file")
-    if ext not in FORMATS:
-        raise MeshError(f"{name}: unknown mesh format {ext or '(no extension)'!r}; "
-                        f"expected one of {', '.join(FORMATS)}")
-    try:
-        data = p.read_bytes()
-    except OSError as exc:
-        raise MeshError(f"{name}: cannot read file ({exc.strerror or exc})") from None
-    if not data.strip():
-        raise MeshError(f"{name}: empty file")
-    if ext == ".stl":
-        binary = _read_stl_binary(data, name)
-        if binary is not None:
-            return binary[0], binary[1], "stl-binary"
-        if b"endsolid" not in data[-4096:].lower():
-            raise MeshError(f"{name}: truncated ASCII STL (no 'endsolid' at the end)")
-        fmt = "stl-ascii"
-    else:
-        fmt = ext[1:]
-    V, F = _read_trimesh(data, ext[1:], name)
-    return V, F, fmt
-
-
-def _read_stl_binary(data: bytes, name: str) -> tuple[FloatArray, IntArray] | None:
-    """Parse a binary STL; ``None`` if the bytes are an ASCII STL instead."""
-    n = int.from_bytes(data[80:84], "little") if len(data) >= 84 else -1
-    if n >= 0 and len(data) == 84 + 50 * n:
-        rec = np.frombuffer(data, dtype=_STL_DTYPE, count=n, offset=84)
-        V = rec["v"].reshape(-1, 3).astype(np.float64)
-        return V, np.arange(3 * n, dtype=np.int64).reshape(-1, 3)
-    if data.lstrip()[:5].lower() == b"solid" and b"facet" in data[:4096].lower():
-        return None
-    if n >= 0 and len(data) < 84 + 50 * n:
-        raise MeshError(f"{name}: truncated binary STL ({n} triangles need {84 + 50 * n} bytes, "
-                        f"file has {len(data)})")
-    raise MeshError(f"{name}: not a valid STL file (neither ASCII nor binary)")
-
-
-def _read_trimesh(data: bytes, ftype: str, name: str) -> tuple[FloatArray, IntArray]:
-    import io
-    import warnings
-
-    import trimesh
-
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            m = trimesh.load(io.BytesIO(data), file_type=ftype, process=False, force="mesh")
-        V = np.asarray(m.vertices, dtype=np.float64)
-        F = np.asarray(m.faces)
-    except MeshError:
-        raise
-    except Exception as exc:  # parsers raise anything on garbage; the user only needs one line
-        msg = str(exc).splitlines()[0][:120] if str(exc) else type(exc).__name__
-        raise MeshError(f"{name}: cannot parse {ftype.upper()} file ({msg})") from None
-    if len(V) == 0 or F.size == 0:
-        raise MeshError(f"{name}: no faces found (an empty or invalid {ftype.upper()} file)")
-    if F.ndim != 2 or F.shape[1] != 3:
-        raise MeshError(f"{name}: faces are not triangles after parsing (shape {F.shape})")
-    return V, F.astype(np.int64)
 
 
 # --------------------------------------------------------------------------- intake
