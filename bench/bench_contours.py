@@ -18,7 +18,8 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ofdpath.paths.baselines import _contours
-from ofdpath.surface.flatten import SurfaceMap, harmonic
+from ofdpath.surface.harmonic import harmonic
+from ofdpath.surface.locate import SurfaceMap
 from ofdpath.surface.intake import from_arrays
 
 from bench_plan import demo_like

@@ -20,9 +20,12 @@ import time
 import numpy as np
 import scipy.sparse.linalg as spla
 
+from ofdpath.geom import boundary_loops_from_faces
 from ofdpath.surface import cholesky
-from ofdpath.surface import flatten as fl
 from ofdpath.surface.builtin import height_field, sphere_cap
+from ofdpath.surface.harmonic import boundary_positions, harmonic
+from ofdpath.surface.laplacian import cotan_laplacian
+from ofdpath.surface.locate import SurfaceMap
 
 
 def grid_mesh(n_tri: int):
@@ -45,7 +48,7 @@ def cap_mesh(n_tri: int):
     """Sphere cap (Delaunay rings, irregular ordering) with about ``n_tri`` triangles."""
     rings = int(round(np.sqrt(n_tri / 6)))
     V, F = sphere_cap(50.0, 60.0, rings)
-    return V, F, fl.boundary_loops_from_faces(F)[0]
+    return V, F, boundary_loops_from_faces(F)[0]
 
 
 def _tiny():
@@ -68,8 +71,8 @@ def solver_table(sizes):
         for kind, build in (("grid", grid_mesh), ("cap", cap_mesh)):
             V, F, loop = build(m)
             n = len(V)
-            L, w_lap, c_lap = timed(fl.cotan_laplacian, V, F)
-            ub = fl.boundary_positions(V, loop)
+            L, w_lap, c_lap = timed(cotan_laplacian, V, F)
+            ub = boundary_positions(V, loop)
             free = np.setdiff1d(np.arange(n), loop)
             A = L[free][:, free].tocsr()
             b = -(L[free][:, loop] @ ub)
@@ -101,7 +104,7 @@ def solver_table(sizes):
 def stage_table(sizes, n_points):
     rng = np.random.default_rng(0)
     V, F, loop = grid_mesh(20_000)
-    _, t_w, _ = timed(lambda: fl.SurfaceMap(V, F, V[:, :2], engine="numba").locate(V[:5, :2]))
+    _, t_w, _ = timed(lambda: SurfaceMap(V, F, V[:, :2], engine="numba").locate(V[:5, :2]))
     print(f"\nnumba kernels, once per process (import + cache load or compile): {t_w:.2f} s")
     print(f"Table 2: flattening stage (s); locate of {n_points} random points in the UV bbox")
     print(f"{'triangles':>10} | {'harmonic':>8} {'(cpu)':>6} {'solver':>9} {'flips':>5} | "
@@ -109,8 +112,8 @@ def stage_table(sizes, n_points):
           f"{'peak RSS GB':>11}")
     for m in sizes:
         V, F, loop = grid_mesh(m)
-        r, t_h, c_h = timed(fl.harmonic, V, F, loop)
-        sm, t_b, _ = timed(fl.SurfaceMap, V, F, r.uv, loops=[loop])
+        r, t_h, c_h = timed(harmonic, V, F, loop)
+        sm, t_b, _ = timed(SurfaceMap, V, F, r.uv, loops=[loop])
         q = rng.uniform(-1.0, 1.0, (n_points, 2))
         sm.locate(q[:10])                                 # numba: compile or load the cache
         (face, _), t_l, _ = timed(sm.locate, q)

@@ -103,7 +103,8 @@ def _run(path: str, points: int) -> dict:
     except ImportError:
         principal_curvature = None
     try:
-        from ofdpath.surface.flatten import SurfaceMap, harmonic
+        from ofdpath.surface.harmonic import harmonic
+        from ofdpath.surface.locate import SurfaceMap
     except ImportError:
         harmonic = SurfaceMap = None
     if principal_curvature is not None:

@@ -20,7 +20,8 @@ import numpy as np
 from ofdpath.paths import isoscallop as S
 from ofdpath.config import ToolConfig
 from ofdpath.surface.curvature import principal_curvature
-from ofdpath.surface.flatten import SurfaceMap, harmonic
+from ofdpath.surface.harmonic import harmonic
+from ofdpath.surface.locate import SurfaceMap
 from ofdpath.surface.intake import from_arrays
 from ofdpath.surface.builtin import grid_faces
 from ofdpath.paths.tracks import WidthModel

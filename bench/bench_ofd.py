@@ -18,7 +18,7 @@ def run(n_tri: int, *, kinematic: bool, size: int) -> dict[str, float]:
     from ofdpath.config import ToolConfig
     from ofdpath.surface.curvature import principal_curvature
     from ofdpath.field.raster import push_corners, rasterise
-    from ofdpath.surface.flatten import SurfaceMap
+    from ofdpath.surface.locate import SurfaceMap
     from ofdpath.field.ofd import optimal_feed
     from ofdpath.surface.builtin import demo_surface
 

@@ -37,7 +37,7 @@ def main(argv=None) -> None:
 
     from ofdpath.config import ToolConfig
     from ofdpath.surface.curvature import principal_curvature
-    from ofdpath.surface.flatten import SurfaceMap
+    from ofdpath.surface.locate import SurfaceMap
     from ofdpath.paths.tracks import plan_tracks
 
     tool = ToolConfig(radius_mm=args.tool_radius, scallop_mm=args.scallop)

@@ -9,18 +9,19 @@ import pytest
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
+from ofdpath.geom import boundary_loops_from_faces
 from ofdpath.surface import cholesky
-
-from ofdpath.surface import flatten
 from ofdpath.surface.builtin import grid_faces, sphere_cap
+from ofdpath.surface.harmonic import boundary_positions, harmonic
+from ofdpath.surface.laplacian import cotan_laplacian, dirichlet_system
 
 
 def _system(V, F):
     """Interior block of the cotangent Laplacian (SPD) and two boundary right-hand sides."""
-    loop = max(flatten.boundary_loops_from_faces(F, len(V)), key=len)
-    uv = flatten.boundary_positions(V, loop)
+    loop = max(boundary_loops_from_faces(F, len(V)), key=len)
+    uv = boundary_positions(V, loop)
     free = np.setdiff1d(np.arange(len(V)), loop)
-    A, b = flatten._dirichlet_system(flatten.cotan_laplacian(V, F), loop, uv, free)
+    A, b = dirichlet_system(cotan_laplacian(V, F), loop, uv, free)
     return A.tocsr(), b, V[free]
 
 
@@ -102,9 +103,9 @@ def test_not_positive_definite_raises():
 
 def test_harmonic_with_multifrontal_equals_libigl():
     V, F = _grid(70, seed=2)
-    loop = max(flatten.boundary_loops_from_faces(F, len(V)), key=len)
-    a = flatten.harmonic(V, F, loop, solver="multifrontal")
-    b = flatten.harmonic(V, F, loop, solver="libigl")
+    loop = max(boundary_loops_from_faces(F, len(V)), key=len)
+    a = harmonic(V, F, loop, solver="multifrontal")
+    b = harmonic(V, F, loop, solver="libigl")
     assert (a.solver, b.solver) == ("multifrontal", "libigl")
     assert np.abs(a.uv - b.uv).max() < 1e-10
 
@@ -124,8 +125,8 @@ def test_every_shared_disk_flattens_alike_with_both_solvers(name):
     if not path.exists():
         pytest.skip("shared data not present")
     m = load_mesh(path, largest_component=True)
-    a = flatten.harmonic(m.V, m.F, m.boundary_loops[0], solver="multifrontal")
-    b = flatten.harmonic(m.V, m.F, m.boundary_loops[0], solver="libigl")
+    a = harmonic(m.V, m.F, m.boundary_loops[0], solver="multifrontal")
+    b = harmonic(m.V, m.F, m.boundary_loops[0], solver="libigl")
     assert a.solver == ("multifrontal" if a.method == "harmonic-cotan" else "scipy-splu")
     assert np.abs(a.uv - b.uv).max() < 1e-9
 

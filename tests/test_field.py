@@ -11,7 +11,7 @@ from ofdpath.config import ToolConfig
 from ofdpath.errors import ConfigError
 from ofdpath.field.raster import (OrientationField, doubled_angle, grid_for, push_corners, rasterise,
                            save)
-from ofdpath.surface.flatten import SurfaceMap
+from ofdpath.surface.locate import SurfaceMap
 from ofdpath.surface.builtin import cylinder_patch, plane
 
 
@@ -129,7 +129,7 @@ def test_push_corners_agrees_with_push_to_uv():
 
 def _cylinder_field(size=64):
     from ofdpath.surface.curvature import principal_curvature
-    from ofdpath.surface.flatten import harmonic
+    from ofdpath.surface.harmonic import harmonic
     from ofdpath.surface.intake import from_arrays
     from ofdpath.field.ofd import optimal_feed
 

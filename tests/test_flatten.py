@@ -10,10 +10,17 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from ofdpath.surface import flatten as fl
+from ofdpath import _jit
 from ofdpath.errors import ConfigError, MeshError
+from ofdpath.geom import boundary_loops_from_faces
 from ofdpath.surface.builtin import grid_faces, plane, sphere_cap
+from ofdpath.surface.harmonic import (angle_distortion_p95, boundary_positions, harmonic,
+                                      signed_areas_2d, square_corners)
 from ofdpath.surface.intake import load_mesh
+from ofdpath.surface.laplacian import (corner_angles, cotan_laplacian, cotan_system,
+                                       dirichlet_system, meanvalue_laplacian)
+from ofdpath.surface.locate import SurfaceMap, polygon_area
+from ofdpath.surface.solve import solve_spd
 
 DATA = Path("/work/shared/data")
 DISKS = ["nefertiti.off", "camelhead.off", "inspired_mesh.obj", "19.stl"]
@@ -90,7 +97,7 @@ def arc_fraction(V, lp):
 
 def relative_residual(V, F, uv, fixed):
     """max over free vertices of |(L u)_i| / (sum_j |L_ij| * max |u|)."""
-    L = fl.cotan_laplacian(V, F)
+    L = cotan_laplacian(V, F)
     free = np.setdiff1d(np.unique(F), fixed)
     r = np.abs(L @ uv)[free].max(axis=1)
     scale = np.asarray(abs(L).sum(axis=1)).ravel()[free] * np.abs(uv).max()
@@ -101,8 +108,8 @@ def relative_residual(V, F, uv, fixed):
 def cap_map():
     V, F = sphere_cap(30.0, 50.0, 30)
     loop = loops_by_walking(F)[0]
-    res = fl.harmonic(V, F, loop)
-    return V, F, loop, res, fl.SurfaceMap(V, F, res.uv)
+    res = harmonic(V, F, loop)
+    return V, F, loop, res, SurfaceMap(V, F, res.uv)
 
 
 # ----------------------------------------------------------------------------- harmonic
@@ -113,9 +120,9 @@ def cap_map():
 @pytest.mark.parametrize("boundary", ["circle", "square"])
 def test_data_meshes_flatten_without_flips(name, boundary, loader):
     V, F, loop = (load_disk if loader == "trimesh" else load_intake)(name)
-    res = fl.harmonic(V, F, loop, boundary=boundary)
+    res = harmonic(V, F, loop, boundary=boundary)
     assert res.flipped == 0
-    assert np.all(fl.signed_areas_2d(res.uv, F) > 0)
+    assert np.all(signed_areas_2d(res.uv, F) > 0)
     assert res.boundary == boundary
     assert res.method in ("harmonic-cotan", "harmonic-meanvalue")
     assert res.fallback == (res.method == "harmonic-meanvalue")
@@ -127,7 +134,7 @@ def test_data_meshes_flatten_without_flips(name, boundary, loader):
 @pytest.mark.parametrize("name", DISKS)
 def test_circle_boundary_is_arc_length(name):
     V, F, loop = load_disk(name)
-    res = fl.harmonic(V, F, loop)
+    res = harmonic(V, F, loop)
     uv = res.uv[loop]
     assert np.allclose(np.hypot(uv[:, 0], uv[:, 1]), 1.0, atol=1e-12)
     ang = np.unwrap(np.arctan2(uv[:, 1], uv[:, 0]))
@@ -140,7 +147,7 @@ def test_circle_boundary_is_arc_length(name):
 
 def test_square_boundary_on_sides_by_arc_length():
     V, F, loop = load_disk("19.stl")
-    res = fl.harmonic(V, F, loop, boundary="square")
+    res = harmonic(V, F, loop, boundary="square")
     uv = res.uv[loop]
     on_side = np.minimum.reduce([np.abs(uv[:, 0]), np.abs(uv[:, 0] - 1), np.abs(uv[:, 1]),
                                  np.abs(uv[:, 1] - 1)])
@@ -163,7 +170,7 @@ def test_planar_square_maps_affinely():
     n, size = 17, 40.0
     V, F = plane(size, n)
     loop = grid_loop(n, n)
-    res = fl.harmonic(V, F, loop, boundary="square")
+    res = harmonic(V, F, loop, boundary="square")
     expect = (V[:, :2] + size / 2) / size
     assert np.abs(res.uv - expect).max() < 1e-12
     assert res.angle_distortion_p95 < 1e-8
@@ -175,7 +182,7 @@ def test_planar_disk_is_nearly_conformal():
     V = V.copy()
     V[:, 2] = 0.0                                   # a flat disk, irregular triangles
     loop = loops_by_walking(F)[0]
-    res = fl.harmonic(V, F, loop)
+    res = harmonic(V, F, loop)
     assert res.angle_distortion_p95 < 1.0
     scale = np.hypot(*V[loop, :2].T).mean()
     rot = np.arctan2(V[loop[0], 1], V[loop[0], 0])
@@ -191,7 +198,7 @@ def test_square_corners_at_sharp_turns():
     V = np.column_stack([x.ravel(), y.ravel(), np.zeros(nx * ny)])
     F = grid_faces(nx, ny)
     loop = np.roll(grid_loop(nx, ny), -5)
-    res = fl.harmonic(V, F, loop, boundary="square")
+    res = harmonic(V, F, loop, boundary="square")
     corner_ids = [0, nx - 1, nx * ny - 1, nx * (ny - 1)]
     assert np.allclose(np.sort(res.uv[corner_ids], axis=0),
                        np.sort(np.array([[0, 0], [1, 0], [1, 1], [0, 1.0]]), axis=0))
@@ -201,17 +208,17 @@ def test_square_corners_at_sharp_turns():
 def test_square_corners_at_quarter_arcs_without_sharp_turns():
     th = 2 * np.pi * np.arange(40) / 40
     P = np.column_stack([np.cos(th), np.sin(th), np.zeros(40)])
-    assert np.array_equal(fl._square_corners(P), [0, 10, 20, 30])
+    assert np.array_equal(square_corners(P), [0, 10, 20, 30])
     # A clear corner set wins over the arc-length rule.
     sq = np.array([[0, 0], [1, 0], [2, 0], [3, 0], [3, 1], [3, 2], [2, 2], [1, 2], [0, 2],
                    [0, 1.0]])
     P = np.column_stack([np.roll(sq, -1, axis=0), np.zeros(10)])
-    assert np.array_equal(fl._square_corners(P), [2, 4, 7, 9])
+    assert np.array_equal(square_corners(P), [2, 4, 7, 9])
 
 
 def test_hole_stays_free():
     V, F, loop, _ = grid_with_hole()
-    res = fl.harmonic(V, F, loop)
+    res = harmonic(V, F, loop)
     assert res.flipped == 0 and res.method == "harmonic-cotan"
     # Hole vertices are unknowns too: their rows satisfy the Laplace equation.
     assert relative_residual(V, F, res.uv, loop) < 1e-9
@@ -229,17 +236,17 @@ def fan_that_flips():
 
 def test_meanvalue_fallback_removes_flips():
     V, F, loop = fan_that_flips()
-    assert np.degrees(fl.corner_angles(V, F)).max() > 170
+    assert np.degrees(corner_angles(V, F)).max() > 170
     # The premise: the cotangent solution flips a triangle.
-    L = fl.cotan_laplacian(V, F).toarray()
-    ub = fl.boundary_positions(V, loop)
+    L = cotan_laplacian(V, F).toarray()
+    ub = boundary_positions(V, loop)
     u0 = np.linalg.solve(L[:1, :1], -L[:1, 1:] @ ub)
     uv = np.vstack([u0, ub])
-    assert np.count_nonzero(fl.signed_areas_2d(uv, F) < 0) > 0
-    res = fl.harmonic(V, F, loop)
+    assert np.count_nonzero(signed_areas_2d(uv, F) < 0) > 0
+    res = harmonic(V, F, loop)
     assert res.fallback and res.method == "harmonic-meanvalue"
     assert res.flipped == 0
-    assert np.all(fl.signed_areas_2d(res.uv, F) > 0)
+    assert np.all(signed_areas_2d(res.uv, F) > 0)
 
 
 def test_meanvalue_reproduces_planar_vertices():
@@ -247,7 +254,7 @@ def test_meanvalue_reproduces_planar_vertices():
     V, F = sphere_cap(30.0, 50.0, 12)
     V = V.copy()
     V[:, 2] = 0.0
-    Lm = fl.meanvalue_laplacian(V, F)
+    Lm = meanvalue_laplacian(V, F)
     inner = np.setdiff1d(np.arange(len(V)), loops_by_walking(F)[0])
     r = (Lm @ V[:, :2])[inner]
     assert np.abs(r).max() < 1e-9 * np.abs(Lm).max() * np.abs(V).max()
@@ -255,19 +262,19 @@ def test_meanvalue_reproduces_planar_vertices():
 
 def test_reversed_loop_keeps_orientation():
     V, F, loop = load_disk("nefertiti.off")
-    a = fl.harmonic(V, F, loop)
-    b = fl.harmonic(V, F, loop[::-1].copy())
+    a = harmonic(V, F, loop)
+    b = harmonic(V, F, loop[::-1].copy())
     assert a.flipped == b.flipped == 0
 
 
 def test_bad_arguments_raise():
     V, F, loop = fan_that_flips()
     with pytest.raises(ConfigError, match="boundary"):
-        fl.harmonic(V, F, loop, boundary="hexagon")
+        harmonic(V, F, loop, boundary="hexagon")
     with pytest.raises(MeshError, match="loop"):
-        fl.harmonic(V, F, np.array([1, 2]))
+        harmonic(V, F, np.array([1, 2]))
     with pytest.raises(MeshError, match="loop"):
-        fl.harmonic(V, F, np.array([1, 2, 2, 3]))
+        harmonic(V, F, np.array([1, 2, 2, 3]))
 
 
 def test_disconnected_part_raises():
@@ -275,14 +282,14 @@ def test_disconnected_part_raises():
     V2 = np.vstack([V, V + [5.0, 0, 0]])
     F2 = np.vstack([F, F + len(V)])
     with pytest.raises(MeshError, match="not connected"):
-        fl.harmonic(V2, F2, loop, solver="scipy")
+        harmonic(V2, F2, loop, solver="scipy")
 
 
 def test_solvers_agree():
     V, F, loop = load_disk("camelhead.off")
-    runs = {s: fl.harmonic(V, F, loop, solver=s) for s in ("libigl", "cholespy", "scipy")}
+    runs = {s: harmonic(V, F, loop, solver=s) for s in ("libigl", "cholespy", "scipy")}
     assert [r.solver for r in runs.values()] == ["libigl", "cholespy", "scipy-superlu"]
-    assert fl.harmonic(V, F, loop).solver == "libigl"
+    assert harmonic(V, F, loop).solver == "libigl"
     for r in runs.values():
         assert np.abs(r.uv - runs["scipy"].uv).max() < 1e-10
 
@@ -293,8 +300,8 @@ def test_solvers_agree():
 @pytest.mark.parametrize("name", ["19.stl", "camelhead.off"])
 def test_vertex_uv_maps_back_to_vertex(name):
     V, F, loop = load_disk(name)
-    res = fl.harmonic(V, F, loop)
-    sm = fl.SurfaceMap(V, F, res.uv, loops=[loop])
+    res = harmonic(V, F, loop)
+    sm = SurfaceMap(V, F, res.uv, loops=[loop])
     P, face, bary, inside = sm.to_3d(res.uv)
     assert inside.all()
     assert np.abs(P - V).max() < 1e-9 * np.abs(V).max()
@@ -316,7 +323,7 @@ def test_round_trip_many_points_both_engines():
     rng = np.random.default_rng(3)
     uv = rng.uniform(-1.05, 1.05, (20000, 2))
     f1, b1 = sm.locate(uv)
-    sm2 = fl.SurfaceMap(sm.V, sm.F, sm.UV, engine="numpy")
+    sm2 = SurfaceMap(sm.V, sm.F, sm.UV, engine="numpy")
     f2, b2 = sm2.locate(uv)
     ins = f1 >= 0
     assert np.array_equal(ins, f2 >= 0)
@@ -331,7 +338,7 @@ def test_round_trip_many_points_both_engines():
 
 def test_outside_and_hole_points_are_outside():
     V, F, loop, hole = grid_with_hole()
-    sm = fl.SurfaceMap(V, F, V[:, :2])
+    sm = SurfaceMap(V, F, V[:, :2])
     pts = np.array([[0.0, 0.0], [0.5 * hole, -0.3 * hole], [10.5, 0.0], [0.0, -10.0001],
                     [np.nan, 0.0], [1e9, 1e9]])
     face, bary = sm.locate(pts)
@@ -340,12 +347,12 @@ def test_outside_and_hole_points_are_outside():
     assert not inside.any() and np.all(np.isnan(P))
     assert len(sm.boundary_uv) == 2
     outer, inner = sm.boundary_uv
-    assert fl._polygon_area(outer) > 0 > fl._polygon_area(inner)   # domain on the left
+    assert polygon_area(outer) > 0 > polygon_area(inner)   # domain on the left
 
 
 def test_points_on_edges_and_vertices_are_found():
     V, F, loop, _ = grid_with_hole()
-    sm = fl.SurfaceMap(V, F, V[:, :2])
+    sm = SurfaceMap(V, F, V[:, :2])
     e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
     mids = 0.5 * (V[e[:, 0], :2] + V[e[:, 1], :2])
     pts = np.vstack([mids, V[np.unique(F), :2]])
@@ -371,14 +378,14 @@ def test_points_beyond_boundary_edges_are_outside():
 
 def test_boundary_loops_match_walk():
     V, F, loop = load_disk("nefertiti.off")
-    res = fl.harmonic(V, F, loop)
-    sm = fl.SurfaceMap(V, F, res.uv)
+    res = harmonic(V, F, loop)
+    sm = SurfaceMap(V, F, res.uv)
     mine = sm.boundary_loops[0]
     walked = loops_by_walking(F)[0]
     k = int(np.flatnonzero(mine == walked[0])[0])
     assert np.array_equal(np.roll(mine, -k), walked)
     assert np.allclose(sm.boundary_uv[0], res.uv[mine])
-    given_ = fl.SurfaceMap(V, F, res.uv, loops=[loop])
+    given_ = SurfaceMap(V, F, res.uv, loops=[loop])
     assert np.array_equal(given_.boundary_loops[0], loop)
 
 
@@ -409,7 +416,7 @@ def test_push_forward_on_affine_plane():
     F = grid_faces(9, 8)
     M = np.array([[0.7, 0.2], [-0.1, 0.4]])
     UV = xy @ M.T + [0.3, 0.5]
-    sm = fl.SurfaceMap(V, F, UV)
+    sm = SurfaceMap(V, F, UV)
     J = M @ np.vstack([e1, e2])
     assert np.abs(sm.jacobians - J).max() < 1e-12
     assert np.abs(sm.jacobians_inv - np.column_stack([e1, e2]) @ np.linalg.inv(M)).max() < 1e-12
@@ -451,7 +458,7 @@ def test_nearest_inside_projects_onto_boundary():
 def test_surface_map_rejects_bad_uv():
     V, F, loop = fan_that_flips()
     with pytest.raises(MeshError, match="UV"):
-        fl.SurfaceMap(V, F, np.zeros((3, 2)))
+        SurfaceMap(V, F, np.zeros((3, 2)))
 
 
 def _jittered_disk(n: int = 40, seed: int = 5):
@@ -473,27 +480,27 @@ def test_compiled_cotan_system_equals_sliced_laplacian(monkeypatch):
     """The directly assembled Dirichlet system is the one sliced out of cotan_laplacian, and
     exactly symmetric (its CSR arrays serve as CSC)."""
     V, F = _jittered_disk()
-    loop = max(fl.boundary_loops_from_faces(F, len(V)), key=len)
-    fixed_uv = fl.boundary_positions(V, loop)
+    loop = max(boundary_loops_from_faces(F, len(V)), key=len)
+    fixed_uv = boundary_positions(V, loop)
     free = np.setdiff1d(np.arange(len(V)), loop)
-    A0, r0 = fl._dirichlet_system(fl.cotan_laplacian(V, F), loop, fixed_uv, free)
-    assert (fl.cotan_laplacian(V, F).data > 0).sum() > len(V)   # some negative weights
-    monkeypatch.setattr(fl, "_NUMBA_MIN", 1)
-    A, r = fl.cotan_system(V, F, loop, fixed_uv, free)
+    A0, r0 = dirichlet_system(cotan_laplacian(V, F), loop, fixed_uv, free)
+    assert (cotan_laplacian(V, F).data > 0).sum() > len(V)   # some negative weights
+    monkeypatch.setattr(_jit, "NUMBA_MIN", 1)
+    A, r = cotan_system(V, F, loop, fixed_uv, free)
     assert A.shape == A0.shape and A.nnz == A0.nnz
     assert abs(A - A0).max() <= 1e-12 * abs(A0).max()
     assert np.abs(r - r0).max() <= 1e-12 * np.abs(r0).max()
     assert abs(A - A.T).max() == 0.0
-    X, _ = fl._solve_spd(A, r, "auto")
-    X0, _ = fl._solve_spd(A0, r0, "scipy")
+    X, _ = solve_spd(A, r, "auto")
+    X0, _ = solve_spd(A0, r0, "scipy")
     assert np.abs(X - X0).max() < 1e-9
 
 
 def test_compiled_angle_distortion_equals_numpy(monkeypatch):
     V, F = _jittered_disk()
-    loop = max(fl.boundary_loops_from_faces(F, len(V)), key=len)
-    uv = fl.harmonic(V, F, loop).uv
-    a = fl.angle_distortion_p95(V, F, uv)
-    monkeypatch.setattr(fl, "_NUMBA_MIN", 1)
-    b = fl.angle_distortion_p95(V, F, uv)
+    loop = max(boundary_loops_from_faces(F, len(V)), key=len)
+    uv = harmonic(V, F, loop).uv
+    a = angle_distortion_p95(V, F, uv)
+    monkeypatch.setattr(_jit, "NUMBA_MIN", 1)
+    b = angle_distortion_p95(V, F, uv)
     assert a > 0.5 and abs(a - b) < 1e-9

@@ -217,7 +217,7 @@ def test_narrowest_width_on_a_cylinder(concave):
     # the axis), whatever direction the faces' tangent basis starts from.
     from ofdpath.paths.baselines import face_centres
     from ofdpath.surface.curvature import principal_curvature
-    from ofdpath.surface.flatten import SurfaceMap
+    from ofdpath.surface.locate import SurfaceMap
     from ofdpath.surface.builtin import cylinder_patch
     from ofdpath.paths.tracks import WidthModel
 

@@ -13,7 +13,7 @@ from scipy.spatial import cKDTree
 from ofdpath.surface import builtin as surfaces
 from ofdpath.config import ToolConfig
 from ofdpath.errors import ConfigError
-from ofdpath.surface.flatten import SurfaceMap
+from ofdpath.surface.locate import SurfaceMap
 from ofdpath.paths.tracks import Toolpath, plan_tracks, predict_levels, family_from_grid, WidthModel
 
 TOOL = ToolConfig(radius_mm=2.0, scallop_mm=0.1)
@@ -167,7 +167,7 @@ def test_demo_surface_is_covered(strategy):
 @pytest.mark.parametrize("strategy", ["contour", "zigzag"])
 def test_crown_19_is_covered(strategy):
     from ofdpath.surface.curvature import principal_curvature
-    from ofdpath.surface.flatten import harmonic
+    from ofdpath.surface.harmonic import harmonic
     from ofdpath.surface.intake import load_mesh
 
     m = load_mesh(STL19)

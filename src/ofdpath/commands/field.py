@@ -43,7 +43,8 @@ def run(args: argparse.Namespace) -> int:
     from ofdpath.surface.curvature import principal_curvature
     from ofdpath.errors import ConfigError
     from ofdpath.field.raster import rasterise, save
-    from ofdpath.surface.flatten import SurfaceMap, harmonic
+    from ofdpath.surface.harmonic import harmonic
+    from ofdpath.surface.locate import SurfaceMap
     from ofdpath.surface.intake import place_on_table
     from ofdpath.field.ofd import optimal_feed
 

@@ -125,7 +125,8 @@ def square_map(result):
         return result.smap
     cache = _cache(result)
     if "square_smap" not in cache:
-        from ofdpath.surface.flatten import SurfaceMap, harmonic
+        from ofdpath.surface.harmonic import harmonic
+        from ofdpath.surface.locate import SurfaceMap
 
         m = result.mesh
         fl = harmonic(m.V, m.F, m.boundary_loops[0], boundary="square")

@@ -454,7 +454,7 @@ def _edge_components(F: IntArray) -> IntArray:
 def _tidy_faces(F: IntArray, sel: BoolArray) -> BoolArray:
     """A face set whose boundary is a set of simple loops: the largest edge-connected piece,
     with the faces around pinch vertices (two boundary paths through one vertex) added."""
-    from ofdpath.surface.flatten import boundary_edges
+    from ofdpath.geom import boundary_edges
 
     n = int(F.max()) + 1
     for _ in range(8):
@@ -480,7 +480,7 @@ def submesh_map(smap, faces: IntArray):
     sub : flatten.SurfaceMap
     used : (k,) int64 — full-mesh vertex of each sub-mesh vertex.
     """
-    from ofdpath.surface.flatten import SurfaceMap
+    from ofdpath.surface.locate import SurfaceMap
 
     F = smap.F[faces]
     used, inv = np.unique(F, return_inverse=True)

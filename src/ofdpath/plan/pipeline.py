@@ -253,7 +253,8 @@ def analyse(mesh, config: PlanConfig, machine, stage: _Stages, plan: Plan) -> No
     """Curvature, flattening, feed directions, orientation field and pattern detection."""
     from ofdpath.surface.curvature import principal_curvature
     from ofdpath.field.raster import rasterise
-    from ofdpath.surface.flatten import SurfaceMap, harmonic
+    from ofdpath.surface.harmonic import harmonic
+    from ofdpath.surface.locate import SurfaceMap
     from ofdpath.field.moments import detect
     from ofdpath.field.ofd import optimal_feed
 

@@ -2,7 +2,7 @@
 
 It serves the ``inspect`` command (SPEC §3): what intake found, the principal curvatures of
 the interior vertices (:mod:`ofdpath.surface.curvature`) and the harmonic map onto the circle
-(:mod:`ofdpath.surface.flatten`).
+(:mod:`ofdpath.surface.harmonic`).
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from ofdpath.surface.curvature import Curvature, principal_curvature
-from ofdpath.surface.flatten import Flattening, harmonic
+from ofdpath.surface.harmonic import Flattening, harmonic
 from ofdpath.surface.intake import Mesh
 
 
