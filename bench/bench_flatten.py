@@ -20,7 +20,7 @@ import time
 import numpy as np
 import scipy.sparse.linalg as spla
 
-from ofdpath.geom import boundary_loops_from_faces
+from ofdpath.geom import boundary_loops
 from ofdpath.surface import cholesky
 from ofdpath.surface.builtin import height_field, sphere_cap
 from ofdpath.surface.harmonic import boundary_positions, harmonic
@@ -48,7 +48,7 @@ def cap_mesh(n_tri: int):
     """Sphere cap (Delaunay rings, irregular ordering) with about ``n_tri`` triangles."""
     rings = int(round(np.sqrt(n_tri / 6)))
     V, F = sphere_cap(50.0, 60.0, rings)
-    return V, F, boundary_loops_from_faces(F)[0]
+    return V, F, boundary_loops(F)[0]
 
 
 def _tiny():

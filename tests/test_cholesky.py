@@ -9,7 +9,7 @@ import pytest
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from ofdpath.geom import boundary_loops_from_faces
+from ofdpath.geom import boundary_loops
 from ofdpath.surface import cholesky
 from ofdpath.surface.builtin import grid_faces, sphere_cap
 from ofdpath.surface.harmonic import boundary_positions, harmonic
@@ -18,7 +18,7 @@ from ofdpath.surface.laplacian import cotan_laplacian, dirichlet_system
 
 def _system(V, F):
     """Interior block of the cotangent Laplacian (SPD) and two boundary right-hand sides."""
-    loop = max(boundary_loops_from_faces(F, len(V)), key=len)
+    loop = max(boundary_loops(F, len(V)), key=len)
     uv = boundary_positions(V, loop)
     free = np.setdiff1d(np.arange(len(V)), loop)
     A, b = dirichlet_system(cotan_laplacian(V, F), loop, uv, free)
@@ -103,7 +103,7 @@ def test_not_positive_definite_raises():
 
 def test_harmonic_with_multifrontal_equals_libigl():
     V, F = _grid(70, seed=2)
-    loop = max(boundary_loops_from_faces(F, len(V)), key=len)
+    loop = max(boundary_loops(F, len(V)), key=len)
     a = harmonic(V, F, loop, solver="multifrontal")
     b = harmonic(V, F, loop, solver="libigl")
     assert (a.solver, b.solver) == ("multifrontal", "libigl")

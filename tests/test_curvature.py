@@ -9,11 +9,12 @@ import pytest
 from hypothesis import given, settings, strategies as st
 from scipy.spatial import Delaunay
 
-from ofdpath.surface import curvature
-from ofdpath.surface.curvature import (Curvature, fitted_normals, interpolate, normal_curvature,
-                               principal_curvature, shape_tensor, vertex_normals)
 from ofdpath.errors import MeshError
+from ofdpath.geom import vertex_normals
+from ofdpath.surface import curvature
 from ofdpath.surface.builtin import cylinder_patch, height_field, plane, sphere_cap
+from ofdpath.surface.curvature import (Curvature, fitted_normals, interpolate, normal_curvature,
+                                       principal_curvature, shape_tensor)
 
 COS3 = np.cos(np.radians(3.0))
 
@@ -203,7 +204,7 @@ def test_fitted_normals_beat_area_weights_on_irregular_mesh():
     exact = V / 20.0
     m = interior(V, F)
     area = vertex_normals(V, F, weighting="area")
-    fit = fitted_normals(V, F, vertex_normals(V, F))
+    fit = fitted_normals(V, F, vertex_normals(V, F, weighting="max"))
     err_area = np.degrees(np.arccos(np.clip((area * exact).sum(1), -1, 1)))[m]
     err_fit = np.degrees(np.arccos(np.clip((fit * exact).sum(1), -1, 1)))[m]
     assert err_fit.max() < 0.01
@@ -229,7 +230,7 @@ def test_smoothing_reduces_noise():
 def test_given_normals_decide_the_side():
     V, F = cylinder_patch(radius=10.0)
     up = principal_curvature(V, F)
-    flipped = principal_curvature(V, F, N=-vertex_normals(V, F))
+    flipped = principal_curvature(V, F, N=-vertex_normals(V, F, weighting="max"))
     assert np.allclose(flipped.normal, -up.normal)
     assert np.allclose(flipped.k1, -up.k2) and np.allclose(flipped.k2, -up.k1)
     # Reversing the winding without normals flips the side as well.

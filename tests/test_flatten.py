@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 
 from ofdpath import _jit
 from ofdpath.errors import ConfigError, MeshError
-from ofdpath.geom import boundary_loops_from_faces
+from ofdpath.geom import boundary_loops
 from ofdpath.surface.builtin import grid_faces, plane, sphere_cap
 from ofdpath.surface.harmonic import (angle_distortion_p95, boundary_positions, harmonic,
                                       signed_areas_2d, square_corners)
@@ -480,7 +480,7 @@ def test_compiled_cotan_system_equals_sliced_laplacian(monkeypatch):
     """The directly assembled Dirichlet system is the one sliced out of cotan_laplacian, and
     exactly symmetric (its CSR arrays serve as CSC)."""
     V, F = _jittered_disk()
-    loop = max(boundary_loops_from_faces(F, len(V)), key=len)
+    loop = max(boundary_loops(F, len(V)), key=len)
     fixed_uv = boundary_positions(V, loop)
     free = np.setdiff1d(np.arange(len(V)), loop)
     A0, r0 = dirichlet_system(cotan_laplacian(V, F), loop, fixed_uv, free)
@@ -498,7 +498,7 @@ def test_compiled_cotan_system_equals_sliced_laplacian(monkeypatch):
 
 def test_compiled_angle_distortion_equals_numpy(monkeypatch):
     V, F = _jittered_disk()
-    loop = max(boundary_loops_from_faces(F, len(V)), key=len)
+    loop = max(boundary_loops(F, len(V)), key=len)
     uv = harmonic(V, F, loop).uv
     a = angle_distortion_p95(V, F, uv)
     monkeypatch.setattr(_jit, "NUMBA_MIN", 1)

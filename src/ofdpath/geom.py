@@ -1,19 +1,25 @@
-"""Geometry helpers shared by every stage: unit vectors and per-face quantities.
+"""Geometry helpers shared by every stage: unit vectors, face and vertex normals, tangent
+frames, boundary edges and loops, face gradients.
 
-One source for each fact: a stage that needs a unit vector or a face gradient imports it from
-here rather than keeping its own copy.
+One source for each fact: a stage that needs one of these imports it from here rather than
+keeping its own copy. Arrays are ``(n, 3)`` rows, except for ``dot3``, ``cross3``, ``unit3``
+and ``tangent_frame``: those take component-major ``(3, k)`` arrays, whose elementwise passes
+are contiguous (several times faster at a million vertices).
 """
 
 from __future__ import annotations
 
 import numpy as np
-import scipy.sparse as sp
-from scipy.sparse.csgraph import connected_components
 
 from ofdpath._types import FloatArray, IntArray
+from ofdpath.errors import MeshError
+from ofdpath.surface.graph import components
 
-__all__ = ["unit", "face_gradients", "vertex_normals", "boundary_edges",
-           "boundary_loops_from_faces"]
+__all__ = ["unit", "dot3", "cross3", "unit3", "tangent_frame", "face_cross", "vertex_normals",
+           "face_gradients", "boundary_edges", "edge_loops", "boundary_loops"]
+
+#: Below this a length (or a squared length) counts as zero.
+TINY = 1e-300
 
 
 def unit(v: FloatArray, axis: int = -1) -> FloatArray:
@@ -57,25 +63,129 @@ def face_gradients(V: FloatArray, F: IntArray, phi: FloatArray) -> FloatArray:
     return np.einsum("mki,mij,mj->mk", E, Ginv, df)
 
 
-def vertex_normals(V: FloatArray, F: IntArray) -> FloatArray:
-    """Area-weighted unit vertex normals from the winding, (n, 3) float64.
+# ----------------------------------------------------------------------------- component-major
 
-    Vertices without faces get (0, 0, 1).
+
+def dot3(a: FloatArray, b: FloatArray) -> FloatArray:
+    """Dot products of component-major vectors ``a, b (3, k)``: (k,)."""
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def cross3(a: FloatArray, b: FloatArray) -> FloatArray:
+    """Cross products of component-major vectors ``a, b (3, k)``: (3, k)."""
+    return np.stack((a[1] * b[2] - a[2] * b[1],
+                     a[2] * b[0] - a[0] * b[2],
+                     a[0] * b[1] - a[1] * b[0]))
+
+
+def unit3(a: FloatArray) -> FloatArray:
+    """Component-major vectors ``a (3, k)`` scaled to unit length (zero vectors stay zero)."""
+    return a / np.maximum(np.sqrt(dot3(a, a)), TINY)
+
+
+def tangent_frame(N: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """An orthonormal tangent basis ``(u, v)``, each (3, k), with u x v = N, for unit N (3, k)."""
+    # Cross with the coordinate axis least aligned with N.
+    ax = np.argmin(np.abs(N), axis=0)
+    e = np.zeros_like(N)
+    e[ax, np.arange(N.shape[1])] = 1.0
+    u = unit3(cross3(e, N))
+    return u, cross3(N, u)
+
+
+# ----------------------------------------------------------------------------- normals
+
+
+def face_cross(V: FloatArray, F: IntArray) -> FloatArray:
+    """Right-hand cross product of each face's edges, twice its area times its unit normal.
+
+    Parameters
+    ----------
+    V : (n, 3) float, mm
+    F : (m, 3) int
+
+    Returns
+    -------
+    (m, 3) float, mm²: ``(V[F1] - V[F0]) x (V[F2] - V[F0])``.
     """
-    P = V[F]
-    fn = np.cross(P[:, 1] - P[:, 0], P[:, 2] - P[:, 0])      # 2 * area * unit normal
-    idx = F.ravel()
-    N = np.column_stack([np.bincount(idx, weights=np.repeat(fn[:, d], 3), minlength=len(V))
-                         for d in range(3)])
-    ln = np.linalg.norm(N, axis=1)
-    N[ln == 0] = (0.0, 0.0, 1.0)
-    ln[ln == 0] = 1.0
-    return N / ln[:, None]
+    return np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
 
 
+def vertex_normals(V: FloatArray, F: IntArray, *, weighting: str = "area",
+                   cross: FloatArray | None = None) -> FloatArray:
+    """Unit vertex normals from the face winding (right-hand rule).
 
-def boundary_edges(F: IntArray, n: int) -> tuple[IntArray, IntArray, IntArray]:
-    """Directed boundary edges (a -> b as the face winds them) and their faces."""
+    Parameters
+    ----------
+    V : (n, 3) float64, mm
+    F : (m, 3) int64
+    weighting : {"area", "max"}, keyword-only
+        ``"area"`` (default): face-area weights. ``"max"``: Max's (1999) weights, the face
+        normal over the product of the two corner edges' squared lengths; exact at vertices
+        whose 1-ring lies on a sphere.
+    cross : (m, 3) float64, optional, keyword-only
+        :func:`face_cross` of the mesh when the caller already has it (area weighting).
+
+    Returns
+    -------
+    N : (n, 3) float64, unit (vertices in no face, or whose faces cancel, get (0, 0, 1)).
+
+    Examples
+    --------
+    >>> V = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [5, 5, 5]])
+    >>> vertex_normals(V, np.array([[0, 1, 2]])).tolist()
+    [[0.0, 0.0, 1.0], [0.0, 0.0, 1.0], [0.0, 0.0, 1.0], [0.0, 0.0, 1.0]]
+    """
+    if weighting not in ("max", "area"):
+        raise MeshError(f"weighting: expected 'max' or 'area', got {weighting!r}")
+    V = np.asarray(V, dtype=np.float64)
+    F = np.asarray(F, dtype=np.int64)
+    n = len(V)
+    cols = (np.ascontiguousarray(F[:, 0]), np.ascontiguousarray(F[:, 1]),
+            np.ascontiguousarray(F[:, 2]))
+    if cross is None or weighting == "max":
+        Vt = np.ascontiguousarray(V.T)
+        p0, p1, p2 = (Vt[:, c] for c in cols)
+        e = (p2 - p1, p0 - p2, p1 - p0)          # e_i is the edge opposite corner i
+        fn = cross3(e[2], -e[1])                 # |fn| = 2 * area
+    else:
+        fn = np.ascontiguousarray(np.asarray(cross, dtype=np.float64).T)
+    N = np.zeros((3, n))
+    if weighting == "max":
+        l0, l1, l2 = (dot3(x, x) for x in e)
+        # The two edges at corner j: squared lengths (l1, l2), (l2, l0), (l0, l1).
+        pairs = ((l1, l2), (l2, l0), (l0, l1))
+    for j in range(3):  # three corners, three coordinates: nine bincounts, no per-face loop
+        w = 1.0 / np.maximum(pairs[j][0] * pairs[j][1], TINY) if weighting == "max" else None
+        for k in range(3):
+            wk = fn[k] if w is None else fn[k] * w
+            N[k] += np.bincount(cols[j], weights=wk, minlength=n)
+    lonely = dot3(N, N) <= TINY
+    N[:, lonely] = np.array([[0.0], [0.0], [1.0]])
+    return np.ascontiguousarray(unit3(N).T)
+
+
+# ----------------------------------------------------------------------------- boundary
+
+
+def boundary_edges(F: IntArray, n: int | None = None) -> tuple[IntArray, IntArray, IntArray]:
+    """Directed boundary edges (used by exactly one face) as the faces wind them.
+
+    Parameters
+    ----------
+    F : (m, 3) int64
+    n : number of vertices (default ``F.max() + 1``)
+
+    Returns
+    -------
+    a, b : (k,) int64, each edge runs ``a -> b`` along its face's winding
+    face : (k,) int64, the face of each edge
+
+    The edges come in the order of their undirected key ``min * n + max``.
+    """
+    F = np.asarray(F, dtype=np.int64)
+    if n is None:
+        n = int(F.max()) + 1 if F.size else 0
     a = F.ravel()
     b = np.roll(F, -1, axis=1).ravel()
     face = np.repeat(np.arange(len(F), dtype=np.int64), 3)
@@ -88,8 +198,18 @@ def boundary_edges(F: IntArray, n: int) -> tuple[IntArray, IntArray, IntArray]:
     return a[single], b[single], face[single]
 
 
-def _order_loops(a: IntArray, b: IntArray) -> list[IntArray]:
-    """Split the successor map a -> b into ordered cycles (vectorised pointer jumping)."""
+def edge_loops(a: IntArray, b: IntArray) -> list[IntArray]:
+    """Split the successor map ``a -> b`` (closed cycles) into ordered loops.
+
+    Parameters
+    ----------
+    a, b : (k,) int64, edge ``a[i] -> b[i]``; every vertex has one outgoing edge
+
+    Returns
+    -------
+    list of int64 vertex arrays, each starting at its smallest vertex and following the edges;
+    the loops in the order of their smallest vertex.
+    """
     if len(a) == 0:
         return []
     verts, inv = np.unique(np.concatenate([a, b]), return_inverse=True)
@@ -97,8 +217,7 @@ def _order_loops(a: IntArray, b: IntArray) -> list[IntArray]:
     ia, ib = inv[: len(a)], inv[len(a):]
     succ = np.arange(k)
     succ[ia] = ib
-    g = sp.coo_matrix((np.ones(len(a)), (ia, ib)), shape=(k, k))
-    ncomp, lab = connected_components(g, directed=False)
+    ncomp, lab = components(ia, ib, k)
     root = np.full(ncomp, k, dtype=np.int64)
     np.minimum.at(root, lab, np.arange(k))
     is_root = np.zeros(k, dtype=bool)
@@ -113,10 +232,10 @@ def _order_loops(a: IntArray, b: IntArray) -> list[IntArray]:
     pos = (size[lab] - d) % size[lab]
     order = np.lexsort((pos, lab))
     bounds = np.concatenate([[0], np.cumsum(size)])
-    return [verts[order[bounds[c]:bounds[c + 1]]] for c in range(ncomp)]
+    return [verts[order[bounds[c]:bounds[c + 1]]].astype(np.int64) for c in range(ncomp)]
 
 
-def boundary_loops_from_faces(F: IntArray, n: int | None = None) -> list[IntArray]:
+def boundary_loops(F: IntArray, n: int | None = None) -> list[IntArray]:
     """Boundary loops of a consistently wound manifold mesh, each ordered as the faces wind it.
 
     Parameters
@@ -126,10 +245,8 @@ def boundary_loops_from_faces(F: IntArray, n: int | None = None) -> list[IntArra
 
     Returns
     -------
-    list of (k,) int64 vertex-index arrays, unsorted (see ``SurfaceMap.boundary_uv``).
+    list of (k,) int64 vertex-index arrays in the order of :func:`edge_loops` (callers sort
+    them: ``Mesh`` by length, ``SurfaceMap`` by UV area).
     """
-    F = np.asarray(F, dtype=np.int64)
-    n = int(F.max()) + 1 if n is None else n
     a, b, _ = boundary_edges(F, n)
-    return _order_loops(a, b)
-
+    return edge_loops(a, b)

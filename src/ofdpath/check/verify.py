@@ -32,6 +32,7 @@ import numpy as np
 from ofdpath import _jit
 from ofdpath._types import BoolArray, FloatArray, IntArray
 from ofdpath.errors import ConfigError, ProgramError
+from ofdpath.geom import boundary_edges, face_cross
 
 #: Default relative slack of the reachability test (distance >= r (1 - eps)).
 REACH_EPS = 1e-3
@@ -119,7 +120,7 @@ def surface_samples(V: FloatArray, F: IntArray, N: FloatArray, n: int, *,
     """
     rng = np.random.default_rng(seed)
     tri = V[F]
-    cr = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    cr = face_cross(V, F)
     area = 0.5 * np.linalg.norm(cr, axis=1)
     total = float(area.sum())
     if not total > 0:
@@ -147,24 +148,6 @@ def surface_samples(V: FloatArray, F: IntArray, N: FloatArray, n: int, *,
     return P, nn, face
 
 
-def boundary_edges(F: IntArray) -> IntArray:
-    """Edges used by exactly one face, ``(k, 2)`` int64 vertex indices."""
-    F = np.asarray(F, np.int64)
-    E = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
-    if len(E) == 0:
-        return E.reshape(0, 2)
-    # One integer key per undirected edge (a 1-D sort, far faster than unique rows).
-    n = int(E.max()) + 1
-    key = np.minimum(E[:, 0], E[:, 1]) * n + np.maximum(E[:, 0], E[:, 1])
-    order = np.argsort(key, kind="stable")
-    ks = key[order]
-    new = np.r_[True, ks[1:] != ks[:-1]]
-    last = np.r_[ks[1:] != ks[:-1], True]
-    single = np.zeros(len(E), bool)
-    single[order[new & last]] = True
-    return E[single]
-
-
 def boundary_distance(V: FloatArray, F: IntArray, P: FloatArray, *, upper_mm: float,
                       face: IntArray | None = None) -> FloatArray:
     """Euclidean distance from each point to the mesh boundary, capped at ``upper_mm``.
@@ -189,13 +172,13 @@ def boundary_distance(V: FloatArray, F: IntArray, P: FloatArray, *, upper_mm: fl
     from scipy.spatial import cKDTree
 
     out = np.full(len(P), float(upper_mm))
-    E = boundary_edges(F)
-    if len(E) == 0 or len(P) == 0:
+    ea, eb, _ = boundary_edges(F)
+    if len(ea) == 0 or len(P) == 0:
         return out
-    a, b = V[E[:, 0]], V[E[:, 1]]
+    a, b = V[ea], V[eb]
     step = upper_mm / 40.0
     k = np.maximum(1, np.ceil(np.linalg.norm(b - a, axis=1) / step).astype(np.int64))
-    seg = np.repeat(np.arange(len(E)), k + 1)
+    seg = np.repeat(np.arange(len(ea)), k + 1)
     off = np.arange(len(seg)) - np.repeat(np.cumsum(k + 1) - (k + 1), k + 1)
     s = off / k[seg]
     tree = cKDTree(a[seg] + s[:, None] * (b - a)[seg])

@@ -247,7 +247,8 @@ def _narrowest(smap, width, fid, centre, nrm) -> FloatArray:
     """
     if width.curv is None:
         return _floor(width, width.of_curvature(np.zeros(len(fid))))
-    from ofdpath.surface.curvature import tangent_frame, interpolate
+    from ofdpath.geom import tangent_frame
+    from ofdpath.surface.curvature import interpolate
 
     u, v = tangent_frame(nrm.T)
     t0, t1 = u.T, v.T

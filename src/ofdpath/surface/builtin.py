@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from ofdpath._types import FloatArray, IntArray
+from ofdpath.geom import face_cross
 
 
 def grid_faces(nu: int, nv: int) -> IntArray:
@@ -114,7 +115,7 @@ def demo_surface(n: int = 121) -> tuple[FloatArray, IntArray]:
 
 def _wind_up(V: FloatArray, F: IntArray) -> IntArray:
     """Flip faces whose normal points down so the surface faces +Z."""
-    n = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+    n = face_cross(V, F)
     down = n[:, 2] < 0
     F = F.copy()
     F[down] = F[down][:, ::-1]

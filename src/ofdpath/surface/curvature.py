@@ -32,6 +32,7 @@ import numpy as np
 from ofdpath import _jit
 from ofdpath._types import FloatArray, IntArray
 from ofdpath.errors import MeshError
+from ofdpath.geom import TINY, cross3, dot3, tangent_frame, unit3, vertex_normals
 
 __all__ = [
     "Curvature",
@@ -40,10 +41,7 @@ __all__ = [
     "normal_curvature",
     "shape_tensor",
     "interpolate",
-    "vertex_normals",
 ]
-
-_TINY = 1e-300
 
 
 @dataclass(frozen=True)
@@ -68,21 +66,9 @@ class Curvature:
     normal: FloatArray
 
 
-# Internally vectors are stored component-major, (3, k): every operation below is then a
-# contiguous elementwise pass, several times faster than (k, 3) rows at a million faces.
-
-def _dot3(a, b):
-    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-
-
-def _cross3(a, b):
-    return np.stack((a[1] * b[2] - a[2] * b[1],
-                     a[2] * b[0] - a[0] * b[2],
-                     a[0] * b[1] - a[1] * b[0]))
-
-
-def _unit3(a):
-    return a / np.maximum(np.sqrt(_dot3(a, a)), _TINY)
+# Internally vectors are stored component-major, (3, k) (see ofdpath.geom): every operation
+# below is then a contiguous elementwise pass, several times faster than (k, 3) rows at a
+# million faces.
 
 
 def _rotate3(x, a, b):
@@ -90,25 +76,15 @@ def _rotate3(x, a, b):
 
     All (3, k); assumes a . b > -1 (normals on the same side).
     """
-    k = _cross3(a, b)
-    c = _dot3(a, b)
-    s = _dot3(k, x) / np.maximum(1.0 + c, 1e-12)
-    return c * x + _cross3(k, x) + s * k
-
-
-def tangent_frame(N):
-    """An orthonormal tangent basis (u, v) with u x v = N, for unit N (3, k)."""
-    # Cross with the coordinate axis least aligned with N.
-    ax = np.argmin(np.abs(N), axis=0)
-    e = np.zeros_like(N)
-    e[ax, np.arange(N.shape[1])] = 1.0
-    u = _unit3(_cross3(e, N))
-    return u, _cross3(N, u)
+    k = cross3(a, b)
+    c = dot3(a, b)
+    s = dot3(k, x) / np.maximum(1.0 + c, 1e-12)
+    return c * x + cross3(k, x) + s * k
 
 
 def _unit(x: FloatArray) -> FloatArray:
     n = np.sqrt(np.einsum("ij,ij->i", x, x))
-    return x / np.maximum(n, _TINY)[:, None]
+    return x / np.maximum(n, TINY)[:, None]
 
 
 def _dot(a: FloatArray, b: FloatArray) -> FloatArray:
@@ -142,53 +118,12 @@ class _Faces:
         p0, p1, p2 = (Vt[:, c] for c in self.cols)
         # e_i is the edge opposite corner i.
         self.e = (p2 - p1, p0 - p2, p1 - p0)
-        self.l2 = tuple(_dot3(e, e) for e in self.e)
-        fn = _cross3(self.e[2], -self.e[1])  # |fn| = 2 * area, right-hand winding
-        self.dbl_area = np.sqrt(_dot3(fn, fn))
+        self.l2 = tuple(dot3(e, e) for e in self.e)
+        fn = cross3(self.e[2], -self.e[1])  # |fn| = 2 * area, right-hand winding
+        self.dbl_area = np.sqrt(dot3(fn, fn))
         self.fn_raw = fn
         # Zero-area faces (collapsed or collinear corners) get no weight anywhere.
         self.degenerate = self.dbl_area <= 1e-12 * (self.l2[0] + self.l2[1] + self.l2[2])
-
-
-def _normals_from_faces(fc: _Faces, n: int, weighting: str):
-    N = np.zeros((3, n))
-    l0, l1, l2 = fc.l2
-    # The two edges at corner j: squared lengths (l1, l2), (l2, l0), (l0, l1).
-    pairs = ((l1, l2), (l2, l0), (l0, l1))
-    for j in range(3):  # three corners per face
-        if weighting == "max":
-            w = 1.0 / np.maximum(pairs[j][0] * pairs[j][1], _TINY)
-        else:
-            w = None
-        for k in range(3):  # three coordinates
-            wk = fc.fn_raw[k] if w is None else fc.fn_raw[k] * w
-            N[k] += np.bincount(fc.cols[j], weights=wk, minlength=n)
-    lonely = _dot3(N, N) <= _TINY
-    N[:, lonely] = np.array([[0.0], [0.0], [1.0]])
-    return _unit3(N)
-
-
-def vertex_normals(V: FloatArray, F: IntArray, *, weighting: str = "max") -> FloatArray:
-    """Unit vertex normals from the face winding (right-hand rule).
-
-    Parameters
-    ----------
-    V : (n, 3) float64, mm
-    F : (m, 3) int64
-    weighting : {"max", "area"}, keyword-only
-        ``"max"`` (default): Max's (1999) weights, face normal over the product of the two
-        corner edges' squared lengths; exact at vertices whose 1-ring lies on a sphere.
-        ``"area"``: face-area weights.
-
-    Returns
-    -------
-    N : (n, 3) float64, unit (vertices in no face get (0, 0, 1)).
-    """
-    V, F = _check_mesh(V, F)
-    if weighting not in ("max", "area"):
-        raise MeshError(f"weighting: expected 'max' or 'area', got {weighting!r}")
-    Vt = np.ascontiguousarray(V.T)
-    return _normals_from_faces(_Faces(Vt, F), len(V), weighting).T.copy()
 
 
 def _fitted_normals3(Vt, fc: _Faces, N0):
@@ -213,7 +148,7 @@ def _fitted_normals3(Vt, fc: _Faces, N0):
     else:
         h, sol, ok = _fit_numpy(n, pairs, local, lens, cnt, u0, v0, N0)
     ok &= sol[0] ** 2 + sol[1] ** 2 < 0.25  # tilt < ~27 deg, else distrust the fit
-    N = np.where(ok, _unit3(N0 - sol[0] * u0 - sol[1] * v0), N0)
+    N = np.where(ok, unit3(N0 - sol[0] * u0 - sol[1] * v0), N0)
     few = ~ok & (cnt > 0)
     if few.any():
         N = _borrow_normals(Vt, F, N0, u0, v0, h, sol, ok, few, N)
@@ -234,9 +169,9 @@ def _fit_numpy(n, pairs, local, lens, cnt, u0, v0, N0):
     mom = np.zeros((17, n))
     for (i, j), d in zip(pairs, local):
         s = inv_h[i]
-        x = _dot3(d, u0[:, i]) * s
-        y = _dot3(d, v0[:, i]) * s
-        z = _dot3(d, N0[:, i]) * s
+        x = dot3(d, u0[:, i]) * s
+        y = dot3(d, v0[:, i]) * s
+        z = dot3(d, N0[:, i]) * s
         x2, xy, y2 = x * x, x * y, y * y
         x3, y3 = x2 * x, y2 * y
         terms = (x2, xy, y2, x3, x2 * y, x * y2, y3, x2 * x2, x3 * y, x2 * y2, x * y3,
@@ -270,8 +205,8 @@ def _borrow_normals(Vt, F, N0, u0, v0, h, sol, ok, few, N):
     if kern is not None:
         acc = np.zeros((3, n))
         kern(np.ascontiguousarray(F), Vt, N0, u0, v0, h, np.ascontiguousarray(sol), ok, few, acc)
-        got = few & (_dot3(acc, acc) > 0)
-        return np.where(got, _unit3(acc), N)
+        got = few & (dot3(acc, acc) > 0)
+        return np.where(got, unit3(acc), N)
     # Outgoing half-edges i -> j: each interior neighbour once.
     i = F.ravel()
     j = F[:, [1, 2, 0]].ravel()
@@ -279,14 +214,14 @@ def _borrow_normals(Vt, F, N0, u0, v0, h, sol, ok, few, N):
     i, j = i[sel], j[sel]
     uj, vj = u0[:, j], v0[:, j]
     d = (Vt[:, i] - Vt[:, j]) / h[j]
-    x, y = _dot3(d, uj), _dot3(d, vj)
+    x, y = dot3(d, uj), dot3(d, vj)
     g1, g2, qa, qb, qc = sol[:, j]
     gx = g1 + 2.0 * qa * x + qb * y
     gy = g2 + qb * x + 2.0 * qc * y
-    nk = _unit3(N0[:, j] - gx * uj - gy * vj)
+    nk = unit3(N0[:, j] - gx * uj - gy * vj)
     acc = np.stack([np.bincount(i, weights=nk[c], minlength=n) for c in range(3)])
-    got = few & (_dot3(acc, acc) > 0)
-    return np.where(got, _unit3(acc), N)
+    got = few & (dot3(acc, acc) > 0)
+    return np.where(got, unit3(acc), N)
 
 
 def fitted_normals(V: FloatArray, F: IntArray, N0: FloatArray) -> FloatArray:
@@ -315,7 +250,7 @@ def fitted_normals(V: FloatArray, F: IntArray, N0: FloatArray) -> FloatArray:
     if N0.shape != V.shape:
         raise MeshError(f"normals N0: expected shape {V.shape}, got {N0.shape}")
     Vt = np.ascontiguousarray(V.T)
-    return _fitted_normals3(Vt, _Faces(Vt, F), _unit3(np.ascontiguousarray(N0.T))).T.copy()
+    return _fitted_normals3(Vt, _Faces(Vt, F), unit3(np.ascontiguousarray(N0.T))).T.copy()
 
 
 def _corner_areas(fc: _Faces):
@@ -324,9 +259,9 @@ def _corner_areas(fc: _Faces):
     l0, l1, l2 = fc.l2
     den = np.where(fc.degenerate, 1.0, fc.dbl_area)
     # cot of the angle at corner i from the two edges leaving it.
-    cot0 = -_dot3(e1, e2) / den
-    cot1 = -_dot3(e2, e0) / den
-    cot2 = -_dot3(e0, e1) / den
+    cot0 = -dot3(e1, e2) / den
+    cot1 = -dot3(e2, e0) / den
+    cot2 = -dot3(e0, e1) / den
     A = np.stack([(l1 * cot1 + l2 * cot2) / 8.0,
                   (l2 * cot2 + l0 * cot0) / 8.0,
                   (l0 * cot0 + l1 * cot1) / 8.0])
@@ -394,11 +329,12 @@ def principal_curvature(V: FloatArray, F: IntArray, N: FloatArray | None = None,
             raise MeshError("normals N: contain NaN or Inf")
         Ng = np.ascontiguousarray(N.T)
     if N is not None and trust_normals:
-        Nt = _unit3(Ng)
+        Nt = unit3(Ng)
     else:
-        Nt = _fitted_normals3(Vt, fc, _normals_from_faces(fc, n, "max"))
+        N0 = np.ascontiguousarray(vertex_normals(V, F, weighting="max").T)
+        Nt = _fitted_normals3(Vt, fc, N0)
         if N is not None:
-            Nt = np.where(_dot3(Nt, Ng) < 0.0, -Nt, Nt)
+            Nt = np.where(dot3(Nt, Ng) < 0.0, -Nt, Nt)
 
     up, vp = tangent_frame(Nt)
     kern = _tensor_kernel() if n >= _NUMBA_MIN else None
@@ -407,7 +343,7 @@ def principal_curvature(V: FloatArray, F: IntArray, N: FloatArray | None = None,
         kern(np.ascontiguousarray(F), Vt, Nt, up, vp, wsum, E, Fm, G)
     else:
         wsum, E, Fm, G = _tensors_numpy(fc, Nt, up, vp, n)
-    inv = 1.0 / np.maximum(wsum, _TINY)
+    inv = 1.0 / np.maximum(wsum, TINY)
     E *= inv
     Fm *= inv
     G *= inv
@@ -423,19 +359,19 @@ def _tensors_numpy(fc: _Faces, Nt, up, vp, n):
     ``(wsum, E, F, G)``, each (n,)."""
     c0, c1, c2 = fc.cols
     n0, n1, n2 = Nt[:, c0], Nt[:, c1], Nt[:, c2]
-    fn = fc.fn_raw / np.maximum(fc.dbl_area, _TINY)
+    fn = fc.fn_raw / np.maximum(fc.dbl_area, TINY)
     # The face plane only serves as a frame: orient it with the vertex normals.
-    fn = np.where(_dot3(fn, n0 + n1 + n2) < 0.0, -fn, fn)
+    fn = np.where(dot3(fn, n0 + n1 + n2) < 0.0, -fn, fn)
 
     # Face frame (fu, fv, fn) and the least-squares second fundamental form [[a, b], [b, c]]
     # from dN = M dp along the three edges; the curvature tensor is -M.
     e0, e1, e2 = fc.e
-    fu = _unit3(e0)
-    fv = _cross3(fn, fu)
+    fu = unit3(e0)
+    fv = cross3(fn, fu)
     m00 = m01 = m11 = m12 = m22 = r0 = r1 = r2 = 0.0
     for e, dn in ((e0, n2 - n1), (e1, n0 - n2), (e2, n1 - n0)):  # three edges per face
-        x, y = _dot3(e, fu), _dot3(e, fv)
-        da, db = _dot3(dn, fu), _dot3(dn, fv)
+        x, y = dot3(e, fu), dot3(e, fv)
+        da, db = dot3(dn, fu), dot3(dn, fv)
         xx, xy, yy = x * x, x * y, y * y
         m00 = m00 + xx
         m01 = m01 + xy
@@ -457,8 +393,8 @@ def _tensors_numpy(fc: _Faces, Nt, up, vp, n):
     G = np.zeros(n)
     for j, cj in enumerate(fc.cols):  # three corners per face
         fur = _rotate3(fu, fn, Nt[:, cj])
-        cs = _dot3(up[:, cj], fur)
-        sn = _dot3(vp[:, cj], fur)
+        cs = dot3(up[:, cj], fur)
+        sn = dot3(vp[:, cj], fur)
         # up = (cs, -sn), vp = (sn, cs) in the rotated face frame.
         te = cs * (a * cs - b * sn) - sn * (b * cs - c * sn)
         tf = sn * (a * cs - b * sn) + cs * (b * cs - c * sn)
@@ -491,7 +427,7 @@ def _solve_sym3(m00, m01, m02, m11, m12, m22, r0, r1, r2):
     """Solve symmetric 3x3 systems by cofactors, elementwise over arrays."""
     n0, n1, n2, det = _cofactor_solve(m00, m01, m02, m11, m12, m22, r0, r1, r2)
     # Degenerate (zero-area) faces get a zero tensor; their corner weight is zero anyway.
-    scale = np.maximum(np.maximum(m00, m11), np.maximum(m22, _TINY)) ** 3
+    scale = np.maximum(np.maximum(m00, m11), np.maximum(m22, TINY)) ** 3
     ok = np.abs(det) > 1e-14 * scale
     inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
     return n0 * inv, n1 * inv, n2 * inv
@@ -511,7 +447,7 @@ def _smooth_tensors(F, up, vp, wsum, E, Fm, G, passes):
     A = sp.csr_matrix((np.ones(len(rows)), (rows, cols)), shape=(n, n))
     A.data[:] = 1.0  # duplicates were summed: back to plain adjacency
     A = A @ sp.diags(wsum)
-    A = sp.diags(1.0 / np.maximum(np.asarray(A.sum(axis=1)).ravel(), _TINY)) @ A
+    A = sp.diags(1.0 / np.maximum(np.asarray(A.sum(axis=1)).ravel(), TINY)) @ A
     for _ in range(passes):  # a few passes, not a loop over elements
         T = (E * up[:, None] * up[None, :]
              + Fm * (up[:, None] * vp[None, :] + vp[:, None] * up[None, :])
@@ -519,7 +455,7 @@ def _smooth_tensors(F, up, vp, wsum, E, Fm, G, passes):
         T = np.asarray(A @ T.T).T.reshape(3, 3, n)
         Tu = np.einsum("ijn,jn->in", T, up)
         Tv = np.einsum("ijn,jn->in", T, vp)
-        E, Fm, G = _dot3(up, Tu), 0.5 * (_dot3(up, Tv) + _dot3(vp, Tu)), _dot3(vp, Tv)
+        E, Fm, G = dot3(up, Tu), 0.5 * (dot3(up, Tv) + dot3(vp, Tu)), dot3(vp, Tv)
     return E, Fm, G
 
 
@@ -528,9 +464,9 @@ def _eigen(E, Fm, G, up, vp, Nt) -> Curvature:
     h = 0.5 * (E + G)
     d = np.hypot(0.5 * (E - G), Fm)
     th = 0.5 * np.arctan2(2.0 * Fm, E - G)
-    d1 = _unit3(np.cos(th) * up + np.sin(th) * vp)
-    d2 = _unit3(_cross3(Nt, d1))
-    d1 = _cross3(d2, Nt)  # exactly orthonormal to the normal
+    d1 = unit3(np.cos(th) * up + np.sin(th) * vp)
+    d2 = unit3(cross3(Nt, d1))
+    d1 = cross3(d2, Nt)  # exactly orthonormal to the normal
     return Curvature(k1=h + d, k2=h - d, d1=d1.T.copy(), d2=d2.T.copy(), normal=Nt.T.copy())
 
 
@@ -570,7 +506,7 @@ def _euler(k1, k2, d1, d2, nrm, t):
     a, b = _dot(t, d1), _dot(t, d2)
     q = a * a + b * b
     tn = np.abs(_dot(t, nrm))
-    bad = q <= 1e-24 * np.maximum(tn * tn, _TINY)
+    bad = q <= 1e-24 * np.maximum(tn * tn, TINY)
     q = np.where(bad, 1.0, q)
     return np.where(bad, np.nan, (k1 * a * a + k2 * b * b) / q)
 
@@ -839,7 +775,7 @@ def _borrow_py(F, Vt, N0, u0, v0, h, sol, ok, few, acc):  # pragma: no cover - n
             nx = N0[0, j] - gx * u0[0, j] - gy * v0[0, j]
             ny = N0[1, j] - gx * u0[1, j] - gy * v0[1, j]
             nz = N0[2, j] - gx * u0[2, j] - gy * v0[2, j]
-            ln = max(np.sqrt(nx * nx + ny * ny + nz * nz), _TINY)
+            ln = max(np.sqrt(nx * nx + ny * ny + nz * nz), TINY)
             acc[0, i] += nx / ln
             acc[1, i] += ny / ln
             acc[2, i] += nz / ln
@@ -878,14 +814,14 @@ def _tensor_py(F, Vt, Nt, up, vp, wsum, E, Fm, G):  # pragma: no cover - compile
         fz = -(e[2, 0] * e[1, 1] - e[2, 1] * e[1, 0])
         dbl = np.sqrt(fx * fx + fy * fy + fz * fz)
         degenerate = dbl <= 1e-12 * (l2[0] + l2[1] + l2[2])
-        s = max(dbl, _TINY)
+        s = max(dbl, TINY)
         fx, fy, fz = fx / s, fy / s, fz / s
         sx = nv[0, 0] + nv[1, 0] + nv[2, 0]
         sy = nv[0, 1] + nv[1, 1] + nv[2, 1]
         sz = nv[0, 2] + nv[1, 2] + nv[2, 2]
         if fx * sx + fy * sy + fz * sz < 0.0:
             fx, fy, fz = -fx, -fy, -fz
-        s = max(np.sqrt(l2[0]), _TINY)
+        s = max(np.sqrt(l2[0]), TINY)
         ux, uy, uz = e[0, 0] / s, e[0, 1] / s, e[0, 2] / s
         vx = fy * uz - fz * uy
         vy = fz * ux - fx * uz
@@ -915,7 +851,7 @@ def _tensor_py(F, Vt, Nt, up, vp, wsum, E, Fm, G):  # pragma: no cover - compile
             r1 += y * da + x * db
             r2 += y * db
         n0, n1, n2, det = _cofactor_jit(m00, m01, 0.0, m11, m01, m22, r0, r1, r2)
-        scale = max(max(m00, m11), max(m22, _TINY)) ** 3
+        scale = max(max(m00, m11), max(m22, TINY)) ** 3
         if degenerate or not abs(det) > 1e-14 * scale:
             qa = 0.0
             qb = 0.0

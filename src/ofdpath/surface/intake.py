@@ -43,6 +43,7 @@ import numpy as np
 
 from ofdpath._types import BoolArray, FloatArray, IntArray
 from ofdpath.errors import ConfigError, MeshError
+from ofdpath.geom import edge_loops, face_cross, vertex_normals
 from ofdpath.surface import graph
 from ofdpath.surface.read import read_file
 
@@ -113,8 +114,7 @@ class Mesh:
 
     @cached_property
     def _face_cross(self) -> FloatArray:
-        V, F = self.V, self.F
-        return np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+        return face_cross(self.V, self.F)
 
     @cached_property
     def face_areas(self) -> FloatArray:
@@ -130,7 +130,7 @@ class Mesh:
     @cached_property
     def vertex_normals(self) -> FloatArray:
         """(n, 3) float64 unit area-weighted vertex normals, toward +Z of the part."""
-        return _vertex_normals(self.V, self.F, self._face_cross)
+        return vertex_normals(self.V, self.F, cross=self._face_cross)
 
     @cached_property
     def _topology(self) -> "_Topology":
@@ -144,7 +144,7 @@ class Mesh:
     @cached_property
     def boundary_loops(self) -> list[IntArray]:
         """Boundary loops: int64 vertex arrays ordered along the loop, longest (mm) first."""
-        return _boundary_loops(self.V, self.F, self._topology)
+        return _boundary_loops(self.V, self._topology)
 
     @cached_property
     def boundary_vertex(self) -> BoolArray:
@@ -317,7 +317,7 @@ def _intake(V: FloatArray, F: IntArray, *, path: str, name: str, fmt: str, opts:
     V, F, welded = _weld(V, F)
     rec["welded"] = welded
     # c: the (unnormalised) face cross products, carried along with F so they are computed once.
-    c = _cross(V, F)
+    c = face_cross(V, F)
     keep = _nondegenerate(V, F, c)
     rec["dropped_degenerate"] = int((~keep).sum())
     if not keep.all():
@@ -422,15 +422,15 @@ def _intake(V: FloatArray, F: IntArray, *, path: str, name: str, fmt: str, opts:
     c = _rotate(c, R, factor * factor)
 
     # 6. Holes.
-    loops = _boundary_loops(V, F, topo)
+    loops = _boundary_loops(V, topo)
     rec["boundary_loops_in"] = len(loops)
     rec["holes_filled"] = 0
     if fill_holes and len(loops) > 1:
         V, F = _fill_loops(V, F, loops[1:])
         rec["holes_filled"] = len(loops) - 1
         topo = _Topology(F, len(V))
-        loops = _boundary_loops(V, F, topo)
-        c = _cross(V, F)
+        loops = _boundary_loops(V, topo)
+        c = face_cross(V, F)
 
     mesh = Mesh(np.ascontiguousarray(V, dtype=np.float64),
                 np.ascontiguousarray(F, dtype=np.int64), path, rec)
@@ -456,23 +456,6 @@ def _rotate(X: FloatArray, R: FloatArray, factor: float = 1.0) -> FloatArray:
     col = np.abs(R).argmax(axis=1)
     sign = R[np.arange(len(R)), col] * factor
     return X[:, col] * sign
-
-
-def _cross(V: FloatArray, F: IntArray) -> FloatArray:
-    return np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
-
-
-def _vertex_normals(V: FloatArray, F: IntArray, cross: FloatArray) -> FloatArray:
-    # The cross product is twice the area times the unit normal: area weighting for free.
-    n = np.zeros((len(V), 3))
-    for k in range(3):  # three coordinates, three corners: nine bincounts, no per-face loop
-        for j in range(3):
-            n[:, k] += np.bincount(F[:, j], cross[:, k], len(V))
-    norm = np.linalg.norm(n, axis=1)
-    bad = norm <= 1e-300
-    n[bad] = (0.0, 0.0, 1.0)
-    norm[bad] = 1.0
-    return n / norm[:, None]
 
 
 def _compact(V: FloatArray, F: IntArray) -> tuple[FloatArray, IntArray]:
@@ -680,40 +663,21 @@ def _components_and_winding(F: IntArray, topo: _Topology) -> tuple[IntArray, Boo
     return comp, flip, True
 
 
-def _boundary_loops(V: FloatArray, F: IntArray, topo: _Topology) -> list[IntArray]:
+def _boundary_loops(V: FloatArray, topo: _Topology) -> list[IntArray]:
     """Boundary loops ordered along the half-edges, longest (in mm) first."""
     h = topo.boundary_halfedges
-    if len(h) == 0:
+    loops = edge_loops(topo.start_v[h], topo.end_v[h])
+    if not loops:
         return []
-    a, b = topo.start_v[h], topo.end_v[h]
-    # Work on boundary vertices only; every one has exactly one outgoing boundary half-edge
-    # on a manifold surface.
-    verts, inv = np.unique(np.r_[a, b], return_inverse=True)
-    k = len(verts)
-    ia, ib = inv[: len(a)], inv[len(a):]
-    nxt = np.arange(k)
-    nxt[ia] = ib
-    n_loop, lab = graph.components(ia, ib, k)
-    # List ranking by pointer jumping: cut each cycle before its smallest vertex and count
-    # the steps to the cut.
-    start = np.full(n_loop, k, dtype=np.int64)
-    np.minimum.at(start, lab, np.arange(k))
-    prev = np.empty(k, dtype=np.int64)
-    prev[nxt] = np.arange(k)
-    nx = nxt.copy()
-    tail = prev[start]
-    nx[tail] = tail
-    d = (nx != np.arange(k)).astype(np.int64)
-    for _ in range(int(np.ceil(np.log2(max(k, 2)))) + 1):
-        d = d + d[nx]
-        nx = nx[nx]
-    order = np.lexsort((-d, lab))
-    seg = np.linalg.norm(V[verts[nxt]] - V[verts], axis=1)
-    length = np.bincount(lab, weights=seg, minlength=n_loop)
-    bounds = np.r_[0, np.cumsum(np.bincount(lab, minlength=n_loop))]
-    loops = [verts[order[bounds[i]:bounds[i + 1]]] for i in range(n_loop)]
+    # Each loop's length summed over its vertices in increasing index order.
+    cat = np.concatenate(loops)
+    nxt = np.concatenate([np.roll(lp, -1) for lp in loops])
+    lid = np.repeat(np.arange(len(loops)), [len(lp) for lp in loops])
+    by_vertex = np.argsort(cat)
+    seg = np.linalg.norm(V[nxt[by_vertex]] - V[cat[by_vertex]], axis=1)
+    length = np.bincount(lid[by_vertex], weights=seg, minlength=len(loops))
     rank = np.argsort(-length, kind="stable")
-    return [loops[i].astype(np.int64) for i in rank]
+    return [loops[i] for i in rank]
 
 
 def _fill_loops(V: FloatArray, F: IntArray, loops: list[IntArray]) -> tuple[FloatArray, IntArray]:

@@ -16,7 +16,7 @@ import numpy as np
 from ofdpath import _jit
 from ofdpath._types import BoolArray, FloatArray, IntArray
 from ofdpath.errors import ConfigError, MeshError
-from ofdpath.geom import boundary_loops_from_faces, vertex_normals
+from ofdpath.geom import boundary_loops, vertex_normals
 
 
 class SurfaceMap:
@@ -304,7 +304,7 @@ class SurfaceMap:
         """
         if self._loops_given is not None:
             return self._loops_given
-        loops = boundary_loops_from_faces(self.F, len(self.V))
+        loops = boundary_loops(self.F, len(self.V))
         area = [abs(polygon_area(self.UV[lp])) for lp in loops]  # one entry per loop
         return [loops[i] for i in np.argsort(area)[::-1]]
 
