@@ -3,9 +3,10 @@
 The mesh intake groups millions of keys (welding a triangle soup, finding duplicate faces and
 shared edges) and labels connected components of half-edge and face graphs. Sorting and
 ``scipy.sparse.csgraph`` do both, but at a million triangles the sorts and the sparse-matrix
-round trips were most of the intake time. From ``NUMBA_MIN`` elements the same results come
-from one hash-table pass (grouping) and a union-find pass (components), compiled with numba;
-below it, and without numba, the numpy/scipy path runs. Both paths return identical arrays.
+round trips were most of the intake time. From ``_jit.NUMBA_MIN`` elements the same results
+come from one hash-table pass (grouping) and a union-find pass (components), compiled with
+numba; below it, and without numba, the numpy/scipy path runs. Both paths return identical
+arrays (tests/test_graph.py).
 """
 
 from __future__ import annotations
@@ -14,8 +15,6 @@ import numpy as np
 
 from ofdpath import _jit
 from ofdpath._types import IntArray
-
-NUMBA_MIN = _jit.NUMBA_MIN
 
 
 def group(key: IntArray) -> tuple[IntArray, IntArray]:
@@ -34,7 +33,7 @@ def group(key: IntArray) -> tuple[IntArray, IntArray]:
     key = np.ascontiguousarray(key, dtype=np.int64).ravel()
     if len(key) == 0:
         return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
-    kern = _kernels() if len(key) >= NUMBA_MIN else None
+    kern = _kernels() if len(key) >= _jit.NUMBA_MIN else None
     if kern is not None:
         return kern[0](key)
     _, first, inverse = np.unique(key, return_index=True, return_inverse=True)
@@ -62,7 +61,7 @@ def components(u: IntArray, v: IntArray, n: int) -> tuple[int, IntArray]:
     v = np.ascontiguousarray(v, dtype=np.int64).ravel()
     if n == 0:
         return 0, np.zeros(0, dtype=np.int64)
-    kern = _kernels() if max(n, len(u)) >= NUMBA_MIN else None
+    kern = _kernels() if max(n, len(u)) >= _jit.NUMBA_MIN else None
     if kern is not None:
         lab = np.empty(n, dtype=np.int64)
         count = kern[1](u, v, n, lab)
