@@ -13,7 +13,12 @@ from __future__ import annotations
 import argparse
 import time
 
+import igl
 import numpy as np
+
+from ofdpath.surface.builtin import height_field, sphere_cap
+from ofdpath.surface.curvature import principal_curvature
+from ofdpath.surface.intake import from_arrays
 
 
 def _timed(fn):
@@ -23,32 +28,23 @@ def _timed(fn):
 
 
 def grid(n_tri: int):
-    from ofdpath.surface.builtin import height_field
-
     n = int(round(np.sqrt(n_tri / 2))) + 1
     return height_field(lambda x, y: 3 * np.sin(x / 9) * np.cos(y / 13) + 0.002 * (x - 50) ** 2,
                         (0, 100), (0, 100), n, n)
 
 
 def ours(V, F):
-    from ofdpath.surface.curvature import principal_curvature
-
     c = principal_curvature(V, F)
     return c.k1, c.k2
 
 
 def libigl(V, F, radius: int = 5):
-    import igl
-
     _, _, pv1, pv2, _ = igl.principal_curvature(V, np.asarray(F, np.int64), radius)
     # libigl's sign follows its own normal; compare magnitudes on the sphere.
     return np.maximum(pv1, pv2), np.minimum(pv1, pv2)
 
 
 def sphere_errors(fn) -> tuple[float, float]:
-    from ofdpath.surface.intake import from_arrays
-    from ofdpath.surface.builtin import sphere_cap
-
     V, F = sphere_cap(radius=20.0, n_rings=60)
     m = from_arrays(V, F, name="cap")
     k1, k2 = fn(m.V, m.F)

@@ -12,7 +12,7 @@ import time
 import numpy as np
 
 from ofdpath.commands.detect_bench import format_table, run_bench
-from ofdpath.field.moments import detect, detection_map, synthetic_field
+from ofdpath.field.moments import detect, detection_map, kernels_hat, synthetic_field
 
 
 def _best_of(fn, repeat):
@@ -45,8 +45,7 @@ def main() -> None:
     print(_load())
     best, med, cpu = _best_of(lambda: detection_map(vx, vy, m), 5)
     # first call at a new size includes the kernel FFTs
-    from ofdpath.field.moments import _kernels_hat
-    _kernels_hat.cache_clear()
+    kernels_hat.cache_clear()
     t0 = time.perf_counter()
     detection_map(vx, vy, m)
     cold = time.perf_counter() - t0
@@ -55,7 +54,7 @@ def main() -> None:
           "   (target <= 1000 ms)")
 
     vx, vy, m = synthetic_field("shear", 256, sigma=0.3, rng=2, alpha_deg=30)
-    _kernels_hat.cache_clear()
+    kernels_hat.cache_clear()
     t0 = time.perf_counter()
     detect(vx, vy, m)
     cold = time.perf_counter() - t0

@@ -17,8 +17,11 @@ import argparse
 import resource
 import time
 
+import igl
 import numpy as np
+import scipy.sparse as sp
 import scipy.sparse.linalg as spla
+from cholespy import CholeskySolverD, MatrixType
 
 from ofdpath.geom import boundary_loops
 from ofdpath.surface import cholesky
@@ -52,15 +55,10 @@ def cap_mesh(n_tri: int):
 
 
 def _tiny():
-    import scipy.sparse as sp
-
     return sp.csr_matrix(np.eye(3) * 2.0), np.zeros((3, 3))
 
 
 def solver_table(sizes):
-    import igl
-    from cholespy import CholeskySolverD, MatrixType
-
     print("Table 1: interior solve L_II X = B, 2 right-hand sides; wall / CPU seconds")
     print("(a shared machine: CPU time is the steadier figure)")
     print(f"{'mesh':>5} {'triangles':>10} {'unknowns':>9} | {'laplacian':>11} | "

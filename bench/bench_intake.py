@@ -8,8 +8,8 @@ times, each stage:
 - intake     weld, clean, manifold/component/winding checks, orientation, boundary loops,
              vertex normals
 - curvature  ``curvature.principal_curvature``
-- flatten    ``flatten.harmonic`` (cotangent weights, boundary on the circle)
-- locate     ``flatten.SurfaceMap`` build + ``to_3d`` of 1M random UV points in the disk
+- flatten    ``harmonic.harmonic`` (cotangent weights, boundary on the circle)
+- locate     ``locate.SurfaceMap`` build + ``to_3d`` of 1M random UV points in the disk
 
 Peak memory is the process's ``ru_maxrss`` (the whole process, Python included), read after
 the flattening and at the end. Target (issue 2): 1M triangles through read + intake +
@@ -24,13 +24,25 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
+import resource
 import subprocess
 import sys
 import tempfile
 import time
+from pathlib import Path
+
+import numpy as np
+
+from ofdpath.surface import builtin as surfaces
+from ofdpath.surface.curvature import principal_curvature
+from ofdpath.surface.harmonic import harmonic
+from ofdpath.surface.intake import Mesh, from_arrays
+from ofdpath.surface.locate import SurfaceMap
+from ofdpath.surface.read import read_file, write_stl
 
 
 def _grid_for(triangles: int) -> int:
@@ -39,12 +51,6 @@ def _grid_for(triangles: int) -> int:
 
 
 def _generate(path: str, n: int) -> None:
-    import numpy as np
-
-    from ofdpath.surface import builtin as surfaces
-    from ofdpath.surface.intake import Mesh
-    from ofdpath.surface.read import write_stl
-
     def z(x, y):
         return 5.0 * np.sin(x / 15.0) * np.cos(y / 20.0) + 0.002 * x * y
 
@@ -53,8 +59,6 @@ def _generate(path: str, n: int) -> None:
 
 
 def _rss_mb() -> float:
-    import resource
-
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # KiB on Linux
 
 
@@ -65,8 +69,6 @@ class _Clock:
         self.out = out
 
     def __call__(self, name: str):
-        import contextlib
-
         @contextlib.contextmanager
         def stage():
             w, c = time.perf_counter(), time.process_time()
@@ -78,15 +80,6 @@ class _Clock:
 
 
 def _run(path: str, points: int) -> dict:
-    from pathlib import Path
-
-    import numpy as np
-
-    import scipy.sparse.csgraph  # noqa: F401  (one-time import, not a cost of any stage)
-
-    from ofdpath.surface.intake import from_arrays
-    from ofdpath.surface.read import read_file
-
     out: dict = {}
     clock = _Clock(out)
     name = os.path.basename(path)
@@ -98,35 +91,23 @@ def _run(path: str, points: int) -> dict:
         N = m.vertex_normals
     del V, F
     out.update(vertices=len(m.V), faces=len(m.F))
-    try:
-        from ofdpath.surface.curvature import principal_curvature
-    except ImportError:
-        principal_curvature = None
-    try:
-        from ofdpath.surface.harmonic import harmonic
-        from ofdpath.surface.locate import SurfaceMap
-    except ImportError:
-        harmonic = SurfaceMap = None
-    if principal_curvature is not None:
-        with clock("curvature"):
-            c = principal_curvature(m.V, m.F, N)
-        del c
-    if harmonic is not None:
-        with clock("flatten"):
-            fl = harmonic(m.V, m.F, loops[0], boundary="circle")
-        out["flipped"] = int(fl.flipped)
-        out["solver"] = getattr(fl, "solver", "")
+    with clock("curvature"):
+        c = principal_curvature(m.V, m.F, N)
+    del c
+    with clock("flatten"):
+        fl = harmonic(m.V, m.F, loops[0], boundary="circle")
+    out["flipped"] = int(fl.flipped)
+    out["solver"] = fl.solver
     out["rss_pipeline_mb"] = _rss_mb()
-    if SurfaceMap is not None and harmonic is not None:
-        rng = np.random.default_rng(1)
-        r = 0.99 * np.sqrt(rng.random(points))
-        a = 2 * np.pi * rng.random(points)
-        uv = np.column_stack([r * np.cos(a), r * np.sin(a)])
-        with clock("map_build"):
-            smap = SurfaceMap(m.V, m.F, fl.uv, N, loops=loops)
-        with clock("locate"):
-            P, face, bary, inside = smap.to_3d(uv)
-        out["inside"] = float(inside.mean())
+    rng = np.random.default_rng(1)
+    r = 0.99 * np.sqrt(rng.random(points))
+    a = 2 * np.pi * rng.random(points)
+    uv = np.column_stack([r * np.cos(a), r * np.sin(a)])
+    with clock("map_build"):
+        smap = SurfaceMap(m.V, m.F, fl.uv, N, loops=loops)
+    with clock("locate"):
+        P, face, bary, inside = smap.to_3d(uv)
+    out["inside"] = float(inside.mean())
     out["rss_peak_mb"] = _rss_mb()
     return out
 

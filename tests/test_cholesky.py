@@ -13,6 +13,7 @@ from ofdpath.geom import boundary_loops
 from ofdpath.surface import cholesky
 from ofdpath.surface.builtin import grid_faces, sphere_cap
 from ofdpath.surface.harmonic import boundary_positions, harmonic
+from ofdpath.surface.intake import load_mesh
 from ofdpath.surface.laplacian import cotan_laplacian, dirichlet_system
 
 
@@ -119,8 +120,6 @@ if not DATA.exists():
                                   "nefertiti.off"])
 def test_every_shared_disk_flattens_alike_with_both_solvers(name):
     """Holes (beetle), irregular scans (19.stl, nefertiti): the multifrontal map is libigl's."""
-    from ofdpath.surface.intake import load_mesh
-
     path = DATA / name
     if not path.exists():
         pytest.skip("shared data not present")

@@ -9,10 +9,11 @@ import pytest
 from hypothesis import given, settings, strategies as st
 from scipy.spatial import Delaunay
 
+from ofdpath import _jit
 from ofdpath.errors import MeshError
 from ofdpath.geom import vertex_normals
 from ofdpath.surface import curvature
-from ofdpath.surface.builtin import cylinder_patch, height_field, plane, sphere_cap
+from ofdpath.surface.builtin import cylinder_patch, grid_faces, height_field, plane, sphere_cap
 from ofdpath.surface.curvature import (Curvature, fitted_normals, interpolate, normal_curvature,
                                        principal_curvature, shape_tensor)
 
@@ -426,12 +427,9 @@ def test_docstring_examples():
 
 
 def test_compiled_fit_equals_numpy_fit(monkeypatch):
-    """The compiled quadric fits (used from _NUMBA_MIN vertices) give the numpy path's result:
+    """The compiled quadric fits (used from _jit.NUMBA_MIN vertices) give the numpy path's result:
     a jittered wavy grid, so both the fitted and the borrowed normals (valence-4 vertices)
     are exercised."""
-    import ofdpath.surface.curvature as C
-    from ofdpath.surface.builtin import grid_faces
-
     rng = np.random.default_rng(3)
     n = 90
     x = np.linspace(0, 60, n)
@@ -445,10 +443,10 @@ def test_compiled_fit_equals_numpy_fit(monkeypatch):
     P = V[F]
     cosines = np.einsum("mij,mij->mi", np.roll(P, -1, 1) - P, np.roll(P, -2, 1) - P)
     assert (cosines < 0).any()   # obtuse corners: the Voronoi areas' other branch
-    monkeypatch.setattr(C, "_NUMBA_MIN", 10**12)
-    a = C.principal_curvature(V, F)
-    monkeypatch.setattr(C, "_NUMBA_MIN", 1)
-    b = C.principal_curvature(V, F)
+    monkeypatch.setattr(_jit, "NUMBA_MIN", 10**12)
+    a = curvature.principal_curvature(V, F)
+    monkeypatch.setattr(_jit, "NUMBA_MIN", 1)
+    b = curvature.principal_curvature(V, F)
     for k in ("k1", "k2", "normal", "d1", "d2"):
         da, db = getattr(a, k), getattr(b, k)
         if k in ("d1", "d2"):   # a direction's sign is arbitrary

@@ -7,12 +7,19 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
+from ofdpath.cli import main
 from ofdpath.config import ToolConfig
 from ofdpath.errors import ConfigError
-from ofdpath.field.raster import (OrientationField, doubled_angle, grid_for, push_corners, rasterise,
-                           save)
-from ofdpath.surface.locate import SurfaceMap
+from ofdpath.field.fieldfile import load_field
+from ofdpath.field.ofd import optimal_feed
+from ofdpath.field.raster import (OrientationField, doubled_angle, grid_for, push_corners,
+                                  rasterise, save)
 from ofdpath.surface.builtin import cylinder_patch, plane
+from ofdpath.surface.curvature import principal_curvature
+from ofdpath.surface.harmonic import harmonic
+from ofdpath.surface.intake import from_arrays
+from ofdpath.surface.locate import SurfaceMap
+from ofdpath.surface.read import write_stl
 
 
 
@@ -128,11 +135,6 @@ def test_push_corners_agrees_with_push_to_uv():
 
 
 def _cylinder_field(size=64):
-    from ofdpath.surface.curvature import principal_curvature
-    from ofdpath.surface.harmonic import harmonic
-    from ofdpath.surface.intake import from_arrays
-    from ofdpath.field.ofd import optimal_feed
-
     mesh = from_arrays(*cylinder_patch(radius=10.0, axis="x", n_around=31, n_along=41))
     curv = principal_curvature(mesh.V, mesh.F, mesh.vertex_normals)
     feed = optimal_feed(curv, tool=ToolConfig())
@@ -142,8 +144,6 @@ def _cylinder_field(size=64):
 
 
 def test_cylinder_field_is_coherent_and_saves(tmp_path):
-    from ofdpath.field.fieldfile import load_field
-
     mesh, smap, of = _cylinder_field()
     # Around a convex bar the feed is one family: strongly coherent away from the rim.
     z = of.doubled()[of.mask & (of.weight > 0)]
@@ -167,10 +167,6 @@ def test_cylinder_field_is_coherent_and_saves(tmp_path):
 
 
 def test_field_command(tmp_path):
-    from ofdpath.cli import main
-    from ofdpath.surface.intake import from_arrays
-    from ofdpath.surface.read import write_stl
-
     stl = tmp_path / "bar.stl"
     write_stl(from_arrays(*cylinder_patch(radius=10.0, axis="x", n_around=21, n_along=31)), stl)
     out = tmp_path / "field.npz"

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import trimesh
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -30,7 +31,7 @@ DISKS = ["nefertiti.off", "camelhead.off", "inspired_mesh.obj", "19.stl"]
 
 
 def loops_by_walking(F: np.ndarray) -> list[np.ndarray]:
-    """Boundary loops by walking successor edges one at a time (independent of flatten.py)."""
+    """Boundary loops by walking successor edges one at a time (independent of geom.py)."""
     edges = {}
     for tri in F.tolist():
         for a, b in ((tri[0], tri[1]), (tri[1], tri[2]), (tri[2], tri[0])):
@@ -56,8 +57,6 @@ def _loop_length(V, lp):
 @lru_cache(maxsize=None)
 def load_disk(name: str):
     """(V, F, outer loop) of a data mesh: trimesh with an exact weld, loop found by walking."""
-    import trimesh
-
     tm = trimesh.load(DATA / name, process=False, force="mesh")
     tm.merge_vertices(merge_tex=True, merge_norm=True)
     V = np.asarray(tm.vertices, dtype=np.float64)

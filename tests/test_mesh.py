@@ -2,15 +2,19 @@
 
 from __future__ import annotations
 
+import doctest
 import struct
 from pathlib import Path
 
 import numpy as np
 import pytest
+import trimesh
 from hypothesis import given, settings, strategies as st
 
-from ofdpath.surface import builtin as surfaces
+import ofdpath.cli as cli
+import ofdpath.surface.intake
 from ofdpath.errors import ConfigError, MeshError
+from ofdpath.surface import builtin as surfaces
 from ofdpath.surface.inspect import inspect_report
 from ofdpath.surface.intake import Mesh, from_arrays, load_mesh, place_on_table
 from ofdpath.surface.read import write_stl
@@ -108,8 +112,6 @@ def test_nefertiti_odd_whitespace():
 
 @needs_data
 def test_inspired_mesh_flipped_toward_tool():
-    import trimesh
-
     raw = trimesh.load(DATA / "inspired_mesh.obj", process=False, force="mesh")
     m = load_mesh(DATA / "inspired_mesh.obj")
     assert m.intake["flipped_to_tool"]
@@ -181,8 +183,6 @@ def test_missing_file(tmp_path):
 
 def test_closed_stdout_ends_quietly(monkeypatch, capsys):
     """`ofdpath ... | head`: a reader that goes away is not an internal error."""
-    import ofdpath.cli as cli
-
     class Gone:
         def write(self, s):
             raise BrokenPipeError(32, "Broken pipe")
@@ -221,8 +221,6 @@ def test_binary_and_ascii_stl_round_trip(tmp_path):
 
 
 def test_ply_and_obj_quads(tmp_path):
-    import trimesh
-
     V, F = _wave(9, 7)
     p = tmp_path / "w.ply"
     trimesh.Trimesh(V, F, process=False).export(p)
@@ -508,8 +506,4 @@ def test_inspect_report_keys():
 
 
 def test_doctests():
-    import doctest
-
-    import ofdpath.surface.intake
-
     assert doctest.testmod(ofdpath.surface.intake).failed == 0

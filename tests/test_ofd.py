@@ -11,7 +11,11 @@ from hypothesis import strategies as st
 
 from ofdpath.config import ToolConfig
 from ofdpath.errors import ConfigError
-from ofdpath.field.ofd import FeedField, optimal_feed, strip_width, tool_fits
+from ofdpath.field.ofd import (FeedField, KinematicModel, kinematic_feed, optimal_feed,
+                               strip_width, tool_fits)
+from ofdpath.machine.kinematics import load_machine
+from ofdpath.surface.builtin import cylinder_patch
+from ofdpath.surface.curvature import principal_curvature
 
 TOOL = ToolConfig(radius_mm=2.0, scallop_mm=0.1, feed_mm_s=35.0)
 
@@ -19,7 +23,6 @@ TOOL = ToolConfig(radius_mm=2.0, scallop_mm=0.1, feed_mm_s=35.0)
 @dataclass(frozen=True)
 class Curv:
     """Curvature-like input built analytically."""
-
     k1: np.ndarray
     k2: np.ndarray
     d1: np.ndarray
@@ -172,9 +175,6 @@ def test_more_directions_same_answer():
 
 @pytest.mark.parametrize("concave", [False, True])
 def test_meshed_cylinder_with_estimated_curvature(concave):
-    from ofdpath.surface.curvature import principal_curvature
-    from ofdpath.surface.builtin import cylinder_patch
-
     V, F = cylinder_patch(radius=10.0, concave=concave, axis="x")
     curv = principal_curvature(V, F)
     ff = optimal_feed(curv, tool=TOOL)
@@ -191,8 +191,6 @@ def test_meshed_cylinder_with_estimated_curvature(concave):
 
 
 def _machine_toml(tmp_path, rotary_deg_s: float):
-    from ofdpath.machine.kinematics import load_machine
-
     p = tmp_path / f"m{rotary_deg_s:g}.toml"
     p.write_text(
         'name = "test-trt"\nkind = "xyzac-trt"\n'
@@ -231,12 +229,11 @@ def test_kinematic_needs_points():
 
 def test_kinematic_linear_model_matches_direct_steps(tmp_path):
     pytest.importorskip("ofdpath.machine.timing")
-    from ofdpath.field.ofd import _KinematicModel, kinematic_feed
 
     machine = _machine_toml(tmp_path, 20.0)
     pts, curv, _, _ = cylinder_x(10.0, concave=False, n=8)
     pts = pts - [0.0, 0.0, pts[:, 2].min()] + [3.0, -2.0, 0.0]
-    model = _KinematicModel(pts, curv.normal, curv.d1, curv.d2, curv.k1, curv.k2, tool=TOOL,
+    model = KinematicModel(pts, curv.normal, curv.d1, curv.d2, curv.k1, curv.k2, tool=TOOL,
                             machine=machine, step_mm=1e-3)
     assert model.safe.all()
     phi = np.linspace(0, np.pi, 36, endpoint=False)

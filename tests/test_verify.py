@@ -8,20 +8,17 @@ import math
 import numpy as np
 import pytest
 
+from ofdpath.check.verify import (VerifyResult, ball_centres, boundary_distance, reachable_samples,
+                                  residual_heights, subdivide_moves, surface_samples,
+                                  verify_moves, verify_program, wall_thickness)
+from ofdpath.cli import main
 from ofdpath.config import ToolConfig
-from ofdpath.machine.kinematics import load_machine
-from ofdpath.surface.builtin import cylinder_patch, height_field, plane
-from ofdpath.check.verify import (
-    VerifyResult,
-    boundary_distance,
-    reachable_samples,
-    residual_heights,
-    surface_samples,
-    verify_moves,
-    _aabb,
-    _centres,
-    _subdivide,
-)
+from ofdpath.machine.gcode import read_program, write_program
+from ofdpath.machine.kinematics import load_machine, machine_coords, tool_axis
+from ofdpath.surface.builtin import cylinder_patch, height_field, plane, sphere_cap
+from ofdpath.surface.intake import from_arrays
+from ofdpath.surface.proximity import MeshDistance
+from ofdpath.surface.read import write_stl
 
 R = 2.0
 H = 0.1
@@ -133,8 +130,6 @@ def test_tilted_axis_gives_the_same_scallop(flat, machine):
 
 def test_tilted_axis_on_a_bc_table_machine(flat):
     """The same check on the B-C table machine, joints built with its own coordinates."""
-    from ofdpath.machine.kinematics import machine_coords, tool_axis
-
     bc = load_machine("xyzbc-trt")
     V, F, N = flat
     J, rapid, _ = zigzag(1.2, step=0.5)
@@ -151,12 +146,9 @@ def test_tilted_axis_on_a_bc_table_machine(flat):
 
 
 def test_convex_cap_is_reachable_everywhere():
-    from ofdpath.surface.intake import from_arrays
-    from ofdpath.surface.builtin import sphere_cap
-
     mesh = from_arrays(*sphere_cap(radius=15.0, half_angle_deg=50.0), name="cap")
     P, Nrm, _ = surface_samples(mesh.V, mesh.F, mesh.vertex_normals, 5000)
-    assert reachable_samples(_aabb(mesh.V, mesh.F), P, Nrm, radius_mm=R, scallop_mm=H).all()
+    assert reachable_samples(MeshDistance(mesh.V, mesh.F), P, Nrm, radius_mm=R, scallop_mm=H).all()
 
 
 # --------------------------------------------------------------------------- reach
@@ -165,27 +157,25 @@ def test_convex_cap_is_reachable_everywhere():
 def test_concave_cylinder_tighter_than_the_ball_is_unreachable(machine):
     V, F = cylinder_patch(radius=1.5, length=20.0, half_angle_deg=70.0, n_around=41,
                           n_along=41, concave=True)
-    from ofdpath.surface.intake import from_arrays
 
     mesh = from_arrays(V, F, name="groove")
     P, Nrm, _ = surface_samples(mesh.V, mesh.F, mesh.vertex_normals, 5000)
-    ok = reachable_samples(_aabb(mesh.V, mesh.F), P, Nrm, radius_mm=R, scallop_mm=H)
+    ok = reachable_samples(MeshDistance(mesh.V, mesh.F), P, Nrm, radius_mm=R, scallop_mm=H)
     assert ok.mean() < 0.05
     # The same pipe with a radius larger than the ball is reachable.
     V2, F2 = cylinder_patch(radius=6.0, length=20.0, half_angle_deg=40.0, concave=True)
     mesh2 = from_arrays(V2, F2, name="pipe")
     P2, N2, _ = surface_samples(mesh2.V, mesh2.F, mesh2.vertex_normals, 5000)
-    assert reachable_samples(_aabb(mesh2.V, mesh2.F), P2, N2, radius_mm=R, scallop_mm=H).all()
+    assert reachable_samples(MeshDistance(mesh2.V, mesh2.F), P2, N2, radius_mm=R, scallop_mm=H).all()
 
 
 def test_narrow_groove_is_unreachable():
     V, F = height_field(lambda x, y: -3.0 * np.exp(-(x / 0.5) ** 2), (-10, 10), (-10, 10),
                         161, 41)
-    from ofdpath.surface.intake import from_arrays
 
     mesh = from_arrays(V, F, name="groove")
     P, Nrm, _ = surface_samples(mesh.V, mesh.F, mesh.vertex_normals, 20000)
-    ok = reachable_samples(_aabb(mesh.V, mesh.F), P, Nrm, radius_mm=R, scallop_mm=H)
+    ok = reachable_samples(MeshDistance(mesh.V, mesh.F), P, Nrm, radius_mm=R, scallop_mm=H)
     bottom = np.abs(P[:, 0]) < 0.3
     flat = np.abs(P[:, 0]) > 5.0
     assert not ok[bottom].any()
@@ -305,11 +295,11 @@ def test_subdivision_follows_the_joint_space_path(machine):
     j0 = np.array([[10.0, -20.0, 30.0, 0.0, 0.0], [5.0, 5.0, 5.0, 10.0, -40.0]])
     j1 = np.array([[12.0, -18.0, 29.0, 35.0, 90.0], [5.0, 5.0, 5.0, 12.0, -38.0]])
     tol = 0.002
-    move, J = _subdivide(machine, j0, j1, radius_mm=R, tol_mm=tol, max_piece_mm=0.5)
-    c, _ = _centres(machine, J, R)
+    move, J = subdivide_moves(machine, j0, j1, radius_mm=R, tol_mm=tol, max_piece_mm=0.5)
+    c, _ = ball_centres(machine, J, R)
     same = move[1:] == move[:-1]
     mid_j = 0.5 * (J[:-1] + J[1:])[same]
-    mid_c, _ = _centres(machine, mid_j, R)
+    mid_c, _ = ball_centres(machine, mid_j, R)
     chord = 0.5 * (c[:-1] + c[1:])[same]
     assert np.linalg.norm(mid_c - chord, axis=1).max() <= tol
     assert np.linalg.norm(c[1:] - c[:-1], axis=1)[same].max() <= 0.5 + 1e-9
@@ -333,8 +323,6 @@ def test_json_has_exactly_the_spec_keys(flat, machine):
 
 def flat_program(machine, s: float = 1.0, dz: float = 0.0):
     """A G-code zigzag over the 20 x 20 plane written by gcode.write_program."""
-    from ofdpath.machine.gcode import write_program
-
     J, _, ys = zigzag(s, z=dz)
     link = np.zeros(len(J), np.int8)
     link[0] = 2
@@ -343,10 +331,6 @@ def flat_program(machine, s: float = 1.0, dz: float = 0.0):
 
 
 def test_end_to_end_through_gcode(flat, machine):
-    from ofdpath.machine.gcode import read_program
-    from ofdpath.surface.intake import from_arrays
-    from ofdpath.check.verify import verify_program
-
     V, F, _ = flat
     mesh = from_arrays(V, F, name="plane")
     text, _ = flat_program(machine, 1.2)
@@ -360,17 +344,12 @@ def test_end_to_end_through_gcode(flat, machine):
 
 
 def _stl(tmp_path, V, F):
-    from ofdpath.surface.intake import from_arrays
-    from ofdpath.surface.read import write_stl
-
     path = tmp_path / "surface.stl"
     write_stl(from_arrays(V, F, name="plane"), path)
     return path
 
 
 def test_cli_writes_json_and_png(tmp_path, flat, machine, capsys):
-    from ofdpath.cli import main
-
     V, F, _ = flat
     stl = _stl(tmp_path, V, F)
     text, _ = flat_program(machine, 1.2, dz=-0.05)
@@ -388,8 +367,6 @@ def test_cli_writes_json_and_png(tmp_path, flat, machine, capsys):
 
 
 def test_cli_bad_input_exits_2_with_one_line(tmp_path, flat, capsys):
-    from ofdpath.cli import main
-
     V, F, _ = flat
     stl = _stl(tmp_path, V, F)
     assert main(["verify", str(stl), str(tmp_path / "missing.nc")]) == 2
@@ -445,6 +422,5 @@ def test_ball_behind_a_thin_wall_is_no_gouge(machine):
     assert deep.max_gouge_mm == pytest.approx(0.05, abs=0.005)
     bottom = deep.counted & (deep.points[:, 2] < -0.3)
     assert np.all(~np.isfinite(deep.residual[bottom]) | (deep.residual[bottom] >= -1e-9))
-    from ofdpath.check.verify import wall_thickness
     t = wall_thickness(V, F, deep.points[:50], deep.normals[:50], upper_mm=2.0)
     assert np.allclose(t, 0.6, atol=1e-6)

@@ -33,6 +33,9 @@ from ofdpath import _jit
 from ofdpath._types import BoolArray, FloatArray, IntArray
 from ofdpath.errors import ConfigError, ProgramError
 from ofdpath.geom import boundary_edges, face_cross
+from ofdpath.machine.gcode import read_program
+from ofdpath.machine.kinematics import fk
+from ofdpath.surface.proximity import MeshDistance, ray_mesh
 
 #: Default relative slack of the reachability test (distance >= r (1 - eps)).
 REACH_EPS = 1e-3
@@ -169,6 +172,8 @@ def boundary_distance(V: FloatArray, F: IntArray, P: FloatArray, *, upper_mm: fl
     -------
     (m,) float mm; ``upper_mm`` for points farther (or for a closed mesh).
     """
+    # scipy.spatial costs 1.1 s of import (python -X importtime, after numpy and scipy.sparse),
+    # and the planner imports this module for its quality bars whether it verifies or not.
     from scipy.spatial import cKDTree
 
     out = np.full(len(P), float(upper_mm))
@@ -195,12 +200,6 @@ def boundary_distance(V: FloatArray, F: IntArray, P: FloatArray, *, upper_mm: fl
     return out
 
 
-def _aabb(V: FloatArray, F: IntArray):
-    from ofdpath.surface.proximity import MeshDistance
-
-    return MeshDistance(V, F)
-
-
 def _mesh_distance(tree_pack, Q: FloatArray) -> FloatArray:
     """Exact closest-point distance (mm) from points ``Q (m, 3)`` to the mesh."""
     return tree_pack.distance(Q)
@@ -216,8 +215,8 @@ def reachable_samples(tree_pack, P: FloatArray, normals: FloatArray, *, radius_m
 # --------------------------------------------------------------------------- cutter motion
 
 
-def _subdivide(machine, j0: FloatArray, j1: FloatArray, *, radius_mm: float, tol_mm: float,
-               max_piece_mm: float, max_sub: int = 20000) -> tuple[IntArray, FloatArray]:
+def subdivide_moves(machine, j0: FloatArray, j1: FloatArray, *, radius_mm: float, tol_mm: float,
+                    max_piece_mm: float, max_sub: int = 20000) -> tuple[IntArray, FloatArray]:
     """Joint-space sub-points of the moves ``j0 -> j1`` (linear in every joint).
 
     The number of steps of a move bounds the chord error of the ball-centre path in part
@@ -250,9 +249,8 @@ def _subdivide(machine, j0: FloatArray, j1: FloatArray, *, radius_mm: float, tol
     return move, J
 
 
-def _centres(machine, J: FloatArray, radius_mm: float) -> tuple[FloatArray, FloatArray]:
-    from ofdpath.machine.kinematics import fk
-
+def ball_centres(machine, J: FloatArray, radius_mm: float) -> tuple[FloatArray, FloatArray]:
+    """Ball centres and unit tool axes, each (q, 3) in part coordinates (mm), of joints ``J (q, 5)``."""
     tip, axis = fk(machine, J)
     tip = np.asarray(tip, float)
     axis = np.asarray(axis, float)
@@ -431,8 +429,6 @@ def wall_thickness(V: FloatArray, F: IntArray, P: FloatArray, normals: FloatArra
                    upper_mm: float) -> FloatArray:
     """Thickness of the part below each sample: the distance along ``-n`` to the next
     crossing of the surface (the far side of a thin wall or sheet), at most ``upper_mm``."""
-    from ofdpath.surface.proximity import ray_mesh
-
     mesh = ray_mesh(V, F)
     out = np.full(len(P), float(upper_mm))
     if len(P) == 0:
@@ -541,7 +537,7 @@ def verify_moves(V: FloatArray, F: IntArray, N: FloatArray, joints: FloatArray,
     P, Nrm, face = surface_samples(V, F, N, samples, seed=seed)
     counted = boundary_distance(V, F, P, upper_mm=r, face=face) >= r
     t0 = lap("samples", t0)
-    tree = _aabb(V, F)
+    tree = MeshDistance(V, F)
     reachable = reachable_samples(tree, P, Nrm, radius_mm=r, scallop_mm=h)
     t0 = lap("reachability", t0)
 
@@ -552,9 +548,9 @@ def verify_moves(V: FloatArray, F: IntArray, N: FloatArray, joints: FloatArray,
     B = np.zeros((0, 3))
     centres = np.zeros((0, 3))
     if len(feed):
-        move, J = _subdivide(machine, joints[feed - 1], joints[feed], radius_mm=r,
-                             tol_mm=tol_mm, max_piece_mm=piece)
-        centres, _ = _centres(machine, J, r)
+        move, J = subdivide_moves(machine, joints[feed - 1], joints[feed], radius_mm=r,
+                                  tol_mm=tol_mm, max_piece_mm=piece)
+        centres, _ = ball_centres(machine, J, r)
         same = move[1:] == move[:-1]
         A, B = centres[:-1][same], centres[1:][same]
     t0 = lap("motion", t0)
@@ -628,9 +624,9 @@ def _rapid_contacts(tree, machine, joints: FloatArray, rapid: BoolArray, *, tool
     if len(ids) == 0:
         return 0
     start = np.where(ids > 0, ids - 1, ids)  # the first move: its end point only
-    move, J = _subdivide(machine, joints[start], joints[ids], radius_mm=r, tol_mm=tol_mm,
-                         max_piece_mm=0.5 * min(r, rs))
-    c, axis = _centres(machine, J, r)
+    move, J = subdivide_moves(machine, joints[start], joints[ids], radius_mm=r, tol_mm=tol_mm,
+                              max_piece_mm=0.5 * min(r, rs))
+    c, axis = ball_centres(machine, J, r)
     dc = _mesh_distance(tree, c)
     hit = dc < r - clearance_tol_mm
     # The shank only where it can reach the surface at all.
@@ -660,8 +656,6 @@ def verify_program(mesh, program, *, tool, machine, samples: int = 200000, seed:
         Names the program in error messages.
     """
     if isinstance(program, str):
-        from ofdpath.machine.gcode import read_program
-
         moves = read_program(program, machine, name=name)
     else:
         moves = program

@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
+import tempfile
 from pathlib import Path
 
 from ofdpath.errors import ConfigError
@@ -27,8 +29,12 @@ def register(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+# The stages are imported when the command runs, not with this module: cli imports every
+# command module to build its parser, and the stages are heavy (ofdpath.field.moments 1.7 s with scipy.fft; python -X importtime
+# on this machine, after numpy).
     from ofdpath.field.fieldfile import load_field
     from ofdpath.field.moments import detect
+    from ofdpath.report.plot_detect import plot_detection
 
     if not (math.isfinite(args.window_frac) and 0.0 < args.window_frac <= 1.0):
         raise ConfigError(f"--window-frac must be in (0, 1], got {args.window_frac}")
@@ -40,11 +46,6 @@ def run(args: argparse.Namespace) -> int:
     det = detect(vx, vy, mask, window_frac=args.window_frac, zeta=args.zeta,
                  with_map=args.map is not None)
     if args.map is not None:
-        import os
-        import tempfile
-
-        from ofdpath.report.plot_detect import plot_detection
-
         target = Path(args.map)
         target.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".png", dir=target.parent)

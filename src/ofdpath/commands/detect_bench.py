@@ -18,6 +18,10 @@ import numpy as np
 
 from ofdpath.errors import ConfigError
 
+# ofdpath.field.moments is imported in the functions that use it, not with this module: cli
+# imports every command module to build its parser, and moments costs 1.7 s of import with
+# scipy.fft (python -X importtime on this machine, after numpy).
+
 #: Table 1 of the paper: detection rate (%) at σ = 0.2, 0.3, 0.4.
 PAPER_TABLE1 = {
     "star": {0.2: 100, 0.3: 98, 0.4: 86},

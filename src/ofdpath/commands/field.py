@@ -7,11 +7,12 @@ import sys
 
 from ofdpath.cli import (add_machine_options, add_mesh_options, add_tool_options,
                          load_mesh_from_args, tool_config)
+from ofdpath.config import FLATTEN_METHODS, OFD_MODES
+from ofdpath.errors import ConfigError
+from ofdpath.outputs import Outputs
 
 
 def register(subparsers) -> None:
-    from ofdpath.config import FLATTEN_METHODS, OFD_MODES
-
     p = subparsers.add_parser(
         "field", help="orientation field of a mesh in the parameter plane (.npz with arrays vx, vy, optional mask)",
         description="Optimal feed directions (paper eq 2.1-2.2) pushed into the harmonic "
@@ -40,13 +41,18 @@ def register(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ofdpath.surface.curvature import principal_curvature
-    from ofdpath.errors import ConfigError
-    from ofdpath.field.raster import rasterise, save
-    from ofdpath.surface.harmonic import harmonic
-    from ofdpath.surface.locate import SurfaceMap
-    from ofdpath.surface.intake import place_on_table
+# The stages are imported when the command runs, not with this module: cli imports every
+# command module to build its parser, and the stages are heavy (the surface stages 2.1 s, the field 0.1-0.3 s; python -X importtime
+# on this machine, after numpy).
     from ofdpath.field.ofd import optimal_feed
+    from ofdpath.field.raster import rasterise, save
+    from ofdpath.machine.kinematics import load_machine
+    from ofdpath.plan.pipeline import choose_flatten
+    from ofdpath.report.plot_field import plot_all
+    from ofdpath.surface.curvature import principal_curvature
+    from ofdpath.surface.harmonic import harmonic
+    from ofdpath.surface.intake import place_on_table
+    from ofdpath.surface.locate import SurfaceMap
 
     if not (16 <= args.size <= 4096):
         raise ConfigError(f"--size: {args.size!r} must be between 16 and 4096")
@@ -55,8 +61,6 @@ def run(args: argparse.Namespace) -> int:
     tool = tool_config(args)
     machine = None
     if args.ofd == "kinematic":
-        from ofdpath.machine.kinematics import load_machine
-
         machine = load_machine(args.machine)
     mesh = place_on_table(load_mesh_from_args(args, args.mesh))
     V, F, N = mesh.V, mesh.F, mesh.vertex_normals
@@ -64,8 +68,6 @@ def run(args: argparse.Namespace) -> int:
     feed = optimal_feed(curv, tool=tool, mode=args.ofd, points=V, machine=machine)
     method = args.flatten
     if method == "auto":
-        from ofdpath.plan.pipeline import choose_flatten
-
         method = choose_flatten(mesh)
     boundary = "square" if method == "harmonic-square" else "circle"
     flat = harmonic(V, F, mesh.boundary_loops[0], boundary=boundary)
@@ -73,9 +75,6 @@ def run(args: argparse.Namespace) -> int:
     of = rasterise(smap, feed, size=args.size)
     # Plots first: the field file appears only when everything succeeded.
     if args.out:
-        from ofdpath.outputs import Outputs
-        from ofdpath.report.plot_field import plot_all
-
         with Outputs(args.out) as out:
             plot_all(V, F, feed, of, out)
     save(of, args.output)

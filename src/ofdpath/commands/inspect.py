@@ -7,6 +7,7 @@ import argparse
 import json
 
 from ofdpath.cli import add_mesh_options, load_mesh_from_args
+from ofdpath.outputs import Outputs
 
 
 def register(subparsers) -> None:
@@ -24,21 +25,19 @@ def register(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+# The stages are imported when the command runs, not with this module: cli imports every
+# command module to build its parser, and the stages are heavy (ofdpath.surface.inspect 2.1 s, the plots 0.06 s before matplotlib; python -X importtime
+# on this machine, after numpy).
+    from ofdpath.report.plot_mesh import plot_mesh
     from ofdpath.surface.inspect import inspect_mesh
 
     mesh = load_mesh_from_args(args, args.mesh)
     rep, curv, flat = inspect_mesh(mesh)
     if args.out is not None:
-        from ofdpath.outputs import Outputs
-        from ofdpath.report.plot_mesh import plot_mesh
-
         with Outputs(args.out) as out:
-            color, label = None, "z (mm)"
-            if curv is not None:
-                color, label = 0.5 * (curv.k1 + curv.k2), "mean curvature (1/mm)"
-            plot_mesh(mesh.V, mesh.F, out.path("inspect.png"),
-                      uv=None if flat is None else flat.uv, loops=mesh.boundary_loops,
-                      color=color, color_label=label, title=mesh.name)
+            plot_mesh(mesh.V, mesh.F, out.path("inspect.png"), uv=flat.uv,
+                      loops=mesh.boundary_loops, color=0.5 * (curv.k1 + curv.k2),
+                      color_label="mean curvature (1/mm)", title=mesh.name)
     if args.json:
         print(json.dumps(rep))
     else:

@@ -8,6 +8,8 @@ from pathlib import Path
 
 from ofdpath.cli import (add_machine_options, add_mesh_options, add_tool_options,
                          load_mesh_from_args, tool_config)
+from ofdpath.errors import ConfigError, ProgramError
+from ofdpath.outputs import Outputs
 
 
 def register(subparsers) -> None:
@@ -33,10 +35,13 @@ def register(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ofdpath.errors import ConfigError, ProgramError
+# The stages are imported when the command runs, not with this module: cli imports every
+# command module to build its parser, and the stages are heavy (ofdpath.check.verify with the machine 0.3 s, the mesh intake 0.2 s; python -X importtime
+# on this machine, after numpy).
+    from ofdpath.check.verify import verify_program
     from ofdpath.machine.gcode import read_program
     from ofdpath.machine.kinematics import load_machine
-    from ofdpath.check.verify import verify_program
+    from ofdpath.report.plot_verify import plot_verify
 
     if args.samples < 1:
         raise ConfigError(f"--samples: must be a positive integer, got {args.samples}")
@@ -57,9 +62,6 @@ def run(args: argparse.Namespace) -> int:
                          seed=args.seed)
     js = res.to_json()
     if args.out is not None:
-        from ofdpath.outputs import Outputs
-        from ofdpath.report.plot_verify import plot_verify
-
         with Outputs(args.out) as out:
             out.path("verify.json").write_text(json.dumps(js, indent=2) + "\n")
             plot_verify(res, out.path("scallop.png"),

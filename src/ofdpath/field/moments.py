@@ -330,7 +330,7 @@ def invariants(wm: WindowMoments) -> np.ndarray:
 
 
 @functools.lru_cache(maxsize=2)   # ~40 MB per entry at 512²
-def _kernels_hat(side: int, pad: tuple[int, int], which: tuple[str, ...]) -> dict:
+def kernels_hat(side: int, pad: tuple[int, int], which: tuple[str, ...]) -> dict:
     """FFTs of the flipped window kernels, zero-padded to ``pad``."""
     r = side // 2
     half = side / 2.0
@@ -384,7 +384,7 @@ def sliding_moments(f: np.ndarray, valid: BoolArray, side: int, *, full: bool = 
     # n in [r, r + h), stay clean as soon as P >= h + r (not h + 2r): ~1.5x fewer FFT points.
     pad = (sfft.next_fast_len(h + r), sfft.next_fast_len(w + r))
     keys = ("1", "1+i|z|2", "zb2", "z/zb", "zb/z") + (("zb", "z", "zz", "z2") if full else ())
-    K = _kernels_hat(side, pad, keys)
+    K = kernels_hat(side, pad, keys)
     m = valid.astype(np.float64)
     g, cnt = _lag_products(f, valid)
     F = sfft.fft2(f, s=pad, workers=FFT_WORKERS)

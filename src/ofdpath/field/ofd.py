@@ -25,6 +25,8 @@ import numpy as np
 from ofdpath._types import BoolArray, FloatArray
 from ofdpath.config import ToolConfig
 from ofdpath.errors import ConfigError
+from ofdpath.machine.kinematics import ik_pointwise
+from ofdpath.machine.timing import segment_feed
 
 MODES = ("strip", "kinematic")
 
@@ -206,7 +208,7 @@ def optimal_feed(
 
     kin = None
     if mode == "kinematic":
-        kin = _KinematicModel(points, nrm, d1, d2, k1, k2, tool=tool, machine=machine,
+        kin = KinematicModel(points, nrm, d1, d2, k1, k2, tool=tool, machine=machine,
                               step_mm=float(step_mm))
     phi_ref = np.empty(n)
     phi_smp = np.empty(n)
@@ -299,7 +301,7 @@ def _evaluate(phi, tool, d1, d2, k1, k2, kin):
     return f, w, feed, feed * w
 
 
-class _KinematicModel:
+class KinematicModel:
     """F(φ) of eq 2.8 for a short step along f(φ) = d1 cos φ + d2 sin φ, tool along the normal.
 
     Where the inverse kinematics is smooth, the joint motion of a short step is linear in f, so
@@ -314,8 +316,6 @@ class _KinematicModel:
     _POLE_DEG = 1.0
 
     def __init__(self, points, nrm, d1, d2, k1, k2, *, tool, machine, step_mm):
-        from ofdpath.machine.kinematics import ik_pointwise
-
         self.p, self.n, self.d1, self.d2, self.k1, self.k2 = points, nrm, d1, d2, k1, k2
         self.tool, self.machine, self.eps = tool, machine, step_mm
         n = points.shape[0]
@@ -332,8 +332,6 @@ class _KinematicModel:
 
     def feed(self, a: int, b: int, c: FloatArray, s: FloatArray) -> FloatArray:
         """Feed (b − a, k) mm/s of the directions with cos φ = c, sin φ = s (b − a, k)."""
-        from ofdpath.machine.timing import segment_feed
-
         m, k = c.shape
         out = np.empty((m, k))
         safe = self.safe[a:b]
@@ -415,9 +413,6 @@ def kinematic_feed(
     -------
     feed_mm_s : (m, k) float
     """
-    from ofdpath.machine.kinematics import ik_pointwise
-    from ofdpath.machine.timing import segment_feed
-
     m, k = f.shape[0], f.shape[1]
     eps = float(step_mm)
     tip1, n1 = _step(points, normal, d1, d2, k1, k2, f, eps)

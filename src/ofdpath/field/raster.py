@@ -16,6 +16,7 @@ import numpy as np
 
 from ofdpath._types import BoolArray, FloatArray
 from ofdpath.errors import ConfigError
+from ofdpath.field.fieldfile import save_field
 
 # Tiny confidence floor so that the orientation stays defined where every direction is equally
 # good (sphere, plane); the weight map still reports zero there.
@@ -190,8 +191,6 @@ def rasterise(smap: Any, feed: Any, *, size: int = 256) -> OrientationField:
 
 def save(field: OrientationField, path: str | Path) -> Path:
     """Write ``field`` in the SPEC §3 ``.npz`` format (plus ``extent`` and ``weight``)."""
-    from ofdpath.field.fieldfile import save_field
-
     save_field(path, field.vx, field.vy, mask=field.mask,
                extent=np.asarray(field.extent, dtype=np.float64), weight=field.weight)
     return Path(path)

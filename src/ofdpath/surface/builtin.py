@@ -64,7 +64,9 @@ def sphere_cap(radius: float = 50.0, half_angle_deg: float = 40.0, n_rings: int 
         pts.append(np.column_stack([np.full(m, th), phi]))
     tp = np.concatenate(pts)
     th, phi = tp[:, 0], tp[:, 1]
-    # Triangulate in the projected disk (Delaunay of the azimuthal layout).
+    # Triangulate in the projected disk (Delaunay of the azimuthal layout). scipy.spatial costs
+    # 1.1 s of import (python -X importtime, after numpy and scipy.sparse) and only the cap
+    # needs it (the demo surface does not).
     from scipy.spatial import Delaunay
 
     r2d = th / th_max

@@ -19,6 +19,8 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
+from scipy.linalg.blas import dsyrk, dtrsm
+from scipy.linalg.lapack import dpotrf
 
 from ofdpath import _jit
 from ofdpath._types import FloatArray, IntArray
@@ -84,9 +86,6 @@ def factor(A: sp.spmatrix, P: FloatArray, *, leaf: int = LEAF) -> Factor:
     numpy.linalg.LinAlgError
         When a front is not positive definite (A is not SPD).
     """
-    from scipy.linalg.blas import dsyrk, dtrsm
-    from scipy.linalg.lapack import dpotrf
-
     A = sp.csr_matrix(A)
     n = A.shape[0]
     kern = _kernels()

@@ -28,6 +28,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.sparse as sp
 
 from ofdpath import _jit
 from ofdpath._types import FloatArray, IntArray
@@ -139,7 +140,7 @@ def _fitted_normals3(Vt, fc: _Faces, N0):
     local = [fc.e[2], fc.e[0], fc.e[1]]
     lens = [fc.l2[2], fc.l2[0], fc.l2[1]]
     cnt = np.bincount(F.ravel(), minlength=n)
-    kern = _fit_kernel() if n >= _NUMBA_MIN else None
+    kern = _fit_kernel() if n >= _jit.NUMBA_MIN else None
     if kern is not None:
         sol = np.zeros((5, n))
         h = np.zeros(n)
@@ -201,7 +202,7 @@ def _borrow_normals(Vt, F, N0, u0, v0, h, sol, ok, few, N):
     """Normals of vertices with too few neighbours (valence-4 vertices of grids, boundary
     corners) from the quadrics fitted at their well-fitted neighbours, averaged."""
     n = Vt.shape[1]
-    kern = _borrow_kernel() if n >= _NUMBA_MIN else None
+    kern = _borrow_kernel() if n >= _jit.NUMBA_MIN else None
     if kern is not None:
         acc = np.zeros((3, n))
         kern(np.ascontiguousarray(F), Vt, N0, u0, v0, h, np.ascontiguousarray(sol), ok, few, acc)
@@ -337,7 +338,7 @@ def principal_curvature(V: FloatArray, F: IntArray, N: FloatArray | None = None,
             Nt = np.where(dot3(Nt, Ng) < 0.0, -Nt, Nt)
 
     up, vp = tangent_frame(Nt)
-    kern = _tensor_kernel() if n >= _NUMBA_MIN else None
+    kern = _tensor_kernel() if n >= _jit.NUMBA_MIN else None
     if kern is not None:
         wsum, E, Fm, G = np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n)
         kern(np.ascontiguousarray(F), Vt, Nt, up, vp, wsum, E, Fm, G)
@@ -439,8 +440,6 @@ def _smooth_tensors(F, up, vp, wsum, E, Fm, G, passes):
     The tensors are averaged as 3x3 matrices in space and projected back into each vertex's
     tangent plane: exact in the plane, second order in the normal turn per edge.
     """
-    import scipy.sparse as sp
-
     n = up.shape[1]
     rows = np.concatenate([F.ravel(), F[:, [1, 2, 0]].ravel(), np.arange(n)])
     cols = np.concatenate([F[:, [1, 2, 0]].ravel(), F.ravel(), np.arange(n)])
@@ -549,7 +548,7 @@ def interpolate(curv: Curvature, F: IntArray, face: IntArray, bary: FloatArray,
     ok = face >= 0
     if not ok.any():
         return out
-    kern = _interp_kernel() if k >= _NUMBA_MIN else None
+    kern = _interp_kernel() if k >= _jit.NUMBA_MIN else None
     if kern is not None:
         kern(F, np.ascontiguousarray(face), np.ascontiguousarray(bary), np.ascontiguousarray(t),
              _c(curv.normal), _c(curv.k1), _c(curv.k2), _c(curv.d1), _c(curv.d2), out)
@@ -574,10 +573,8 @@ def interpolate(curv: Curvature, F: IntArray, face: IntArray, bary: FloatArray,
 
 # ----------------------------------------------------------------------------- compiled path
 # The same arithmetic as the numpy path of :func:`interpolate`, one pass per point (numba,
-# compiled on first use and cached on disk); used from _NUMBA_MIN points, where the numpy
+# compiled on first use and cached on disk); used from _jit.NUMBA_MIN points, where the numpy
 # temporaries dominate (the level-set baselines ask for every face of a 1M-triangle mesh).
-
-_NUMBA_MIN = _jit.NUMBA_MIN
 
 
 def _c(a):

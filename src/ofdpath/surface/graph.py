@@ -12,6 +12,8 @@ arrays (tests/test_graph.py).
 from __future__ import annotations
 
 import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
 
 from ofdpath import _jit
 from ofdpath._types import IntArray
@@ -66,9 +68,6 @@ def components(u: IntArray, v: IntArray, n: int) -> tuple[int, IntArray]:
         lab = np.empty(n, dtype=np.int64)
         count = kern[1](u, v, n, lab)
         return int(count), lab
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
     g = coo_matrix((np.ones(len(u), dtype=np.int8), (u, v)), shape=(n, n))
     count, lab = connected_components(g, directed=False)
     return int(count), lab.astype(np.int64)

@@ -404,7 +404,8 @@ def polygon_area(P: FloatArray) -> float:
 
 
 # ----------------------------------------------------------------------------- numba kernels
-# Plain Python here; compiled on first use by _numba_kernels (numba is imported lazily).
+# Plain Python here; compiled on first use by _numba_kernels (numba is imported lazily, by
+# ofdpath._jit).
 
 
 def _grid_fill_py(i0, i1, degenerate, nx, ny):  # pragma: no cover - compiled by numba

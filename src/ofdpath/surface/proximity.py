@@ -13,6 +13,7 @@ from __future__ import annotations
 from collections import OrderedDict
 from typing import Any, Callable
 
+import igl
 import numpy as np
 
 from ofdpath._types import FloatArray, IntArray
@@ -61,6 +62,8 @@ def ray_mesh(V: FloatArray, F: IntArray):
     F = np.asarray(F, np.int64)
 
     def build():
+        # trimesh costs 2.1 s of import (python -X importtime, after numpy and scipy) and only
+        # the ray casts of the verification need it.
         import trimesh
 
         mesh = trimesh.Trimesh(V, F, process=False)
@@ -87,8 +90,6 @@ class MeshDistance:
         self.tree = mesh_cached("aabb", self.V, self.F, self._build)
 
     def _build(self):
-        import igl
-
         tree = igl.AABB()
         # libigl's AABB must be built on 3-D vertices (2-D input aborts the process).
         tree.init(self.V, self.F)
