@@ -250,7 +250,8 @@ def subdivide_moves(machine, j0: FloatArray, j1: FloatArray, *, radius_mm: float
 
 
 def ball_centres(machine, J: FloatArray, radius_mm: float) -> tuple[FloatArray, FloatArray]:
-    """Ball centres and unit tool axes, each (q, 3) in part coordinates (mm), of joints ``J (q, 5)``."""
+    """Ball centres and unit tool axes of the joints ``J (q, 5)``: two (q, 3), part coordinates
+    (mm)."""
     tip, axis = fk(machine, J)
     tip = np.asarray(tip, float)
     axis = np.asarray(axis, float)

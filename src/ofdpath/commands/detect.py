@@ -29,9 +29,10 @@ def register(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-# The stages are imported when the command runs, not with this module: cli imports every
-# command module to build its parser, and the stages are heavy (ofdpath.field.moments 1.7 s with scipy.fft; python -X importtime
-# on this machine, after numpy).
+    # The stages are imported when the command runs, not with this module: cli imports every
+    # command module to build its parser, and the stages are heavy to import
+    # (ofdpath.field.moments 1.7 s with scipy.fft; python -X importtime on this machine, after
+    # numpy).
     from ofdpath.field.fieldfile import load_field
     from ofdpath.field.moments import detect
     from ofdpath.report.plot_detect import plot_detection

@@ -41,9 +41,9 @@ def register(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-# The stages are imported when the command runs, not with this module: cli imports every
-# command module to build its parser, and the stages are heavy (the surface stages 2.1 s, the field 0.1-0.3 s; python -X importtime
-# on this machine, after numpy).
+    # The stages are imported when the command runs, not with this module: cli imports every
+    # command module to build its parser, and the stages are heavy to import (the surface
+    # stages 2.1 s, the field 0.1-0.3 s; python -X importtime on this machine, after numpy).
     from ofdpath.field.ofd import optimal_feed
     from ofdpath.field.raster import rasterise, save
     from ofdpath.machine.kinematics import load_machine

@@ -25,9 +25,10 @@ def register(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-# The stages are imported when the command runs, not with this module: cli imports every
-# command module to build its parser, and the stages are heavy (ofdpath.surface.inspect 2.1 s, the plots 0.06 s before matplotlib; python -X importtime
-# on this machine, after numpy).
+    # The stages are imported when the command runs, not with this module: cli imports every
+    # command module to build its parser, and the stages are heavy to import
+    # (ofdpath.surface.inspect 2.1 s, the plots 0.06 s before matplotlib; python -X importtime
+    # on this machine, after numpy).
     from ofdpath.report.plot_mesh import plot_mesh
     from ofdpath.surface.inspect import inspect_mesh
 

@@ -35,9 +35,10 @@ def register(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-# The stages are imported when the command runs, not with this module: cli imports every
-# command module to build its parser, and the stages are heavy (ofdpath.check.verify with the machine 0.3 s, the mesh intake 0.2 s; python -X importtime
-# on this machine, after numpy).
+    # The stages are imported when the command runs, not with this module: cli imports every
+    # command module to build its parser, and the stages are heavy to import
+    # (ofdpath.check.verify with the machine 0.3 s, the mesh intake 0.2 s; python -X importtime
+    # on this machine, after numpy).
     from ofdpath.check.verify import verify_program
     from ofdpath.machine.gcode import read_program
     from ofdpath.machine.kinematics import load_machine

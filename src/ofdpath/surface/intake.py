@@ -1,9 +1,10 @@
-"""Mesh intake (the first stage): read a surface file, repair what is safe to repair, refuse what is not.
+"""Mesh intake, the first stage: repair what is safe to repair, refuse what is not.
 
 Every path into the pipeline goes through :func:`_intake`, shared by :func:`load_mesh`
-(files) and :func:`from_arrays` (arrays), so a mesh is always welded, cleaned, consistently
-wound, in millimetres, rotated so that the tool side is +Z of the part, and oriented with its
-normals toward +Z. What intake did is recorded in ``Mesh.intake``.
+(files, read by :mod:`ofdpath.surface.read`) and :func:`from_arrays` (arrays), so a mesh is
+always welded, cleaned, consistently wound, in millimetres, rotated so that the tool side is
++Z of the part, and oriented with its normals toward +Z. What intake did is recorded in
+``Mesh.intake``.
 
 Topology conventions: half-edge ``h = 3 f + j`` of face ``f`` runs from ``F[f, j]`` to
 ``F[f, (j + 1) % 3]``; an edge used by exactly one face is a boundary edge; the boundary
