@@ -2,8 +2,8 @@
 frames, boundary edges and loops, face gradients.
 
 One source for each fact: a stage that needs one of these imports it from here rather than
-keeping its own copy. Arrays are ``(n, 3)`` rows, except for ``dot3``, ``cross3``, ``unit3``
-and ``tangent_frame``: those take component-major ``(3, k)`` arrays, whose elementwise passes
+keeping its own copy. Arrays are ``(n, 3)`` rows, except for ``dot3``, ``cross3``, ``unit3``,
+``vertex_normals3`` and ``tangent_frame``: those take component-major ``(3, k)`` arrays, whose elementwise passes
 are contiguous (several times faster at a million vertices).
 """
 
@@ -16,7 +16,7 @@ from ofdpath.errors import MeshError
 from ofdpath.surface.graph import components
 
 __all__ = ["unit", "dot3", "cross3", "unit3", "tangent_frame", "face_cross", "vertex_normals",
-           "face_gradients", "boundary_edges", "edge_loops", "boundary_loops"]
+           "vertex_normals3", "face_gradients", "boundary_edges", "edge_loops", "boundary_loops"]
 
 #: Below this a length (or a squared length) counts as zero.
 TINY = 1e-300
@@ -140,29 +140,51 @@ def vertex_normals(V: FloatArray, F: IntArray, *, weighting: str = "area",
         raise MeshError(f"weighting: expected 'max' or 'area', got {weighting!r}")
     V = np.asarray(V, dtype=np.float64)
     F = np.asarray(F, dtype=np.int64)
-    n = len(V)
     cols = (np.ascontiguousarray(F[:, 0]), np.ascontiguousarray(F[:, 1]),
             np.ascontiguousarray(F[:, 2]))
+    l2 = None
     if cross is None or weighting == "max":
         Vt = np.ascontiguousarray(V.T)
         p0, p1, p2 = (Vt[:, c] for c in cols)
         e = (p2 - p1, p0 - p2, p1 - p0)          # e_i is the edge opposite corner i
         fn = cross3(e[2], -e[1])                 # |fn| = 2 * area
+        if weighting == "max":
+            l2 = tuple(dot3(x, x) for x in e)
     else:
         fn = np.ascontiguousarray(np.asarray(cross, dtype=np.float64).T)
+    return np.ascontiguousarray(vertex_normals3(cols, fn, len(V), l2=l2).T)
+
+
+def vertex_normals3(cols: tuple[IntArray, IntArray, IntArray], fn: FloatArray, n: int, *,
+                    l2: tuple[FloatArray, FloatArray, FloatArray] | None = None) -> FloatArray:
+    """The component-major core of :func:`vertex_normals`, for callers that hold the faces so.
+
+    Parameters
+    ----------
+    cols : three (m,) int64, the vertex at corner 0, 1 and 2 of each face (``F[:, j]``)
+    fn : (3, m) float64, the face cross products (:func:`face_cross`, transposed)
+    n : number of vertices
+    l2 : three (m,) float64, optional, keyword-only
+        Squared length of the edge opposite corner 0, 1 and 2: Max's weights. None: area
+        weights.
+
+    Returns
+    -------
+    (3, n) float64 unit normals (vertices in no face, or whose faces cancel, get (0, 0, 1)).
+    """
     N = np.zeros((3, n))
-    if weighting == "max":
-        l0, l1, l2 = (dot3(x, x) for x in e)
+    if l2 is not None:
+        l0, l1, l2_ = l2
         # The two edges at corner j: squared lengths (l1, l2), (l2, l0), (l0, l1).
-        pairs = ((l1, l2), (l2, l0), (l0, l1))
+        pairs = ((l1, l2_), (l2_, l0), (l0, l1))
     for j in range(3):  # three corners, three coordinates: nine bincounts, no per-face loop
-        w = 1.0 / np.maximum(pairs[j][0] * pairs[j][1], TINY) if weighting == "max" else None
+        w = None if l2 is None else 1.0 / np.maximum(pairs[j][0] * pairs[j][1], TINY)
         for k in range(3):
             wk = fn[k] if w is None else fn[k] * w
             N[k] += np.bincount(cols[j], weights=wk, minlength=n)
     lonely = dot3(N, N) <= TINY
     N[:, lonely] = np.array([[0.0], [0.0], [1.0]])
-    return np.ascontiguousarray(unit3(N).T)
+    return unit3(N)
 
 
 # ----------------------------------------------------------------------------- boundary

@@ -33,7 +33,7 @@ import scipy.sparse as sp
 from ofdpath import _jit
 from ofdpath._types import FloatArray, IntArray
 from ofdpath.errors import MeshError
-from ofdpath.geom import TINY, cross3, dot3, tangent_frame, unit3, vertex_normals
+from ofdpath.geom import TINY, cross3, dot3, tangent_frame, unit3, vertex_normals3
 
 __all__ = [
     "Curvature",
@@ -332,8 +332,7 @@ def principal_curvature(V: FloatArray, F: IntArray, N: FloatArray | None = None,
     if N is not None and trust_normals:
         Nt = unit3(Ng)
     else:
-        N0 = np.ascontiguousarray(vertex_normals(V, F, weighting="max").T)
-        Nt = _fitted_normals3(Vt, fc, N0)
+        Nt = _fitted_normals3(Vt, fc, vertex_normals3(fc.cols, fc.fn_raw, n, l2=fc.l2))
         if N is not None:
             Nt = np.where(dot3(Nt, Ng) < 0.0, -Nt, Nt)
 
