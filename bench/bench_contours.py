@@ -20,8 +20,9 @@ from matplotlib.figure import Figure
 from scipy.spatial import cKDTree
 
 from ofdpath.paths.baselines import level_contours
-from ofdpath.surface.flatten import SurfaceMap, harmonic
-from ofdpath.surface.mesh import from_arrays
+from ofdpath.surface.locate import SurfaceMap
+from ofdpath.surface.harmonic import harmonic
+from ofdpath.surface.intake import from_arrays
 
 from bench_plan import demo_like
 

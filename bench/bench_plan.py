@@ -13,8 +13,8 @@ import time
 import numpy as np
 
 from ofdpath.config import PlanConfig
-from ofdpath.surface.mesh import from_arrays
-from ofdpath.plan import plan
+from ofdpath.surface.intake import from_arrays
+from ofdpath.plan.planner import plan
 from ofdpath.surface.builtin import grid_faces
 
 

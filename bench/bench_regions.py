@@ -14,11 +14,11 @@ import numpy as np
 from ofdpath.config import PlanConfig
 from ofdpath.field.regions import segment
 from ofdpath.paths.regions import plan_regions
-from ofdpath.plan import plan, prepare
+from ofdpath.plan.planner import plan, prepare
 from ofdpath.plan.realise import realise
 from ofdpath.plan.stages import StageTimer
 from ofdpath.surface import builtin as surfaces
-from ofdpath.surface.mesh import from_arrays
+from ofdpath.surface.intake import from_arrays
 
 
 def trough_dome(x, y):

@@ -15,7 +15,7 @@ import numpy as np
 from ofdpath.surface import builtin as surfaces
 from ofdpath.config import ToolConfig
 from ofdpath.surface.curvature import principal_curvature
-from ofdpath.surface.flatten import SurfaceMap
+from ofdpath.surface.locate import SurfaceMap
 from ofdpath.paths.strategies import plan_tracks
 
 
@@ -38,6 +38,7 @@ def main(argv=None) -> None:
     ap.add_argument("--tool-radius", type=float, default=2.0)
     ap.add_argument("--scallop", type=float, default=0.1)
     args = ap.parse_args(argv)
+
 
     tool = ToolConfig(radius_mm=args.tool_radius, scallop_mm=args.scallop)
     for nf in args.faces:

@@ -16,8 +16,8 @@ from ofdpath.machine.axis import AXIS_MODES, AxisConfig, tool_axes
 from ofdpath.surface.builtin import cylinder_patch, demo_surface, height_field
 from ofdpath.machine.timing import machining_time
 from ofdpath.machine.gcode import write_program
-from ofdpath.surface.mesh import from_arrays
-from ofdpath.plan import plan
+from ofdpath.surface.intake import from_arrays
+from ofdpath.plan.planner import plan
 from ofdpath.check.verify import verify_program
 from ofdpath.errors import ConfigError
 

@@ -8,8 +8,8 @@ from ofdpath.paths import baselines as B
 from ofdpath.config import PlanConfig, ToolConfig
 from ofdpath.errors import ConfigError
 from ofdpath.field.ofd import flat_strip_width
-from ofdpath.surface.mesh import from_arrays
-from ofdpath.plan import prepare, tracks_for
+from ofdpath.surface.intake import from_arrays
+from ofdpath.plan.planner import prepare, tracks_for
 from ofdpath.plan.candidates import make_tracks
 from ofdpath.plan.stages import StageTimer
 from ofdpath.surface.builtin import height_field, plane

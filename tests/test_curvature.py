@@ -9,11 +9,13 @@ import pytest
 from hypothesis import given, settings, strategies as st
 from scipy.spatial import Delaunay
 
-from ofdpath.surface import curvature
-from ofdpath.surface.curvature import (Curvature, fitted_normals, interpolate, normal_curvature,
-                               principal_curvature, shape_tensor, vertex_normals)
+from ofdpath import _jit
 from ofdpath.errors import MeshError
-from ofdpath.surface.builtin import cylinder_patch, height_field, plane, sphere_cap
+from ofdpath.geom import vertex_normals
+from ofdpath.surface import curvature
+from ofdpath.surface.builtin import cylinder_patch, grid_faces, height_field, plane, sphere_cap
+from ofdpath.surface.curvature import (Curvature, fitted_normals, interpolate, normal_curvature,
+                                       principal_curvature, shape_tensor)
 
 COS3 = np.cos(np.radians(3.0))
 
@@ -203,7 +205,7 @@ def test_fitted_normals_beat_area_weights_on_irregular_mesh():
     exact = V / 20.0
     m = interior(V, F)
     area = vertex_normals(V, F, weighting="area")
-    fit = fitted_normals(V, F, vertex_normals(V, F))
+    fit = fitted_normals(V, F, vertex_normals(V, F, weighting="max"))
     err_area = np.degrees(np.arccos(np.clip((area * exact).sum(1), -1, 1)))[m]
     err_fit = np.degrees(np.arccos(np.clip((fit * exact).sum(1), -1, 1)))[m]
     assert err_fit.max() < 0.01
@@ -229,7 +231,7 @@ def test_smoothing_reduces_noise():
 def test_given_normals_decide_the_side():
     V, F = cylinder_patch(radius=10.0)
     up = principal_curvature(V, F)
-    flipped = principal_curvature(V, F, N=-vertex_normals(V, F))
+    flipped = principal_curvature(V, F, N=-vertex_normals(V, F, weighting="max"))
     assert np.allclose(flipped.normal, -up.normal)
     assert np.allclose(flipped.k1, -up.k2) and np.allclose(flipped.k2, -up.k1)
     # Reversing the winding without normals flips the side as well.
@@ -425,12 +427,9 @@ def test_docstring_examples():
 
 
 def test_compiled_fit_equals_numpy_fit(monkeypatch):
-    """The compiled quadric fits (used from _NUMBA_MIN vertices) give the numpy path's result:
+    """The compiled quadric fits (used from _jit.NUMBA_MIN vertices) give the numpy path's result:
     a jittered wavy grid, so both the fitted and the borrowed normals (valence-4 vertices)
     are exercised."""
-    import ofdpath.surface.curvature as C
-    from ofdpath.surface.builtin import grid_faces
-
     rng = np.random.default_rng(3)
     n = 90
     x = np.linspace(0, 60, n)
@@ -444,10 +443,10 @@ def test_compiled_fit_equals_numpy_fit(monkeypatch):
     P = V[F]
     cosines = np.einsum("mij,mij->mi", np.roll(P, -1, 1) - P, np.roll(P, -2, 1) - P)
     assert (cosines < 0).any()   # obtuse corners: the Voronoi areas' other branch
-    monkeypatch.setattr(C, "_NUMBA_MIN", 10**12)
-    a = C.principal_curvature(V, F)
-    monkeypatch.setattr(C, "_NUMBA_MIN", 1)
-    b = C.principal_curvature(V, F)
+    monkeypatch.setattr(_jit, "NUMBA_MIN", 10**12)
+    a = curvature.principal_curvature(V, F)
+    monkeypatch.setattr(_jit, "NUMBA_MIN", 1)
+    b = curvature.principal_curvature(V, F)
     for k in ("k1", "k2", "normal", "d1", "d2"):
         da, db = getattr(a, k), getattr(b, k)
         if k in ("d1", "d2"):   # a direction's sign is arbitrary

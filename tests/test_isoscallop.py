@@ -9,14 +9,15 @@ from scipy.spatial import Delaunay
 from ofdpath.paths import isoscallop as S
 from ofdpath.config import PlanConfig, ToolConfig
 from ofdpath.errors import ConfigError
-from ofdpath.surface.mesh import from_arrays
+from ofdpath.surface.intake import from_arrays
 from ofdpath.field.ofd import flat_strip_width, strip_width
-from ofdpath.plan import plan, settle
+from ofdpath.plan.planner import plan
+from ofdpath.plan import settle
 from ofdpath.plan.candidates import auto_candidates, make_tracks
 from ofdpath.surface.builtin import plane, sphere_cap, cylinder_patch
 from ofdpath.paths.baselines import face_centres
 from ofdpath.surface.curvature import principal_curvature
-from ofdpath.surface.flatten import SurfaceMap
+from ofdpath.surface.locate import SurfaceMap
 from ofdpath.paths.width import WidthModel
 
 TOOL = ToolConfig(radius_mm=2.0, scallop_mm=0.1, feed_mm_s=35.0)
@@ -216,6 +217,7 @@ def test_narrowest_width_on_a_cylinder(concave):
     # Across the axis the curvature is ∓1/R, along it 0: the narrowest strip of the convex bar
     # is eq 2.1 at -1/R (narrower than flat), of the concave half-pipe the flat one (0 along
     # the axis), whatever direction the faces' tangent basis starts from.
+
     R = 8.0
     m = from_arrays(*cylinder_patch(radius=R, concave=concave, axis="y"), name="cyl")
     curv = principal_curvature(m.V, m.F, m.vertex_normals)

@@ -9,7 +9,7 @@ from ofdpath.machine.axis import (
     AxisConfig, feed_directions, smooth_along, tool_axes, AXIS_MODES, project_to_cone, Clearance,
 )
 from ofdpath.surface.builtin import cylinder_patch, height_field, plane
-from ofdpath.surface.mesh import from_arrays
+from ofdpath.surface.intake import from_arrays
 
 TOOL = ToolConfig()
 

@@ -10,8 +10,8 @@ import pytest
 
 from ofdpath.cli import main
 from ofdpath.config import PlanConfig, ToolConfig
-from ofdpath.surface.mesh import from_arrays, load_mesh
-from ofdpath.plan import plan
+from ofdpath.surface.intake import from_arrays, load_mesh
+from ofdpath.plan.planner import plan
 from ofdpath.geom import sharp_corners
 from ofdpath.surface.builtin import demo_surface, sphere_cap
 

@@ -103,9 +103,9 @@ def trough_dome(x, y):
 
 @lru_cache(maxsize=None)
 def _analysed():
-    from ofdpath.plan import prepare
+    from ofdpath.plan.planner import prepare
     from ofdpath.surface import builtin as surfaces
-    from ofdpath.surface.mesh import from_arrays
+    from ofdpath.surface.intake import from_arrays
 
     V, F = surfaces.height_field(trough_dome, (-50.0, 50.0), (-30.0, 30.0), 101, 61)
     cfg = PlanConfig(verify_samples=20000)

@@ -3,11 +3,11 @@
 import numpy as np
 
 from ofdpath.config import PlanConfig
-from ofdpath.surface.mesh import from_arrays
+from ofdpath.surface.intake import from_arrays
 from ofdpath.check.verify import SCALLOP_OK_BAR
 from ofdpath.plan.stages import StageTimer as _Stages
 from ofdpath.plan.candidates import make_tracks
-from ofdpath.plan import plan
+from ofdpath.plan.planner import plan
 from ofdpath.plan.realise import realise
 from ofdpath.paths.rest import hilbert_rank, rest_points, with_rest_pass
 from ofdpath.surface.builtin import plane

@@ -16,14 +16,15 @@ from ofdpath.surface import builtin as surfaces
 from ofdpath.config import ToolConfig
 from ofdpath.errors import ConfigError
 from ofdpath.field.ofd import flat_strip_width
-from ofdpath.surface.flatten import SurfaceMap, harmonic
+from ofdpath.surface.locate import SurfaceMap
+from ofdpath.surface.harmonic import harmonic
 from ofdpath.paths.spacing import family_from_grid, predict_levels
 from ofdpath.paths.strategies import plan_tracks
 from ofdpath.paths.toolpath import Toolpath
 from ofdpath.paths.width import WidthModel
 from ofdpath.surface.curvature import principal_curvature
 from ofdpath.paths.grid import o_grid
-from ofdpath.surface.mesh import load_mesh
+from ofdpath.surface.intake import load_mesh
 from ofdpath.report.plot_tracks import plot_tracks
 from ofdpath.paths.linking import domain_polygon
 
@@ -172,6 +173,8 @@ def test_demo_surface_is_covered(strategy):
 @pytest.mark.skipif(not STL19.exists(), reason="shared test mesh missing")
 @pytest.mark.parametrize("strategy", ["contour", "zigzag"])
 def test_crown_19_is_covered(strategy):
+    from ofdpath.surface.curvature import principal_curvature
+
     m = load_mesh(STL19)
     fl = harmonic(m.V, m.F, m.boundary_loops[0])
     sm = SurfaceMap(m.V, m.F, fl.uv, m.vertex_normals, loops=m.boundary_loops)

@@ -32,6 +32,10 @@ import numpy as np
 from ofdpath import _jit
 from ofdpath._types import BoolArray, FloatArray, IntArray
 from ofdpath.errors import ConfigError, ProgramError
+from ofdpath.geom import boundary_edges, face_cross
+from ofdpath.machine.gcode import read_program
+from ofdpath.machine.ik import fk
+from ofdpath.surface.proximity import MeshDistance, ray_mesh
 
 #: Default relative slack of the reachability test (distance >= r (1 - eps)).
 REACH_EPS = 1e-3
@@ -119,7 +123,7 @@ def surface_samples(V: FloatArray, F: IntArray, N: FloatArray, n: int, *,
     """
     rng = np.random.default_rng(seed)
     tri = V[F]
-    cr = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    cr = face_cross(V, F)
     area = 0.5 * np.linalg.norm(cr, axis=1)
     total = float(area.sum())
     if not total > 0:
@@ -147,24 +151,6 @@ def surface_samples(V: FloatArray, F: IntArray, N: FloatArray, n: int, *,
     return P, nn, face
 
 
-def boundary_edges(F: IntArray) -> IntArray:
-    """Edges used by exactly one face, ``(k, 2)`` int64 vertex indices."""
-    F = np.asarray(F, np.int64)
-    E = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
-    if len(E) == 0:
-        return E.reshape(0, 2)
-    # One integer key per undirected edge (a 1-D sort, far faster than unique rows).
-    n = int(E.max()) + 1
-    key = np.minimum(E[:, 0], E[:, 1]) * n + np.maximum(E[:, 0], E[:, 1])
-    order = np.argsort(key, kind="stable")
-    ks = key[order]
-    new = np.r_[True, ks[1:] != ks[:-1]]
-    last = np.r_[ks[1:] != ks[:-1], True]
-    single = np.zeros(len(E), bool)
-    single[order[new & last]] = True
-    return E[single]
-
-
 def boundary_distance(V: FloatArray, F: IntArray, P: FloatArray, *, upper_mm: float,
                       face: IntArray | None = None) -> FloatArray:
     """Euclidean distance from each point to the mesh boundary, capped at ``upper_mm``.
@@ -186,16 +172,18 @@ def boundary_distance(V: FloatArray, F: IntArray, P: FloatArray, *, upper_mm: fl
     -------
     (m,) float mm; ``upper_mm`` for points farther (or for a closed mesh).
     """
+    # scipy.spatial costs 1.1 s of import (python -X importtime, after numpy and scipy.sparse),
+    # and the planner imports this module for its quality bars whether it verifies or not.
     from scipy.spatial import cKDTree
 
     out = np.full(len(P), float(upper_mm))
-    E = boundary_edges(F)
-    if len(E) == 0 or len(P) == 0:
+    ea, eb, _ = boundary_edges(F)
+    if len(ea) == 0 or len(P) == 0:
         return out
-    a, b = V[E[:, 0]], V[E[:, 1]]
+    a, b = V[ea], V[eb]
     step = upper_mm / 40.0
     k = np.maximum(1, np.ceil(np.linalg.norm(b - a, axis=1) / step).astype(np.int64))
-    seg = np.repeat(np.arange(len(E)), k + 1)
+    seg = np.repeat(np.arange(len(ea)), k + 1)
     off = np.arange(len(seg)) - np.repeat(np.cumsum(k + 1) - (k + 1), k + 1)
     s = off / k[seg]
     tree = cKDTree(a[seg] + s[:, None] * (b - a)[seg])
@@ -210,12 +198,6 @@ def boundary_distance(V: FloatArray, F: IntArray, P: FloatArray, *, upper_mm: fl
     d, _ = tree.query(P[todo], distance_upper_bound=upper_mm, workers=-1)
     out[todo] = np.minimum(d, upper_mm)
     return out
-
-
-def _aabb(V: FloatArray, F: IntArray):
-    from ofdpath.surface.proximity import MeshDistance
-
-    return MeshDistance(V, F)
 
 
 def _mesh_distance(tree_pack, Q: FloatArray) -> FloatArray:
@@ -233,8 +215,8 @@ def reachable_samples(tree_pack, P: FloatArray, normals: FloatArray, *, radius_m
 # --------------------------------------------------------------------------- cutter motion
 
 
-def _subdivide(machine, j0: FloatArray, j1: FloatArray, *, radius_mm: float, tol_mm: float,
-               max_piece_mm: float, max_sub: int = 20000) -> tuple[IntArray, FloatArray]:
+def subdivide_moves(machine, j0: FloatArray, j1: FloatArray, *, radius_mm: float, tol_mm: float,
+                    max_piece_mm: float, max_sub: int = 20000) -> tuple[IntArray, FloatArray]:
     """Joint-space sub-points of the moves ``j0 -> j1`` (linear in every joint).
 
     The number of steps of a move bounds the chord error of the ball-centre path in part
@@ -267,9 +249,9 @@ def _subdivide(machine, j0: FloatArray, j1: FloatArray, *, radius_mm: float, tol
     return move, J
 
 
-def _centres(machine, J: FloatArray, radius_mm: float) -> tuple[FloatArray, FloatArray]:
-    from ofdpath.machine.ik import fk
-
+def ball_centres(machine, J: FloatArray, radius_mm: float) -> tuple[FloatArray, FloatArray]:
+    """Ball centres and unit tool axes of the joints ``J (q, 5)``: two (q, 3), part coordinates
+    (mm)."""
     tip, axis = fk(machine, J)
     tip = np.asarray(tip, float)
     axis = np.asarray(axis, float)
@@ -448,8 +430,6 @@ def wall_thickness(V: FloatArray, F: IntArray, P: FloatArray, normals: FloatArra
                    upper_mm: float) -> FloatArray:
     """Thickness of the part below each sample: the distance along ``-n`` to the next
     crossing of the surface (the far side of a thin wall or sheet), at most ``upper_mm``."""
-    from ofdpath.surface.proximity import ray_mesh
-
     mesh = ray_mesh(V, F)
     out = np.full(len(P), float(upper_mm))
     if len(P) == 0:
@@ -558,7 +538,7 @@ def verify_moves(V: FloatArray, F: IntArray, N: FloatArray, joints: FloatArray,
     P, Nrm, face = surface_samples(V, F, N, samples, seed=seed)
     counted = boundary_distance(V, F, P, upper_mm=r, face=face) >= r
     t0 = lap("samples", t0)
-    tree = _aabb(V, F)
+    tree = MeshDistance(V, F)
     reachable = reachable_samples(tree, P, Nrm, radius_mm=r, scallop_mm=h)
     t0 = lap("reachability", t0)
 
@@ -569,9 +549,9 @@ def verify_moves(V: FloatArray, F: IntArray, N: FloatArray, joints: FloatArray,
     B = np.zeros((0, 3))
     centres = np.zeros((0, 3))
     if len(feed):
-        move, J = _subdivide(machine, joints[feed - 1], joints[feed], radius_mm=r,
-                             tol_mm=tol_mm, max_piece_mm=piece)
-        centres, _ = _centres(machine, J, r)
+        move, J = subdivide_moves(machine, joints[feed - 1], joints[feed], radius_mm=r,
+                                  tol_mm=tol_mm, max_piece_mm=piece)
+        centres, _ = ball_centres(machine, J, r)
         same = move[1:] == move[:-1]
         A, B = centres[:-1][same], centres[1:][same]
     t0 = lap("motion", t0)
@@ -645,9 +625,9 @@ def _rapid_contacts(tree, machine, joints: FloatArray, rapid: BoolArray, *, tool
     if len(ids) == 0:
         return 0
     start = np.where(ids > 0, ids - 1, ids)  # the first move: its end point only
-    move, J = _subdivide(machine, joints[start], joints[ids], radius_mm=r, tol_mm=tol_mm,
-                         max_piece_mm=0.5 * min(r, rs))
-    c, axis = _centres(machine, J, r)
+    move, J = subdivide_moves(machine, joints[start], joints[ids], radius_mm=r, tol_mm=tol_mm,
+                              max_piece_mm=0.5 * min(r, rs))
+    c, axis = ball_centres(machine, J, r)
     dc = _mesh_distance(tree, c)
     hit = dc < r - clearance_tol_mm
     # The shank only where it can reach the surface at all.
@@ -677,8 +657,6 @@ def verify_program(mesh, program, *, tool, machine, samples: int = 200000, seed:
         Names the program in error messages.
     """
     if isinstance(program, str):
-        from ofdpath.machine.gcode import read_program
-
         moves = read_program(program, machine, name=name)
     else:
         moves = program

@@ -89,7 +89,7 @@ def plot_times(rows: list[dict], path: Path) -> None:
 def write_compare_outputs(result, progs, rows, out_dir) -> Path:
     """``<strategy>.nc`` per row, surface.stl, compare.json, compare.md, compare.png."""
     from ofdpath.report.outputs import write_compare_report
-    from ofdpath.surface.mesh import write_stl
+    from ofdpath.surface.read import write_stl
 
     out_dir = Path(out_dir)
     with Outputs(out_dir) as out:
@@ -107,7 +107,7 @@ def run(args: argparse.Namespace) -> int:
     from ofdpath.paths.baselines import BASELINES
     from ofdpath.plan.compare import compare
     from ofdpath.surface.builtin import demo_surface
-    from ofdpath.surface.mesh import from_arrays
+    from ofdpath.surface.intake import from_arrays
 
     strategies = list(dict.fromkeys(args.strategies))
     bad = [s for s in strategies if s not in BASELINES]

@@ -40,10 +40,10 @@ from ofdpath._types import FloatArray, IntArray
 from ofdpath.config import ToolConfig
 from ofdpath.errors import ConfigError
 from ofdpath.field.ofd import flat_strip_width
-from ofdpath.geom import face_gradients, unit
+from ofdpath.geom import face_gradients, tangent_frame, unit
 from ofdpath.paths.baselines import face_centres, level_set_tracks
 from ofdpath.paths.width import track_widths
-from ofdpath.surface.curvature import interpolate, tangent_frame
+from ofdpath.surface.curvature import interpolate
 
 __all__ = ["weighted_distance", "isoscallop_phi", "isoscallop_tracks", "local_factors",
            "narrowest_widths", "face_widths", "SAFETY", "MIN_WIDTH_FACTOR", "ADAPT_RANGE"]

@@ -23,7 +23,8 @@ from ofdpath.field.regions import Region, face_labels
 from ofdpath.paths.strategies import plan_tracks
 from ofdpath.paths.toolpath import Toolpath
 from ofdpath.paths.width import WidthModel
-from ofdpath.surface.flatten import SurfaceMap, boundary_edges
+from ofdpath.geom import boundary_edges
+from ofdpath.surface.locate import SurfaceMap
 
 __all__ = ["plan_regions", "submesh_map"]
 

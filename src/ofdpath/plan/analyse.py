@@ -14,8 +14,9 @@ from ofdpath.machine.timing import time_floor
 from ofdpath.plan.products import Analysis
 from ofdpath.plan.stages import StageTimer
 from ofdpath.surface.curvature import principal_curvature
-from ofdpath.surface.flatten import SurfaceMap, harmonic
-from ofdpath.surface.mesh import Mesh
+from ofdpath.surface.harmonic import harmonic
+from ofdpath.surface.intake import Mesh
+from ofdpath.surface.locate import SurfaceMap
 from ofdpath.surface.proximity import MeshDistance
 
 __all__ = ["analyse", "choose_flatten"]

@@ -16,7 +16,7 @@ from ofdpath.plan.products import Analysis, Plan, Program
 from ofdpath.plan.realise import realise
 from ofdpath.plan.settle import settle_spacing
 from ofdpath.plan.stages import ProgressFn, StageTimer
-from ofdpath.surface.mesh import Mesh
+from ofdpath.surface.intake import Mesh
 
 __all__ = ["compare", "baseline_program", "axis_mode_program", "improvement_pct", "AXIS_ROWS"]
 

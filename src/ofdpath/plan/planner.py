@@ -23,7 +23,7 @@ from ofdpath.plan.products import Analysis, Plan, Program, rounded
 from ofdpath.plan.realise import realise
 from ofdpath.plan.settle import settle_spacing
 from ofdpath.plan.stages import ProgressFn, StageTimer
-from ofdpath.surface.mesh import Mesh, place_on_table
+from ofdpath.surface.intake import Mesh, place_on_table
 
 __all__ = ["plan", "prepare", "choose", "tracks_for", "QUICK_MARGIN", "SETTLE_MARGIN", "SETTLE_MAX"]
 

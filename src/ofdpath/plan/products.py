@@ -30,8 +30,9 @@ from ofdpath.machine.machines import Machine
 from ofdpath.machine.timing import Timing
 from ofdpath.paths.toolpath import Toolpath
 from ofdpath.surface.curvature import Curvature
-from ofdpath.surface.flatten import Flattening, SurfaceMap
-from ofdpath.surface.mesh import Mesh
+from ofdpath.surface.harmonic import Flattening
+from ofdpath.surface.intake import Mesh
+from ofdpath.surface.locate import SurfaceMap
 from ofdpath.surface.proximity import MeshDistance
 
 __all__ = ["Analysis", "Program", "Plan", "jsonable", "rounded"]

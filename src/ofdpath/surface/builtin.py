@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from ofdpath._types import FloatArray, IntArray
+from ofdpath.geom import face_cross
 
 
 def grid_faces(nu: int, nv: int) -> IntArray:
@@ -63,7 +64,9 @@ def sphere_cap(radius: float = 50.0, half_angle_deg: float = 40.0, n_rings: int 
         pts.append(np.column_stack([np.full(m, th), phi]))
     tp = np.concatenate(pts)
     th, phi = tp[:, 0], tp[:, 1]
-    # Triangulate in the projected disk (Delaunay of the azimuthal layout).
+    # Triangulate in the projected disk (Delaunay of the azimuthal layout). scipy.spatial costs
+    # 1.1 s of import (python -X importtime, after numpy and scipy.sparse) and only the cap
+    # needs it (the demo surface does not).
     from scipy.spatial import Delaunay
 
     r2d = th / th_max
@@ -114,7 +117,7 @@ def demo_surface(n: int = 121) -> tuple[FloatArray, IntArray]:
 
 def _wind_up(V: FloatArray, F: IntArray) -> IntArray:
     """Flip faces whose normal points down so the surface faces +Z."""
-    n = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+    n = face_cross(V, F)
     down = n[:, 2] < 0
     F = F.copy()
     F[down] = F[down][:, ::-1]
