@@ -3,23 +3,21 @@
 import numpy as np
 
 from ofdpath.paths.baselines import level_contours
+from ofdpath.surface.locate import SurfaceMap
 from ofdpath import _jit
 from ofdpath.surface.builtin import grid_faces
 
 
-class _Map:
-    """The two attributes level_contours reads, on a grid in UV."""
-
-    def __init__(self, n=41, jitter=0.0, seed=0):
-        x = np.linspace(-1.0, 1.0, n)
-        X, Y = np.meshgrid(x, x, indexing="xy")
-        UV = np.column_stack([X.ravel(), Y.ravel()])
-        if jitter:
-            rng = np.random.default_rng(seed)
-            inner = (np.abs(UV) < 1.0 - 1e-9).all(axis=1)
-            UV[inner] += rng.uniform(-jitter, jitter, (int(inner.sum()), 2)) * (x[1] - x[0])
-        self.UV, self.F = UV, grid_faces(n, n)
-        self.V = np.column_stack([UV, np.zeros(len(UV))])
+def _Map(n=41, jitter=0.0, seed=0):
+    """A flat grid in UV (optionally jittered) as a SurfaceMap."""
+    x = np.linspace(-1.0, 1.0, n)
+    X, Y = np.meshgrid(x, x, indexing="xy")
+    UV = np.column_stack([X.ravel(), Y.ravel()])
+    if jitter:
+        rng = np.random.default_rng(seed)
+        inner = (np.abs(UV) < 1.0 - 1e-9).all(axis=1)
+        UV[inner] += rng.uniform(-jitter, jitter, (int(inner.sum()), 2)) * (x[1] - x[0])
+    return SurfaceMap(np.column_stack([UV, np.zeros(len(UV))]), grid_faces(n, n), UV)
 
 
 def test_circles_are_closed_loops_on_the_level_with_the_higher_value_on_the_left():

@@ -15,7 +15,6 @@ from ofdpath.plan.planner import plan
 from ofdpath.plan import settle
 from ofdpath.plan.candidates import auto_candidates, make_tracks
 from ofdpath.surface.builtin import plane, sphere_cap, cylinder_patch
-from ofdpath.paths.baselines import face_centres
 from ofdpath.surface.curvature import principal_curvature
 from ofdpath.surface.locate import SurfaceMap
 from ofdpath.paths.width import WidthModel
@@ -223,7 +222,7 @@ def test_narrowest_width_on_a_cylinder(concave):
     curv = principal_curvature(m.V, m.F, m.vertex_normals)
     smap = SurfaceMap(m.V, m.F, m.V[:, :2], m.vertex_normals, loops=m.boundary_loops)
     width = WidthModel(TOOL, curv, m.F)
-    fid, centre, nrm = face_centres(smap)
+    fid, centre, nrm = smap.face_centres
     w = S.narrowest_widths(smap, width, fid, centre, nrm)
     inner = np.abs(m.V[m.F].mean(axis=1)[:, 1]) < 15.0
     inner &= np.abs(np.arcsin(np.clip(m.V[m.F].mean(axis=1)[:, 0] / R, -1, 1))) < np.radians(45)

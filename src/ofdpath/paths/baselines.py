@@ -44,7 +44,7 @@ from ofdpath.paths.width import WidthModel, track_widths
 
 __all__ = ["BASELINES", "PLANAR_ANGLES_DEG", "baseline_tracks", "iso_tracks",
            "planar_tracks", "sfc_tracks", "offset_tracks", "level_set_tracks", "hilbert_curve",
-           "adaptive_hilbert", "boundary_distance", "level_contours", "face_centres"]
+           "adaptive_hilbert", "boundary_distance", "level_contours"]
 
 BASELINES = ("iso-u", "iso-v", "iso-planar", "sfc", "offset")
 PLANAR_ANGLES_DEG = (0.0, 45.0, 90.0, 135.0)
@@ -230,21 +230,6 @@ def _levels_from_density(phi_v: FloatArray, F: IntArray, q_f: FloatArray, *, bin
     return np.clip(levels, lo + 1e-9 * (hi - lo), hi - 1e-9 * (hi - lo))
 
 
-def _edges(smap) -> tuple[IntArray, IntArray]:
-    """Unique edges ``(ne, 2)`` of ``smap``'s mesh and the edge of every face side ``(m, 3)``
-    (side j runs from corner j to corner j + 1), cached on the map."""
-    got = getattr(smap, "_baseline_edges", None)
-    if got is None or len(got[1]) != len(smap.F):
-        F = np.asarray(smap.F, np.int64)
-        a, b = F, np.roll(F, -1, axis=1)
-        key = np.minimum(a, b) * len(smap.V) + np.maximum(a, b)
-        uniq, inv = np.unique(key.ravel(), return_inverse=True)
-        E = np.column_stack([uniq // len(smap.V), uniq % len(smap.V)])
-        got = (E, inv.reshape(F.shape))
-        smap._baseline_edges = got
-    return got
-
-
 def _chain_py(nbr, order, starts, closed):  # pragma: no cover - compiled by numba
     """Walk the paths and cycles of a graph of degree <= 2 (``nbr (N, 2)``, -1 for none):
     the node order into ``order``, each chain's first position into ``starts`` and whether it
@@ -298,7 +283,7 @@ def level_contours(smap, phi: FloatArray, levels: FloatArray) -> list[list[Float
     phi = np.asarray(phi, float)
     srt = np.argsort(levels, kind="stable")
     lev = levels[srt]
-    E, fe = _edges(smap)
+    E, fe = smap.edges
     pf = phi[F]
     k0 = np.searchsorted(lev, pf.min(axis=1), side="right")
     k1 = np.searchsorted(lev, pf.max(axis=1), side="right")
@@ -401,18 +386,6 @@ def _pieces_from_polylines(smap, polys: list[list[FloatArray]]) -> list[list[Pie
     return per
 
 
-def face_centres(smap) -> tuple[IntArray, FloatArray, FloatArray]:
-    """Every face of ``smap`` with its centroid's barycentrics and unit normal (cached on the
-    map: each level-set candidate asks for them again)."""
-    got = getattr(smap, "_baseline_face_centres", None)
-    if got is None or len(got[0]) != len(smap.F):
-        fid = np.arange(len(smap.F))
-        centre = np.full((len(smap.F), 3), 1.0 / 3.0)
-        got = (fid, centre, smap.normals_at(fid, centre))
-        smap._baseline_face_centres = got
-    return got
-
-
 def level_set_tracks(smap, width: WidthModel, phi: FloatArray, *, strategy: str,
                      chord_tol_mm: float = 0.005, max_step_mm: float | None = None,
                      safety: float = _SAFETY, min_gradient: float = _MIN_GRADIENT,
@@ -433,7 +406,7 @@ def level_set_tracks(smap, width: WidthModel, phi: FloatArray, *, strategy: str,
                              chord_tol_mm=chord_tol_mm, max_step_mm=max_step_mm, **meta)
     g = face_gradients(V, F, phi)
     gn = np.linalg.norm(g, axis=1)
-    fid, centre, nrm = face_centres(smap)
+    fid, centre, nrm = smap.face_centres
     tangent = unit(np.cross(nrm, g))                   # along the level set
     ok = gn > 1e-12
     wf = np.full(len(F), width.flat)
@@ -584,7 +557,7 @@ def sfc_tracks(smap, width: WidthModel, *, chord_tol_mm: float = 0.005,
     gb = np.einsum("mk,mk->m", J[:, :, 0], J[:, :, 1])
     gc = np.einsum("mk,mk->m", J[:, :, 1], J[:, :, 1])
     sv = np.sqrt(np.maximum(0.5 * (ga + gc) + np.hypot(0.5 * (ga - gc), gb), 0.0))
-    fid, centre, nrm = face_centres(smap)
+    fid, centre, nrm = smap.face_centres
     # The curve runs both ways: the narrower of the widths along the two UV axes.
     wmin = np.full(len(F), np.inf)
     for k in range(2):

@@ -41,7 +41,7 @@ from ofdpath.config import ToolConfig
 from ofdpath.errors import ConfigError
 from ofdpath.field.ofd import flat_strip_width
 from ofdpath.geom import face_gradients, tangent_frame, unit
-from ofdpath.paths.baselines import face_centres, level_set_tracks
+from ofdpath.paths.baselines import level_set_tracks
 from ofdpath.paths.width import track_widths
 from ofdpath.surface.curvature import interpolate
 
@@ -226,7 +226,7 @@ def isoscallop_phi(smap, width, local_factor: FloatArray | None = None) -> Float
     if not loops:
         raise ConfigError("iso-scallop: the surface has no boundary to offset from")
     src = np.concatenate([np.asarray(lp, np.int64) for lp in loops])
-    fid, centre, nrm = face_centres(smap)
+    fid, centre, nrm = smap.face_centres
     # First solve: the narrowest strip over all directions (eq 2.1 at the larger normal
     # curvature, the sharper bend across any feed).
     lf = np.ones(len(F)) if local_factor is None else np.asarray(local_factor, float)

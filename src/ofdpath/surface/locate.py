@@ -294,6 +294,27 @@ class SurfaceMap:
         return np.einsum("mij,mj->mi", self.jacobians_inv[face],
                          np.asarray(vec2, dtype=np.float64))
 
+    # -- per-face and per-edge tables ------------------------------------------------------
+
+    @cached_property
+    def edges(self) -> tuple[IntArray, IntArray]:
+        """Unique edges ``(ne, 2)`` int64 of the mesh and the edge of every face side ``(m, 3)``
+        (side j runs from corner j to corner j + 1); the level-set contouring walks them."""
+        F = np.asarray(self.F, np.int64)
+        n = len(self.V)
+        a, b = F, np.roll(F, -1, axis=1)
+        key = np.minimum(a, b) * n + np.maximum(a, b)
+        uniq, inv = np.unique(key.ravel(), return_inverse=True)
+        return np.column_stack([uniq // n, uniq % n]), inv.reshape(F.shape)
+
+    @cached_property
+    def face_centres(self) -> tuple[IntArray, FloatArray, FloatArray]:
+        """Every face with its centroid's barycentrics and unit normal: ``(m,)`` int64,
+        ``(m, 3)``, ``(m, 3)`` (each level-set candidate reads them)."""
+        fid = np.arange(len(self.F))
+        centre = np.full((len(self.F), 3), 1.0 / 3.0)
+        return fid, centre, self.normals_at(fid, centre)
+
     # -- boundary ------------------------------------------------------------------------
 
     @cached_property
