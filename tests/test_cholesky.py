@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 import scipy.sparse as sp
@@ -13,6 +11,8 @@ from ofdpath.surface import cholesky
 
 from ofdpath.surface import flatten
 from ofdpath.surface.builtin import grid_faces, sphere_cap
+
+from conftest import shared_mesh
 
 
 def _system(V, F):
@@ -109,20 +109,13 @@ def test_harmonic_with_multifrontal_equals_libigl():
     assert np.abs(a.uv - b.uv).max() < 1e-10
 
 
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
-if not DATA.exists():
-    DATA = Path("/work/shared/data")
-
-
 @pytest.mark.parametrize("name", ["19.stl", "beetle.off", "camelhead.off", "inspired_mesh.obj",
                                   "nefertiti.off"])
 def test_every_shared_disk_flattens_alike_with_both_solvers(name):
     """Holes (beetle), irregular scans (19.stl, nefertiti): the multifrontal map is libigl's."""
     from ofdpath.surface.mesh import load_mesh
 
-    path = DATA / name
-    if not path.exists():
-        pytest.skip("shared data not present")
+    path = shared_mesh(name)
     m = load_mesh(path, largest_component=True)
     a = flatten.harmonic(m.V, m.F, m.boundary_loops[0], solver="multifrontal")
     b = flatten.harmonic(m.V, m.F, m.boundary_loops[0], solver="libigl")

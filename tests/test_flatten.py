@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 from functools import lru_cache
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,7 +13,8 @@ from ofdpath.surface import flatten as fl
 from ofdpath.errors import ConfigError, MeshError
 from ofdpath.surface.builtin import grid_faces, plane, sphere_cap
 
-DATA = Path("/work/shared/data")
+from conftest import shared_mesh
+
 DISKS = ["nefertiti.off", "camelhead.off", "inspired_mesh.obj", "19.stl"]
 
 
@@ -50,7 +50,7 @@ def load_disk(name: str):
     """(V, F, outer loop) of a data mesh: trimesh with an exact weld, loop found by walking."""
     import trimesh
 
-    tm = trimesh.load(DATA / name, process=False, force="mesh")
+    tm = trimesh.load(shared_mesh(name), process=False, force="mesh")
     tm.merge_vertices(merge_tex=True, merge_norm=True)
     V = np.asarray(tm.vertices, dtype=np.float64)
     F = np.asarray(tm.faces, dtype=np.int64)
@@ -63,7 +63,7 @@ def load_disk(name: str):
 def load_intake(name: str):
     """(V, F, outer loop) as the pipeline sees them: through ``mesh.load_mesh``."""
     mesh = pytest.importorskip("ofdpath.surface.mesh")
-    m = mesh.load_mesh(DATA / name)
+    m = mesh.load_mesh(shared_mesh(name))
     return m.V, m.F, m.boundary_loops[0]
 
 

@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,8 +14,6 @@ from ofdpath import cli
 from ofdpath.surface import builtin as surfaces
 from ofdpath.surface.mesh import Mesh, write_stl
 
-DATA = Path("/work/shared/data")
-needs_data = pytest.mark.skipif(not DATA.is_dir(), reason="shared test meshes not present")
 KEYS = ["vertices", "faces", "boundary_loops", "components", "manifold", "bbox_mm", "area_mm2",
         "curvature", "flatten"]
 
@@ -54,10 +51,9 @@ def test_options_reach_intake(tmp_path, capsys):
     assert np.isclose(max(json.loads(capsys.readouterr().out)["bbox_mm"]), 100)
 
 
-@needs_data
-def test_text_summary_and_png(tmp_path, capsys):
+def test_text_summary_and_png(shared_data, tmp_path, capsys):
     out = tmp_path / "run"
-    assert cli.main(["inspect", str(DATA / "beetle.off"), "--out", str(out)]) == 0
+    assert cli.main(["inspect", str(shared_data / "beetle.off"), "--out", str(out)]) == 0
     text = capsys.readouterr().out
     assert text.startswith("beetle.off: 19887 vertices, 38656 faces")
     assert "boundary loops: 11" in text and "10 holes" in text
@@ -67,15 +63,14 @@ def test_text_summary_and_png(tmp_path, capsys):
     assert [f.name for f in tmp_path.iterdir()] == ["run"]   # no staging directory left
 
 
-@needs_data
 @pytest.mark.parametrize("name, words", [
     ("bunny.off", "closed surface"),
     ("t6.obj", "closed surface"),
     ("truck.obj", "54 edges shared by more than 2 faces"),
 ])
-def test_refused_files_exit_2(tmp_path, capsys, name, words):
+def test_refused_files_exit_2(shared_data, tmp_path, capsys, name, words):
     out = tmp_path / "out"
-    assert cli.main(["inspect", str(DATA / name), "--out", str(out)]) == 2
+    assert cli.main(["inspect", str(shared_data / name), "--out", str(out)]) == 2
     cap = capsys.readouterr()
     lines = cap.err.strip().splitlines()
     assert len(lines) == 1 and name in lines[0] and words in lines[0]

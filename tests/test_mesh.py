@@ -13,8 +13,6 @@ from ofdpath.surface import builtin as surfaces
 from ofdpath.errors import ConfigError, MeshError
 from ofdpath.surface.mesh import Mesh, from_arrays, inspect_report, load_mesh, place_on_table, write_stl
 
-DATA = Path("/work/shared/data")
-needs_data = pytest.mark.skipif(not DATA.is_dir(), reason="shared test meshes not present")
 
 
 def _wave(nx=21, ny=17):
@@ -45,17 +43,15 @@ def _soup_stl(path, V, F, *, ascii=False):
 # ----------------------------------------------------------------------------- real files
 
 
-@needs_data
-def test_bunny_closed_refused():
+def test_bunny_closed_refused(shared_data):
     with pytest.raises(MeshError, match=r"bunny\.off: closed surface"):
-        load_mesh(DATA / "bunny.off")
+        load_mesh(shared_data / "bunny.off")
 
 
-@needs_data
-def test_beetle_holes_and_weld_made_pinches():
+def test_beetle_holes_and_weld_made_pinches(shared_data):
     # Its 2 duplicate positions, once welded, would pinch two boundary loops together; intake
     # welds, sees that the pinches exist only because of the weld, and splits them again.
-    m = load_mesh(DATA / "beetle.off")
+    m = load_mesh(shared_data / "beetle.off")
     assert m.intake["welded"] == 2
     assert m.intake["pinch_vertices_split"] == 2
     assert len(m.V) == 19887 and len(m.F) == 38656
@@ -69,9 +65,8 @@ def test_beetle_holes_and_weld_made_pinches():
     assert len(again.F) == len(m.F)
 
 
-@needs_data
-def test_beetle_fill_holes():
-    m = load_mesh(DATA / "beetle.off", fill_holes=True)
+def test_beetle_fill_holes(shared_data):
+    m = load_mesh(shared_data / "beetle.off", fill_holes=True)
     assert m.intake["holes_filled"] == 10
     assert len(m.boundary_loops) == 1
     # Euler characteristic of a disk.
@@ -79,10 +74,9 @@ def test_beetle_fill_holes():
     assert chi == 1
 
 
-@needs_data
-def test_truck_non_manifold_counts():
+def test_truck_non_manifold_counts(shared_data):
     with pytest.raises(MeshError) as ei:
-        load_mesh(DATA / "truck.obj")
+        load_mesh(shared_data / "truck.obj")
     msg = str(ei.value)
     assert msg.startswith("truck.obj: not a manifold surface")
     assert "54 edges shared by more than 2 faces" in msg
@@ -90,48 +84,43 @@ def test_truck_non_manifold_counts():
     assert "components" in msg and "\n" not in msg
 
 
-@needs_data
-def test_t6_quads_welded_closed():
+def test_t6_quads_welded_closed(shared_data):
     with pytest.raises(MeshError, match=r"t6\.obj: closed surface"):
-        load_mesh(DATA / "t6.obj")
+        load_mesh(shared_data / "t6.obj")
 
 
-@needs_data
-def test_nefertiti_odd_whitespace():
-    m = load_mesh(DATA / "nefertiti.off")
+def test_nefertiti_odd_whitespace(shared_data):
+    m = load_mesh(shared_data / "nefertiti.off")
     assert (len(m.V), len(m.F)) == (4565, 8992)
     assert len(m.boundary_loops) == 1 and len(m.boundary_loops[0]) == m.boundary_vertex.sum()
     assert not m.intake["flipped_to_tool"]
 
 
-@needs_data
-def test_inspired_mesh_flipped_toward_tool():
+def test_inspired_mesh_flipped_toward_tool(shared_data):
     import trimesh
 
-    raw = trimesh.load(DATA / "inspired_mesh.obj", process=False, force="mesh")
-    m = load_mesh(DATA / "inspired_mesh.obj")
+    raw = trimesh.load(shared_data / "inspired_mesh.obj", process=False, force="mesh")
+    m = load_mesh(shared_data / "inspired_mesh.obj")
     assert m.intake["flipped_to_tool"]
     assert np.array_equal(m.F, np.asarray(raw.faces)[:, ::-1])
     assert (m.face_areas * m.face_normals[:, 2]).sum() > 0.9 * m.area_mm2
     assert (m.vertex_normals.sum(axis=0) @ [0, 0, 1]) > 0
 
 
-@needs_data
-def test_molar_binary_stl():
-    m = load_mesh(DATA / "19.stl")
+def test_molar_binary_stl(shared_data):
+    m = load_mesh(shared_data / "19.stl")
     assert (len(m.V), len(m.F)) == (20353, 40448)
     assert m.intake["format"] == "stl-binary" and m.intake["welded"] == 3 * 40448 - 20353
     assert len(m.boundary_loops) == 1
     assert np.allclose(m.bbox_mm, [11.07, 11.18, 7.39], atol=0.01)
 
 
-@needs_data
 @pytest.mark.parametrize("name, side", [("camelhead.off", "+z"), ("beetle.off", "+z"),
                                         ("beetle.off", "-z"), ("camelhead.off", "+x")])
-def test_wrapped_surfaces_oriented_outward(name, side):
+def test_wrapped_surfaces_oriented_outward(shared_data, name, side):
     # Nearly closed (camel: open at the neck; beetle: windows and wheel arches): the signed
     # shadow on XY nearly cancels, so intake machines the outside whatever the tool side.
-    m = load_mesh(DATA / name, tool_side=side)
+    m = load_mesh(shared_data / name, tool_side=side)
     assert m.intake["orientation"] == "outward"
     P = m.V - m.V.mean(axis=0)
     vol = np.einsum("ij,ij->i", P[m.F[:, 0]], np.cross(P[m.F[:, 1]], P[m.F[:, 2]])).sum()

@@ -3,7 +3,6 @@
 import json
 import shutil
 import subprocess
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,9 +14,8 @@ from ofdpath.plan import plan
 from ofdpath.geom import sharp_corners
 from ofdpath.surface.builtin import demo_surface, sphere_cap
 
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
-if not DATA.exists():
-    DATA = Path("/work/shared/data")
+from conftest import shared_mesh
+
 RS274 = shutil.which("rs274")
 
 
@@ -61,16 +59,14 @@ def test_demo_surface_detects_shear_and_plans_a_valid_program(tmp_path):
     assert s["toolpath"]["time_s"] > 0 and s["verify"]["samples"] > 0
 
 
-@pytest.mark.skipif(not (DATA / "19.stl").exists(), reason="shared data not present")
 def test_molar_crown_end_to_end(tmp_path):
-    mesh = load_mesh(DATA / "19.stl")
+    mesh = load_mesh(shared_mesh("19.stl"))
     res = plan(mesh, PlanConfig(tool=ToolConfig(feed_mm_s=10.0), verify=False))
     _check_program(res, tmp_path)
 
 
-@pytest.mark.skipif(not (DATA / "nefertiti.off").exists(), reason="shared data not present")
 def test_nefertiti_fit_80_end_to_end(tmp_path):
-    mesh = load_mesh(DATA / "nefertiti.off", fit_mm=80)
+    mesh = load_mesh(shared_mesh("nefertiti.off"), fit_mm=80)
     res = plan(mesh, PlanConfig(verify=False))
     _check_program(res, tmp_path)
 

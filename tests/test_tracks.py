@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import math
 from functools import lru_cache
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,8 +15,9 @@ from ofdpath.errors import ConfigError
 from ofdpath.surface.flatten import SurfaceMap
 from ofdpath.paths.tracks import Toolpath, plan_tracks, predict_levels, family_from_grid, WidthModel
 
+from conftest import shared_mesh
+
 TOOL = ToolConfig(radius_mm=2.0, scallop_mm=0.1)
-STL19 = Path("/work/shared/data/19.stl")
 
 
 @lru_cache(maxsize=None)
@@ -163,14 +163,13 @@ def test_demo_surface_is_covered(strategy):
     assert worst <= 1.01, worst
 
 
-@pytest.mark.skipif(not STL19.exists(), reason="shared test mesh missing")
 @pytest.mark.parametrize("strategy", ["contour", "zigzag"])
 def test_crown_19_is_covered(strategy):
     from ofdpath.surface.curvature import principal_curvature
     from ofdpath.surface.flatten import harmonic
     from ofdpath.surface.mesh import load_mesh
 
-    m = load_mesh(STL19)
+    m = load_mesh(shared_mesh("19.stl"))
     fl = harmonic(m.V, m.F, m.boundary_loops[0])
     sm = SurfaceMap(m.V, m.F, fl.uv, m.vertex_normals, loops=m.boundary_loops)
     curv = principal_curvature(m.V, m.F, m.vertex_normals)
