@@ -48,6 +48,7 @@ def demo_plan():
     return plan(from_arrays(V, F, name="demo"), PlanConfig(verify=False, collision_check=False))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("mode", AXIS_MODES)
 def test_every_mode_verifies_without_gouge_on_demo(demo_plan, mode):
     from ofdpath.check.verify import verify_program

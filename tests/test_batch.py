@@ -58,6 +58,7 @@ def batch3(parts, tmp_path_factory):
     return rc, stdout, stderr, out
 
 
+@pytest.mark.slow
 def test_batch_writes_every_part_like_plan(batch3, parts):
     rc, stdout, stderr, out = batch3
     assert rc == 0, stderr
@@ -88,6 +89,7 @@ def test_batch_writes_every_part_like_plan(batch3, parts):
     assert not [p for p in out.iterdir() if p.name.startswith(".")]
 
 
+@pytest.mark.slow
 def test_batch_part_equals_plan(batch3, parts, tmp_path):
     _, _, _, out = batch3
     rc, _, err = _main(["plan", str(parts["cyl"]), "--out", str(tmp_path / "plan"), *FAST])
@@ -103,6 +105,7 @@ def test_batch_part_equals_plan(batch3, parts, tmp_path):
     assert inbatch["params"] == single["params"]             # same settings, same intake record
 
 
+@pytest.mark.slow
 def test_bad_part_does_not_stop_the_batch(parts, tmp_path):
     # A closed octahedron: intake refuses it (ofdpath machines open surfaces).
     V = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], float) * 10
@@ -135,6 +138,7 @@ def _broken_write(result, out_dir):
     raise RuntimeError("disk on fire")
 
 
+@pytest.mark.slow
 def test_internal_error_leaves_no_directory(parts, tmp_path):
     out = tmp_path / "run"
     res = run_batch([parts["cap"]], out, PlanConfig(verify=False), write=_broken_write, jobs=1)

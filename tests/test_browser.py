@@ -301,6 +301,7 @@ def test_synthetic_report_renders(browser, tmp_path):
     assert "Tool axes" in note
 
 
+@pytest.mark.slow
 def test_demo_report_renders(browser, tmp_path):
     """The report of the real pipeline on the built-in surface."""
     from ofdpath.surface.mesh import from_arrays
@@ -321,6 +322,7 @@ def test_demo_report_renders(browser, tmp_path):
     assert n_img >= 6
 
 
+@pytest.mark.slow
 def test_cli_demo_report_renders(browser, tmp_path):
     """``ofdpath demo --out DIR`` writes a report.html that renders (the shipped command)."""
     import sys

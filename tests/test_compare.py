@@ -32,6 +32,7 @@ def compared(small_stl, tmp_path_factory):
     return rc, out
 
 
+@pytest.mark.slow
 def test_compare_writes_every_file(compared):
     rc, out = compared
     assert rc == 0
@@ -45,6 +46,7 @@ def test_compare_writes_every_file(compared):
     assert (out / "compare.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+@pytest.mark.slow
 def test_compare_rows_and_improvement(compared):
     _, out = compared
     rows = json.loads((out / "compare.json").read_text())

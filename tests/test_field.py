@@ -166,6 +166,7 @@ def test_cylinder_field_is_coherent_and_saves(tmp_path):
     np.testing.assert_allclose(extra["weight"], of.weight)
 
 
+@pytest.mark.slow
 def test_field_command(tmp_path):
     from ofdpath.cli import main
     from ofdpath.surface.mesh import from_arrays, write_stl

@@ -51,6 +51,7 @@ def test_options_reach_intake(tmp_path, capsys):
     assert np.isclose(max(json.loads(capsys.readouterr().out)["bbox_mm"]), 100)
 
 
+@pytest.mark.slow
 def test_text_summary_and_png(shared_data, tmp_path, capsys):
     out = tmp_path / "run"
     assert cli.main(["inspect", str(shared_data / "beetle.off"), "--out", str(out)]) == 0

@@ -77,6 +77,7 @@ def cap_plan():
     return plan(from_arrays(V, F, name="cap"), cfg)
 
 
+@pytest.mark.slow
 def test_rings_are_one_convex_strip_apart_on_a_sphere(cap_plan):
     # The boundary of the cap is a circle about the pole: the rings are circles of latitude,
     # their geodesic distance from the boundary R (θ_max - θ), and neighbours 0.95 w apart with
@@ -97,6 +98,7 @@ def test_rings_are_one_convex_strip_apart_on_a_sphere(cap_plan):
     assert abs(mean.min() - 0.5 * S.SAFETY * w) < 0.1 * w          # half a strip in
 
 
+@pytest.mark.slow
 def test_isoscallop_program_meets_the_bars(cap_plan):
     v = cap_plan.program.verify
     assert cap_plan.program.strategy == "iso-scallop"
@@ -104,6 +106,7 @@ def test_isoscallop_program_meets_the_bars(cap_plan):
     assert v.rapid_contacts == 0
 
 
+@pytest.mark.slow
 def test_auto_weighs_isoscallop(cap_plan):
     assert ("iso-scallop", None) in auto_candidates(cap_plan.analysis)
 
@@ -242,6 +245,7 @@ def test_narrowest_width_on_a_cylinder(concave):
         assert np.all(w <= S._face_widths(smap, width, fid, centre, nrm, t) * (1 + 1e-6))
 
 
+@pytest.mark.slow
 def test_rings_round_a_hole_meet_the_bars():
     # Two boundary loops: the rings grow from the outline and from the hole and meet between
     # them, where the last rings of the two fronts may be up to two steps apart; the

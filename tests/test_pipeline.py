@@ -47,6 +47,7 @@ def _check_program(result, tmp_path):
         assert out.returncode == 0, out.stdout[-500:] + out.stderr[-500:]
 
 
+@pytest.mark.slow
 def test_demo_surface_detects_shear_and_plans_a_valid_program(tmp_path):
     V, F = demo_surface()
     res = plan(from_arrays(V, F, name="demo"), PlanConfig(verify_samples=20000))
@@ -59,12 +60,14 @@ def test_demo_surface_detects_shear_and_plans_a_valid_program(tmp_path):
     assert s["toolpath"]["time_s"] > 0 and s["verify"]["samples"] > 0
 
 
+@pytest.mark.slow
 def test_molar_crown_end_to_end(tmp_path):
     mesh = load_mesh(shared_mesh("19.stl"))
     res = plan(mesh, PlanConfig(tool=ToolConfig(feed_mm_s=10.0), verify=False))
     _check_program(res, tmp_path)
 
 
+@pytest.mark.slow
 def test_nefertiti_fit_80_end_to_end(tmp_path):
     mesh = load_mesh(shared_mesh("nefertiti.off"), fit_mm=80)
     res = plan(mesh, PlanConfig(verify=False))
@@ -133,6 +136,7 @@ def test_unreadable_machine_file_exits_2(tmp_path, capsys):
     assert "m.toml" in err and len(err.strip().splitlines()) == 1
 
 
+@pytest.mark.slow
 def test_slack_widens_spacing_while_the_simulation_meets_the_bar():
     """Iso-planar keeps the gap between neighbouring planes within 0.95 x the narrowest strip
     width along them; on a wavy height field nearly every sample ends within h, so plan widens
@@ -175,6 +179,7 @@ def test_plane_keeps_the_strip_width():
     assert tp["floor_ratio"] == round(floor / tp["time_s"], 4)
 
 
+@pytest.mark.slow
 def test_no_widening_without_clear_slack():
     # The demo zigzag sits at eq 2.1's width: about 0.4 % of samples are above h, no slack.
     V, F = demo_surface()
@@ -183,6 +188,7 @@ def test_no_widening_without_clear_slack():
     assert not any(n.startswith("slack:") for n in res.notes)
 
 
+@pytest.mark.slow
 def test_a_gouging_program_is_never_written(tmp_path, capsys, monkeypatch):
     """If the simulation finds the final program cutting into the part, plan writes nothing
     and says so in one line (exit 2)."""
@@ -219,6 +225,7 @@ def _steep_cap():
     return from_arrays(V, F, name="cap75")
 
 
+@pytest.mark.slow
 def test_spread_table_turn_is_used_on_a_steep_cap_and_dropped_if_it_leaves_the_range(monkeypatch):
     """Rings round a cap whose rim is 75 deg steep: min-rotation must tilt the tool there
     (cone 60 deg), and spreading C keeps both bars. Should the spread axes ever leave the

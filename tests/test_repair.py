@@ -1,6 +1,7 @@
 """Rest passes through the samples a simulation left above h (ofdpath.paths.rest)."""
 
 import numpy as np
+import pytest
 
 from ofdpath.config import PlanConfig
 from ofdpath.surface.mesh import from_arrays
@@ -22,6 +23,7 @@ def test_hilbert_rank_keeps_neighbours_close():
     assert step.max() == 1                        # a Hilbert walk moves one cell at a time
 
 
+@pytest.mark.slow
 def test_a_rest_pass_cuts_down_the_ridges_of_too_wide_tracks():
     """Planes 1.6 strip widths apart on a flat plate leave ridges above h along every gap; the
     rest pass through the failing samples (thinned to one per cube of half the strip width)
@@ -57,6 +59,7 @@ def test_a_rest_pass_cuts_down_the_ridges_of_too_wide_tracks():
                           type(fv)(**{**fv.__dict__, "residual": np.zeros_like(fv.residual)})) is None
 
 
+@pytest.mark.slow
 def test_the_tracks_plot_says_a_rest_pass_is_included(tmp_path, monkeypatch):
     import matplotlib.axes
 
@@ -95,6 +98,7 @@ def test_enough_stretches_takes_the_densest_stretches_until_the_need_is_met():
     assert not enough_stretches(P, held, 1.5, need=0).any()
 
 
+@pytest.mark.slow
 def test_a_rest_pass_sized_to_the_bar_visits_fewer_spots_and_links_by_time():
     V, F = plane(30.0, 31)
     res = plan(from_arrays(V, F, name="plate"), PlanConfig(strategy="iso-planar", verify=False))
