@@ -12,9 +12,15 @@ import argparse
 import importlib
 import os
 import sys
+import tomllib
 
 from ofdpath import __version__
-from ofdpath.errors import OfdpathError
+from ofdpath.config import PlanConfig, ToolConfig
+from ofdpath.errors import ConfigError, OfdpathError
+from ofdpath.surface.mesh import INTAKE_OPTIONS, TOOL_SIDES, UNITS_MM, load_mesh
+
+#: Defaults of the intake options: those of :func:`~ofdpath.surface.mesh.load_mesh`.
+INTAKE_DEFAULTS = {dest: load_mesh.__kwdefaults__[kw] for kw, dest in INTAKE_OPTIONS.items()}
 
 # Order of appearance in `ofdpath --help`.
 COMMANDS = ["demo", "plan", "batch", "compare", "field", "detect", "detect_bench", "verify", "inspect"]
@@ -22,57 +28,53 @@ COMMANDS = ["demo", "plan", "batch", "compare", "field", "detect", "detect_bench
 
 def add_mesh_options(p: argparse.ArgumentParser) -> None:
     """Intake options: units, scale, tool side, component and hole handling."""
+    d = INTAKE_DEFAULTS
     g = p.add_argument_group("mesh intake")
-    g.add_argument("--units", choices=["mm", "inch", "m"], default="mm",
-                   help="unit of the file's coordinates (default: mm)")
-    g.add_argument("--scale", type=float, default=1.0, metavar="F",
-                   help="multiply coordinates by F after the unit conversion (default: 1)")
-    g.add_argument("--fit", type=float, default=None, metavar="MM",
+    g.add_argument("--units", choices=list(UNITS_MM), default=d["units"],
+                   help=f"unit of the file's coordinates (default: {d['units']})")
+    g.add_argument("--scale", type=float, default=d["scale"], metavar="F",
+                   help=f"multiply coordinates by F after the unit conversion (default: {d['scale']:g})")
+    g.add_argument("--fit", type=float, default=d["fit"], metavar="MM",
                    help="scale so that the largest extent is MM millimetres (overrides --units and --scale)")
-    g.add_argument("--tool-side", choices=["+z", "-z", "+x", "-x", "+y", "-y"], default="+z",
+    g.add_argument("--tool-side", choices=list(TOOL_SIDES), default=d["tool_side"],
                    help="side of the file's coordinates the tool comes from; it becomes +Z of the "
-                        "part (default: +z)")
-    g.add_argument("--largest-component", action="store_true",
+                        f"part (default: {d['tool_side']})")
+    g.add_argument("--largest-component", action="store_true", default=d["largest_component"],
                    help="keep the largest connected component instead of refusing several")
-    g.add_argument("--fill-holes", action="store_true",
+    g.add_argument("--fill-holes", action="store_true", default=d["fill_holes"],
                    help="close the inner boundary loops (holes) before planning")
 
 
 def add_tool_options(p: argparse.ArgumentParser) -> None:
     """Ball-end mill and tolerance options (mm, mm/s)."""
+    t = ToolConfig
     g = p.add_argument_group("tool")
-    g.add_argument("--tool-radius", type=float, default=2.0, metavar="MM",
-                   help="ball radius r in mm (default: 2)")
-    g.add_argument("--scallop", type=float, default=0.1, metavar="MM",
-                   help="maximum scallop height h in mm (default: 0.1)")
-    g.add_argument("--feed", type=float, default=35.0, metavar="MM_S",
-                   help="programmed feed F0 in mm/s (default: 35)")
+    g.add_argument("--tool-radius", type=float, default=t.radius_mm, metavar="MM",
+                   help=f"ball radius r in mm (default: {t.radius_mm:g})")
+    g.add_argument("--scallop", type=float, default=t.scallop_mm, metavar="MM",
+                   help=f"maximum scallop height h in mm (default: {t.scallop_mm:g})")
+    g.add_argument("--feed", type=float, default=t.feed_mm_s, metavar="MM_S",
+                   help=f"programmed feed F0 in mm/s (default: {t.feed_mm_s:g})")
 
 
 def add_machine_options(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("machine")
-    g.add_argument("--machine", default="haas-vf2tr", metavar="NAME|FILE.toml",
-                   help="built-in machine name or a machine TOML file (default: haas-vf2tr)")
+    g.add_argument("--machine", default=PlanConfig.machine, metavar="NAME|FILE.toml",
+                   help=f"built-in machine name or a machine TOML file (default: {PlanConfig.machine})")
 
 
-def tool_config(args: argparse.Namespace):
+def tool_config(args: argparse.Namespace) -> ToolConfig:
     """Build the checked :class:`~ofdpath.config.ToolConfig` from parsed options."""
-    from ofdpath.config import ToolConfig
-
     return ToolConfig(radius_mm=args.tool_radius, scallop_mm=args.scallop, feed_mm_s=args.feed)
 
 
 def intake_kwargs(args: argparse.Namespace) -> dict:
     """Keywords of :func:`ofdpath.surface.mesh.load_mesh` from the intake options of ``args``."""
-    from ofdpath.surface.mesh import INTAKE_OPTIONS
-
     return {kw: getattr(args, dest) for kw, dest in INTAKE_OPTIONS.items()}
 
 
 def load_mesh_from_args(args: argparse.Namespace, path: str):
     """Load and validate a mesh with the intake options of ``args``."""
-    from ofdpath.surface.mesh import load_mesh
-
     return load_mesh(path, **intake_kwargs(args))
 
 
@@ -104,10 +106,6 @@ def apply_config_file(parser: argparse.ArgumentParser, argv: list[str], path: st
     Keys are option names with dashes or underscores (``tool-radius = 1.5``); tables are
     flattened, so ``[tool] radius = 1.5`` is ``tool-radius``.
     """
-    import tomllib
-
-    from ofdpath.errors import ConfigError
-
     try:
         with open(path, "rb") as fh:
             data = tomllib.load(fh)

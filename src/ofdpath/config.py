@@ -66,6 +66,7 @@ STRATEGIES = ("auto", "contour", "spiral", "radial", "zigzag",
               "iso-u", "iso-v", "iso-planar", "sfc", "offset", "iso-scallop", "regions")
 FLATTEN_METHODS = ("auto", "harmonic-circle", "harmonic-square")
 OFD_MODES = ("strip", "kinematic")
+ORIGINS = ("table", "as-is")
 
 
 @dataclass(frozen=True)
@@ -110,7 +111,7 @@ class PlanConfig:
         _finite_positive("--kin-tol", self.kin_tol_mm)
         if self.max_step_mm is not None:
             _finite_positive("--max-step", self.max_step_mm)
-        if self.origin not in ("table", "as-is"):
+        if self.origin not in ORIGINS:
             raise ConfigError(f"--origin: unknown {self.origin!r} (choose table or as-is)")
         if int(self.verify_samples) < 1000:
             raise ConfigError(f"--verify-samples: {self.verify_samples!r} must be at least 1000")

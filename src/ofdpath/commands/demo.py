@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from ofdpath.config import ToolConfig
+
 
 def run(args: argparse.Namespace) -> int:
     from ofdpath.commands.plan import execute
@@ -17,8 +19,10 @@ def run(args: argparse.Namespace) -> int:
 def register(sub) -> None:
     from ofdpath.commands.plan import add_plan_options
 
+    t = ToolConfig
     p = sub.add_parser("demo", help="the whole pipeline on the built-in surface",
                        description="Plan, verify and report the built-in 100 x 100 mm freeform "
-                                   "surface (ball r 2 mm, scallop 0.1 mm, F0 35 mm/s).")
+                                   f"surface (ball r {t.radius_mm:g} mm, scallop {t.scallop_mm:g} mm, "
+                                   f"F0 {t.feed_mm_s:g} mm/s).")
     add_plan_options(p)
     p.set_defaults(func=run, out="out/demo")

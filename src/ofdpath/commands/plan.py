@@ -9,56 +9,66 @@ import sys
 from pathlib import Path
 
 from ofdpath.cli import add_machine_options, add_mesh_options, add_tool_options, tool_config
+from ofdpath.config import FLATTEN_METHODS, OFD_MODES, ORIGINS, STRATEGIES, PlanConfig
+from ofdpath.machine.axis import AXIS_MODES
 
 
 def add_plan_options(p: argparse.ArgumentParser) -> None:
-    from ofdpath.config import FLATTEN_METHODS, OFD_MODES, STRATEGIES
-    from ofdpath.machine.axis import AXIS_MODES
-
+    """The options of `plan` (and `demo`, `batch`); every default is :class:`PlanConfig`'s."""
+    c = PlanConfig
     add_mesh_options(p)
     add_tool_options(p)
     add_machine_options(p)
     g = p.add_argument_group("strategy")
-    g.add_argument("--strategy", choices=STRATEGIES, default="auto",
-                   help="track strategy; auto follows the detected pattern (default: auto)")
-    g.add_argument("--angle", type=float, default=None, metavar="DEG",
+    g.add_argument("--strategy", choices=STRATEGIES, default=c.strategy,
+                   help=f"track strategy; auto follows the detected pattern (default: {c.strategy})")
+    g.add_argument("--angle", type=float, default=c.angle_deg, metavar="DEG",
                    help="zigzag direction in the parameter plane, degrees (default: detected)")
-    g.add_argument("--flatten", choices=FLATTEN_METHODS, default="auto",
+    g.add_argument("--flatten", choices=FLATTEN_METHODS, default=c.flatten,
                    help="flattening of the surface; auto = harmonic-square when the outline has "
-                        "four corners, else harmonic-circle (default: auto)")
-    g.add_argument("--ofd", choices=OFD_MODES, default="strip",
+                        f"four corners, else harmonic-circle (default: {c.flatten})")
+    g.add_argument("--ofd", choices=OFD_MODES, default=c.ofd,
                    help="feed-direction model: strip = paper's MRR = F0*w, kinematic = F(f)*w "
-                        "(default: strip)")
-    g.add_argument("--field-size", type=int, default=256, metavar="N",
-                   help="orientation-field cells on the long side (default: 256)")
-    g.add_argument("--chord-tol", type=float, default=0.005, metavar="MM",
-                   help="chordal tolerance between CC points in mm (default: 0.005)")
-    g.add_argument("--max-step", type=float, default=None, metavar="MM",
+                        f"(default: {c.ofd})")
+    g.add_argument("--field-size", type=int, default=c.field_size, metavar="N",
+                   help=f"orientation-field cells on the long side (default: {c.field_size})")
+    g.add_argument("--chord-tol", type=float, default=c.chord_tol_mm, metavar="MM",
+                   help=f"chordal tolerance between CC points in mm (default: {c.chord_tol_mm:g})")
+    g.add_argument("--max-step", type=float, default=c.max_step_mm, metavar="MM",
                    help="longest step between CC points in mm (default: min(2, 2 sqrt(8 h r)))")
     a = p.add_argument_group("tool axis")
-    a.add_argument("--axis", choices=AXIS_MODES, default="min-rotation",
+    a.add_argument("--axis", choices=AXIS_MODES, default=c.axis,
                    help="tool-axis mode: normal (the paper), min-rotation (least machine time "
-                        "inside the tilt cone), fixed (3-axis), indexed (3+2) (default: min-rotation)")
-    a.add_argument("--max-tilt", type=float, default=60.0, metavar="DEG",
-                   help="largest angle between tool axis and normal for min-rotation (default: 60)")
-    a.add_argument("--min-lead", type=float, default=0.0, metavar="DEG",
-                   help="smallest lead so the ball does not cut with its tip (default: 0)")
-    a.add_argument("--axis-tol", type=float, default=1.0, metavar="DEG",
-                   help="axis deviation allowed to keep C steady near A = 0 (default: 1)")
-    a.add_argument("--kin-tol", type=float, default=0.005, metavar="MM",
-                   help="largest ball-centre deviation of the joint-linear motion (default: 0.005)")
-    a.add_argument("--lead", type=float, default=0.0, metavar="DEG", help="lead angle (default: 0)")
-    a.add_argument("--tilt", type=float, default=0.0, metavar="DEG", help="side tilt angle (default: 0)")
-    a.add_argument("--no-collision-check", action="store_true",
+                        f"inside the tilt cone), fixed (3-axis), indexed (3+2) (default: {c.axis})")
+    a.add_argument("--max-tilt", type=float, default=c.max_tilt_deg, metavar="DEG",
+                   help="largest angle between tool axis and normal for min-rotation "
+                        f"(default: {c.max_tilt_deg:g})")
+    a.add_argument("--min-lead", type=float, default=c.min_lead_deg, metavar="DEG",
+                   help=f"smallest lead so the ball does not cut with its tip (default: {c.min_lead_deg:g})")
+    a.add_argument("--axis-tol", type=float, default=c.axis_tol_deg, metavar="DEG",
+                   help=f"axis deviation allowed to keep C steady near A = 0 (default: {c.axis_tol_deg:g})")
+    a.add_argument("--kin-tol", type=float, default=c.kin_tol_mm, metavar="MM",
+                   help="largest ball-centre deviation of the joint-linear motion "
+                        f"(default: {c.kin_tol_mm:g})")
+    a.add_argument("--lead", type=float, default=c.lead_deg, metavar="DEG",
+                   help=f"lead angle (default: {c.lead_deg:g})")
+    a.add_argument("--tilt", type=float, default=c.tilt_deg, metavar="DEG",
+                   help=f"side tilt angle (default: {c.tilt_deg:g})")
+    a.add_argument("--no-collision-check", action="store_true", default=not c.collision_check,
                    help="skip the shank/holder collision check")
-    a.add_argument("--origin", choices=["table", "as-is"], default="table",
-                   help="table: bounding-box bottom centre at the pivot (default); as-is: file origin")
+    origins = {"table": "bounding-box bottom centre at the pivot", "as-is": "file origin"}
+    a.add_argument("--origin", choices=ORIGINS, default=c.origin,
+                   help="; ".join(f"{k}: {origins[k]}" + (" (default)" if k == c.origin else "")
+                                  for k in ORIGINS))
     o = p.add_argument_group("program and checks")
-    o.add_argument("--inverse-time", action="store_true", help="G93 inverse-time feeds")
-    o.add_argument("--no-verify", action="store_true", help="skip the cut simulation")
-    o.add_argument("--verify-samples", type=int, default=200_000, metavar="N",
-                   help="surface samples of the cut simulation (default: 200000)")
-    o.add_argument("--seed", type=int, default=0, help="random seed of the simulation samples (default: 0)")
+    o.add_argument("--inverse-time", action="store_true", default=c.inverse_time,
+                   help="G93 inverse-time feeds")
+    o.add_argument("--no-verify", action="store_true", default=not c.verify,
+                   help="skip the cut simulation")
+    o.add_argument("--verify-samples", type=int, default=c.verify_samples, metavar="N",
+                   help=f"surface samples of the cut simulation (default: {c.verify_samples})")
+    o.add_argument("--seed", type=int, default=c.seed,
+                   help=f"random seed of the simulation samples (default: {c.seed})")
     o.add_argument("--out", default="out/plan", metavar="DIR", help="output directory (default: out/plan)")
     o.add_argument("--json", action="store_true", help="print plan.json instead of a summary")
     o.add_argument("--save-field", metavar="FIELD.npz", default=None,
@@ -69,9 +79,8 @@ def add_plan_options(p: argparse.ArgumentParser) -> None:
                         "line overrides it")
 
 
-def config_from_args(args: argparse.Namespace):
-    from ofdpath.config import PlanConfig
-
+def config_from_args(args: argparse.Namespace) -> PlanConfig:
+    """The checked :class:`PlanConfig` of the parsed `plan` options."""
     return PlanConfig(
         tool=tool_config(args), machine=args.machine, strategy=args.strategy,
         angle_deg=args.angle, flatten=args.flatten, ofd=args.ofd, field_size=args.field_size,
