@@ -14,10 +14,12 @@ leaves no output directory of its own.
 
 from __future__ import annotations
 
-import dataclasses
 import csv
+import dataclasses
+import glob
 import io
 import json
+import multiprocessing as mp
 import os
 import shutil
 import time
@@ -31,6 +33,10 @@ from typing import Any, Iterator
 
 from ofdpath.config import PlanConfig
 from ofdpath.errors import ConfigError, OfdpathError
+from ofdpath.machine.kinematics import load_machine
+from ofdpath.outputs import atomic_write_text
+from ofdpath.plan import plan
+from ofdpath.surface.mesh import INTAKE_OPTIONS, load_mesh
 
 #: File suffixes taken from a directory or a glob (case-insensitive).
 MESH_SUFFIXES = (".stl", ".obj", ".ply", ".off")
@@ -90,8 +96,6 @@ def expand_inputs(items: Sequence[str | os.PathLike]) -> list[Path]:
     ConfigError
         No item given, or a directory or pattern that holds no mesh file.
     """
-    import glob
-
     if not items:
         raise ConfigError("MESH: give at least one mesh file, directory or glob pattern")
     found: list[Path] = []
@@ -201,8 +205,6 @@ def summary_row(summary: Mapping) -> dict:
 
 def _intake_record(load_options: Mapping[str, Any]) -> dict:
     """The intake options as plan.json records them (by command-line option name)."""
-    from ofdpath.surface.mesh import INTAKE_OPTIONS
-
     return {INTAKE_OPTIONS.get(k, k): v for k, v in load_options.items()}
 
 
@@ -237,9 +239,6 @@ def plan_part(task: PartTask) -> dict:
     out_dir = Path(task.out_dir)
     existed = out_dir.exists()
     try:
-        from ofdpath.surface.mesh import load_mesh
-        from ofdpath.plan import plan
-
         mesh = load_mesh(task.path, **task.load_options)
         result = plan(mesh, task.config)
         result = dataclasses.replace(result, intake_options=_intake_record(task.load_options))
@@ -273,8 +272,6 @@ def worker_pool(jobs: int) -> Iterator[ProcessPoolExecutor]:
     set in this process's environment for the life of the pool (``spawn`` starts every worker
     as a fresh interpreter with a copy of it) and restored afterwards.
     """
-    import multiprocessing as mp
-
     saved = {k: os.environ.get(k) for k in WORKER_THREAD_ENV}
     os.environ.update({k: "1" for k in WORKER_THREAD_ENV})
     try:
@@ -319,8 +316,6 @@ def run_batch(paths: Sequence[str | os.PathLike], out_dir: str | os.PathLike,
     MachineError
         ``config.machine`` cannot be loaded (checked once, before any part starts).
     """
-    from ofdpath.machine.kinematics import load_machine
-
     if jobs is not None and jobs < 1:
         raise ConfigError(f"--jobs {jobs}: must be at least 1")
     out = Path(out_dir)
@@ -383,8 +378,6 @@ def batch_csv(rows: Sequence[Mapping]) -> str:
 
 def write_batch_files(result: BatchResult, out_dir: str | os.PathLike) -> tuple[Path, Path]:
     """Write ``batch.json`` and ``batch.csv`` into ``out_dir`` (each through a temporary name)."""
-    from ofdpath.outputs import atomic_write_text
-
     out = Path(out_dir)
     j, c = out / "batch.json", out / "batch.csv"
     atomic_write_text(j, json.dumps(result.to_json(), indent=2, default=str) + "\n")

@@ -86,6 +86,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"ofdpath {__version__}")
     parser.add_argument("--debug", action="store_true", help="show tracebacks of internal errors")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    # By name, not at the top: COMMANDS is the registry (and the --help order), and each
+    # command module imports this one for the add_*_options helpers (a cycle at the top).
     for name in COMMANDS:
         importlib.import_module(f"ofdpath.commands.{name}").register(sub)
     return parser

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 
 from ofdpath.errors import ConfigError
 
@@ -117,6 +117,4 @@ class PlanConfig:
             raise ConfigError(f"--verify-samples: {self.verify_samples!r} must be at least 1000")
 
     def to_dict(self) -> dict:
-        from dataclasses import asdict
-
         return asdict(self)

@@ -11,6 +11,8 @@ import shutil
 import tempfile
 from pathlib import Path
 
+from ofdpath.errors import ConfigError
+
 
 class Outputs:
     """Staging area for the files of one run.
@@ -58,8 +60,6 @@ class Outputs:
 
 def check_out_dir(out_dir: str | os.PathLike) -> None:
     """Refuse an output directory that cannot be one, before any work is done."""
-    from ofdpath.errors import ConfigError
-
     p = Path(out_dir)
     if p.exists() and not p.is_dir():
         raise ConfigError(f"--out {p}: exists and is not a directory")

@@ -46,6 +46,9 @@ class StageProgress:
         self._start = time.perf_counter()
         self.times_s: dict[str, float] = {}
         if self.enabled:
+            # rich is imported only to draw: every command loads this module, and rich's
+            # console costs ~25 ms (its progress bars ~50 ms) on a ~270 ms start-up
+            # (python -X importtime, after `import ofdpath.cli` and the parser).
             from rich.console import Console
 
             self._console = Console(file=self._stream, force_terminal=force_terminal or None,
@@ -101,7 +104,7 @@ class StageProgress:
         if self._console is None:
             yield lambda n=1: None
             return
-        from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+        from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn  # ~50 ms, see above
 
         # rich shows one live display at a time: pause the spinner while the bar runs.
         if self._status is not None:

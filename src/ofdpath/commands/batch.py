@@ -10,7 +10,9 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from pathlib import Path
 
+from ofdpath.cli import intake_kwargs
 from ofdpath.commands.plan import add_plan_options, config_from_args, write_plan_outputs
 from ofdpath.errors import ConfigError
 
@@ -79,10 +81,9 @@ def format_table(result) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pathlib import Path
-
+    # ofdpath.batch imports the planner, the stage modules and a process pool: ~400 ms
+    # (python -X importtime) against a ~270 ms start-up; only `batch` needs them.
     from ofdpath.batch import expand_inputs, run_batch, write_batch_files
-    from ofdpath.cli import intake_kwargs
 
     if args.save_field:
         raise ConfigError("--save-field: one field file cannot hold a batch; "

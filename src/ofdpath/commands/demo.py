@@ -4,21 +4,18 @@ from __future__ import annotations
 
 import argparse
 
+from ofdpath.commands.plan import add_plan_options, execute
 from ofdpath.config import ToolConfig
+from ofdpath.surface.builtin import demo_surface
+from ofdpath.surface.mesh import from_arrays
 
 
 def run(args: argparse.Namespace) -> int:
-    from ofdpath.commands.plan import execute
-    from ofdpath.surface.mesh import from_arrays
-    from ofdpath.surface.builtin import demo_surface
-
     V, F = demo_surface()
     return execute(args, from_arrays(V, F, name="<built-in demo surface>"))
 
 
 def register(sub) -> None:
-    from ofdpath.commands.plan import add_plan_options
-
     t = ToolConfig
     p = sub.add_parser("demo", help="the whole pipeline on the built-in surface",
                        description="Plan, verify and report the built-in 100 x 100 mm freeform "

@@ -5,12 +5,18 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import sys
 from pathlib import Path
 
-from ofdpath.cli import add_machine_options, add_mesh_options, add_tool_options, tool_config
+import numpy as np
+
+from ofdpath.cli import (add_machine_options, add_mesh_options, add_tool_options,
+                         load_mesh_from_args, tool_config)
 from ofdpath.config import FLATTEN_METHODS, OFD_MODES, ORIGINS, STRATEGIES, PlanConfig
+from ofdpath.field.raster import save as save_field
 from ofdpath.machine.axis import AXIS_MODES
+from ofdpath.outputs import Outputs, check_out_dir
+from ofdpath.progress import progress_from_args
+from ofdpath.surface.mesh import INTAKE_OPTIONS, write_stl
 
 
 def add_plan_options(p: argparse.ArgumentParser) -> None:
@@ -95,10 +101,9 @@ def config_from_args(args: argparse.Namespace) -> PlanConfig:
 
 def write_plan_outputs(result, out_dir: str | Path, *, progress=None) -> Path:
     """toolpath.nc, plan.json, cc.csv, surface.stl and plots, staged and moved into place."""
-    import numpy as np
-
-    from ofdpath.surface.mesh import write_stl
-    from ofdpath.outputs import Outputs
+    # The report and its plots import matplotlib: ~700 ms (python -X importtime) that every
+    # command, `--help` included, would pay at the top, against a start-up of ~270 ms.
+    from ofdpath.report.outputs import write_report_files
 
     out_dir = Path(out_dir)
     with Outputs(out_dir) as out:
@@ -111,8 +116,6 @@ def write_plan_outputs(result, out_dir: str | Path, *, progress=None) -> Path:
                    fmt=["%d"] + ["%.6f"] * 3 + ["%.8f"] * 6)
         summary = result.summary()
         out.path("plan.json").write_text(json.dumps(summary, indent=2) + "\n")
-        from ofdpath.report.outputs import write_report_files
-
         write_report_files(result, out, progress=progress)
     return out_dir
 
@@ -142,11 +145,9 @@ def print_summary(result, out_dir: Path) -> None:
 
 def execute(args: argparse.Namespace, mesh) -> int:
     """Plan ``mesh`` with the options of ``args``, write the outputs and print the summary."""
+    # The planner and the stage modules it imports take ~400 ms (python -X importtime),
+    # more than the whole ~270 ms start-up; only plan, demo and batch need them.
     from ofdpath.plan import plan
-
-    from ofdpath.surface.mesh import INTAKE_OPTIONS
-    from ofdpath.outputs import check_out_dir
-    from ofdpath.progress import progress_from_args
 
     config = config_from_args(args)
     check_out_dir(args.out)
@@ -156,9 +157,7 @@ def execute(args: argparse.Namespace, mesh) -> int:
             result, intake_options={dest: getattr(args, dest) for dest in INTAKE_OPTIONS.values()})
         out_dir = write_plan_outputs(result, args.out, progress=progress)
     if args.save_field:
-        from ofdpath.field.raster import save
-
-        save(result.analysis.field, args.save_field)
+        save_field(result.analysis.field, args.save_field)
     if args.json:
         print(json.dumps(result.summary(), indent=2))
     else:
@@ -167,8 +166,6 @@ def execute(args: argparse.Namespace, mesh) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ofdpath.cli import load_mesh_from_args
-
     return execute(args, load_mesh_from_args(args, args.mesh))
 
 
@@ -182,6 +179,4 @@ def register(sub) -> None:
 
 def progress_printer(args: argparse.Namespace):
     """Stage progress for ``args`` (silent off a terminal, with --quiet or --json)."""
-    from ofdpath.progress import progress_from_args
-
     return progress_from_args(args)

@@ -1,6 +1,8 @@
 """Plots (one ``plot_<stage>.py`` per stage) and the HTML report.
 
-Matplotlib is imported here, not at package import, and always with the Agg backend.
+The ``plot_*`` modules import matplotlib at their top (they are imported only to draw); this
+package does not, since the commands import ``report.html`` and ``report.outputs`` before they
+know whether anything is drawn. Figures always use the Agg backend.
 """
 
 from __future__ import annotations
@@ -10,6 +12,8 @@ from pathlib import Path
 
 def new_figure(width_in: float = 7.0, height_in: float = 6.0, *, projection: str | None = None):
     """A figure and one axes on the Agg backend (no display needed)."""
+    # Local: pyplot costs ~630 ms (python -X importtime) against a ~270 ms start-up, and
+    # importing any report module imports this package.
     import matplotlib
 
     matplotlib.use("Agg", force=True)
@@ -22,7 +26,7 @@ def new_figure(width_in: float = 7.0, height_in: float = 6.0, *, projection: str
 
 def save_figure(fig, path: str | Path) -> Path:
     """Save ``fig`` as PNG at ``path`` and release it."""
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # local: see new_figure
 
     path = Path(path)
     fig.tight_layout()

@@ -5,7 +5,10 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+from matplotlib.colors import ListedColormap
+from matplotlib.patches import Patch, Rectangle
 
+from ofdpath.field.moments import PATTERNS
 from ofdpath.report import new_figure, save_figure
 
 _COLOURS = {"none": "#dddddd", "curl": "#1f77b4", "star": "#d62728", "spiral": "#9467bd",
@@ -30,11 +33,6 @@ def plot_detection(vx, vy, mask, det, path: str | Path, *, title: str | None = N
     -------
     Path
     """
-    from matplotlib.colors import ListedColormap
-    from matplotlib.patches import Patch, Rectangle
-
-    from ofdpath.field.moments import PATTERNS
-
     vx = np.asarray(vx, dtype=float)
     vy = np.asarray(vy, dtype=float)
     h, w = vx.shape

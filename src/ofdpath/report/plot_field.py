@@ -5,7 +5,10 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+import matplotlib.tri as mtri
 import numpy as np
+from matplotlib.collections import LineCollection
+from mpl_toolkits.mplot3d.art3d import Line3DCollection, Poly3DCollection
 
 from ofdpath._types import FloatArray, IntArray
 from ofdpath.report import new_figure, save_figure
@@ -30,8 +33,6 @@ def plot_ofd_3d(V: FloatArray, F: IntArray, feed: Any, path: str | Path, *,
         Per-vertex ``f``, ``w_mm``, ``no_fit``.
     path : PNG file to write.
     """
-    from mpl_toolkits.mplot3d.art3d import Line3DCollection, Poly3DCollection
-
     fig, ax = new_figure(7.5, 6.5, projection="3d")
     fi = _pick(len(F), max_faces)
     tris = V[F[fi]]
@@ -62,8 +63,6 @@ def plot_ofd_3d(V: FloatArray, F: IntArray, feed: Any, path: str | Path, *,
 def plot_field_uv(field: Any, path: str | Path, *, max_arrows: int = 48) -> Path:
     """The orientation field in the parameter plane as short unsigned segments, shaded by
     weight (confidence-weighted coherence)."""
-    from matplotlib.collections import LineCollection
-
     fig, ax = new_figure(7.0, 6.5)
     u0, u1, v0, v1 = field.extent
     wimg = np.where(field.mask, field.weight, np.nan)
@@ -96,8 +95,6 @@ def plot_strip_width(V: FloatArray, F: IntArray, feed: Any, path: str | Path, *,
                      uv: FloatArray | None = None) -> Path:
     """Strip width w(f*) (mm) per vertex, seen from the tool (+Z) or in ``uv`` if given;
     vertices where the tool does not fit are drawn in red."""
-    import matplotlib.tri as mtri
-
     fig, ax = new_figure(7.0, 6.0)
     xy = V[:, :2] if uv is None else np.asarray(uv)
     w = np.asarray(feed.w_mm, dtype=np.float64)

@@ -5,8 +5,10 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+from matplotlib.collections import LineCollection
 
 from ofdpath._types import FloatArray, IntArray
+from ofdpath.report import new_figure, save_figure
 
 #: Faces drawn at most per panel; larger meshes are drawn from an even subsample.
 MAX_FACES = 80000
@@ -39,8 +41,6 @@ def plot_mesh(V: FloatArray, F: IntArray, path: str | Path, *, uv: FloatArray | 
     title : str
         Figure title.
     """
-    from ofdpath.report import new_figure, save_figure
-
     fig, ax0 = new_figure(12.0 if uv is not None else 7.0, 5.5)
     ax0.remove()
     ncol = 2 if uv is not None else 1
@@ -69,8 +69,6 @@ def plot_mesh(V: FloatArray, F: IntArray, path: str | Path, *, uv: FloatArray | 
     ax.set_zlabel("z (mm)")
     ax.set_title("surface (part coordinates, tool from +Z)")
     if uv is not None:
-        from matplotlib.collections import LineCollection
-
         ax2 = fig.add_subplot(1, 2, 2)
         seg = uv[np.stack([Fs[:, [0, 1]], Fs[:, [1, 2]], Fs[:, [2, 0]]], 1).reshape(-1, 2)]
         ax2.add_collection(LineCollection(seg, colors="0.45", linewidths=0.2))

@@ -6,9 +6,15 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Mapping, Sequence
 
+import matplotlib as mpl
+import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.collections import LineCollection
+from mpl_toolkits.mplot3d.art3d import Line3DCollection
 
 from ofdpath._types import FloatArray
+from ofdpath.report import new_figure, save_figure
+from ofdpath.report.html import display_indices
 
 #: Segments drawn at most per panel (longer paths are drawn at a stride; links stay exact).
 MAX_SEGMENTS = 120_000
@@ -19,8 +25,6 @@ _AXIS_NAMES = ("X", "Y", "Z", "rot 1", "rot 2")
 def _cut_segments(link: np.ndarray, max_segments: int) -> np.ndarray:
     """End indices ``i`` of the cut segments (i-1 -> i) to draw, thinned to ``max_segments``
     by merging consecutive cut moves (the start of each drawn piece is ``prev[i]``)."""
-    from ofdpath.report.html import display_indices
-
     idx, _ = display_indices(link, max_segments)
     return idx
 
@@ -66,12 +70,6 @@ def plot_toolpath_feed(cc: FloatArray, link: np.ndarray, feed_mm_s: FloatArray, 
     -------
     Path
     """
-    import matplotlib as mpl
-    from matplotlib.collections import LineCollection
-    from mpl_toolkits.mplot3d.art3d import Line3DCollection
-
-    from ofdpath.report import new_figure, save_figure
-
     cc = np.asarray(cc, dtype=float)
     link = np.asarray(link)
     feed = np.asarray(feed_mm_s, dtype=float)
@@ -137,8 +135,6 @@ def plot_toolpath_feed(cc: FloatArray, link: np.ndarray, feed_mm_s: FloatArray, 
 
 def _save_no_tight(fig, path: str | Path) -> Path:
     """Save without tight_layout (it fights a colour bar shared by two axes)."""
-    import matplotlib.pyplot as plt
-
     path = Path(path)
     fig.savefig(path, format="png", bbox_inches="tight")
     plt.close(fig)
@@ -175,8 +171,6 @@ def plot_feed_along(cc: FloatArray, link: np.ndarray, feed_mm_s: FloatArray, pat
     -------
     Path
     """
-    from ofdpath.report import new_figure, save_figure
-
     cc = np.asarray(cc, dtype=float)
     link = np.asarray(link)
     feed = np.asarray(feed_mm_s, dtype=float)
@@ -229,8 +223,6 @@ def plot_compare(rows: Sequence[Mapping], path: str | Path, *, title: str = "") 
     -------
     Path
     """
-    from ofdpath.report import new_figure, save_figure
-
     names = [str(r.get("strategy")) for r in rows]
     t = np.array([np.nan if r.get("time_s") is None else float(r["time_s"]) for r in rows])
     has_acc = any(r.get("time_accel_s") is not None for r in rows)

@@ -4,9 +4,12 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import matplotlib.cm as cm
 import numpy as np
+from matplotlib.collections import LineCollection
+from mpl_toolkits.mplot3d.art3d import Line3DCollection
 
-from ofdpath.report import save_figure
+from ofdpath.report import new_figure, save_figure
 
 
 def _segments(X: np.ndarray, link: np.ndarray, kind: int) -> np.ndarray:
@@ -22,11 +25,6 @@ def plot_tracks(toolpath, smap, path: str | Path, *, title: str | None = None,
     Cutting moves are coloured by track (cut order), fed links are grey, retracts dashed red
     in UV. Returns the path written.
     """
-    from ofdpath.report import new_figure
-    from matplotlib.collections import LineCollection
-    from mpl_toolkits.mplot3d.art3d import Line3DCollection
-    import matplotlib.cm as cm
-
     tp = toolpath
     fig, ax = new_figure(13.0, 6.0)
     ax.remove()

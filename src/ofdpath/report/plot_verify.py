@@ -4,7 +4,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import matplotlib as mpl
 import numpy as np
+from matplotlib.lines import Line2D
+
+from ofdpath.report import new_figure, save_figure
 
 #: Samples drawn at most (an even subsample of larger sets).
 MAX_POINTS = 150000
@@ -25,8 +29,6 @@ def plot_verify(result, path: str | Path, *, title: str = "", gouge_tol_mm: floa
     path : output PNG path.
     title : figure title (the verify figures are appended).
     """
-    from ofdpath.report import new_figure, save_figure
-
     P = np.asarray(result.points, float)
     res = np.asarray(result.residual, float)
     reach = np.asarray(result.reachable, bool)
@@ -38,9 +40,6 @@ def plot_verify(result, path: str | Path, *, title: str = "", gouge_tol_mm: floa
     # Draw the top-most sample last where points overlap in projection.
     order = np.argsort(P[:, 2], kind="stable") if len(P) else np.zeros(0, np.int64)
     P, res, reach, counted = P[order], res[order], reach[order], counted[order]
-
-    import matplotlib as mpl
-    from matplotlib.lines import Line2D
 
     fig, ax = new_figure(8.0, 7.0)
     # Marker size (pt^2) so that the samples tile their bounding box at ~430 pt across.
