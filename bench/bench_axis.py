@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-DATA = Path("/work/shared/data")
+DATA = Path(__file__).resolve().parents[2] / "shared" / "data"   # beside the repository
 
 
 def stages_after_tracks(plan_result, mode: str, *, axis_kw: dict | None = None, samples: int = 200_000,

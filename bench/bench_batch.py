@@ -3,7 +3,7 @@
 Usage: python bench/bench_batch.py [--jobs 1 2] [--verify-samples 50000] [--no-data]
 
 Parts: six demo surfaces (100 x 100 mm patch scaled to 60-100 mm and turned about Z), the
-dental crown 19.stl and nefertiti.off fitted to 80 mm (from /work/shared/data, written as STL
+dental crown 19.stl and nefertiti.off fitted to 80 mm (from ../shared/data, written as STL
 into a temporary directory; --no-data uses eight demo variants instead). Every part is planned
 with identical settings and written as `ofdpath plan` writes it. Prints, per job count, the wall
 time, the parts per hour, the sum of the per-part wall times and the speed-up over the first
@@ -27,7 +27,7 @@ from ofdpath.surface.intake import from_arrays, load_mesh
 from ofdpath.surface.read import write_stl
 from ofdpath.surface.builtin import demo_surface
 
-DATA = Path("/work/shared/data")
+DATA = Path(__file__).resolve().parents[2] / "shared" / "data"   # beside the repository
 # (size mm, rotation about Z deg, vertices per side)
 DEMO_VARIANTS = [(100, 0, 101), (100, 35, 101), (80, 70, 81), (80, 0, 81), (60, 20, 61),
                  (60, 90, 61), (90, 50, 91), (70, 10, 71)]

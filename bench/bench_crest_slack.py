@@ -22,6 +22,7 @@ from scipy.spatial import cKDTree
 from ofdpath.config import PlanConfig, ToolConfig
 from ofdpath.surface.intake import load_mesh
 from ofdpath.plan.planner import plan
+from ofdpath.field.ofd import flat_strip_width
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 
@@ -47,10 +48,10 @@ def main() -> None:
     print(f"{Path(args.mesh).name}: {res.program.strategy}, {res.program.timing.time_s:.1f} s (eq 2.9), "
           f"{100 * v.scallop_ok_fraction:.2f} % within h; cut moves {seg.sum():.1f} mm")
     for k in (0.5, 0.75, 1.0):
-        near = tree.query_ball_point(mid, k * tool.flat_strip_mm)
+        near = tree.query_ball_point(mid, k * flat_strip_width(tool))
         e = np.array([res_h[i].max() if len(i) else h for i in near])
         f = np.sqrt(np.maximum(e, 1e-3 * h) / h)
-        print(f"  within {k:g} strip ({k * tool.flat_strip_mm:.2f} mm): every crest at h would "
+        print(f"  within {k:g} strip ({k * flat_strip_width(tool):.2f} mm): every crest at h would "
               f"take {np.sum(seg * f):.1f} mm, {np.sum(seg * f) / seg.sum():.3f} of the length")
 
 

@@ -25,7 +25,6 @@ from ofdpath.surface.harmonic import harmonic
 from ofdpath.surface.intake import from_arrays
 from ofdpath.surface.builtin import sphere_cap
 from ofdpath.paths.width import WidthModel
-from ofdpath.surface.builtin import grid_faces
 
 from bench_plan import demo_like
 

@@ -40,10 +40,12 @@ from pathlib import Path
 
 import numpy as np
 
+from ofdpath.field.ofd import flat_strip_width
+
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_axis import stages_after_tracks  # noqa: E402
 
-DATA = Path("/work/shared/data")
+DATA = Path(__file__).resolve().parents[2] / "shared" / "data"   # beside the repository
 FINE_STRIP_FACTOR = 0.25  # the finest stepover tried, in flat strip widths sqrt(8 h r)
 
 
@@ -362,7 +364,7 @@ def ocl_finish(res, dropper, *, along: str, samples: int, step_mm: float, max_ev
 
     tool = res.config.tool
     h = tool.scallop_mm
-    w0 = tool.flat_strip_mm
+    w0 = flat_strip_width(tool)
     lo, hi = res.mesh.V[:, :2].min(axis=0), res.mesh.V[:, :2].max(axis=0)
     width = float((hi - lo)[1] if along == "x" else (hi - lo)[0])
 
@@ -540,7 +542,7 @@ def bench_surface(name: str, mesh, *, samples: int, sampling: float | None) -> d
     t0 = time.perf_counter()
     step = sampling if sampling is not None else 0.2
     dropper = TiledDropCutter(auto.analysis.mesh.V, auto.analysis.mesh.F, tool.radius_mm,
-                              points_per_mm2=1.0 / (tool.flat_strip_mm * step))
+                              points_per_mm2=1.0 / (flat_strip_width(tool) * step))
     ocl_rows = {}
     notes = []
     for along in ("x", "y"):

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 import scipy.sparse as sp
@@ -15,6 +13,8 @@ from ofdpath.surface.builtin import grid_faces, sphere_cap
 from ofdpath.surface.harmonic import boundary_positions, harmonic
 from ofdpath.surface.intake import load_mesh
 from ofdpath.surface.laplacian import cotan_laplacian, dirichlet_system
+
+from conftest import shared_mesh
 
 
 def _system(V, F):
@@ -111,18 +111,11 @@ def test_harmonic_with_multifrontal_equals_libigl():
     assert np.abs(a.uv - b.uv).max() < 1e-10
 
 
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
-if not DATA.exists():
-    DATA = Path("/work/shared/data")
-
-
 @pytest.mark.parametrize("name", ["19.stl", "beetle.off", "camelhead.off", "inspired_mesh.obj",
                                   "nefertiti.off"])
 def test_every_shared_disk_flattens_alike_with_both_solvers(name):
     """Holes (beetle), irregular scans (19.stl, nefertiti): the multifrontal map is libigl's."""
-    path = DATA / name
-    if not path.exists():
-        pytest.skip("shared data not present")
+    path = shared_mesh(name)
     m = load_mesh(path, largest_component=True)
     a = harmonic(m.V, m.F, m.boundary_loops[0], solver="multifrontal")
     b = harmonic(m.V, m.F, m.boundary_loops[0], solver="libigl")

@@ -166,6 +166,7 @@ def test_cylinder_field_is_coherent_and_saves(tmp_path):
     np.testing.assert_allclose(extra["weight"], of.weight)
 
 
+@pytest.mark.slow
 def test_field_command(tmp_path):
     stl = tmp_path / "bar.stl"
     write_stl(from_arrays(*cylinder_patch(radius=10.0, axis="x", n_around=21, n_along=31)), stl)

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 from functools import lru_cache
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -23,7 +22,8 @@ from ofdpath.surface.laplacian import (corner_angles, cotan_laplacian, cotan_sys
 from ofdpath.surface.locate import SurfaceMap, polygon_area
 from ofdpath.surface.solve import solve_spd
 
-DATA = Path("/work/shared/data")
+from conftest import shared_mesh
+
 DISKS = ["nefertiti.off", "camelhead.off", "inspired_mesh.obj", "19.stl"]
 
 
@@ -57,7 +57,7 @@ def _loop_length(V, lp):
 @lru_cache(maxsize=None)
 def load_disk(name: str):
     """(V, F, outer loop) of a data mesh: trimesh with an exact weld, loop found by walking."""
-    tm = trimesh.load(DATA / name, process=False, force="mesh")
+    tm = trimesh.load(shared_mesh(name), process=False, force="mesh")
     tm.merge_vertices(merge_tex=True, merge_norm=True)
     V = np.asarray(tm.vertices, dtype=np.float64)
     F = np.asarray(tm.faces, dtype=np.int64)
@@ -69,7 +69,7 @@ def load_disk(name: str):
 @lru_cache(maxsize=None)
 def load_intake(name: str):
     """(V, F, outer loop) as the pipeline sees them: through ``intake.load_mesh``."""
-    m = load_mesh(DATA / name)
+    m = load_mesh(shared_mesh(name))
     return m.V, m.F, m.boundary_loops[0]
 
 

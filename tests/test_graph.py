@@ -7,8 +7,6 @@ once with the compiled kernels forced (``_jit.NUMBA_MIN = 1``) and once with num
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 import scipy.sparse as sp
@@ -19,7 +17,8 @@ from ofdpath.surface.builtin import plane
 from ofdpath.surface.graph import components, group
 from ofdpath.surface.read import read_file
 
-DATA = Path("/work/shared/data")
+from conftest import shared_mesh
+
 
 
 def _both(monkeypatch, fn, *args):
@@ -65,9 +64,7 @@ def test_group_random_keys_agree(monkeypatch, n, high):
 
 @pytest.mark.parametrize("name", ["19.stl", "beetle.off"])
 def test_group_weld_keys_of_a_real_soup_agree(monkeypatch, name):
-    path = DATA / name
-    if not path.exists():
-        pytest.skip(f"{path} not available")
+    path = shared_mesh(name)
     V, F, _ = read_file(path, name)
     # A triangle soup: three corners per face, so welding really merges vertices.
     soup = V[F.ravel()]
@@ -98,9 +95,7 @@ def test_components_of_no_nodes():
 
 @pytest.mark.parametrize("name", ["19.stl", "nefertiti.off", "beetle.off"])
 def test_components_of_real_meshes_agree_with_scipy(monkeypatch, name):
-    path = DATA / name
-    if not path.exists():
-        pytest.skip(f"{path} not available")
+    path = shared_mesh(name)
     V, F, _ = read_file(path, name)
     inv, first = group(_weld_keys(V))
     F = inv[F]

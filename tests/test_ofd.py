@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import math
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -62,7 +64,7 @@ def test_strip_width_matches_eq_2_1():
     h, r = TOOL.scallop_mm, TOOL.radius_mm
     ref = np.sqrt(8 * h * r * R / (R - r))
     np.testing.assert_allclose(w, ref, rtol=1e-9, atol=0)
-    assert strip_width(0.0, tool=TOOL) == pytest.approx(TOOL.flat_strip_mm, abs=1e-12)
+    assert strip_width(0.0, tool=TOOL) == pytest.approx(math.sqrt(8 * TOOL.scallop_mm * TOOL.radius_mm), abs=1e-12)
     assert isinstance(strip_width(0.0, tool=TOOL), float)
 
 

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import math
 from functools import lru_cache
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -28,8 +27,9 @@ from ofdpath.surface.intake import load_mesh
 from ofdpath.report.plot_tracks import plot_tracks
 from ofdpath.paths.linking import domain_polygon
 
+from conftest import shared_mesh
+
 TOOL = ToolConfig(radius_mm=2.0, scallop_mm=0.1)
-STL19 = Path("/work/shared/data/19.stl")
 
 
 @lru_cache(maxsize=None)
@@ -170,12 +170,11 @@ def test_demo_surface_is_covered(strategy):
     assert worst <= 1.01, worst
 
 
-@pytest.mark.skipif(not STL19.exists(), reason="shared test mesh missing")
 @pytest.mark.parametrize("strategy", ["contour", "zigzag"])
 def test_crown_19_is_covered(strategy):
     from ofdpath.surface.curvature import principal_curvature
 
-    m = load_mesh(STL19)
+    m = load_mesh(shared_mesh("19.stl"))
     fl = harmonic(m.V, m.F, m.boundary_loops[0])
     sm = SurfaceMap(m.V, m.F, fl.uv, m.vertex_normals, loops=m.boundary_loops)
     curv = principal_curvature(m.V, m.F, m.vertex_normals)

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 
 from ofdpath.errors import ConfigError
 
@@ -50,11 +50,6 @@ class ToolConfig:
                 f"{self.radius_mm:g} mm"
             )
 
-    @property
-    def flat_strip_mm(self) -> float:
-        """Strip width on a plane, sqrt(8 h r) (eq 2.1 with R -> infinity)."""
-        return math.sqrt(8.0 * self.scallop_mm * self.radius_mm)
-
 
 def _opt(field: str) -> str:
     """CLI option name of a config field: radius_mm -> tool-radius, scallop_mm -> scallop."""
@@ -62,10 +57,15 @@ def _opt(field: str) -> str:
     return names.get(field, field.rsplit("_", 1)[0].replace("_", "-"))
 
 
-STRATEGIES = ("auto", "contour", "spiral", "radial", "zigzag",
-              "iso-u", "iso-v", "iso-planar", "sfc", "offset", "iso-scallop", "regions")
+#: The competing strategies of the paper's comparisons (ofdpath.paths.baselines).
+BASELINES = ("iso-u", "iso-v", "iso-planar", "sfc", "offset")
+#: Every ``--strategy``: auto, the pattern strategies, the baselines, iso-scallop, regions.
+STRATEGIES = ("auto", "contour", "spiral", "radial", "zigzag", *BASELINES, "iso-scallop", "regions")
+#: Tool-axis modes (ofdpath.machine.axis), ``--axis``.
+AXIS_MODES = ("normal", "min-rotation", "fixed", "indexed")
 FLATTEN_METHODS = ("auto", "harmonic-circle", "harmonic-square")
 OFD_MODES = ("strip", "kinematic")
+ORIGINS = ("table", "as-is")
 
 
 @dataclass(frozen=True)
@@ -110,12 +110,10 @@ class PlanConfig:
         _finite_positive("--kin-tol", self.kin_tol_mm)
         if self.max_step_mm is not None:
             _finite_positive("--max-step", self.max_step_mm)
-        if self.origin not in ("table", "as-is"):
+        if self.origin not in ORIGINS:
             raise ConfigError(f"--origin: unknown {self.origin!r} (choose table or as-is)")
         if int(self.verify_samples) < 1000:
             raise ConfigError(f"--verify-samples: {self.verify_samples!r} must be at least 1000")
 
     def to_dict(self) -> dict:
-        from dataclasses import asdict
-
         return asdict(self)

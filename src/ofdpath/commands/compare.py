@@ -12,6 +12,7 @@ from pathlib import Path
 
 from ofdpath.cli import load_mesh_from_args
 from ofdpath.commands.plan import add_plan_options, config_from_args, progress_printer
+from ofdpath.config import AXIS_MODES, BASELINES
 from ofdpath.errors import ConfigError
 from ofdpath.outputs import Outputs, check_out_dir
 
@@ -104,7 +105,6 @@ def write_compare_outputs(result, progs, rows, out_dir) -> Path:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ofdpath.paths.baselines import BASELINES
     from ofdpath.plan.compare import compare
     from ofdpath.surface.builtin import demo_surface
     from ofdpath.surface.intake import from_arrays
@@ -143,9 +143,6 @@ def run(args: argparse.Namespace) -> int:
 
 
 def register(sub) -> None:
-    from ofdpath.machine.axis import AXIS_MODES as AXIS_ROWS
-    from ofdpath.paths.baselines import BASELINES
-
     p = sub.add_parser("compare", help="auto and every baseline on identical settings",
                        description="Plan MESH with auto and with every baseline strategy on the "
                                    "same settings; write one program per strategy and the "
@@ -155,9 +152,9 @@ def register(sub) -> None:
                         "built-in demo surface of `ofdpath demo`")
     p.add_argument("--strategies", nargs="+", default=list(BASELINES), metavar="NAME",
                    help=f"baselines to compare ({', '.join(BASELINES)}; default: all)")
-    p.add_argument("--axis-modes", nargs="*", default=list(AXIS_ROWS), metavar="MODE",
-                   choices=list(AXIS_ROWS),
+    p.add_argument("--axis-modes", nargs="*", default=list(AXIS_MODES), metavar="MODE",
+                   choices=list(AXIS_MODES),
                    help="tool-axis modes to add as rows on auto's tracks (default: all of "
-                        f"{', '.join(AXIS_ROWS)}; none with an empty list)")
+                        f"{', '.join(AXIS_MODES)}; none with an empty list)")
     add_plan_options(p)
     p.set_defaults(func=run, out="out/compare")

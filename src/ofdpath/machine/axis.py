@@ -34,14 +34,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from ofdpath._types import BoolArray, FloatArray, IntArray
-from ofdpath.config import ToolConfig
+from ofdpath.config import AXIS_MODES, ToolConfig
 from ofdpath.errors import ConfigError
 from ofdpath.geom import unit
 from ofdpath.machine.cutter import fibonacci_sphere, nearest_passing
 from ofdpath.machine.taut import taut_string
 from ofdpath.surface.proximity import ray_mesh
 
-AXIS_MODES = ("normal", "min-rotation", "fixed", "indexed")
 
 
 @dataclass(frozen=True)

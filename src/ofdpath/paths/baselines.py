@@ -33,6 +33,7 @@ from scipy.sparse.csgraph import dijkstra
 
 from ofdpath import _jit
 from ofdpath._types import FloatArray, IntArray
+from ofdpath.config import BASELINES
 from ofdpath.errors import ConfigError
 from ofdpath.geom import face_gradients, unit
 from ofdpath.paths.linking import domain_polygon, link_pieces, order_pieces
@@ -46,7 +47,6 @@ __all__ = ["BASELINES", "PLANAR_ANGLES_DEG", "baseline_tracks", "iso_tracks",
            "planar_tracks", "sfc_tracks", "offset_tracks", "level_set_tracks", "hilbert_curve",
            "adaptive_hilbert", "boundary_distance", "level_contours"]
 
-BASELINES = ("iso-u", "iso-v", "iso-planar", "sfc", "offset")
 PLANAR_ANGLES_DEG = (0.0, 45.0, 90.0, 135.0)
 
 # Share of the strip width the level spacing uses (the level-set baselines have no

@@ -16,6 +16,7 @@ import numpy as np
 from ofdpath._types import FloatArray, IntArray
 from ofdpath.paths.baselines import hilbert_curve
 from ofdpath.paths.toolpath import Toolpath
+from ofdpath.field.ofd import flat_strip_width
 
 #: Hilbert order of the parameter-plane grid that orders the rest points.
 HILBERT_ORDER = 10
@@ -76,7 +77,7 @@ def rest_points(analysis, verify, *, spacing_mm: float | None = None,
     bad = use & ~(verify.residual <= h)
     if not bad.any():
         return None
-    s = 0.5 * analysis.config.tool.flat_strip_mm if spacing_mm is None else float(spacing_mm)
+    s = 0.5 * flat_strip_width(analysis.config.tool) if spacing_mm is None else float(spacing_mm)
     P = verify.points[bad]
     key = np.floor(P / s).astype(np.int64)
     _, first, inv = np.unique(key, axis=0, return_index=True, return_inverse=True)
@@ -147,7 +148,7 @@ def with_rest_pass(analysis, toolpath, verify, *, spacing_mm: float | None = Non
     if pts is None:
         return None
     cc, normal, uv, face = pts
-    w = analysis.config.tool.flat_strip_mm
+    w = flat_strip_width(analysis.config.tool)
     s = 0.5 * w if spacing_mm is None else float(spacing_mm)
     fed_max = LINK_WIDTHS * w
     if retract_s is not None and retract_s > 0:

@@ -9,8 +9,7 @@ from __future__ import annotations
 
 import time
 
-from ofdpath.config import PlanConfig
-from ofdpath.machine.axis import AXIS_MODES
+from ofdpath.config import AXIS_MODES, PlanConfig
 from ofdpath.plan.planner import plan, tracks_for
 from ofdpath.plan.products import Analysis, Plan, Program
 from ofdpath.plan.realise import realise
