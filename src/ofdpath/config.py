@@ -66,6 +66,10 @@ AXIS_MODES = ("normal", "min-rotation", "fixed", "indexed")
 FLATTEN_METHODS = ("auto", "harmonic-circle", "harmonic-square")
 OFD_MODES = ("strip", "kinematic")
 ORIGINS = ("table", "as-is")
+#: Pattern detection (ofdpath.field.moments): the window as a share of the field's side, and
+#: the largest invariant distance ζ at which a template matches (the paper's threshold).
+WINDOW_FRAC = 2.0 / 3.0
+ZETA = 0.15
 
 
 @dataclass(frozen=True)

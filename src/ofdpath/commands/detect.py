@@ -9,6 +9,7 @@ import os
 import tempfile
 from pathlib import Path
 
+from ofdpath.config import WINDOW_FRAC, ZETA
 from ofdpath.errors import ConfigError
 
 
@@ -21,10 +22,10 @@ def register(subparsers) -> None:
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.add_argument("--map", metavar="OUT.png", default=None,
                    help="also write the per-window detection map as a PNG")
-    p.add_argument("--window-frac", type=float, default=2.0 / 3.0, metavar="F",
+    p.add_argument("--window-frac", type=float, default=WINDOW_FRAC, metavar="F",
                    help="sliding-window side as a fraction of the field (default: 2/3)")
-    p.add_argument("--zeta", type=float, default=0.15, metavar="Z",
-                   help="classification threshold on the normalised distance (default: 0.15)")
+    p.add_argument("--zeta", type=float, default=ZETA, metavar="Z",
+                   help=f"classification threshold on the normalised distance (default: {ZETA:g})")
     p.set_defaults(func=run)
 
 

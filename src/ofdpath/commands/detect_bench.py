@@ -16,6 +16,7 @@ import time
 
 import numpy as np
 
+from ofdpath.config import WINDOW_FRAC, ZETA
 from ofdpath.errors import ConfigError
 
 # ofdpath.field.moments is imported in the functions that use it, not with this module: cli
@@ -39,7 +40,7 @@ def _angle_err_deg(a: float, b: float, period: float = 180.0) -> float:
 
 
 def sample_params(kind: str, size: int, rng: np.random.Generator, index: int,
-                  window_frac: float = 2.0 / 3.0) -> dict:
+                  window_frac: float = WINDOW_FRAC) -> dict:
     """Random parameters of one bench sample (the keyword arguments of ``synthetic_field``)."""
     from ofdpath.field.moments import window_side
 
@@ -61,7 +62,7 @@ def sample_params(kind: str, size: int, rng: np.random.Generator, index: int,
 
 
 def run_bench(*, samples: int = 50, sigmas=(0.2, 0.3, 0.4), size: int = 128, seed: int = 0,
-              window_frac: float = 2.0 / 3.0, zeta: float = 0.15) -> dict:
+              window_frac: float = WINDOW_FRAC, zeta: float = ZETA) -> dict:
     """Detection rates per template and σ.
 
     Returns
@@ -115,7 +116,7 @@ def run_bench(*, samples: int = 50, sigmas=(0.2, 0.3, 0.4), size: int = 128, see
 
 
 def sample_point_distances(*, size: int = 128, sigma: float = 0.2, seed: int = 0,
-                           window_frac: float = 2.0 / 3.0) -> dict:
+                           window_frac: float = WINDOW_FRAC) -> dict:
     """Table 2/4 style: template distances of the windows at 4 sample points, one field per kind.
 
     The sample points are the window centres at the field centre and at ±1/8 of the field side
@@ -197,10 +198,10 @@ def register(subparsers) -> None:
                    help="noise standard deviations (default: 0.2 0.3 0.4)")
     p.add_argument("--size", type=int, default=128, help="grid side in cells (default: 128)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
-    p.add_argument("--window-frac", type=float, default=2.0 / 3.0, metavar="F",
+    p.add_argument("--window-frac", type=float, default=WINDOW_FRAC, metavar="F",
                    help="window side as a fraction of the field (default: 2/3)")
-    p.add_argument("--zeta", type=float, default=0.15, metavar="Z",
-                   help="classification threshold (default: 0.15)")
+    p.add_argument("--zeta", type=float, default=ZETA, metavar="Z",
+                   help=f"classification threshold (default: {ZETA:g})")
     p.add_argument("--json", action="store_true", help="print JSON instead of the table")
     p.set_defaults(func=run)
 

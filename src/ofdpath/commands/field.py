@@ -7,7 +7,7 @@ import sys
 
 from ofdpath.cli import (add_machine_options, add_mesh_options, add_tool_options,
                          load_mesh_from_args, tool_config)
-from ofdpath.config import FLATTEN_METHODS, OFD_MODES
+from ofdpath.config import FLATTEN_METHODS, OFD_MODES, PlanConfig
 from ofdpath.errors import ConfigError
 from ofdpath.outputs import Outputs
 
@@ -24,15 +24,15 @@ def register(subparsers) -> None:
                    help="field file to write")
     p.add_argument("--out", default=None, metavar="DIR",
                    help="also write the plots (ofd_3d.png, field_uv.png, strip_width.png) here")
-    p.add_argument("--size", type=int, default=256, metavar="N",
-                   help="cells on the long side of the parameter domain (default: 256)")
-    p.add_argument("--ofd", choices=OFD_MODES, default="strip",
+    c = PlanConfig()
+    p.add_argument("--size", type=int, default=c.field_size, metavar="N",
+                   help=f"cells on the long side of the parameter domain (default: {c.field_size})")
+    p.add_argument("--ofd", choices=OFD_MODES, default=c.ofd,
                    help="feed-direction model: strip = F0*w (paper), kinematic = F(f)*w "
-                        "(default: strip)")
-    default_flatten = "auto" if "auto" in FLATTEN_METHODS else "harmonic-circle"
-    p.add_argument("--flatten", choices=FLATTEN_METHODS, default=default_flatten,
+                        f"(default: {c.ofd})")
+    p.add_argument("--flatten", choices=FLATTEN_METHODS, default=c.flatten,
                    help="flattening of the surface; auto = square for a four-cornered outline, "
-                        f"else circle, as plan does (default: {default_flatten})")
+                        f"else circle, as plan does (default: {c.flatten})")
     p.add_argument("--quiet", action="store_true", help="no summary on stdout")
     add_mesh_options(p)
     add_tool_options(p)
@@ -42,37 +42,22 @@ def register(subparsers) -> None:
 
 def run(args: argparse.Namespace) -> int:
     # The stages are imported when the command runs, not with this module: cli imports every
-    # command module to build its parser, and the stages are heavy to import (the surface
-    # stages 2.1 s, the field 0.1-0.3 s; python -X importtime on this machine, after numpy).
-    from ofdpath.field.ofd import optimal_feed
-    from ofdpath.field.raster import rasterise, save
-    from ofdpath.machine.machines import load_machine
-    from ofdpath.plan import choose_flatten
+    # command module to build its parser, and the planner's analysis is heavy to import (the
+    # surface stages 2.1 s, the field 0.1-0.3 s; python -X importtime on this machine).
+    from ofdpath.field.raster import save
+    from ofdpath.plan import prepare
     from ofdpath.report.plot_field import plot_all
-    from ofdpath.surface.curvature import principal_curvature
-    from ofdpath.surface.harmonic import harmonic
-    from ofdpath.surface.intake import place_on_table
-    from ofdpath.surface.locate import SurfaceMap
 
     if not (16 <= args.size <= 4096):
         raise ConfigError(f"--size: {args.size!r} must be between 16 and 4096")
     if not str(args.output).endswith(".npz"):
         raise ConfigError(f"-o: {args.output!r} must end in .npz")
-    tool = tool_config(args)
-    machine = None
-    if args.ofd == "kinematic":
-        machine = load_machine(args.machine)
-    mesh = place_on_table(load_mesh_from_args(args, args.mesh))
-    V, F, N = mesh.V, mesh.F, mesh.vertex_normals
-    curv = principal_curvature(V, F, N)
-    feed = optimal_feed(curv, tool=tool, mode=args.ofd, points=V, machine=machine)
-    method = args.flatten
-    if method == "auto":
-        method = choose_flatten(mesh)
-    boundary = "square" if method == "harmonic-square" else "circle"
-    flat = harmonic(V, F, mesh.boundary_loops[0], boundary=boundary)
-    smap = SurfaceMap(V, F, flat.uv, N, loops=mesh.boundary_loops)
-    of = rasterise(smap, feed, size=args.size)
+    config = PlanConfig(tool=tool_config(args), machine=args.machine, flatten=args.flatten,
+                        ofd=args.ofd, field_size=args.size, verify=False)
+    # The same analysis as plan's: curvature, flattening, feed directions, field.
+    analysis = prepare(load_mesh_from_args(args, args.mesh), config)
+    V, F = analysis.mesh.V, analysis.mesh.F
+    feed, of, tool = analysis.feed, analysis.field, config.tool
     # Plots first: the field file appears only when everything succeeded.
     if args.out:
         with Outputs(args.out) as out:

@@ -8,6 +8,7 @@ from pathlib import Path
 
 from ofdpath.cli import (add_machine_options, add_mesh_options, add_tool_options,
                          load_mesh_from_args, tool_config)
+from ofdpath.config import PlanConfig
 from ofdpath.errors import ConfigError, ProgramError
 from ofdpath.outputs import Outputs
 
@@ -25,9 +26,10 @@ def register(subparsers) -> None:
     p.add_argument("--out", default=None, metavar="DIR",
                    help="write verify.json and scallop.png into DIR")
     p.add_argument("--json", action="store_true", help="print verify.json instead of a summary")
-    p.add_argument("--samples", type=int, default=200_000, metavar="N",
-                   help="surface samples (default: 200000)")
-    p.add_argument("--seed", type=int, default=0, help="random seed of the samples (default: 0)")
+    p.add_argument("--samples", type=int, default=PlanConfig.verify_samples, metavar="N",
+                   help=f"surface samples (default: {PlanConfig.verify_samples})")
+    p.add_argument("--seed", type=int, default=PlanConfig.seed,
+                   help=f"random seed of the samples (default: {PlanConfig.seed})")
     add_mesh_options(p)
     add_tool_options(p)
     add_machine_options(p)

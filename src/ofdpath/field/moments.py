@@ -132,6 +132,7 @@ import scipy.fft as sfft
 from numpy.typing import ArrayLike
 
 from ofdpath._types import BoolArray, FloatArray
+from ofdpath.config import WINDOW_FRAC, ZETA
 from ofdpath.errors import ConfigError, FieldError
 
 __all__ = [
@@ -152,8 +153,6 @@ __all__ = [
 
 #: Template order in maps and distance arrays.
 PATTERNS: tuple[str, ...] = ("curl", "star", "spiral", "shear")
-WINDOW_FRAC = 2.0 / 3.0
-ZETA = 0.15
 #: A spiral has 0 < |β| < 90°; the search range keeps it apart from star (β = 0) and curl (90°).
 SPIRAL_BETA_RANGE_DEG = (10.0, 80.0)
 #: Floor of the coherence estimate ρ̂ (a pure-noise field has ρ ≈ 0).

@@ -34,7 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ofdpath._types import BoolArray, FloatArray, IntArray
-from ofdpath.config import AXIS_MODES, ToolConfig
+from ofdpath.config import AXIS_MODES, PlanConfig, ToolConfig
 from ofdpath.errors import ConfigError
 from ofdpath.geom import unit
 from ofdpath.machine.cutter import fibonacci_sphere, nearest_passing
@@ -73,17 +73,17 @@ class AxisConfig:
         cone so that the table turns evenly (:func:`_spread_azimuth`).
     """
 
-    mode: str = "min-rotation"
-    lead_deg: float = 0.0
-    tilt_deg: float = 0.0
+    mode: str = PlanConfig.axis
+    lead_deg: float = PlanConfig.lead_deg
+    tilt_deg: float = PlanConfig.tilt_deg
     smooth_mm: float = 2.0
     max_contact_deg: float = 80.0
-    collision_check: bool = True
+    collision_check: bool = PlanConfig.collision_check
     fixed_axis: tuple[float, float, float] = (0.0, 0.0, 1.0)
-    max_tilt_deg: float = 60.0
-    min_lead_deg: float = 0.0
+    max_tilt_deg: float = PlanConfig.max_tilt_deg
+    min_lead_deg: float = PlanConfig.min_lead_deg
     rotation_smooth_mm: float = 10.0
-    axis_tol_deg: float = 1.0
+    axis_tol_deg: float = PlanConfig.axis_tol_deg
     max_patches: int = 8
     spread_c: bool = True
 
