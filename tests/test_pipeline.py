@@ -113,12 +113,12 @@ def test_usage_mistakes_are_one_line(tmp_path, capsys, opts):
 
 
 def test_a_tool_side_with_a_dash_is_a_value():
-    from ofdpath.cli import _join_dash_values
+    from ofdpath.cli import join_dash_values
 
-    assert _join_dash_values(["plan", "m.stl", "--tool-side", "-z", "--fit", "80"]) == \
+    assert join_dash_values(["plan", "m.stl", "--tool-side", "-z", "--fit", "80"]) == \
         ["plan", "m.stl", "--tool-side=-z", "--fit", "80"]
     # Other options and a dash value of two characters elsewhere are left alone.
-    assert _join_dash_values(["plan", "--out", "-o", "--tool-side", "+x"]) == \
+    assert join_dash_values(["plan", "--out", "-o", "--tool-side", "+x"]) == \
         ["plan", "--out", "-o", "--tool-side", "+x"]
 
 

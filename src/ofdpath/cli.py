@@ -153,7 +153,7 @@ def apply_config_file(parser: argparse.ArgumentParser, argv: list[str], path: st
 _DASH_VALUES = ("--tool-side",)
 
 
-def _join_dash_values(argv: list[str]) -> list[str]:
+def join_dash_values(argv: list[str]) -> list[str]:
     out: list[str] = []
     i = 0
     while i < len(argv):
@@ -177,7 +177,7 @@ class _Parser(argparse.ArgumentParser):
 
 
 def main(argv: list[str] | None = None) -> int:
-    argv = _join_dash_values(list(sys.argv[1:] if argv is None else argv))
+    argv = join_dash_values(list(sys.argv[1:] if argv is None else argv))
     parser = build_parser()
     try:
         cfg = _config_file(argv)

@@ -74,7 +74,7 @@ ZETA = 0.15
 
 @dataclass(frozen=True)
 class PlanConfig:
-    """Everything ``pipeline.plan`` needs besides the mesh. Recorded in plan.json."""
+    """Everything ``ofdpath.plan.plan`` needs besides the mesh. Recorded in plan.json."""
 
     tool: ToolConfig = ToolConfig()
     machine: str = "haas-vf2tr"

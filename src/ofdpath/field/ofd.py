@@ -179,7 +179,7 @@ def optimal_feed(
         Vertex positions in part coordinates as placed on the table (mm). Needed by
         ``kinematic``.
     machine : Machine, optional
-        From ``kinematics.load_machine``. Needed by ``kinematic``.
+        From ``machine.machines.load_machine``. Needed by ``kinematic``.
     n_dirs : int
         Sampled directions over 180° (≥ 36).
     step_mm : float

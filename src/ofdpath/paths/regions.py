@@ -71,7 +71,7 @@ def submesh_map(smap, faces: IntArray):
 
     Returns
     -------
-    sub : flatten.SurfaceMap
+    sub : surface.locate.SurfaceMap
     used : (k,) int64 — full-mesh vertex of each sub-mesh vertex.
     """
     F = smap.F[faces]
@@ -122,7 +122,7 @@ def plan_regions(analysis, regions: list[Region], *, width_fn=None, band_mm: flo
 
     Returns
     -------
-    tracks.Toolpath
+    paths.toolpath.Toolpath
         Strategy ``"regions"``; faces index the full mesh; a retract (link 2) starts every
         region; track ids non-decreasing. ``meta["regions"]``: per region the pattern,
         strategy, angle, faces, CC points and tracks, in cut order.

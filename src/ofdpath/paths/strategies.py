@@ -48,7 +48,7 @@ def plan_tracks(smap, *, strategy: str, tool: ToolConfig, curv=None,
 
     Parameters
     ----------
-    smap : flatten.SurfaceMap
+    smap : surface.locate.SurfaceMap
         The UV <-> surface maps (its ``boundary_uv[0]`` is the outer outline; other loops are
         holes, which split the tracks).
     strategy : ``"contour"``, ``"spiral"``, ``"radial"`` or ``"zigzag"``.
