@@ -214,14 +214,8 @@ def predict_levels(smap, family: TrackFamily, width: WidthModel, *, n_s: int = 1
     """
     s0, s1 = map(float, s_range)
     S = np.linspace(s0, s1, n_s)
-    T = np.linspace(0.0, 1.0, n_t)
-    uv = family.fn(S[:, None], T[None, :])
-    P, face, bary, inside = map_uv(smap, uv)
-    nrm = np.full_like(P, np.nan)
-    if inside.any():
-        nrm[inside] = smap.normals_at(face[inside], bary[inside])
-    tan = unit_tangents(P, family.closed)
-    w = track_widths(smap, width, face, bary, nrm, tan)
+    lat = sample_on_lattice(smap, family, S, np.linspace(0.0, 1.0, n_t), width)
+    P, inside, tan, w = lat.P, lat.inside, lat.tangent, lat.width
     dS = S[1] - S[0]
     dPs = np.full_like(P, np.nan)
     dPs[1:-1] = (P[2:] - P[:-2]) / (2 * dS)
