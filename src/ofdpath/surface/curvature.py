@@ -33,7 +33,7 @@ import scipy.sparse as sp
 from ofdpath import _jit
 from ofdpath._types import FloatArray, IntArray
 from ofdpath.errors import MeshError
-from ofdpath.geom import TINY, cross3, dot3, tangent_frame, unit3, vertex_normals3
+from ofdpath.geom import TINY, cross3, dot3, tangent_frame, unit, unit3, vertex_normals3
 
 __all__ = [
     "Curvature",
@@ -81,11 +81,6 @@ def _rotate3(x, a, b):
     c = dot3(a, b)
     s = dot3(k, x) / np.maximum(1.0 + c, 1e-12)
     return c * x + cross3(k, x) + s * k
-
-
-def _unit(x: FloatArray) -> FloatArray:
-    n = np.sqrt(np.einsum("ij,ij->i", x, x))
-    return x / np.maximum(n, TINY)[:, None]
 
 
 def _dot(a: FloatArray, b: FloatArray) -> FloatArray:
@@ -555,7 +550,7 @@ def interpolate(curv: Curvature, F: IntArray, face: IntArray, bary: FloatArray,
     fi = F[face[ok]]
     b = bary[ok]
     nrm = curv.normal
-    n_pt = _unit(np.einsum("kj,kjc->kc", b, nrm[fi]))
+    n_pt = unit(np.einsum("kj,kjc->kc", b, nrm[fi]))
     tt = t[ok]
     tt = (tt - _dot(tt, n_pt)[:, None] * n_pt).T
     n_pt = n_pt.T
