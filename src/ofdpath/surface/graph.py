@@ -6,7 +6,7 @@ shared edges) and labels connected components of half-edge and face graphs. Sort
 round trips were most of the intake time. From ``_jit.NUMBA_MIN`` elements the same results
 come from one hash-table pass (grouping) and a union-find pass (components), compiled with
 numba; below it, and without numba, the numpy/scipy path runs. Both paths return identical
-arrays (tests/test_graph.py).
+arrays (tests/surface/test_graph.py).
 """
 
 from __future__ import annotations

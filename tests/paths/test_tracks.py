@@ -7,7 +7,6 @@ from functools import lru_cache
 
 import numpy as np
 import pytest
-from scipy.spatial import cKDTree
 from shapely.geometry import LineString, Polygon
 import shapely
 
@@ -19,7 +18,6 @@ from ofdpath.surface.locate import SurfaceMap
 from ofdpath.surface.harmonic import harmonic
 from ofdpath.paths.spacing import family_from_grid, predict_levels
 from ofdpath.paths.strategies import plan_tracks
-from ofdpath.paths.toolpath import Toolpath
 from ofdpath.paths.width import WidthModel
 from ofdpath.surface.curvature import principal_curvature
 from ofdpath.paths.grid import o_grid
@@ -27,7 +25,7 @@ from ofdpath.surface.intake import load_mesh
 from ofdpath.report.plot_tracks import plot_tracks
 from ofdpath.paths.linking import domain_polygon
 
-from conftest import shared_mesh
+from helpers import check_toolpath, coverage_ratio, shared_mesh
 
 TOOL = ToolConfig(radius_mm=2.0, scallop_mm=0.1)
 
@@ -64,34 +62,6 @@ def _holed_plane():
     remap[used] = np.arange(len(used))
     V, F = V[used], remap[F]
     return SurfaceMap(V, F, V[:, :2])
-
-
-def cut_polyline(tp: Toolpath, step: float):
-    """Dense points on the cutting segments (arrivals with link 0) and their widths."""
-    a = np.flatnonzero(tp.link[1:] == 0)
-    p0, p1 = tp.cc[a], tp.cc[a + 1]
-    n = np.maximum(np.ceil(np.linalg.norm(p1 - p0, axis=1) / step).astype(int), 1)
-    rep = np.repeat(np.arange(len(a)), n)
-    f = (np.arange(rep.size) - np.repeat(np.cumsum(n) - n, n)) / np.repeat(n, n)
-    pts = p0[rep] + f[:, None] * (p1[rep] - p0[rep])
-    w = np.minimum(tp.width_mm[a], tp.width_mm[a + 1])[rep]
-    return np.vstack([pts, tp.cc[-1:]]), np.append(w, tp.width_mm[-1])
-
-
-def coverage_ratio(tp: Toolpath, smap, r: float, n_samples: int = 20000, seed: int = 0):
-    """Worst (distance to the cutting path) / (w/2) over surface samples farther than r from
-    the boundary."""
-    rng = np.random.default_rng(seed)
-    V, F = smap.V, smap.F
-    f = rng.integers(0, len(F), n_samples)
-    b = rng.dirichlet(np.ones(3), n_samples)
-    X = np.einsum("ij,ijk->ik", b, V[F[f]])
-    bv = np.unique(np.concatenate(smap.boundary_loops))
-    far = cKDTree(V[bv]).query(X)[0] > r
-    # The boundary polygon is sampled at its vertices only; add a margin of the edge length.
-    pts, w = cut_polyline(tp, 0.02)
-    d, j = cKDTree(pts).query(X[far])
-    return float(np.max(d / (0.5 * w[j]))), int(far.sum())
 
 
 # -- spacing ------------------------------------------------------------------------------
@@ -187,20 +157,6 @@ def test_crown_19_is_covered(strategy):
 
 
 # -- structure ------------------------------------------------------------------------------
-
-def check_toolpath(tp: Toolpath, smap):
-    N = tp.n_cc
-    assert tp.cc.shape == (N, 3) and tp.normal.shape == (N, 3) and tp.uv.shape == (N, 2)
-    assert tp.link[0] == 2 and tp.link.dtype == np.int8
-    assert np.all(np.diff(tp.track) >= 0)
-    assert np.allclose(np.linalg.norm(tp.normal, axis=1), 1.0, atol=1e-12)
-    assert np.all(tp.face >= 0) and np.all(tp.width_mm > 0)
-    # Every CC point is the surface point of its UV point.
-    P, face, _, inside = smap.to_3d(tp.uv)
-    assert inside.all() and np.allclose(P, tp.cc, atol=1e-9)
-    seg = np.linalg.norm(np.diff(tp.cc, axis=0), axis=1)
-    assert tp.length_mm == pytest.approx(seg[tp.link[1:] == 0].sum())
-
 
 def test_contour_rings_are_closed_nested_and_do_not_cross():
     sm, curv = _demo()

@@ -22,7 +22,7 @@ from ofdpath.surface.laplacian import (corner_angles, cotan_laplacian, cotan_sys
 from ofdpath.surface.locate import SurfaceMap, polygon_area
 from ofdpath.surface.solve import solve_spd
 
-from conftest import shared_mesh
+from helpers import shared_mesh
 
 DISKS = ["nefertiti.off", "camelhead.off", "inspired_mesh.obj", "19.stl"]
 

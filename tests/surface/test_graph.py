@@ -17,7 +17,7 @@ from ofdpath.surface.builtin import plane
 from ofdpath.surface.graph import components, group
 from ofdpath.surface.read import read_file
 
-from conftest import shared_mesh
+from helpers import shared_mesh
 
 
 

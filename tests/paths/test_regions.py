@@ -3,9 +3,7 @@ and the joined region program covers a trough-and-dome surface without gaps at t
 
 from __future__ import annotations
 
-import sys
 from functools import lru_cache
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -17,10 +15,7 @@ from ofdpath.field.moments import synthetic_field
 from ofdpath.field.regions import Region, segment
 from ofdpath.paths.regions import plan_regions, submesh_map
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from test_tracks import (  # noqa: E402
-    check_toolpath as _check_toolpath, coverage_ratio as _coverage_ratio,
-)
+from helpers import check_toolpath as _check_toolpath, coverage_ratio as _coverage_ratio
 
 
 def _field(vx, vy, mask) -> OrientationField:
@@ -157,7 +152,7 @@ def _border_ratio(res, regs, tp, n_samples=20000, seed=1, union=False):
     from scipy.spatial import cKDTree
 
     from ofdpath.field.regions import face_labels
-    from test_tracks import cut_polyline as _cut_polyline
+    from helpers import cut_polyline as _cut_polyline
 
     sm = res.smap
     lab = face_labels(sm, res.field, regs)

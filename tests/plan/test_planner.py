@@ -14,7 +14,7 @@ from ofdpath.plan.planner import plan
 from ofdpath.geom import sharp_corners
 from ofdpath.surface.builtin import demo_surface, sphere_cap
 
-from conftest import shared_mesh
+from helpers import shared_mesh
 
 RS274 = shutil.which("rs274")
 

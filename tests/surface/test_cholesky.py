@@ -14,7 +14,7 @@ from ofdpath.surface.harmonic import boundary_positions, harmonic
 from ofdpath.surface.intake import load_mesh
 from ofdpath.surface.laplacian import cotan_laplacian, dirichlet_system
 
-from conftest import shared_mesh
+from helpers import shared_mesh
 
 
 def _system(V, F):
