@@ -61,7 +61,8 @@ def test_a_stage_never_reaches_into_the_planner_or_the_application(stage):
 
 def test_no_private_name_is_imported_from_another_module():
     root = PKG.parents[1]
-    scripts = [(str(p.relative_to(root)), p) for d in ("tests", "bench") for p in (root / d).rglob("*.py")]
+    scripts = [(str(p.relative_to(root)), p)
+               for d in ("tests", "bench") for p in (root / d).rglob("*.py")]
     bad = []
     for name, path in [*_modules(), *scripts]:
         for mod, names in _imports(path):

@@ -11,7 +11,8 @@ import numpy as np
 from ofdpath.check.verify import verify_program
 from ofdpath.errors import ConfigError, MachineError
 from ofdpath.machine.axis import AxisConfig, Clearance, tool_axes
-from ofdpath.machine.cutter import clear_retracts, lift_clear, ray_clear, refine_segments, retract_ends
+from ofdpath.machine.cutter import (clear_retracts, lift_clear, ray_clear, refine_segments,
+                                    retract_ends)
 from ofdpath.machine.gcode import write_program
 from ofdpath.machine.ik import ik, tool_axis
 from ofdpath.machine.refine import refine_path
@@ -27,7 +28,8 @@ TURN_MM = 1e-3
 
 
 def realise(analysis: Analysis, toolpath: Toolpath, strategy: str, alpha_deg: float | None,
-            stage: StageTimer, *, verify: bool, quick: bool = False, axis_mode: str | None = None) -> Program:
+            stage: StageTimer, *, verify: bool, quick: bool = False,
+            axis_mode: str | None = None) -> Program:
     """Tool axes -> cutter location -> kinematics -> time -> G-code (-> verification).
 
     ``quick=True`` ranks a candidate only: no collision check, no refinement of centre
@@ -45,7 +47,8 @@ def realise(analysis: Analysis, toolpath: Toolpath, strategy: str, alpha_deg: fl
 
 
 def _realise(analysis: Analysis, toolpath: Toolpath, strategy: str, alpha_deg: float | None,
-             stage: StageTimer, *, verify: bool, quick: bool, axis_mode: str | None, spread_c: bool) -> Program:
+             stage: StageTimer, *, verify: bool, quick: bool, axis_mode: str | None,
+             spread_c: bool) -> Program:
     config, machine, mesh = analysis.config, analysis.machine, analysis.mesh
     r = config.tool.radius_mm
     tp = toolpath
