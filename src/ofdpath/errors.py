@@ -25,3 +25,8 @@ class MachineError(OfdpathError):
 
 class ProgramError(OfdpathError):
     """A G-code program that cannot be read."""
+
+
+class ControllerError(OfdpathError):
+    """The controller a program is measured on is missing, fails to start or rejects the
+    program (:mod:`ofdpath.check.controller`)."""
