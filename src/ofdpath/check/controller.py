@@ -48,6 +48,7 @@ import shutil
 import signal
 import subprocess
 import tempfile
+import threading
 import time
 from dataclasses import dataclass, field
 from decimal import Decimal
@@ -539,6 +540,29 @@ def _in_use() -> bool:
     return any(key in keys and attached > 0 for key, attached in _shm_segments())
 
 
+class _TaskDied(ControllerError):
+    """The task process exited while the program ran."""
+
+
+class _TermAsError:
+    """SIGTERM raises ControllerError while a measurement runs (in the main thread), so that the
+    controller's processes are stopped on the way out instead of being left running."""
+
+    def __init__(self):
+        self.old = None
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            def handler(signum, frame):
+                raise ControllerError("LinuxCNC: measurement stopped by SIGTERM")
+            self.old = signal.signal(signal.SIGTERM, handler)
+        return self
+
+    def __exit__(self, *exc):
+        if self.old is not None:
+            signal.signal(signal.SIGTERM, self.old)
+
+
 class _Lock:
     def __init__(self, timeout_s: float):
         self.timeout_s = timeout_s
@@ -630,18 +654,25 @@ def controller_time(program: str, machine: Machine | str = "haas-vf2tr", *,
         raise ControllerError(f"LinuxCNC: {exc}") from None
     move_lines = np.sort(moves.line)
     wall0 = time.monotonic()
-    with _Lock(lock_timeout_s):
+    with _Lock(lock_timeout_s), _TermAsError():
         if _in_use():
             raise ControllerError("LinuxCNC is already running on this machine (its shared "
                                   "memory is attached); stop it first")
-        _remove_stale_memory()
-        tmp = Path(tempfile.mkdtemp(prefix="ofdpath-lcnc-"))
-        try:
-            result = _measure(tmp, program, mach, k, servo_ns, start, timeout_s, wall0)
-        finally:
-            if keep is not None:
-                shutil.copytree(tmp, keep, dirs_exist_ok=True)
-            shutil.rmtree(tmp, ignore_errors=True)
+        for attempt in range(2):
+            _remove_stale_memory()
+            tmp = Path(tempfile.mkdtemp(prefix="ofdpath-lcnc-"))
+            try:
+                result = _measure(tmp, program, mach, k, servo_ns, start, timeout_s, wall0)
+                break
+            except _TaskDied as exc:
+                # Seen once in many runs: the task process died at start-up with no message.
+                # The run is repeated once from scratch; a second death is an error.
+                if attempt == 1:
+                    raise ControllerError(str(exc)) from None
+            finally:
+                if keep is not None:
+                    shutil.copytree(tmp, keep, dirs_exist_ok=True)
+                shutil.rmtree(tmp, ignore_errors=True)
     cycles, line_cycles, polls = result
     period = servo_ns * 1e-9 * k
     queue_min, starved = _starvation(polls, move_lines)
@@ -724,11 +755,15 @@ def _measure(tmp: Path, program: str, mach: Machine, k: float, servo_ns: int,
         with open(tmp / "driver.out", "wb") as out:
             driver = run.spawn([str(SYSTEM_PYTHON), str(tmp / "driver.py"), str(prog),
                                 json.dumps(start_words), str(BIN / "halcmd")], stdout=out)
-            try:
-                driver.wait(timeout=left())
-            except subprocess.TimeoutExpired:
-                raise ControllerError(f"LinuxCNC: no result within {timeout_s:g} s (wall)") \
-                    from None
+            # The driver cannot tell a task that died from one that is busy (its status
+            # channel keeps the last values): watch the task from here.
+            while driver.poll() is None:
+                if task.poll() is not None:
+                    raise _TaskDied(
+                        f"LinuxCNC: milltask exited (status {task.returncode}) while running "
+                        f"the program: {_last_line((tmp / 'linuxcnc.log').read_bytes())}")
+                left()
+                time.sleep(0.05)
         text = (tmp / "driver.out").read_text(errors="replace").strip().splitlines()
         try:
             reply = json.loads(text[-1]) if text else {}
