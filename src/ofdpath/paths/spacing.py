@@ -172,7 +172,14 @@ def sample_tracks(smap, family: TrackFamily, s: FloatArray, *, step_mm: float,
     # Inside runs only; 3x for the speed variation between the coarse samples.
     longest = np.nanmax(seg) if np.isfinite(seg).any() else 0.0
     m = int(np.clip(np.ceil(1.5 * longest * 64 / max(step_mm, 1e-9)) + 1, 65, max_samples))
-    t = np.linspace(0.0, 1.0, m)
+    return sample_on_lattice(smap, family, s, np.linspace(0.0, 1.0, m), width)
+
+
+def sample_on_lattice(smap, family: TrackFamily, s: FloatArray, t: FloatArray,
+                      width: WidthModel | None) -> TrackSamples:
+    """The tracks at levels ``s`` sampled at the parameters ``t`` (widths NaN without a
+    width model)."""
+    s = np.asarray(s, float).ravel()
     uv = family.fn(s[:, None], t[None, :])
     P, face, bary, inside = map_uv(smap, uv)
     nrm = np.full_like(P, np.nan)
@@ -181,19 +188,6 @@ def sample_tracks(smap, family: TrackFamily, s: FloatArray, *, step_mm: float,
     tan = unit_tangents(P, family.closed)
     w = (track_widths(smap, width, face, bary, nrm, tan) if width is not None
          else np.full(face.shape, np.nan))
-    return TrackSamples(s=s, t=t, uv=uv, P=P, face=face, bary=bary, inside=inside,
-                        normal=nrm, tangent=tan, width=w)
-
-
-def sample_on_lattice(smap, family, s, t, width):
-    s = np.asarray(s, float).ravel()
-    uv = family.fn(s[:, None], t[None, :])
-    P, face, bary, inside = map_uv(smap, uv)
-    nrm = np.full_like(P, np.nan)
-    if inside.any():
-        nrm[inside] = smap.normals_at(face[inside], bary[inside])
-    tan = unit_tangents(P, family.closed)
-    w = track_widths(smap, width, face, bary, nrm, tan)
     return TrackSamples(s=s, t=t, uv=uv, P=P, face=face, bary=bary, inside=inside,
                         normal=nrm, tangent=tan, width=w)
 
