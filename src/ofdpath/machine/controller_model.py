@@ -66,6 +66,10 @@ GAP_CYCLES = 4  # ARC_BLEND_GAP_CYCLES default
 KINK_RATIO = 0.1  # ARC_BLEND_KINK_RATIO default
 RAMP_FREQ_HZ = 100.0  # ARC_BLEND_RAMP_FREQ default
 MIN_DISPLACEMENT = 1.0e-8  # shorter axis travel counts as none
+#: The measured window (``controller_time``: from the first sample that moves to the last, as
+#: the sampler sees them) is two servo cycles longer than the planner's own count of cycles;
+#: found on every short program of tests/machine/test_controller_model.py.
+WINDOW_CYCLES = 2
 
 # Terminal conditions (the planner's numbering).
 STOP, EXACT, PARABOLIC, TANGENT = 1, 2, 3, 4
@@ -753,21 +757,37 @@ def predict_time(program_text: str, machine: Machine | str = "haas-vf2tr",
     t0 = time.perf_counter()
     mach = load_machine(machine)
     moves = read_program(program_text, machine=mach)
-    joints = np.asarray(moves.joints, dtype=np.float64).reshape(-1, 5)
     if isinstance(start, str):
         if start != "auto":
             raise ValueError(f"start must be joints, None or 'auto', got {start!r}")
-        start_j = _program_start(joints, moves.rapid)
+        start_j = _program_start(np.asarray(moves.joints, dtype=np.float64).reshape(-1, 5),
+                                 moves.rapid)
     else:
         start_j = None if start is None else np.asarray(start, dtype=np.float64).reshape(5)
-    if start_j is None:
+    line_shift = 0
+    if start_j is not None:
+        # The machine stands at start_j when the program begins: axes the first blocks do not
+        # name stay where they are (read_program starts from zeros), so the program is read
+        # again behind a move to start_j, which is then dropped.
+        words = " ".join(f"{a}{float(v):.6f}" for a, v in zip(mach.axis_names, start_j))
+        moves = read_program(f"G0 {words}\n" + program_text, machine=mach)
+        line_shift = 1
+        start_j = np.asarray(moves.joints[0], dtype=np.float64)
+        sel = slice(1, None)
+    else:
         start_j = np.zeros(5)
+        sel = slice(0, None)
+    joints = np.asarray(moves.joints, dtype=np.float64).reshape(-1, 5)[sel]
+    rapid = np.asarray(moves.rapid, dtype=bool)[sel]
+    f_word = np.asarray(moves.f_word, dtype=np.float64)[sel]
+    inverse = np.asarray(moves.inverse_time, dtype=bool)[sel]
+    move_line = np.asarray(moves.line, dtype=np.int64)[sel] - line_shift
     if len(joints) == 0:
         return ModelTime(0.0, 0, wall_s=time.perf_counter() - t0)
     vmax = np.asarray(mach.vmax, dtype=np.float64)
     amax = np.asarray(mach.amax, dtype=np.float64)
-    lim = block_limits(start_j, joints, moves.rapid, moves.f_word, moves.inverse_time, vmax, amax)
-    term, tol = _path_modes(program_text, np.asarray(moves.line))
+    lim = block_limits(start_j, joints, rapid, f_word, inverse, vmax, amax)
+    term, tol = _path_modes(program_text, move_line)
     keep = np.flatnonzero(lim["sent"])
     plan, run = _kernels()
     dt = float(servo_period_s)
@@ -776,7 +796,7 @@ def predict_time(program_text: str, machine: Machine | str = "haas-vf2tr",
                np.ascontiguousarray(lim["maxvel"][keep]),
                np.ascontiguousarray(lim["maxacc"][keep]),
                np.ascontiguousarray(lim["rotary"][keep]),
-               np.ascontiguousarray(np.asarray(moves.rapid, dtype=bool)[keep]),
+               np.ascontiguousarray(rapid[keep]),
                np.ascontiguousarray(lim["xyz_dir"][keep]),
                np.ascontiguousarray(term[keep]), np.ascontiguousarray(tol[keep]),
                np.ascontiguousarray(amax[:3]), np.ascontiguousarray(vmax[:3]),
@@ -786,8 +806,8 @@ def predict_time(program_text: str, machine: Machine | str = "haas-vf2tr",
     est = float(np.sum(lim["length"][keep] / np.maximum(lim["reqvel"][keep], 1e-9)))
     max_cycles = int(50 * (est / dt) + 100 * n + 10000)
     cycles, per_cat, per_src = run(n, *q, len(keep), dt, 1.0 / RAMP_FREQ_HZ, max_cycles)
-    cycles = int(cycles)
-    lines = np.asarray(moves.line)[keep]
+    cycles = int(cycles) + (WINDOW_CYCLES if cycles > 0 else 0)
+    lines = move_line[keep]
     line_time: dict[int, float] = {}
     nz = np.flatnonzero(per_src)
     if len(nz):

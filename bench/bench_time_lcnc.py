@@ -1,0 +1,89 @@
+"""Program time: the paper's eq 2.9, the acceleration estimate, the controller model and
+LinuxCNC 2.9 itself, on the demo, crown and nefertiti programs (and the crown compare rows).
+
+Prints per program: eq 2.9 time and time_accel (plan.json / compare.json), the model's time
+(:func:`ofdpath.machine.controller_model.predict_time`) with its breakdown, LinuxCNC's time
+(:func:`ofdpath.check.controller.controller_time`, skipped with --no-lcnc or when LinuxCNC is
+missing), the model / LinuxCNC ratio and the model's wall time.
+
+Run: .venv/bin/python bench/bench_time_lcnc.py --runs DIR [--compare] [--no-lcnc]
+DIR holds the outputs of (generated there when missing, a few minutes each)
+    ofdpath demo --out DIR/d
+    ofdpath plan ../shared/data/19.stl --feed 10 --tool-radius 1 --scallop 0.05 --out DIR/c
+    ofdpath plan ../shared/data/nefertiti.off --fit 80 --out DIR/n
+    ofdpath compare ../shared/data/19.stl --feed 10 --tool-radius 1 --scallop 0.05 --out DIR/cmp
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+if not DATA.exists():
+    DATA = Path("/work/shared/data")
+
+RUNS = {
+    "demo": ("d", ["demo"]),
+    "crown": ("c", ["plan", str(DATA / "19.stl"), "--feed", "10", "--tool-radius", "1",
+                    "--scallop", "0.05"]),
+    "nefertiti": ("n", ["plan", str(DATA / "nefertiti.off"), "--fit", "80"]),
+}
+COMPARE = ("cmp", ["compare", str(DATA / "19.stl"), "--feed", "10", "--tool-radius", "1",
+                   "--scallop", "0.05"])
+
+
+def _ensure(root: Path, sub: str, args: list[str], marker: str) -> Path:
+    out = root / sub
+    if not (out / marker).exists():
+        print(f"generating {out} ...", flush=True)
+        subprocess.run([sys.executable, "-m", "ofdpath", *args, "--out", str(out)], check=True,
+                       stdout=subprocess.DEVNULL)
+    return out
+
+
+def _programs(root: Path, with_compare: bool) -> list[tuple[str, Path, float, float]]:
+    rows = []
+    for name, (sub, args) in RUNS.items():
+        out = _ensure(root, sub, args, "plan.json")
+        tp = json.loads((out / "plan.json").read_text())["toolpath"]
+        rows.append((name, out / "toolpath.nc", tp["time_s"], tp["time_accel_s"]))
+    if with_compare:
+        out = _ensure(root, COMPARE[0], COMPARE[1], "compare.json")
+        for r in json.loads((out / "compare.json").read_text()):
+            nc = out / f"{r['strategy']}.nc"
+            if nc.exists():
+                rows.append((f"crown {r['strategy']}", nc, r["time_s"], r["time_accel_s"]))
+    return rows
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--runs", type=Path, required=True)
+    ap.add_argument("--compare", action="store_true", help="also the crown compare rows")
+    ap.add_argument("--no-lcnc", action="store_true", help="skip LinuxCNC")
+    a = ap.parse_args()
+    from ofdpath.check.controller import controller_time, linuxcnc_missing
+    from ofdpath.machine.controller_model import predict_time
+
+    lcnc = not a.no_lcnc and linuxcnc_missing() is None
+    predict_time("G1 X1 F600\nM2\n")  # compile the kernels outside the timings
+    print(f"{'program':28s} {'eq2.9':>8s} {'accel':>8s} {'model':>8s} {'lcnc':>8s} "
+          f"{'ratio':>7s} {'wall':>6s}   model breakdown (rapid / rotary / xyz s)", flush=True)
+    for name, nc, t29, tacc in _programs(a.runs, a.compare):
+        text = nc.read_text()
+        t0 = time.perf_counter()
+        m = predict_time(text)
+        wall = time.perf_counter() - t0
+        lt = controller_time(text).time_s if lcnc else float("nan")
+        print(f"{name:28s} {t29:8.1f} {tacc:8.1f} {m.time_s:8.1f} {lt:8.1f} "
+              f"{m.time_s / lt:7.4f} {wall:6.2f}   {m.rapid_s:.1f} / {m.rotary_s:.1f} / "
+              f"{m.xyz_s:.1f}  ({m.blocks} blocks, {m.arcs} arcs)", flush=True)
+
+
+if __name__ == "__main__":
+    main()
