@@ -39,6 +39,11 @@ Running (every servo cycle).
     segment accelerates (at its own, halved, limit) from the moment the first one is on its
     final deceleration below the blend speed, both moving in the same cycles.
 
+Agreement (bench/bench_time_lcnc.py): within 0.4 % of LinuxCNC on the demo, crown, nefertiti
+and crown compare programs, within two servo cycles on the short programs of
+tests/machine/test_controller_model.py; 100 000 segments take about 1.5 s (most of it reading
+the program).
+
 Not modelled: arcs in the program (G2/G3 are refused by :func:`read_program` anyway), spindle
 synchronisation, feed override, naive-CAM merging (G64 Q), and the queue running dry (the
 planner is assumed to see the whole program ahead of the executing segment).
