@@ -16,12 +16,12 @@ DIR holds the outputs of (generated there when missing, a few minutes each)
 Measured (LinuxCNC 2.9.0~pre1 uspace, K = 10; model wall time after compilation):
 
     program          eq2.9   accel   model    lcnc   ratio   wall
-    demo             239.6   239.8   240.4   240.5  0.9996   0.09 s
-    crown             69.7   107.3   270.3   269.2  1.0039   0.10 s
-    nefertiti        167.3   192.7   322.5   322.1  1.0013   0.15 s
-    crown iso-u      168.3   235.5   671.0   669.9  1.0016   0.24 s
-    crown iso-v      185.5   266.3   712.9   712.3  1.0009   0.26 s
-    (crown auto is the crown program; auto-axis-indexed: model 91.1 s, 90.1 s in issue 17)
+    demo             239.6   239.8   240.0   240.5  0.9980   0.1 s
+    crown             69.7   107.3   267.7   269.2  0.9944   0.2 s
+    nefertiti        167.3   192.7   320.9   322.1  0.9962   0.3 s
+    crown iso-u      168.3   235.5   668.3   669.9  0.9976   0.3 s
+    crown iso-v      185.5   266.3   711.2   712.3  0.9985   0.3 s
+    (crown auto is the crown program; auto-axis-indexed: model 88.7 s, 90.1 s in issue 17)
 """
 
 from __future__ import annotations

@@ -39,7 +39,7 @@ Running (every servo cycle).
     segment accelerates (at its own, halved, limit) from the moment the first one is on its
     final deceleration below the blend speed, both moving in the same cycles.
 
-Agreement (bench/bench_time_lcnc.py): within 0.4 % of LinuxCNC on the demo, crown, nefertiti
+Agreement (bench/bench_time_lcnc.py): 0.2-0.6 % short of LinuxCNC on the demo, crown, nefertiti
 and crown compare programs, within two servo cycles on the short programs of
 tests/machine/test_controller_model.py; 100 000 segments take about 1.5 s (most of it reading
 the program).
