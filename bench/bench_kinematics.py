@@ -57,7 +57,7 @@ def main() -> None:
     text = timed("write_program", lambda: write_program(joints, feed_in, link, machine=machine,
                                                         safe_z_mm=safe))
     text93 = timed("write_program G93", lambda: write_program(
-        joints, feed_in, link, machine=machine, safe_z_mm=safe, inverse_time=True))
+        joints, feed_in, link, machine=machine, safe_z_mm=safe, feed_mode="inverse-time"))
     moves = timed("read_program", lambda: read_program(text, machine))
     cut = ~moves.rapid
     print(f"points {n:,}  tracks {int((link == 2).sum())}  program {len(text) / 1e6:.1f} MB "

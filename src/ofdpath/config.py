@@ -66,6 +66,9 @@ AXIS_MODES = ("normal", "min-rotation", "fixed", "indexed")
 FLATTEN_METHODS = ("auto", "harmonic-circle", "harmonic-square")
 OFD_MODES = ("strip", "kinematic")
 ORIGINS = ("table", "as-is")
+#: How the F words are read (``--feed-mode``, SPEC §4): G93 for the moves that turn the
+#: rotaries and G94 elsewhere, G93 throughout, or G94 throughout.
+FEED_MODES = ("mixed", "inverse-time", "units-per-minute")
 #: Pattern detection (ofdpath.field.moments): the window as a share of the field's side, and
 #: the largest invariant distance ζ at which a template matches (the paper's threshold).
 WINDOW_FRAC = 2.0 / 3.0
@@ -94,7 +97,7 @@ class PlanConfig:
     kin_tol_mm: float = 0.005
     collision_check: bool = True
     origin: str = "table"
-    inverse_time: bool = False
+    feed_mode: str = "mixed"
     verify: bool = True
     verify_samples: int = 200_000
     seed: int = 0
@@ -114,6 +117,9 @@ class PlanConfig:
         _finite_positive("--kin-tol", self.kin_tol_mm)
         if self.max_step_mm is not None:
             _finite_positive("--max-step", self.max_step_mm)
+        if self.feed_mode not in FEED_MODES:
+            raise ConfigError(f"--feed-mode: unknown {self.feed_mode!r} (choose from "
+                              f"{', '.join(FEED_MODES)})")
         if self.origin not in ORIGINS:
             raise ConfigError(f"--origin: unknown {self.origin!r} (choose table or as-is)")
         if int(self.verify_samples) < 1000:

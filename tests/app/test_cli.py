@@ -24,7 +24,7 @@ PLAN_FIELDS = {
     "axis_tol": (PlanConfig, "axis_tol_deg"), "kin_tol": (PlanConfig, "kin_tol_mm"),
     "lead": (PlanConfig, "lead_deg"), "tilt": (PlanConfig, "tilt_deg"),
     "no_collision_check": (PlanConfig, "collision_check"), "origin": (PlanConfig, "origin"),
-    "inverse_time": (PlanConfig, "inverse_time"), "no_verify": (PlanConfig, "verify"),
+    "feed_mode": (PlanConfig, "feed_mode"), "no_verify": (PlanConfig, "verify"),
     "verify_samples": (PlanConfig, "verify_samples"), "seed": (PlanConfig, "seed"),
 }
 #: Options of `plan` that are not planning settings (where and how to write).

@@ -45,7 +45,7 @@ def test_scale_feeds_multiplies_every_feed_word_exactly(k, inverse):
     src = write_program(
         np.array([[0, 0, 0, 0, 0], [1.5, 0, 0, 0, 2], [3, 1, 0, 5, 4], [3, 1, 2, 5, 4.0]]),
         np.array([7.0, 7.0, 3.3333, 11.0]), np.array([2, 0, 0, 2]), machine=MACHINE,
-        safe_z_mm=10.0, inverse_time=inverse)
+        safe_z_mm=10.0, feed_mode=("inverse-time" if inverse else "units-per-minute"))
     scaled = scale_feeds(src, k)
     a = read_program(src, machine=MACHINE)
     b = read_program(scaled, machine=MACHINE)

@@ -144,7 +144,7 @@ def test_read_write_round_trip(seed, n, modal, inverse, bc, approach):
     m = BC if bc else HAAS
     j, feed, link, safe = random_path(rng, n)
     text = G.write_program(j, feed, link, machine=m, safe_z_mm=safe, modal=modal,
-                           inverse_time=inverse, approach_mm=approach)
+                           feed_mode=("inverse-time" if inverse else "units-per-minute"), approach_mm=approach)
     assert_program_shape(text)
     mv = G.read_program(text, m)
     cut = ~mv.rapid
@@ -275,7 +275,7 @@ def test_fast_reader_takes_the_writers_lines():
     j, feed, link, safe = random_path(rng, 300)
     for inverse in (False, True):
         text = G.write_program(j, feed, link, machine=HAAS, safe_z_mm=safe,
-                               inverse_time=inverse, comments=["c"])
+                               feed_mode=("inverse-time" if inverse else "units-per-minute"), comments=["c"])
         data = np.frombuffer(text.encode(), np.uint8)
         nl = np.flatnonzero(data == 10)
         starts = np.concatenate([[0], nl + 1])
@@ -306,7 +306,7 @@ def test_rs274_accepts_and_agrees(tmp_path, machine, inverse):
     j[5] = j[4]  # a repeated point
     link[5] = 0
     text = G.write_program(j, feed, link, machine=machine, safe_z_mm=safe,
-                           inverse_time=inverse, comments=["rs274 check"])
+                           feed_mode=("inverse-time" if inverse else "units-per-minute"), comments=["rs274 check"])
     rc, canon, is_feed, err = run_rs274(text, tmp_path)
     assert rc == 0, err
     mv = G.read_program(text, machine)
@@ -324,7 +324,7 @@ def test_rs274_accepts_extremes(tmp_path):
                   [-0.00004, 99999.9, -3e-5, -119.99999, 1e6]])
     for inverse in (False, True):
         text = G.write_program(j, np.array([1e-3, 1e3, 1.0]), np.array([2, 0, 0]),
-                               machine=HAAS, safe_z_mm=2000.0, inverse_time=inverse)
+                               machine=HAAS, safe_z_mm=2000.0, feed_mode=("inverse-time" if inverse else "units-per-minute"))
         rc, canon, is_feed, err = run_rs274(text, tmp_path)
         assert rc == 0, err
         np.testing.assert_allclose(canon_to_joints(canon, HAAS)[is_feed], j, atol=1e-4)
@@ -335,3 +335,85 @@ def test_rs274_rejects_what_we_reject(tmp_path):
     """Sanity check of the harness: rs274 fails on a G93 move without F."""
     rc, _, _, err = run_rs274("G21 G90\nG93\nG1 X1\nM30\n", tmp_path, "bad.ngc")
     assert rc != 0 and "F word missing" in err
+
+
+# --------------------------------------------------------------------------- feed modes
+
+def _durations_read_back(mv):
+    """Each fed move's duration at its F word, as the controller reads it: 1/F minutes in
+    G93; in G94 the X Y Z travel (or, with X Y Z still, the rotary travel) over F."""
+    prev = np.vstack([mv.joints[:1], mv.joints[:-1]])
+    d = mv.joints - prev
+    xyz = np.linalg.norm(d[:, :3], axis=1)
+    length = np.where(xyz > 0, xyz, np.linalg.norm(d[:, 3:], axis=1))
+    return np.where(mv.inverse_time, 60.0 / mv.f_word, 60.0 * length / mv.f_word)
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(2, 80),
+       mode=st.sampled_from(["mixed", "inverse-time", "units-per-minute"]))
+def test_feed_words_give_the_planned_durations(seed, n, mode):
+    rng = np.random.default_rng(seed)
+    j, feed, link, safe = random_path(rng, n)
+    hold = rng.random(n) < 0.5       # half the moves leave the rotaries where they are
+    for i in range(1, n):
+        if hold[i] and link[i] != 2:
+            j[i, 3:] = j[i - 1, 3:]
+    duration = rng.uniform(0.01, 3.0, n)
+    text = G.write_program(j, feed, link, machine=HAAS, safe_z_mm=safe, feed_mode=mode,
+                           duration_s=duration)
+    assert_program_shape(text)
+    mv = G.read_program(text, HAAS)
+    cut = np.flatnonzero(~mv.rapid)
+    fed = link != 2
+    turns = fed & ~hold
+    turns[0] = False
+    got_inverse = mv.inverse_time[cut]
+    if mode == "mixed":
+        np.testing.assert_array_equal(got_inverse, turns)
+    else:
+        assert got_inverse.all() == (mode == "inverse-time") and got_inverse.any() == got_inverse.all()
+    # Every fed move that goes anywhere takes its planned time at the rate its F word gives,
+    # to the printed precision of F and of the coordinates.
+    moving = fed & (np.abs(np.diff(np.vstack([j[:1], j]), axis=0)).max(axis=1) > 1e-3)
+    got = _durations_read_back(mv)[cut]
+    np.testing.assert_allclose(got[moving], duration[moving], rtol=2e-3)
+    # A block that changes the mode names it, and carries F.
+    lines = text.splitlines()
+    prev_mode = "G94"
+    for ln in lines[4:]:
+        if ln == "G94":       # the tail's return to G94
+            prev_mode = "G94"
+        elif ln.startswith(("G93", "G94")):
+            assert ln[:3] != prev_mode and " F" in ln, ln
+            prev_mode = ln[:3]
+        elif ln.startswith("G1"):
+            assert prev_mode == "G94" or " F" in ln, ln   # every G93 line carries F
+    assert prev_mode == "G94"
+
+
+def test_blend_tolerance_in_the_header():
+    j = np.array([[1, 2, 3, 10, 20], [1.5, 2, 3, 10, 20.0]])
+    text = G.write_program(j, 10.0, np.array([2, 0]), machine=HAAS, safe_z_mm=50.0,
+                           blend_tol_mm=0.005)
+    assert text.splitlines()[:2] == ["G21 G90 G94 G17 G40 G49", "G64 P0.005"]
+    with pytest.raises(ValueError, match="blend_tol_mm"):
+        G.write_program(j, 10.0, np.array([2, 0]), machine=HAAS, safe_z_mm=50.0,
+                        blend_tol_mm=-1.0)
+    with pytest.raises(ValueError, match="feed_mode"):
+        G.write_program(j, 10.0, np.array([2, 0]), machine=HAAS, safe_z_mm=50.0,
+                        feed_mode="G95")
+
+
+@needs_rs274
+def test_rs274_accepts_mixed_programs(tmp_path):
+    rng = np.random.default_rng(11)
+    j, feed, link, safe = random_path(rng, 300, n_retracts=6)
+    j[1::3, 3:] = j[0:-1:3, 3:][: len(j[1::3])]
+    text = G.write_program(j, feed, link, machine=HAAS, safe_z_mm=safe, feed_mode="mixed",
+                           duration_s=rng.uniform(0.01, 2.0, len(j)), blend_tol_mm=0.01)
+    assert "G93 G1" in text and "G94 G1" in text
+    rc, canon, is_feed, err = run_rs274(text, tmp_path)
+    assert rc == 0, err
+    mv = G.read_program(text, HAAS)
+    np.testing.assert_allclose(canon_to_joints(canon, HAAS), mv.joints, atol=1e-4)

@@ -181,7 +181,7 @@ class _V:
 class _P:
     def __init__(self, ok, t):
         self.verify = _V(ok)
-        self.timing = SimpleNamespace(time_s=t)
+        self.time_s = t
         self.toolpath = SimpleNamespace(meta={})
         self.width_factor = 1.0
 

@@ -9,6 +9,7 @@ import pytest
 
 from ofdpath.cli import main
 from ofdpath.config import PlanConfig, ToolConfig
+from ofdpath.machine.controller_model import predict_time
 from ofdpath.surface.intake import from_arrays, load_mesh
 from ofdpath.plan.planner import plan
 from ofdpath.geom import sharp_corners
@@ -58,6 +59,11 @@ def test_demo_surface_detects_shear_and_plans_a_valid_program(tmp_path):
     s = res.summary()
     json.dumps(s)
     assert s["toolpath"]["time_s"] > 0 and s["verify"]["samples"] > 0
+    # The time reported is the controller model's on the program as written, eq 2.9 beside it;
+    # the demo's tool stands vertical, so the controller adds only its accelerations.
+    assert s["toolpath"]["time_s"] == round(predict_time(res.program.gcode).time_s, 3)
+    assert s["toolpath"]["time_eq29_s"] == round(res.program.timing.time_s, 3)
+    assert 1.0 <= s["toolpath"]["time_s"] / s["toolpath"]["time_eq29_s"] < 1.05
 
 
 @pytest.mark.slow

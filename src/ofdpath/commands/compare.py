@@ -27,9 +27,10 @@ ROW_KEYS = ("strategy", "n_cc", "length_mm", "time_s", "max_scallop_mm", "scallo
 
 def table_markdown(rows: list[dict]) -> str:
     """The compare rows as a markdown table."""
-    head = ("| strategy | axis | n_cc | length mm | time s (eq 2.9) | time s (accel) | max scallop mm "
-            "| scallop ok % | max gouge mm | max tilt deg | rotary travel deg | improvement % |")
-    lines = [head, "|" + "---|" * 12]
+    head = ("| strategy | axis | n_cc | length mm | time s (LinuxCNC) | time s (eq 2.9) "
+            "| max scallop mm | scallop ok % | max gouge mm | max tilt deg | rotary travel deg "
+            "| improvement % | improvement % (eq 2.9) |")
+    lines = [head, "|" + "---|" * 13]
 
     def f(v, fmt):
         return "–" if v is None else format(v, fmt)
@@ -40,10 +41,10 @@ def table_markdown(rows: list[dict]) -> str:
         lines.append(
             f"| {name} | {r.get('axis_mode', '–')} | {r['n_cc']} | {f(r['length_mm'], '.1f')} | "
             f"{f(r['time_s'], '.1f')} | "
-            f"{f(r.get('time_accel_s'), '.1f')} | {f(r['max_scallop_mm'], '.3f')} | "
+            f"{f(r.get('time_eq29_s'), '.1f')} | {f(r['max_scallop_mm'], '.3f')} | "
             f"{f(None if ok is None else 100 * ok, '.2f')} | {f(r['max_gouge_mm'], '.3f')} | "
             f"{f(r.get('max_tilt_deg'), '.1f')} | {f(r.get('rotary_travel_deg'), '.0f')} | "
-            f"{f(r['improvement_pct'], '.1f')} |")
+            f"{f(r['improvement_pct'], '.1f')} | {f(r.get('improvement_eq29_pct'), '.1f')} |")
     extra = [r for r in rows if r["strategy"].startswith("auto-axis-")]
     if extra:
         miss = [f"{r['strategy']} ({100 * r['scallop_ok_fraction']:.2f} % within h, gouge "
@@ -65,7 +66,7 @@ def table_markdown(rows: list[dict]) -> str:
 
 
 def plot_times(rows: list[dict], path: Path) -> None:
-    """Bar chart of the machining times (eq 2.9 and with accelerations)."""
+    """Bar chart of the machining times (LinuxCNC's planner, and eq 2.9)."""
     import numpy as np
 
     from ofdpath.report import new_figure, save_figure
@@ -73,9 +74,9 @@ def plot_times(rows: list[dict], path: Path) -> None:
     fig, ax = new_figure(7.0, 4.0)
     x = np.arange(len(rows))
     t = [r["time_s"] for r in rows]
-    ta = [r.get("time_accel_s") or 0.0 for r in rows]
-    ax.bar(x - 0.2, t, 0.4, label="eq 2.9", color="#3b75af")
-    ax.bar(x + 0.2, ta, 0.4, label="with accelerations", color="#ef8636")
+    te = [r.get("time_eq29_s") or 0.0 for r in rows]
+    ax.bar(x - 0.2, t, 0.4, label="LinuxCNC 2.9 planner", color="#3b75af")
+    ax.bar(x + 0.2, te, 0.4, label="eq 2.9", color="#ef8636")
     ax.set_xticks(x, [r["strategy"] for r in rows])
     ax.set_ylabel("machining time, s")
     for xi, r in zip(x, rows):

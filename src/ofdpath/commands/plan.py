@@ -11,7 +11,8 @@ import numpy as np
 
 from ofdpath.cli import (add_machine_options, add_mesh_options, add_tool_options,
                          load_mesh_from_args, tool_config)
-from ofdpath.config import AXIS_MODES, FLATTEN_METHODS, OFD_MODES, ORIGINS, STRATEGIES, PlanConfig
+from ofdpath.config import (AXIS_MODES, FEED_MODES, FLATTEN_METHODS, OFD_MODES, ORIGINS, STRATEGIES,
+                            PlanConfig)
 from ofdpath.field.raster import save as save_field
 from ofdpath.outputs import Outputs, check_out_dir
 from ofdpath.progress import progress_from_args
@@ -67,8 +68,12 @@ def add_plan_options(p: argparse.ArgumentParser) -> None:
                    help="; ".join(f"{k}: {origins[k]}" + (" (default)" if k == c.origin else "")
                                   for k in ORIGINS))
     o = p.add_argument_group("program and checks")
-    o.add_argument("--inverse-time", action="store_true", default=c.inverse_time,
-                   help="G93 inverse-time feeds")
+    modes = {"mixed": "G93 inverse time for the moves that turn the rotaries, G94 mm/min "
+                      "elsewhere", "inverse-time": "G93 throughout",
+             "units-per-minute": "G94 throughout"}
+    o.add_argument("--feed-mode", choices=FEED_MODES, default=c.feed_mode,
+                   help="; ".join(f"{k}: {modes[k]}" + (" (default)" if k == c.feed_mode else "")
+                                  for k in FEED_MODES))
     o.add_argument("--no-verify", action="store_true", default=not c.verify,
                    help="skip the cut simulation")
     o.add_argument("--verify-samples", type=int, default=c.verify_samples, metavar="N",
@@ -94,7 +99,7 @@ def config_from_args(args: argparse.Namespace) -> PlanConfig:
         lead_deg=args.lead, tilt_deg=args.tilt, collision_check=not args.no_collision_check,
         max_tilt_deg=args.max_tilt, min_lead_deg=args.min_lead, axis_tol_deg=args.axis_tol,
         kin_tol_mm=args.kin_tol,
-        origin=args.origin, inverse_time=args.inverse_time, verify=not args.no_verify,
+        origin=args.origin, feed_mode=args.feed_mode, verify=not args.no_verify,
         verify_samples=args.verify_samples, seed=args.seed,
     )
 
@@ -135,7 +140,8 @@ def print_summary(result, out_dir: Path) -> None:
     print(f"strategy  {s['strategy']}" + (f" at {ang:.1f} deg" if ang is not None else "")
           + (f" (fastest of {len(s['candidates'])} candidates)" if s["candidates"] else ""))
     print(f"toolpath  {tp['n_cc']} CC points, {tp['n_tracks']} tracks, {tp['length_mm']:.1f} mm")
-    print(f"time      {tp['time_s']:.1f} s (eq 2.9), {tp['time_accel_s']:.1f} s with accelerations")
+    print(f"time      {tp['time_s']:.1f} s on LinuxCNC 2.9's planner (model), "
+          f"{tp['time_eq29_s']:.1f} s by eq 2.9")
     v = s.get("verify")
     if v:
         print(f"verify    max scallop {v['max_scallop_mm']:.4f} mm, ok {100 * v['scallop_ok_fraction']:.2f} %, "

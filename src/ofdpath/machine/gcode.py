@@ -38,6 +38,7 @@ from typing import Sequence
 import numpy as np
 
 from ofdpath._types import BoolArray, FloatArray, IntArray
+from ofdpath.config import FEED_MODES
 from ofdpath.errors import ProgramError
 from ofdpath.machine.ik import part_coords
 from ofdpath.machine.machines import Machine, load_machine
@@ -140,8 +141,10 @@ def write_program(
     plunge_feed_mm_s: float | None = None,
     tool_number: int = 1,
     spindle_rpm: float = 12000.0,
-    inverse_time: bool = False,
+    feed_mode: str = "mixed",
+    duration_s: FloatArray | None = None,
     length_mm: FloatArray | None = None,
+    blend_tol_mm: float | None = None,
     modal: bool = True,
     comments: Sequence[str] = (),
 ) -> str:
@@ -166,11 +169,25 @@ def write_program(
     plunge_feed_mm_s : float, optional
     tool_number, spindle_rpm
         ``T<n> M6`` and ``S<rpm> M3``.
-    inverse_time : bool
-        G93: every feed move carries F = 1 / (minutes for the move).
+    feed_mode : {"mixed", "inverse-time", "units-per-minute"}
+        How the F words are read (SPEC §4): ``mixed`` writes G93 (F = 1 / minutes of the move)
+        for the fed moves that turn A/B or C and G94 (mm/min) for those where the rotaries
+        stand still and for the plunges; ``inverse-time`` G93 for every fed move,
+        ``units-per-minute`` G94 throughout. A block that changes the mode names it
+        (``G93 G1 ...``); the first block after a change always carries F (the controller
+        forgets F there).
+    duration_s : (N,) float, optional
+        Planned time of the fed move into point i. With it every fed move's F is written so
+        that the controller takes that time at the programmed rate: 60 / duration in G93, and
+        in G94 the controller's length of the block (its X Y Z travel, or its rotary travel in
+        degrees when X Y Z stand still) over the duration. Without it G94 lines carry
+        ``feed_mm_s`` and G93 lines length / feed.
     length_mm : (N,) float, optional
-        Path length of the move into point i, for inverse time (default: the distance of the
-        tip in part coordinates). The move time is length / feed.
+        Without ``duration_s``: path length of the move into point i for inverse time
+        (default: the distance of the tip in part coordinates); the move takes length / feed.
+    blend_tol_mm : float, optional
+        ``G64 P<tol>`` in the header: the controller may round corners by at most this much
+        (LinuxCNC's blending tolerance); without it the controller's default G64.
     modal : bool
         Cutting lines carry only the words whose printed value changes (all five after a
         retract block are set by it); False writes every word on every line.
@@ -213,14 +230,41 @@ def write_program(
     if not (np.isfinite(need) & (need > 0)).all():
         i = int(np.flatnonzero(~(np.isfinite(need) & (need > 0)))[0])
         raise ValueError(f"feed into point {i} must be a positive number, got {need[i]!r}")
+    if feed_mode not in FEED_MODES:
+        raise ValueError(f"feed_mode must be one of {', '.join(FEED_MODES)}, got {feed_mode!r}")
     tilt, cw = machine.axis_names[3], machine.axis_names[4]
     dec = (LINEAR_DECIMALS,) * 3 + (ANGLE_DECIMALS,) * 2
     letters = ("X", "Y", "Z", tilt, cw)
     ret = np.flatnonzero(lk == 2)
     cut = np.flatnonzero(fed)
 
-    # Feed words (mm/min or inverse minutes) of the cut lines and of the plunges.
-    if inverse_time:
+    # The mode of every point's one G1 line (the plunge of a link-2 point, else its cut line).
+    printed = np.column_stack([_rounded(j[:, a], dec[a]) for a in range(5)])
+    prev_printed = np.vstack([printed[:1], printed[:-1]])
+    turns = fed & (printed[:, 3:] != prev_printed[:, 3:]).any(axis=1)
+    if feed_mode == "inverse-time":
+        g93 = np.ones(n, bool)
+    elif feed_mode == "mixed":
+        g93 = turns
+    else:
+        g93 = np.zeros(n, bool)
+    switch = g93 != np.concatenate([[False], g93[:-1]])   # the header says G94
+
+    # Feed words: mm/min (FEED_DECIMALS) or inverse minutes (INVERSE_TIME_DECIMALS).
+    plunge_len = np.where(appr > 0, appr, np.maximum(safe - j[:, 2], 0.0))
+    if duration_s is not None:
+        dur = np.asarray(duration_s, dtype=np.float64).reshape(-1)
+        if dur.shape != (n,) or not (np.isfinite(dur[cut]) & (dur[cut] > 0)).all():
+            raise ValueError("duration_s must be (N,) positive and finite on the fed moves")
+        minutes = dur / 60.0
+        step = np.diff(np.vstack([printed[:1], printed]), axis=0).astype(np.float64)
+        step[:, :3] *= 10.0 ** -LINEAR_DECIMALS
+        step[:, 3:] *= 10.0 ** -ANGLE_DECIMALS
+        xyz = np.linalg.norm(step[:, :3], axis=1)
+        ctrl_len = np.where(xyz > 0, xyz, np.linalg.norm(step[:, 3:], axis=1))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            f94 = np.where(ctrl_len > 0, ctrl_len / minutes, feed * 60.0)
+    else:
         if length_mm is None:
             tip = part_coords(machine, j[:, :3], j)
             seg = np.zeros(n)
@@ -229,17 +273,33 @@ def write_program(
             seg = np.asarray(length_mm, dtype=np.float64).reshape(-1)
             if seg.shape != (n,) or not (np.isfinite(seg) & (seg >= 0)).all():
                 raise ValueError("length_mm must be (N,) finite and >= 0")
-        minutes = np.maximum(seg / feed / 60.0, 1.0 / _MAX_INVERSE_TIME)
-        f_cut = 1.0 / minutes
-        plunge_len = np.where(appr > 0, appr, np.maximum(safe - j[:, 2], 0.0))
-        f_plunge = 1.0 / np.maximum(plunge_len / plunge / 60.0, 1.0 / _MAX_INVERSE_TIME)
-        fdec = INVERSE_TIME_DECIMALS
-    else:
-        f_cut = feed * 60.0
-        f_plunge = plunge * 60.0
-        fdec = FEED_DECIMALS
+        minutes = seg / feed / 60.0
+        f94 = feed * 60.0
+    f93 = 1.0 / np.maximum(minutes, 1.0 / _MAX_INVERSE_TIME)
+    f93_plunge = 1.0 / np.maximum(plunge_len / plunge / 60.0, 1.0 / _MAX_INVERSE_TIME)
+    f_cut = np.where(g93, f93, f94)
+    f_plunge = np.where(g93, f93_plunge, plunge * 60.0)
     _check_range("feed", f_cut[cut])
     _check_range("plunge feed", f_plunge[ret])
+    f_pt = np.where(fed, f_cut, f_plunge)       # the F in force after point i's G1 line
+    # G94 F words below the printed resolution would read as F0.
+    low = ~g93 & (_rounded(f_pt, FEED_DECIMALS) <= 0)
+    if low.any():
+        i = int(np.flatnonzero(low)[0])
+        raise ValueError(f"feed into point {i} prints as F0 (below 0.001 mm/min)")
+    mode_word = np.zeros((n, 4), dtype=np.uint8)
+    mode_word[switch & g93] = np.frombuffer(b"G93 ", dtype=np.uint8)
+    mode_word[switch & ~g93] = np.frombuffer(b"G94 ", dtype=np.uint8)
+
+    def f_word(idx: np.ndarray, values: np.ndarray, show: np.ndarray | None) -> np.ndarray:
+        """F words of the lines of points ``idx``, G93 and G94 decimals row by row."""
+        a = _word("F", values, INVERSE_TIME_DECIMALS, show)
+        b = _word("F", values, FEED_DECIMALS, show)
+        out = np.zeros((len(idx), max(a.shape[1], b.shape[1])), dtype=np.uint8)
+        inv = g93[idx]
+        out[inv, :a.shape[1]] = a[inv]
+        out[~inv, :b.shape[1]] = b[~inv]
+        return out
 
     rows: list[np.ndarray] = []
     keys: list[np.ndarray] = []
@@ -254,8 +314,9 @@ def write_program(
         rows.append(_lines([_literal("G0", r), _word("X", jr[:, 0], LINEAR_DECIMALS),
                             _word("Y", jr[:, 1], LINEAR_DECIMALS)]))
         rows.append(_lines([_literal("G0", r), _word("Z", jr[:, 2] + appr, LINEAR_DECIMALS)]))
-        rows.append(_lines([_literal("G1", r), _word("Z", jr[:, 2], LINEAR_DECIMALS),
-                            _word("F", f_plunge[ret], fdec)]))
+        rows.append(_lines([mode_word[ret], _literal("G1", r),
+                            _word("Z", jr[:, 2], LINEAR_DECIMALS),
+                            f_word(ret, f_plunge[ret], None)]))
         for s in range(5):
             keys.append(5 * ret + s)
         if appr <= 0:  # no approach line: plunge from safe Z
@@ -264,21 +325,21 @@ def write_program(
     if len(cut):
         c = len(cut)
         jc = j[cut]
-        parts = [_literal("G1", c)]
+        parts = [mode_word[cut], _literal("G1", c)]
         if modal:
-            prev = j[cut - 1]
-            changed = [_rounded(jc[:, a], dec[a]) != _rounded(prev[:, a], dec[a])
-                       for a in range(5)]
+            changed = [printed[cut, a] != printed[cut - 1, a] for a in range(5)]
             changed[0] = changed[0] | ~np.any(changed, axis=0)  # a repeated point keeps X
             for a in range(5):
                 parts.append(_word(letters[a], jc[:, a], dec[a], changed[a]))
-            f_prev = np.where(lk[cut - 1] == 2, f_plunge[cut - 1], f_cut[cut - 1])
-            show_f = (_rounded(f_cut[cut], fdec) != _rounded(f_prev, fdec)) | inverse_time
-            parts.append(_word("F", f_cut[cut], fdec, show_f))
+            # G93 lines always carry F; a G94 line when its printed F differs from the last.
+            show_f = (g93[cut] | switch[cut]
+                      | (_rounded(f_cut[cut], FEED_DECIMALS)
+                         != _rounded(f_pt[cut - 1], FEED_DECIMALS)))
+            parts.append(f_word(cut, f_cut[cut], show_f))
         else:
             for a in range(5):
                 parts.append(_word(letters[a], jc[:, a], dec[a]))
-            parts.append(_word("F", f_cut[cut], fdec))
+            parts.append(f_word(cut, f_cut[cut], None))
         rows.append(_lines(parts))
         keys.append(5 * cut + 4)
 
@@ -301,17 +362,19 @@ def write_program(
     for cmt in comments:
         clean = str(cmt).replace("(", "[").replace(")", "]").replace("\n", " ")
         head.append(f"({clean[:240]})")
-    blocks = "G93" if inverse_time else ""
+    head.append("G21 G90 G94 G17 G40 G49")
+    if blend_tol_mm is not None:
+        tol = float(blend_tol_mm)
+        if not (math.isfinite(tol) and 0 < tol < _MAX_ABS):
+            raise ValueError(f"blend_tol_mm must be positive, got {blend_tol_mm!r}")
+        head.append(f"G64 P{format_fixed(tol, LINEAR_DECIMALS)}")
     head += [
-        "G21 G90 G94 G17 G40 G49",
         f"T{int(tool_number)} M6",
         f"S{format_fixed(float(spindle_rpm), 1)} M3",
         f"G0 Z{format_fixed(safe, LINEAR_DECIMALS)}",
     ]
-    if blocks:
-        head.append(blocks)
     tail = []
-    if inverse_time:
+    if g93[-1]:
         tail.append("G94")
     tail += [f"G0 Z{format_fixed(safe, LINEAR_DECIMALS)}", "M5", "M30"]
     return "\n".join(head) + "\n" + text_body + "\n".join(tail) + "\n"

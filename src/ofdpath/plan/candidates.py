@@ -91,7 +91,7 @@ def planar_angle(analysis: Analysis, stage: StageTimer) -> tuple[float, Toolpath
             tp = make_tracks(analysis, "iso-planar", a)
         if len(angles) == 1:
             return a, tp
-        t = realise(analysis, tp, "iso-planar", a, stage, verify=False, quick=True).timing.time_s
+        t = realise(analysis, tp, "iso-planar", a, stage, verify=False, quick=True).time_s
         if best is None or t < best[0]:
             best = (t, a, tp)
     return best[1], best[2]

@@ -100,11 +100,11 @@ def compare(mesh: Mesh, config: PlanConfig, strategies, *, progress: ProgressFn 
             row["auto_strategy"] = p.strategy
         rows.append(row)
     # From the times as written, so that the file is consistent with itself (as the paper's).
-    t_auto, ta_auto = rows[0]["time_s"], rows[0]["time_accel_s"]
+    t_auto, te_auto = rows[0]["time_s"], rows[0]["time_eq29_s"]
     floor = result.analysis.time_floor_s
     for row, p, wall, tm, nt in zip(rows, progs, walls, stage_times, notes):
         row["improvement_pct"] = round(improvement_pct(row["time_s"], t_auto), 2)
-        row["improvement_accel_pct"] = round(improvement_pct(row["time_accel_s"], ta_auto), 2)
+        row["improvement_eq29_pct"] = round(improvement_pct(row["time_eq29_s"], te_auto), 2)
         v = p.verify.to_json() if p.verify is not None else {}
         row["reachable_fraction"] = v.get("reachable_fraction")
         row["width_factor"] = p.width_factor

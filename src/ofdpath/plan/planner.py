@@ -111,12 +111,12 @@ def choose(analysis: Analysis, stage: StageTimer) -> tuple[Program, list[dict], 
         for strategy, alpha in cands:
             alpha, tp = tracks_for(analysis, strategy, alpha, stage)
             quick.append((realise(analysis, tp, strategy, alpha, stage, verify=False, quick=True), tp))
-        order = sorted(range(len(quick)), key=lambda i: quick[i][0].timing.time_s)
-        t_best = quick[order[0]][0].timing.time_s
-        finalists = [i for i in order if quick[i][0].timing.time_s <= QUICK_MARGIN * t_best][:4]
+        order = sorted(range(len(quick)), key=lambda i: quick[i][0].time_s)
+        t_best = quick[order[0]][0].time_s
+        finalists = [i for i in order if quick[i][0].time_s <= QUICK_MARGIN * t_best][:4]
         full = {i: realise(analysis, quick[i][1], quick[i][0].strategy, quick[i][0].alpha_deg,
                            stage, verify=False) for i in finalists}
-        bi = min(full, key=lambda i: full[i].timing.time_s)
+        bi = min(full, key=lambda i: full[i].time_s)
         best = full[bi]
         for i, (qp, _) in enumerate(quick):
             row = (full[i] if i in full else qp).row()
@@ -135,11 +135,11 @@ def choose(analysis: Analysis, stage: StageTimer) -> tuple[Program, list[dict], 
                           verify=False, axis_mode=m) for m in ("normal", "indexed")]
         for o in others:
             candidates.append(o.row() | {"estimate": False, "chosen": False})
-        fastest = min([best] + others, key=lambda p: p.timing.time_s)
+        fastest = min([best] + others, key=lambda p: p.time_s)
         if fastest is not best:
             for c in candidates:
                 c["chosen"] = (c["strategy"] == fastest.strategy and c["axis_mode"] == fastest.axes.mode
-                               and c["time_s"] == rounded(fastest.timing.time_s, 2))
+                               and c["time_s"] == rounded(fastest.time_s, 2))
             best = fastest
 
     if not config.verify:
@@ -151,7 +151,7 @@ def choose(analysis: Analysis, stage: StageTimer) -> tuple[Program, list[dict], 
     if config.strategy == "auto":
         progs = list(full.values()) if len(cands) > 1 else [best]
         progs += others
-        pool = sorted(progs, key=lambda p: p.timing.time_s)
+        pool = sorted(progs, key=lambda p: p.time_s)
         # Another axis mode may give the very same program (on a gentle surface indexed
         # and min-rotation both keep the axis vertical): settle it once.
         uniq: list[Program] = []
@@ -163,7 +163,7 @@ def choose(analysis: Analysis, stage: StageTimer) -> tuple[Program, list[dict], 
     settled: list[tuple[Program, list[str]]] = []
     for p in pool[:SETTLE_MAX]:
         done = [q for q, _ in settled if q.verify.passed]
-        if done and p.timing.time_s > SETTLE_MARGIN * min(q.timing.time_s for q in done):
+        if done and p.time_s > SETTLE_MARGIN * min(q.time_s for q in done):
             break
         with stage("verify"):
             p = dataclasses.replace(p, verify=verify_program(
@@ -171,12 +171,12 @@ def choose(analysis: Analysis, stage: StageTimer) -> tuple[Program, list[dict], 
                 samples=config.verify_samples, seed=config.seed))
         settled.append(settle_spacing(analysis, p, stage))
     ok = [sn for sn in settled if sn[0].verify.passed] or settled[:1]
-    best, snotes = min(ok, key=lambda sn: sn[0].timing.time_s)
+    best, snotes = min(ok, key=lambda sn: sn[0].time_s)
     notes.extend(snotes)
     if len(settled) > 1:
         notes.append(
             "auto: settled " + ", ".join(
-                f"{q.strategy} ({q.axes.mode}) {q.timing.time_s:.1f} s"
+                f"{q.strategy} ({q.axes.mode}) {q.time_s:.1f} s"
                 + ("" if q.verify.passed else " [misses a bar]") for q, _ in settled)
             + f"; kept {best.strategy} ({best.axes.mode})")
         for c in candidates:

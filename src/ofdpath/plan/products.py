@@ -26,6 +26,7 @@ from ofdpath.field.ofd import FeedField
 from ofdpath.field.raster import OrientationField
 from ofdpath.field.regions import Region
 from ofdpath.machine.axis import AxisResult
+from ofdpath.machine.controller_model import ModelTime
 from ofdpath.machine.machines import Machine
 from ofdpath.machine.timing import Timing
 from ofdpath.paths.toolpath import Toolpath
@@ -90,7 +91,10 @@ class Program:
     track : (N,) int track id; link : (N,) int8 how the tool arrives (0 cut, 1 fed link,
         2 retract).
     joints : (N, 5) machine joints (X Y Z mm, two rotaries in degrees).
-    timing : eq 2.8-2.9 times of the program.
+    timing : eq 2.8-2.9 times of the program (the paper's figure).
+    controller : the program's time on LinuxCNC 2.9's trajectory planner, predicted by
+        :mod:`ofdpath.machine.controller_model` from the G-code; ``time_s`` is its total, the
+        time the planner minimises and a user reads.
     gcode : the program text ('' for a quick estimate).
     safe_z_mm : machine Z above which any table rotation is clear.
     lift_mm : (N,) how far the ball was lifted out of a groove at each point.
@@ -112,6 +116,7 @@ class Program:
     link: np.ndarray
     joints: np.ndarray
     timing: Timing
+    controller: ModelTime
     gcode: str
     safe_z_mm: float
     lift_mm: np.ndarray
@@ -120,6 +125,31 @@ class Program:
     n_blocked_ends: int = 0
     width_factor: float = 1.0
     verify: VerifyResult | None = None
+
+    @property
+    def time_s(self) -> float:
+        """The machine's time: the controller model's total (s)."""
+        return float(self.controller.time_s)
+
+    def time_causes(self) -> dict:
+        """Where the controller's time goes, against eq 2.9 (s): the fed moves that turn the
+        rotaries (which LinuxCNC 2.9 blends parabolically, each planned to stop), the rest
+        (X Y Z moves with their tangent and arc blends, plunges, retracts and rapids), and the
+        time eq 2.8's axis speed caps already take from the programmed feed."""
+        t, c = self.timing, self.controller
+        fed = self.link[1:] != 2
+        turns = fed & (np.abs(np.diff(self.joints[:, 3:], axis=0)) > 1e-9).any(axis=1)
+        eq_rot = float(t.segment_time_s[turns].sum())
+        eq_rest = float(t.time_s) - eq_rot
+        ctrl_rest = c.xyz_s + c.rapid_s
+        return {
+            "rotary_moves": {"controller_s": rounded(c.rotary_s, 3), "eq29_s": rounded(eq_rot, 3),
+                             "lost_s": rounded(c.rotary_s - eq_rot, 3)},
+            "xyz_moves_and_links": {"controller_s": rounded(ctrl_rest, 3),
+                                    "eq29_s": rounded(eq_rest, 3),
+                                    "lost_s": rounded(ctrl_rest - eq_rest, 3)},
+            "axis_capped_s": rounded(float(t.capped_s.sum()), 3),
+        }
 
     def row(self) -> dict:
         """The compare.json / plan.json candidate row of this program (without the
@@ -132,7 +162,8 @@ class Program:
             "n_cc": int(len(self.cc)),
             "n_tracks": int(len(np.unique(self.track))),
             "length_mm": rounded(t.length_mm, 2),
-            "time_s": rounded(t.time_s, 2),
+            "time_s": rounded(self.time_s, 2),
+            "time_eq29_s": rounded(t.time_s, 2),
             "time_accel_s": rounded(t.time_accel_s, 2),
             "retracts": int(np.sum(self.link == 2)),
             "max_scallop_mm": v.get("max_scallop_mm"),
@@ -218,8 +249,20 @@ class Plan:
                 "n_cc": int(len(p.cc)),
                 "n_tracks": int(len(np.unique(p.track))),
                 "length_mm": rounded(tp.length_mm, 3),
-                "time_s": rounded(tp.time_s, 3),
+                "time_s": rounded(p.time_s, 3),
+                "time_eq29_s": rounded(tp.time_s, 3),
                 "time_accel_s": rounded(tp.time_accel_s, 3),
+                # LinuxCNC 2.9's planner (the controller model): where its time goes.
+                "controller": {
+                    "model": "LinuxCNC 2.9 trajectory planner (ofdpath.machine.controller_model)",
+                    "rapid_s": rounded(p.controller.rapid_s, 3),
+                    "rotary_s": rounded(p.controller.rotary_s, 3),
+                    "xyz_s": rounded(p.controller.xyz_s, 3),
+                    "blocks": int(p.controller.blocks),
+                    "segments": int(p.controller.segments),
+                    "blend_arcs": int(p.controller.arcs),
+                    "time_lost_s": p.time_causes(),
+                },
                 "cut_time_s": rounded(tp.cut_time_s, 3),
                 "link_time_s": rounded(tp.link_time_s, 3),
                 "rapid_time_s": rounded(tp.rapid_time_s, 3),
@@ -231,7 +274,7 @@ class Plan:
                 "safe_z_mm": rounded(p.safe_z_mm, 3),
                 "spacing_factor": rounded(p.width_factor, 3),
                 "time_floor_s": rounded(a.time_floor_s, 3),
-                "floor_ratio": rounded(a.time_floor_s / tp.time_s if tp.time_s else None, 4),
+                "floor_ratio": rounded(a.time_floor_s / p.time_s if p.time_s else None, 4),
             },
             "verify": p.verify.to_json() if p.verify is not None else None,
             "timings_s": {k: round(v, 3) for k, v in self.timings_s.items()},

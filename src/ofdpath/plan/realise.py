@@ -1,6 +1,7 @@
 """Realise a toolpath: tool axes -> cutter location -> kinematics -> time -> G-code
-(-> verification). The one place where a :class:`Toolpath` becomes a :class:`Program`; every
-strategy, baseline and repair goes through it, so programs differ only in their tracks."""
+-> the controller's time (-> verification). The one place where a :class:`Toolpath` becomes a
+:class:`Program`; every strategy, baseline and repair goes through it, so programs differ only
+in their tracks."""
 
 from __future__ import annotations
 
@@ -13,6 +14,7 @@ from ofdpath.errors import ConfigError, MachineError
 from ofdpath.machine.axis import AxisConfig, Clearance, tool_axes
 from ofdpath.machine.cutter import (clear_retracts, lift_clear, ray_clear, refine_segments,
                                     retract_ends)
+from ofdpath.machine.controller_model import predict_time
 from ofdpath.machine.gcode import write_program
 from ofdpath.machine.ik import ik, tool_axis
 from ofdpath.machine.refine import refine_path
@@ -21,10 +23,7 @@ from ofdpath.paths.toolpath import Toolpath
 from ofdpath.plan.products import Analysis, Program
 from ofdpath.plan.stages import StageTimer
 
-__all__ = ["realise", "TURN_MM"]
-
-# A segment whose contact moves less than this (mm) is a turn of the tool in place.
-TURN_MM = 1e-3
+__all__ = ["realise"]
 
 
 def realise(analysis: Analysis, toolpath: Toolpath, strategy: str, alpha_deg: float | None,
@@ -32,8 +31,9 @@ def realise(analysis: Analysis, toolpath: Toolpath, strategy: str, alpha_deg: fl
             axis_mode: str | None = None) -> Program:
     """Tool axes -> cutter location -> kinematics -> time -> G-code (-> verification).
 
-    ``quick=True`` ranks a candidate only: no collision check, no refinement of centre
-    segments and no G-code; the time (eq 2.8) is then an estimate of the full program's.
+    ``quick=True`` ranks a candidate only: no collision check and no refinement of centre
+    segments, and the G-code is not kept; its time (the controller model's on the quick
+    program) is then an estimate of the full program's.
     Should the min-rotation axes spread for an even table turn (``AxisConfig.spread_c``) leave
     the machine's range where the plain ones stay inside it, the plain ones are used.
     """
@@ -167,23 +167,29 @@ def _realise(analysis: Analysis, toolpath: Toolpath, strategy: str, alpha_deg: f
         length = np.where(lifted_seg | (l_cc <= 0.05 * l_c), l_c, l_cc)
         timing = machining_time(machine, cc, joints, config.tool.feed_mm_s, link, safe_z_mm=safe_z,
                                 length_mm=length)
-    if quick:
-        return Program(strategy=strategy, alpha_deg=alpha_deg, toolpath=tp, axes=axes, cc=cc,
-                       normal=normal, axis=axis, track=track, link=link, joints=joints,
-                       timing=timing, gcode="", safe_z_mm=safe_z, centre=centre,
-                       lift_mm=lift_mm, n_dropped=int(len(tp.cc) - len(sel)))
     with stage("gcode"):
         comments = [f"ofdpath plan: {mesh.path}",
                     f"strategy {strategy}" + (f" at {alpha_deg:.2f} deg" if alpha_deg is not None else ""),
                     f"ball r {r:g} mm, scallop {config.tool.scallop_mm:g} mm, "
                     f"F0 {config.tool.feed_mm_s:g} mm/s, machine {machine.name}"]
-        # A turn of the tool in place (its contact moves less than TURN_MM) is timed by its
-        # rotary axes; its F word is F0, not its length over its time (which prints as ~0).
+        # Every fed move's F word is written from its planned (eq 2.8) duration, so that the
+        # controller's rate gives that time: G93 where the rotaries turn, G94 elsewhere. A move
+        # with no travel at all keeps F0.
+        still = timing.segment_time_s <= 0
         feed_in = np.concatenate([[config.tool.feed_mm_s],
-                                  np.where(length > TURN_MM, timing.feed_mm_s,
-                                           config.tool.feed_mm_s)])
+                                  np.where(still, config.tool.feed_mm_s, timing.feed_mm_s)])
+        duration = np.concatenate([[1.0], np.where(still, 1.0, timing.segment_time_s)])
         text = write_program(joints, feed_in, link, machine=machine, safe_z_mm=safe_z,
-                             inverse_time=config.inverse_time, comments=comments)
+                             feed_mode=config.feed_mode, duration_s=duration,
+                             blend_tol_mm=config.kin_tol_mm, comments=comments)
+    with stage("controller"):
+        # The time the user reads and the planner minimises: LinuxCNC's planner on the text.
+        controller = predict_time(text, machine)
+    if quick:
+        return Program(strategy=strategy, alpha_deg=alpha_deg, toolpath=tp, axes=axes, cc=cc,
+                       normal=normal, axis=axis, track=track, link=link, joints=joints,
+                       timing=timing, controller=controller, gcode="", safe_z_mm=safe_z,
+                       centre=centre, lift_mm=lift_mm, n_dropped=int(len(tp.cc) - len(sel)))
     checked = None
     if verify:
         with stage("verify"):
@@ -191,6 +197,6 @@ def _realise(analysis: Analysis, toolpath: Toolpath, strategy: str, alpha_deg: f
                                      samples=config.verify_samples, seed=config.seed)
     return Program(strategy=strategy, alpha_deg=alpha_deg, toolpath=tp, axes=axes, cc=cc,
                    normal=normal, axis=axis, track=track, link=link, joints=joints, timing=timing,
-                   gcode=text, safe_z_mm=safe_z, centre=centre, lift_mm=lift_mm,
+                   controller=controller, gcode=text, safe_z_mm=safe_z, centre=centre, lift_mm=lift_mm,
                    n_dropped=int(len(tp.cc) - len(sel)), n_turned=int(turned.sum()),
                    n_blocked_ends=n_blocked, verify=checked)

@@ -106,7 +106,7 @@ def settle_spacing(analysis: Analysis, prog: Program, stage: StageTimer, *,
                 f"{label}repair: rest pass through {n_rest} points where samples were above h "
                 f"(spacing {prog.width_factor:g} x): {100 * v.scallop_ok_fraction:.2f} % -> "
                 f"{100 * tv.scallop_ok_fraction:.2f} % of reachable samples within h, "
-                f"{prog.timing.time_s:.1f} s -> {trial.timing.time_s:.1f} s")
+                f"{prog.time_s:.1f} s -> {trial.time_s:.1f} s")
             prog = trial
         return prog, out
 
@@ -136,13 +136,13 @@ def settle_spacing(analysis: Analysis, prog: Program, stage: StageTimer, *,
                 # retracts between distant spots).
                 if factors and fixed is not prog:
                     trial = again(factors[0])
-                    if trial.verify.passed and trial.timing.time_s < fixed.timing.time_s:
+                    if trial.verify.passed and trial.time_s < fixed.time_s:
                         notes.append(
                             f"{label}repair: {100 * v.scallop_ok_fraction:.2f} % of reachable "
                             f"samples within the scallop height: spacing {factors[0]:g} x the "
                             f"strip width ({100 * trial.verify.scallop_ok_fraction:.2f} %, "
-                            f"{trial.timing.time_s:.1f} s) costs less than a rest pass "
-                            f"({fixed.timing.time_s:.1f} s)")
+                            f"{trial.time_s:.1f} s) costs less than a rest pass "
+                            f"({fixed.time_s:.1f} s)")
                         prog = trial
                         break
                 notes.extend(rnotes)
@@ -177,13 +177,13 @@ def settle_spacing(analysis: Analysis, prog: Program, stage: StageTimer, *,
     for factor in WIDEN_FACTORS:
         trial = again(factor)
         tv = trial.verify
-        if not tv.passed or trial.timing.time_s >= prog.timing.time_s:
+        if not tv.passed or trial.time_s >= prog.time_s:
             break
         notes.append(
             f"{label}slack: {100 * v.scallop_ok_fraction:.2f} % of reachable samples within the "
             f"scallop height; spacing widened to {factor:g} x the strip width: "
-            f"{100 * tv.scallop_ok_fraction:.2f} % within h, {prog.timing.time_s:.1f} s -> "
-            f"{trial.timing.time_s:.1f} s")
+            f"{100 * tv.scallop_ok_fraction:.2f} % within h, {prog.time_s:.1f} s -> "
+            f"{trial.time_s:.1f} s")
         prog, v = trial, tv
     return prog, notes
 
@@ -203,12 +203,12 @@ def adapt_locally(analysis: Analysis, prog: Program, again, label: str) -> tuple
                            previous=cur.toolpath.meta.get("local_factor"))
         trial = again(prog.width_factor, lf)
         tv = trial.verify
-        better = tv.passed and (not best.verify.passed or trial.timing.time_s < best.timing.time_s)
+        better = tv.passed and (not best.verify.passed or trial.time_s < best.time_s)
         notes.append(
             f"{label}spacing from the simulation: strip width scaled face by face "
             f"({float(np.percentile(lf, 5)):.2f}-{float(np.percentile(lf, 95)):.2f} x, 5-95 %): "
-            f"{100 * tv.scallop_ok_fraction:.2f} % within h, {cur.timing.time_s:.1f} s -> "
-            f"{trial.timing.time_s:.1f} s" + (": kept" if better else ""))
+            f"{100 * tv.scallop_ok_fraction:.2f} % within h, {cur.time_s:.1f} s -> "
+            f"{trial.time_s:.1f} s" + (": kept" if better else ""))
         if better:
             best = trial
         elif not best.verify.passed and tv.scallop_ok_fraction > closest.verify.scallop_ok_fraction:
@@ -221,6 +221,6 @@ def adapt_locally(analysis: Analysis, prog: Program, again, label: str) -> tuple
         # spacing has already closed most of the gap.
         notes.append(f"{label}spacing from the simulation: no round met the bar; the repairs "
                      f"start from the one at {100 * closest.verify.scallop_ok_fraction:.2f} % "
-                     f"({closest.timing.time_s:.1f} s)")
+                     f"({closest.time_s:.1f} s)")
         return closest, notes
     return best, notes

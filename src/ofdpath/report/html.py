@@ -369,7 +369,7 @@ def flatten_params(d: Mapping, prefix: str = "") -> list[dict]:
     return rows
 
 
-COMPARE_COLUMNS = ("strategy", "n_cc", "length_mm", "time_s", "time_accel_s", "max_scallop_mm",
+COMPARE_COLUMNS = ("strategy", "n_cc", "length_mm", "time_s", "time_eq29_s", "max_scallop_mm",
                    "scallop_ok_fraction", "max_gouge_mm", "improvement_pct")
 
 
@@ -386,7 +386,8 @@ def _summary_rows(summary: Mapping) -> list[dict]:
             ("strategy angle deg", summary.get("strategy_angle_deg")),
             ("CC points", tp.get("n_cc")), ("tracks", tp.get("n_tracks")),
             ("retracts", tp.get("retracts")), ("path length mm", tp.get("length_mm")),
-            ("machining time s (eq 2.9)", tp.get("time_s")),
+            ("machining time s (LinuxCNC 2.9 planner)", tp.get("time_s")),
+            ("machining time s (eq 2.9)", tp.get("time_eq29_s")),
             ("machining time s (with accelerations)", tp.get("time_accel_s")),
             ("cut / link / rapid time s",
              "{} / {} / {}".format(tp.get("cut_time_s"), tp.get("link_time_s"), tp.get("rapid_time_s"))
@@ -541,11 +542,11 @@ def build_report(summary: Mapping, *, V: FloatArray | None = None, F: IntArray |
         parts.append('<div id="compare-chart" class="plot2d"></div>')
         parts += by_section.pop("Strategies compared", [])
         names = [str(r.get("strategy")) for r in compare]
-        bars = [{"type": "bar", "name": "time s (eq 2.9)", "x": names,
+        bars = [{"type": "bar", "name": "time s (LinuxCNC 2.9 planner)", "x": names,
                  "y": [r.get("time_s") for r in compare]}]
-        if any("time_accel_s" in r for r in compare):
-            bars.append({"type": "bar", "name": "time s (with accelerations)", "x": names,
-                         "y": [r.get("time_accel_s") for r in compare]})
+        if any("time_eq29_s" in r for r in compare):
+            bars.append({"type": "bar", "name": "time s (eq 2.9)", "x": names,
+                         "y": [r.get("time_eq29_s") for r in compare]})
         clay = {"barmode": "group", "height": 380, "margin": {"t": 30},
                 "yaxis": {"title": {"text": "machining time (s)"}},
                 "xaxis": {"title": {"text": "strategy"}}}
