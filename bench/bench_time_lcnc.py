@@ -13,29 +13,35 @@ DIR holds the outputs of (generated there when missing, a few minutes each)
     ofdpath plan ../shared/data/nefertiti.off --fit 80 --out DIR/n
     ofdpath compare ../shared/data/19.stl --feed 10 --tool-radius 1 --scallop 0.05 --out DIR/cmp
 
-Measured (LinuxCNC 2.9.0~pre1 uspace, K = 10; model wall time after compilation):
+Measured (LinuxCNC 2.9.0~pre1 uspace, K = 10; model wall time after compilation), programs of
+the planner ranked by the model, --feed-mode mixed (G93 where the rotaries turn), G64 P0.005:
 
     program          eq2.9   accel   model    lcnc   ratio   wall
-    demo             239.6   239.8   240.0   240.5  0.9980   0.1 s
-    crown             69.7   107.3   267.7   269.2  0.9944   0.2 s
-    nefertiti        167.3   192.7   320.9   322.1  0.9962   0.3 s
-    crown iso-u      168.3   235.5   668.3   669.9  0.9976   0.3 s
-    crown iso-v      185.5   266.3   711.2   712.3  0.9985   0.3 s
-    (crown auto is the crown program; auto-axis-indexed: model 88.7 s, 90.1 s in issue 17)
+    demo             239.6   239.8   241.1   241.7  0.9974   0.2 s
+    crown             69.7   107.3   235.6   237.2  0.9931   0.1 s
+    nefertiti        183.3   193.5   207.9   208.0  0.9995   0.3 s  (iso-scallop, indexed axes)
+
+Before (G94 throughout, F the contact point's eq 2.8 feed, no G64 P, ranked by eq 2.9):
+
+    demo             239.6   239.8   240.0   240.5  0.9980
+    crown             69.7   107.3   267.7   269.2  0.9944
+    nefertiti        167.3   192.7   320.9   322.1  0.9962
+    crown iso-u      168.3   235.5   668.3   669.9  0.9976
+    crown iso-v      185.5   266.3   711.2   712.3  0.9985
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import time
 from pathlib import Path
 
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
-if not DATA.exists():
-    DATA = Path("/work/shared/data")
+DATA = Path(os.environ.get("OFDPATH_DATA",
+                           Path(__file__).resolve().parents[2] / "shared" / "data"))
 
 RUNS = {
     "demo": ("d", ["demo"]),
@@ -61,13 +67,15 @@ def _programs(root: Path, with_compare: bool) -> list[tuple[str, Path, float, fl
     for name, (sub, args) in RUNS.items():
         out = _ensure(root, sub, args, "plan.json")
         tp = json.loads((out / "plan.json").read_text())["toolpath"]
-        rows.append((name, out / "toolpath.nc", tp["time_s"], tp["time_accel_s"]))
+        rows.append((name, out / "toolpath.nc", tp.get("time_eq29_s", tp["time_s"]),
+                     tp["time_accel_s"]))
     if with_compare:
         out = _ensure(root, COMPARE[0], COMPARE[1], "compare.json")
         for r in json.loads((out / "compare.json").read_text()):
             nc = out / f"{r['strategy']}.nc"
             if nc.exists():
-                rows.append((f"crown {r['strategy']}", nc, r["time_s"], r["time_accel_s"]))
+                rows.append((f"crown {r['strategy']}", nc, r.get("time_eq29_s", r["time_s"]),
+                             r["time_accel_s"]))
     return rows
 
 
