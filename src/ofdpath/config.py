@@ -18,6 +18,11 @@ def _finite_positive(name: str, value: float) -> float:
     return v
 
 
+#: The programmed feed F0 the G-code can carry (mm/s): its F words print to 0.001 mm/min, and
+#: no machine feeds faster than 100 m/s.
+FEED_RANGE_MM_S = (0.01, 1.0e5)
+
+
 @dataclass(frozen=True)
 class ToolConfig:
     """A ball-end mill and the finishing tolerance.
@@ -44,6 +49,9 @@ class ToolConfig:
             "holder_diameter_mm",
         ):
             object.__setattr__(self, name, _finite_positive(f"--{_opt(name)}", getattr(self, name)))
+        lo, hi = FEED_RANGE_MM_S
+        if not lo <= self.feed_mm_s <= hi:
+            raise ConfigError(f"--feed: {self.feed_mm_s:g} mm/s is outside {lo:g} to {hi:g} mm/s")
         if self.scallop_mm >= self.radius_mm:
             raise ConfigError(
                 f"--scallop: {self.scallop_mm:g} mm must be smaller than the tool radius "

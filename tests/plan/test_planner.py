@@ -92,7 +92,7 @@ def test_sharp_corners_of_square_and_circle():
 
 
 @pytest.mark.parametrize("opts", [["--tool-radius", "-1"], ["--scallop", "3"], ["--machine", "nope"],
-                                  ["--feed", "nan"]])
+                                  ["--feed", "nan"], ["--feed", "1e-9"], ["--feed", "1e9"]])
 def test_bad_plan_options_exit_2_and_write_nothing(tmp_path, capsys, opts):
     V, F = sphere_cap(radius=30, n_rings=10)
     import trimesh
