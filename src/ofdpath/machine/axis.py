@@ -37,9 +37,9 @@ from ofdpath._types import BoolArray, FloatArray, IntArray
 from ofdpath.config import AXIS_MODES, PlanConfig, ToolConfig
 from ofdpath.errors import ConfigError
 from ofdpath.geom import unit
-from ofdpath.machine.cutter import fibonacci_sphere, nearest_passing
+from ofdpath.machine.cutter import fibonacci_sphere, nearest_passing, shank_clear
 from ofdpath.machine.taut import taut_string
-from ofdpath.surface.proximity import ray_mesh
+from ofdpath.surface.proximity import MeshDistance, ray_mesh
 
 
 
@@ -246,6 +246,13 @@ class Clearance:
         self.mesh = ray_mesh(V, F)
         self.tool = tool
         self.bbox_diag = float(np.linalg.norm(np.ptp(self.mesh.vertices, axis=0)))
+        # A shank wider than the ball: tested as the verifier sees it (spheres on the axis,
+        # closest-point distances), which rays from the bottom disc would not see where the
+        # part rises beside the ball.
+        self.wide_shank = tool.shank_diameter_mm / 2 > tool.radius_mm
+        if self.wide_shank:
+            self.dist = MeshDistance(V, F)
+            self.box = (np.asarray(V, float).min(axis=0), np.asarray(V, float).max(axis=0))
 
     def collides(self, centre: FloatArray, axis: FloatArray) -> BoolArray:
         """True where the shank (from the ball centre up) or the holder meets the mesh."""
@@ -260,7 +267,8 @@ class Clearance:
         ang = np.arange(self.N_RIM) * 2 * np.pi / self.N_RIM
         ring = np.cos(ang)[None, :, None] * e1[:, None] + np.sin(ang)[None, :, None] * e2[:, None]
         # The ball's own equator is at the centre; start the shank rays a hair above it so
-        # that the contact itself does not count. The shank radius is capped by the ball.
+        # that the contact itself does not count. The rays' shank radius is capped by the
+        # ball; a wider shank is tested with distances below.
         rs = min(tool.shank_diameter_mm / 2, tool.radius_mm) * 0.98
         starts = [centre + 0.02 * axis]
         lengths = [np.full(m, tool.shank_length_mm + tool.holder_length_mm)]
@@ -279,7 +287,12 @@ class Clearance:
         if len(idx_ray):
             dist = np.sum((loc - origins[idx_ray]) * dirs[idx_ray], axis=1)
             hit[idx_ray[dist < limit[idx_ray]]] = True
-        return hit.reshape(len(starts), m).any(axis=0)
+        hit = hit.reshape(len(starts), m).any(axis=0)
+        if self.wide_shank and not hit.all():
+            k = np.flatnonzero(~hit)
+            hit[k] = ~shank_clear(centre[k], axis[k], self.dist, tool.shank_diameter_mm / 2,
+                                  np.full(len(k), tool.shank_length_mm), box=self.box)
+        return hit
 
 
 def _angle(a: FloatArray, b: FloatArray) -> FloatArray:

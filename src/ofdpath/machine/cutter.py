@@ -9,6 +9,7 @@ verifier reports such areas as unreachable — but never gouges.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -309,14 +310,67 @@ def retract_ends(link) -> tuple[IntArray, IntArray]:
     return arrive, depart.astype(np.int64)
 
 
+def _box_exit(c: FloatArray, a: FloatArray, lo: FloatArray, hi: FloatArray) -> FloatArray:
+    """Exit parameter of each ray ``c + t a`` from the box ``[lo, hi]`` (slab method, the ray
+    starts inside or below it; a start outside the box on the far side has exit 0)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t1 = (lo - c) / a
+        t2 = (hi - c) / a
+    t_exit = np.nan_to_num(np.maximum(t1, t2), nan=np.inf, posinf=np.inf, neginf=-np.inf)
+    return np.clip(t_exit.min(axis=1), 0.0, None)
+
+
+def shank_clear(centre: FloatArray, axis: FloatArray, dist, shank_radius_mm: float,
+                t_hi: FloatArray, *, box: tuple[FloatArray, FloatArray],
+                tol_mm: float = 0.004) -> BoolArray:
+    """True where a shank of radius ``shank_radius_mm`` whose axis runs from
+    ``centre + rs axis`` to ``centre + t_hi axis`` keeps clear of the mesh.
+
+    The shank is the verifier's (:func:`ofdpath.check.verify._rapid_contacts`): spheres of
+    radius rs on the tool axis from one shank radius above the ball centre up. The axis is
+    sampled every rs/2 and each sample must be ``rs + m - tol_mm`` from the mesh, where
+    ``m = sqrt(rs^2 + (rs/4)^2) - rs`` (0.03 rs) covers the axis points between two samples:
+    no point of the mesh is then within ``rs - 0.01`` mm of any point of that axis segment,
+    the verifier's contact depth, for ``tol_mm < 0.01``. Samples farther than ``rs + m``
+    from ``box`` (the part's bounding box) are clear without a query.
+    """
+    c = np.asarray(centre, float).reshape(-1, 3)
+    a = np.asarray(axis, float).reshape(-1, 3)
+    ok = np.ones(len(c), bool)
+    rs = float(shank_radius_mm)
+    step = 0.5 * rs
+    margin = math.hypot(rs, 0.5 * step) - rs
+    lo = np.asarray(box[0], float) - rs - margin
+    hi = np.asarray(box[1], float) + rs + margin
+    # Only the stretch of each shank axis inside the inflated box can come near the part.
+    t_top = np.minimum(np.broadcast_to(np.asarray(t_hi, float), (len(c),)), _box_exit(c, a, lo, hi))
+    k = np.where(t_top >= rs, np.ceil(np.maximum(t_top - rs, 0.0) / step).astype(np.int64) + 1, 0)
+    rows = np.flatnonzero(k)
+    if not len(rows):
+        return ok
+    kk = k[rows]
+    row = np.repeat(rows, kk)
+    j = np.arange(len(row)) - np.repeat(np.cumsum(kk) - kk, kk)
+    t = np.minimum(rs + j * step, t_top[row])
+    d = dist.distance(c[row] + t[:, None] * a[row])
+    ok[rows] = np.minimum.reduceat(d, np.cumsum(kk) - kk) >= rs + margin - tol_mm
+    return ok
+
+
 def ray_clear(centre: FloatArray, axis: FloatArray, dist, radius_mm: float, *,
               box: tuple[FloatArray, FloatArray], tol_mm: float = 0.004,
-              step_mm: float | None = None) -> BoolArray:
+              step_mm: float | None = None, shank_radius_mm: float | None = None) -> BoolArray:
     """True where the ball moved from ``centre`` up its ``axis`` until it has left ``box``
     (the part's bounding box, lo and hi corners) stays at least ``radius_mm - tol_mm`` from
     the mesh: the straight retract (and the approach and plunge, reversed) of a table/tilting
     machine, whose spindle moves along machine Z, i.e. along the tool axis in part
-    coordinates. The ball sweep covers a shank no wider than the ball.
+    coordinates.
+
+    The ball sweep covers a shank no wider than the ball. A wider shank
+    (``shank_radius_mm > radius_mm``) is swept too (:func:`shank_clear`): moving up its own
+    axis, the shank passes every point of that axis from rs above the start centre until it
+    has left the box, so the line is clear only if the shank is clear at the start (where
+    the tool was cutting) and all the way out.
 
     Sampled every ``step_mm`` (default r/8, which can miss a dip of at most
     r - sqrt(r^2 - (r/16)^2) = 0.002 r between samples).
@@ -325,28 +379,28 @@ def ray_clear(centre: FloatArray, axis: FloatArray, dist, radius_mm: float, *,
     a = np.asarray(axis, float).reshape(-1, 3)
     if not len(c):
         return np.zeros(0, bool)
+    ok = np.ones(len(c), bool)
+    if shank_radius_mm is not None and shank_radius_mm > radius_mm:
+        ok = shank_clear(c, a, dist, shank_radius_mm, np.full(len(c), np.inf), box=box,
+                         tol_mm=tol_mm)
     step = 0.125 * radius_mm if step_mm is None else float(step_mm)
     lo = np.asarray(box[0], float) - radius_mm
     hi = np.asarray(box[1], float) + radius_mm
-    # Exit parameter of each ray from the inflated box (slab method, the ray starts inside or
-    # below it; a centre outside the box on the far side has exit 0).
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t1 = (lo - c) / a
-        t2 = (hi - c) / a
-    t_exit = np.nan_to_num(np.maximum(t1, t2), nan=np.inf, posinf=np.inf, neginf=-np.inf)
-    t_exit = np.clip(t_exit.min(axis=1), 0.0, None)
+    # Exit parameter of each ray from the inflated box.
+    t_exit = _box_exit(c, a, lo, hi)
     k = np.ceil(t_exit / step).astype(np.int64) + 1
     row = np.repeat(np.arange(len(c)), k)
     j = np.arange(len(row)) - np.repeat(np.cumsum(k) - k, k)
     t = np.minimum(j * step, t_exit[row])
     d = dist.distance(c[row] + t[:, None] * a[row])
-    return np.minimum.reduceat(d, np.cumsum(k) - k) >= radius_mm - tol_mm
+    return ok & (np.minimum.reduceat(d, np.cumsum(k) - k) >= radius_mm - tol_mm)
 
 
 def clear_retracts(centre: FloatArray, axis: FloatArray, normal: FloatArray, link, dist,
                    radius_mm: float, *, box: tuple[FloatArray, FloatArray],
                    max_tilt_from_z_deg: float, max_contact_deg: float = 85.0,
-                   collides=None, n_candidates: int = 600, batch: int = 12):
+                   collides=None, n_candidates: int = 600, batch: int = 12,
+                   shank_radius_mm: float | None = None):
     """Re-orient the tool where a retract, approach or plunge would run into the part.
 
     A program leaves a point before every retract (``link == 2`` of the next point, and after
@@ -356,7 +410,8 @@ def clear_retracts(centre: FloatArray, axis: FloatArray, normal: FloatArray, lin
     range), within ``max_contact_deg`` of the contact normal (the ball, not the shank, touches
     the surface), and, given ``collides(centre, axis) -> bool``, with shank and holder clear at
     that axis and along the swing to it. The tool then turns in place about the ball centre
-    (a fed move) before it leaves, or after it arrives.
+    (a fed move) before it leaves, or after it arrives. ``shank_radius_mm``: a shank wider
+    than the ball is swept along the line too (:func:`ray_clear`).
 
     Returns
     -------
@@ -377,7 +432,8 @@ def clear_retracts(centre: FloatArray, axis: FloatArray, normal: FloatArray, lin
         return src, ax.copy(), lk.copy(), np.zeros(0, bool), np.zeros(0, np.int64)
     arrive, depart = retract_ends(lk)
     ends = np.unique(np.concatenate([arrive, depart]))
-    blocked = ends[~ray_clear(c[ends], ax[ends], dist, radius_mm, box=box)]
+    blocked = ends[~ray_clear(c[ends], ax[ends], dist, radius_mm, box=box,
+                              shank_radius_mm=shank_radius_mm)]
     cand = fibonacci_sphere(n_candidates)
     cand = cand[cand[:, 2] >= np.cos(np.radians(max_tilt_from_z_deg)) - 1e-12]
     # Admissible: the contact stays on the ball.
@@ -385,7 +441,7 @@ def clear_retracts(centre: FloatArray, axis: FloatArray, normal: FloatArray, lin
 
     def test(rows: IntArray, cidx: IntArray) -> BoolArray:
         P, A = c[blocked[rows]], cand[cidx]
-        good = ray_clear(P, A, dist, radius_mm, box=box)
+        good = ray_clear(P, A, dist, radius_mm, box=box, shank_radius_mm=shank_radius_mm)
         if collides is not None and good.any():
             g = np.flatnonzero(good)
             a0 = ax[blocked[rows[g]]]

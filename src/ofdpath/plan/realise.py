@@ -104,11 +104,14 @@ def _realise(analysis: Analysis, toolpath: Toolpath, strategy: str, alpha_deg: f
             collides = Clearance(mesh.V, mesh.F, config.tool).collides \
                 if config.collision_check else None
             box = (mesh.V.min(axis=0), mesh.V.max(axis=0))
+            # The shank goes up the line behind the ball; where it is wider than the ball it
+            # is swept too (the verifier's rapid check sees it).
+            rs = 0.5 * config.tool.shank_diameter_mm
             n_blocked = 0
             for attempt in range(4):
                 src, axis2, link2, turned, left = clear_retracts(
                     centre, axis, normal, link, analysis.distance, r, box=box,
-                    max_tilt_from_z_deg=zmax, collides=collides)
+                    max_tilt_from_z_deg=zmax, collides=collides, shank_radius_mm=rs)
                 if not len(left) or attempt == 3 or len(left) >= len(centre):
                     break
                 # An end no axis clears is left out: the tool retracts from (or plunges to)
@@ -143,7 +146,8 @@ def _realise(analysis: Analysis, toolpath: Toolpath, strategy: str, alpha_deg: f
             if quick:
                 break
             a_end = tool_axis(machine, joints[ends])
-            bent = ends[~exact[ends] & ~ray_clear(centre[ends], a_end, analysis.distance, r, box=box)]
+            bent = ends[~exact[ends] & ~ray_clear(centre[ends], a_end, analysis.distance, r,
+                                                  box=box, shank_radius_mm=rs)]
             if not len(bent):
                 break
             exact[bent] = True
