@@ -187,3 +187,63 @@ def test_an_end_no_axis_clears_is_reported():
                                                box=(V.min(axis=0), V.max(axis=0)),
                                                max_tilt_from_z_deg=120.0)
     assert left.tolist() == [0] and not turned.any() and src.tolist() == [0]
+
+
+def _floor_and_wall(x_wall: float = 0.0, height: float = 6.0):
+    """A floor z = 0 for x < ``x_wall`` and a steep wall rising ``height`` mm over 0.4 mm
+    beyond it (a crown's fissure beside a cusp, sharpened)."""
+    return height_field(lambda X, Y: height * np.clip((X - x_wall) / 0.4, 0.0, 1.0),
+                        (-8.0, 4.0), (-6.0, 6.0), 121, 61)
+
+
+def test_a_shank_wider_than_the_ball_is_swept_up_the_retract_line():
+    """Ball r = 1 mm on the floor 1.5 mm from a wall, shank 4 mm across (the defaults with
+    --tool-radius 1): the ball's line up the vertical axis is clear, the shank's is not, and
+    the verifier counts that retract as a rapid touching the part (its shank starts one shank
+    radius above the ball centre, where the wall is 1.5 mm away): a real contact of the
+    verifier's tool, not a false positive. ray_clear must see it, the pose check must see it,
+    and clear_retracts must turn the tool to an axis whose retract the verifier passes."""
+    from ofdpath.check.verify import verify_moves
+    from ofdpath.config import ToolConfig
+    from ofdpath.machine.axis import Clearance
+    from ofdpath.machine.ik import ik
+    from ofdpath.machine.machines import load_machine
+
+    V, F = _floor_and_wall()
+    dist = MeshDistance(V, F)
+    box = (V.min(axis=0), V.max(axis=0))
+    tool = ToolConfig(radius_mm=1.0, scallop_mm=0.05, feed_mm_s=10.0)
+    r, rs = tool.radius_mm, tool.shank_diameter_mm / 2
+    machine = load_machine("haas-vf2tr")
+    z = np.array([0.0, 0.0, 1.0])
+    centre = np.array([[-4.0, 0.0, r], [-1.5, 0.0, r]])     # a fed move toward the wall
+    axis = np.tile(z, (2, 1))
+    link = np.array([2, 0])
+
+    def rapid_contacts(c, ax):
+        """The verifier's rapid contacts of: fed moves through ``c``, then G0 straight up."""
+        joints = ik(machine, c - r * ax, ax, tool_radius_mm=r)
+        up = joints[-1].copy()
+        up[2] += 20.0
+        J = np.vstack([joints, up])
+        rapid = np.zeros(len(J), bool)
+        rapid[0] = rapid[-1] = True
+        v = verify_moves(V, F, np.tile(z, (len(V), 1)), J, rapid, tool=tool, machine=machine,
+                         samples=500)
+        return v.rapid_contacts
+
+    assert dist.distance(centre[1:])[0] >= r - 1e-9           # the ball itself only touches
+    assert rapid_contacts(centre, axis) == 1                   # the verifier: a real contact
+    assert ray_clear(centre[1:], axis[1:], dist, r, box=box)[0]   # the ball alone: clear
+    assert not ray_clear(centre[1:], axis[1:], dist, r, box=box, shank_radius_mm=rs)[0]
+    assert ray_clear(centre[:1], axis[:1], dist, r, box=box, shank_radius_mm=rs)[0]
+    # The pose itself: the shank is in the wall while the ball cuts there.
+    assert Clearance(V, F, tool).collides(centre, axis).tolist() == [False, True]
+
+    src, ax, lk, turned, left = clear_retracts(
+        centre, axis, np.tile(z, (2, 1)), link, dist, r, box=box, max_tilt_from_z_deg=120.0,
+        shank_radius_mm=rs)
+    assert len(left) == 0 and turned.tolist() == [False, False, True]
+    assert src.tolist() == [0, 1, 1] and lk.tolist() == [2, 0, 1]
+    assert ax[2, 0] < 0.0                                      # leaning away from the wall
+    assert rapid_contacts(centre[src], ax) == 0
