@@ -55,6 +55,14 @@ def add_tool_options(p: argparse.ArgumentParser) -> None:
                    help=f"maximum scallop height h in mm (default: {t.scallop_mm:g})")
     g.add_argument("--feed", type=float, default=t.feed_mm_s, metavar="MM_S",
                    help=f"programmed feed F0 in mm/s (default: {t.feed_mm_s:g})")
+    g.add_argument("--shank-diameter", type=float, default=t.shank_diameter_mm, metavar="MM",
+                   help="shank diameter in mm (default: the ball's, 2 r)")
+    g.add_argument("--shank-length", type=float, default=t.shank_length_mm, metavar="MM",
+                   help=f"shank length above the ball centre in mm (default: {t.shank_length_mm:g})")
+    g.add_argument("--holder-diameter", type=float, default=t.holder_diameter_mm, metavar="MM",
+                   help=f"tool holder diameter in mm (default: {t.holder_diameter_mm:g})")
+    g.add_argument("--holder-length", type=float, default=t.holder_length_mm, metavar="MM",
+                   help=f"tool holder length in mm (default: {t.holder_length_mm:g})")
 
 
 def add_machine_options(p: argparse.ArgumentParser) -> None:
@@ -65,7 +73,10 @@ def add_machine_options(p: argparse.ArgumentParser) -> None:
 
 def tool_config(args: argparse.Namespace) -> ToolConfig:
     """Build the checked :class:`~ofdpath.config.ToolConfig` from parsed options."""
-    return ToolConfig(radius_mm=args.tool_radius, scallop_mm=args.scallop, feed_mm_s=args.feed)
+    return ToolConfig(radius_mm=args.tool_radius, scallop_mm=args.scallop, feed_mm_s=args.feed,
+                      shank_diameter_mm=args.shank_diameter, shank_length_mm=args.shank_length,
+                      holder_diameter_mm=args.holder_diameter,
+                      holder_length_mm=args.holder_length)
 
 
 def intake_kwargs(args: argparse.Namespace) -> dict:

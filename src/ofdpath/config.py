@@ -27,18 +27,22 @@ FEED_RANGE_MM_S = (0.01, 1.0e5)
 class ToolConfig:
     """A ball-end mill and the finishing tolerance.
 
-    The shank and holder sizes are used by the collision check of the tool axis.
+    The shank and holder sizes are used by the collision checks (tool axis, retracts, the
+    simulation). The shank's diameter is the ball's unless given: a plain ball-end mill.
     """
 
     radius_mm: float = 2.0
     scallop_mm: float = 0.1
     feed_mm_s: float = 35.0
     shank_length_mm: float = 30.0
-    shank_diameter_mm: float = 4.0
+    shank_diameter_mm: float | None = None
     holder_length_mm: float = 40.0
     holder_diameter_mm: float = 30.0
 
     def __post_init__(self) -> None:
+        if self.shank_diameter_mm is None:
+            r = _finite_positive("--tool-radius", self.radius_mm)
+            object.__setattr__(self, "shank_diameter_mm", 2.0 * r)
         for name in (
             "radius_mm",
             "scallop_mm",

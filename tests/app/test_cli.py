@@ -15,7 +15,10 @@ from ofdpath.surface.intake import INTAKE_OPTIONS, load_mesh
 #: `plan` option (argparse dest) -> (config, field); a ``no_`` flag is the negated field.
 PLAN_FIELDS = {
     "tool_radius": (ToolConfig, "radius_mm"), "scallop": (ToolConfig, "scallop_mm"),
-    "feed": (ToolConfig, "feed_mm_s"), "machine": (PlanConfig, "machine"),
+    "feed": (ToolConfig, "feed_mm_s"), "shank_diameter": (ToolConfig, "shank_diameter_mm"),
+    "shank_length": (ToolConfig, "shank_length_mm"),
+    "holder_diameter": (ToolConfig, "holder_diameter_mm"),
+    "holder_length": (ToolConfig, "holder_length_mm"), "machine": (PlanConfig, "machine"),
     "strategy": (PlanConfig, "strategy"), "angle": (PlanConfig, "angle_deg"),
     "flatten": (PlanConfig, "flatten"), "ofd": (PlanConfig, "ofd"),
     "field_size": (PlanConfig, "field_size"), "chord_tol": (PlanConfig, "chord_tol_mm"),

@@ -212,7 +212,7 @@ def test_a_shank_wider_than_the_ball_is_swept_up_the_retract_line():
     V, F = _floor_and_wall()
     dist = MeshDistance(V, F)
     box = (V.min(axis=0), V.max(axis=0))
-    tool = ToolConfig(radius_mm=1.0, scallop_mm=0.05, feed_mm_s=10.0)
+    tool = ToolConfig(radius_mm=1.0, scallop_mm=0.05, feed_mm_s=10.0, shank_diameter_mm=4.0)
     r, rs = tool.radius_mm, tool.shank_diameter_mm / 2
     machine = load_machine("haas-vf2tr")
     z = np.array([0.0, 0.0, 1.0])

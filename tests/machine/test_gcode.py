@@ -13,6 +13,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from ofdpath.check.controller import linuxcnc_lock
 from ofdpath.machine import gcode as G
 from ofdpath.machine.machines import load_machine
 from ofdpath.errors import ProgramError
@@ -32,8 +33,9 @@ def run_rs274(text: str, tmp_path, name="prog.ngc"):
     """Run rs274 on a program; return (exit code, canonical moves (M, 6), feed flags, stderr)."""
     p = tmp_path / name
     p.write_text(text)
-    res = subprocess.run([RS274, "-g", str(p)], stdin=subprocess.DEVNULL, capture_output=True,
-                         text=True, timeout=120, cwd=tmp_path)
+    with linuxcnc_lock():   # rs274 beside a running controller kills the controller's task
+        res = subprocess.run([RS274, "-g", str(p)], stdin=subprocess.DEVNULL,
+                             capture_output=True, text=True, timeout=120, cwd=tmp_path)
     moves, feed = [], []
     for kind, args in _CANON.findall(res.stdout):
         moves.append([float(v) for v in args.split(",")])
@@ -89,9 +91,9 @@ def test_layout_and_header():
     assert lines[1] == "G21 G90 G94 G17 G40 G49"
     assert lines[2] == "T3 M6" and lines[3] == "S9000 M3"
     assert lines[-3:] == ["G0 Z50", "M5", "M30"]
-    body = lines[lines.index("G0 A10 C20") - 1:]
-    assert body[:5] == ["G0 Z50", "G0 A10 C20", "G0 X1 Y2", "G0 Z5", "G1 Z3 F600"]
-    assert body[5] == "G1 X1.5"  # modal: only what changes
+    body = lines[lines.index("G0 X1 Y2 A10 C20") - 1:]
+    assert body[:4] == ["G0 Z50", "G0 X1 Y2 A10 C20", "G0 Z5", "G1 Z3 F600"]
+    assert body[4] == "G1 X1.5"  # modal: only what changes
     text_full = G.write_program(j, 10.0, np.array([2, 0]), machine=HAAS, safe_z_mm=50.0,
                                 modal=False)
     assert "G1 X1.5 Y2 Z3 A10 C20 F600" in text_full
@@ -102,7 +104,7 @@ def test_layout_and_header():
 def test_bc_machine_words():
     j = np.array([[1, 2, 3, 10, 20], [1.5, 2, 3, 11, 20.0]])
     text = G.write_program(j, 10.0, np.array([2, 0]), machine=BC, safe_z_mm=50.0)
-    assert "G0 B10 C20" in text and " A" not in text
+    assert "G0 X1 Y2 B10 C20" in text and " A" not in text
     assert_program_shape(text)
     mv = G.read_program(text, BC)
     np.testing.assert_allclose(mv.joints[~mv.rapid], j)
@@ -116,8 +118,7 @@ def test_no_exponents_and_no_negative_zero():
     text = G.write_program(j, np.array([1e-3, 1e5]), np.array([2, 0]), machine=HAAS,
                            safe_z_mm=2e5)
     assert_program_shape(text)
-    assert "X0 Y0 " not in text  # X Y on the XY rapid line
-    assert "G0 X0 Y0" in text and "A0 C0" in text
+    assert "G0 X0 Y0 A0 C0\n" in text   # X Y and the table's turn: one rapid at safe Z
     assert "Z123456.7891" in text and "C10000000" in text and "F0.06\n" in text
 
 

@@ -102,7 +102,8 @@ def test_total_is_sum_of_segment_times_and_links():
 
 
 def test_rapid_link_time_by_hand():
-    """Retract to safe Z, rotate, XY, rapid down, plunge: each phase at its own axis limits."""
+    """Retract to safe Z, turn the table while moving X Y, rapid down, plunge: each phase at
+    its own axis limits."""
     j = np.array([[0.0, 0, 0, 0, 0], [1.0, 0, 0, 0, 0], [50.0, 20.0, 5.0, 10.0, 90.0]])
     cc = j[:, :3].copy()
     safe, appr, plunge = 100.0, 2.0, 10.0
@@ -110,7 +111,7 @@ def test_rapid_link_time_by_hand():
                           approach_mm=appr)
     rv = HAAS.rapid
     first = (safe - appr) / rv[2] + appr / plunge
-    link = (safe / rv[2] + max(10 / rv[3], 90 / rv[4]) + max(49 / rv[0], 20 / rv[1])
+    link = (safe / rv[2] + max(10 / rv[3], 90 / rv[4], 49 / rv[0], 20 / rv[1])
             + (safe - 5 - appr) / rv[2] + appr / plunge)
     final = (safe - 5) / rv[2]
     assert tm.rapid_time_s == pytest.approx(first + link + final, rel=1e-12)

@@ -7,6 +7,7 @@ import subprocess
 import numpy as np
 import pytest
 
+from ofdpath.check.controller import linuxcnc_lock
 from ofdpath.cli import main
 from ofdpath.config import PlanConfig, ToolConfig
 from ofdpath.machine.controller_model import predict_time
@@ -43,8 +44,9 @@ def _check_program(result, tmp_path):
     if RS274:
         p = tmp_path / "prog.ngc"
         p.write_text(result.program.gcode)
-        out = subprocess.run([RS274, "-g", str(p)], stdin=subprocess.DEVNULL, capture_output=True,
-                             text=True, timeout=300)
+        with linuxcnc_lock():   # never beside a running controller (check/controller.py)
+            out = subprocess.run([RS274, "-g", str(p)], stdin=subprocess.DEVNULL,
+                                 capture_output=True, text=True, timeout=300)
         assert out.returncode == 0, out.stdout[-500:] + out.stderr[-500:]
 
 

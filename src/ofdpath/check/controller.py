@@ -61,8 +61,8 @@ from ofdpath.errors import ControllerError, ProgramError
 from ofdpath.machine.gcode import read_program
 from ofdpath.machine.machines import Machine, load_machine
 
-__all__ = ["controller_time", "ControllerTime", "linuxcnc_missing", "scale_feeds",
-           "program_start", "SPEEDUP", "SERVO_PERIOD_S"]
+__all__ = ["controller_time", "ControllerTime", "linuxcnc_missing", "linuxcnc_lock",
+           "scale_feeds", "program_start", "SPEEDUP", "SERVO_PERIOD_S"]
 
 BIN = Path("/usr/bin")
 SYSTEM_PYTHON = BIN / "python3"
@@ -585,6 +585,17 @@ class _Lock:
     def __exit__(self, *exc):
         fcntl.flock(self.fd, fcntl.LOCK_UN)
         os.close(self.fd)
+
+
+def linuxcnc_lock(timeout_s: float = 1800.0) -> _Lock:
+    """The lock every LinuxCNC process on this machine is run under (a context manager).
+
+    :func:`controller_time` holds it for a whole measurement. Anything else that runs a
+    LinuxCNC program must hold it too: LinuxCNC's standalone interpreter ``rs274`` run while the
+    controller runs kills the controller's task with SIGBUS (seen in 5 runs of 8 with rs274 in
+    a loop beside them; never with the lock).
+    """
+    return _Lock(timeout_s)
 
 
 def _fallback_uid() -> int:

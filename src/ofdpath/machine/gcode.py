@@ -14,8 +14,7 @@ Program layout::
     G0 Z<safe>
     for every point i with link[i] == 2 (retract, rapid, plunge):
         G0 Z<safe>             retract (machine Z above which any table rotation is free)
-        G0 A.. C..             rotate the table at safe Z only
-        G0 X.. Y..
+        G0 X.. Y.. A.. C..     move over the target and turn the table, at safe Z only
         G0 Z<z_i + approach>   approach point above the target along machine Z
         G1 Z<z_i> F..          plunge
     otherwise (link 0: cut along the track, 1: short fed link):
@@ -309,15 +308,17 @@ def write_program(
         jr = j[ret]
         z_safe = np.full(r, safe)
         rows.append(_lines([_literal("G0", r), _word("Z", z_safe, LINEAR_DECIMALS)]))
-        rows.append(_lines([_literal("G0", r), _word(tilt, jr[:, 3], ANGLE_DECIMALS),
-                            _word(cw, jr[:, 4], ANGLE_DECIMALS)]))
+        # At safe Z the tool clears the part in any table pose and over any X Y: the table
+        # turns while X Y move, one rapid.
         rows.append(_lines([_literal("G0", r), _word("X", jr[:, 0], LINEAR_DECIMALS),
-                            _word("Y", jr[:, 1], LINEAR_DECIMALS)]))
+                            _word("Y", jr[:, 1], LINEAR_DECIMALS),
+                            _word(tilt, jr[:, 3], ANGLE_DECIMALS),
+                            _word(cw, jr[:, 4], ANGLE_DECIMALS)]))
         rows.append(_lines([_literal("G0", r), _word("Z", jr[:, 2] + appr, LINEAR_DECIMALS)]))
         rows.append(_lines([mode_word[ret], _literal("G1", r),
                             _word("Z", jr[:, 2], LINEAR_DECIMALS),
                             f_word(ret, f_plunge[ret], None)]))
-        for s in range(5):
+        for s in (0, 1, 3, 4):
             keys.append(5 * ret + s)
         if appr <= 0:  # no approach line: plunge from safe Z
             keys[-2] = np.full(r, -1)

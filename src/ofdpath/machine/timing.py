@@ -168,7 +168,7 @@ class Timing:
 
 def _link_phases(machine: Machine, j0: np.ndarray, j1: np.ndarray, safe_z: float | None,
                  approach: float, plunge: np.ndarray, accel: bool) -> np.ndarray:
-    """Time of retract + rotate + XY + descent + plunge from j0 (m,5) to j1 (m,5)."""
+    """Time of retract + (rotate while moving X Y) + descent + plunge from j0 (m,5) to j1 (m,5)."""
     rv, am = machine.rapid, machine.amax
 
     def move(d, axes):
@@ -182,9 +182,10 @@ def _link_phases(machine: Machine, j0: np.ndarray, j1: np.ndarray, safe_z: float
     if safe_z is None:
         return move(j1 - j0, slice(None))
     up = move(np.maximum(safe_z - j0[:, 2], 0.0), 2)
+    # At safe Z the table turns while X Y move (one rapid): the slower of the two.
     rot = move(j1[:, 3:] - j0[:, 3:], slice(3, 5))
     xy = move(j1[:, :2] - j0[:, :2], slice(0, 2))
-    return up + rot + xy + _descent(machine, j1[:, 2], safe_z, approach, plunge, accel)
+    return up + np.maximum(rot, xy) + _descent(machine, j1[:, 2], safe_z, approach, plunge, accel)
 
 
 def _descent(machine: Machine, z: np.ndarray, safe_z: float, approach: float,
@@ -221,7 +222,7 @@ def machining_time(machine: Machine, cc: FloatArray, joints: FloatArray,
         0 cut, 1 fed link, 2 retract + rapid + plunge before the point.
     safe_z_mm : float, optional
         As given to :func:`ofdpath.machine.gcode.write_program`: link-2 moves are timed as the program
-        runs them (retract to safe Z, rotate, XY, rapid down to the approach height, plunge),
+        runs them (retract to safe Z, turn the table while moving X Y, rapid down to the approach height, plunge),
         including the first descent and the final retract. Without it a link-2 move is one
         rapid straight to the next point (slowest axis governs).
     approach_mm, plunge_feed_mm_s
