@@ -27,7 +27,7 @@ ROW_KEYS = ("strategy", "n_cc", "length_mm", "time_s", "max_scallop_mm", "scallo
 
 def table_markdown(rows: list[dict]) -> str:
     """The compare rows as a markdown table."""
-    head = ("| strategy | axis | n_cc | length mm | time s (LinuxCNC) | time s (eq 2.9) "
+    head = ("| strategy | axis | n_cc | length mm | time s (LinuxCNC model) | time s (eq 2.9) "
             "| max scallop mm | scallop ok % | max gouge mm | max tilt deg | rotary travel deg "
             "| improvement % | improvement % (eq 2.9) |")
     lines = [head, "|" + "---|" * 13]
