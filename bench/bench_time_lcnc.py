@@ -85,7 +85,7 @@ def main() -> None:
     ap.add_argument("--compare", action="store_true", help="also the crown compare rows")
     ap.add_argument("--no-lcnc", action="store_true", help="skip LinuxCNC")
     a = ap.parse_args()
-    from ofdpath.check.controller import controller_time, linuxcnc_missing
+    from ofdpath.check.controller import controller_time, linuxcnc_missing, program_start
     from ofdpath.machine.controller_model import predict_time
 
     lcnc = not a.no_lcnc and linuxcnc_missing() is None
@@ -97,7 +97,8 @@ def main() -> None:
         t0 = time.perf_counter()
         m = predict_time(text)
         wall = time.perf_counter() - t0
-        lt = controller_time(text).time_s if lcnc else float("nan")
+        # From the point above the first descent, as the model and eq 2.9 count.
+        lt = controller_time(text, start=program_start(text)).time_s if lcnc else float("nan")
         print(f"{name:28s} {t29:8.1f} {tacc:8.1f} {m.time_s:8.1f} {lt:8.1f} "
               f"{m.time_s / lt:7.4f} {wall:6.2f}   {m.rapid_s:.1f} / {m.rotary_s:.1f} / "
               f"{m.xyz_s:.1f}  ({m.blocks} blocks, {m.arcs} arcs)", flush=True)

@@ -418,3 +418,31 @@ def test_rs274_accepts_mixed_programs(tmp_path):
     assert rc == 0, err
     mv = G.read_program(text, HAAS)
     np.testing.assert_allclose(canon_to_joints(canon, HAAS), mv.joints, atol=1e-4)
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(2, 60))
+def test_low_retracts_only_where_the_table_stands_still(seed, n):
+    rng = np.random.default_rng(seed)
+    j, feed, link, safe = random_path(rng, n, n_retracts=n // 3 + 1)
+    same = rng.random(n) < 0.5
+    for i in range(1, n):
+        if same[i]:
+            j[i, 3:] = j[i - 1, 3:]
+    clear = rng.uniform(-200.0, 2 * safe, n)
+    z = G.retract_heights(j, link, safe, clear, 2.0)
+    still = np.concatenate([[False], (np.abs(np.diff(j[:, 3:], axis=0)) < 1e-9).all(axis=1)])
+    ret = link == 2
+    assert (z[ret & ~still] == safe).all() and z[0] == safe
+    low = ret & still
+    assert (z[low] <= safe).all()
+    prev = np.concatenate([[safe], j[:-1, 2]])
+    assert (z[low] >= np.maximum(prev[low], j[low, 2] + 2.0) - 1e-12).all()
+    assert (z[low] >= np.minimum(clear[low], safe) - 1e-12).all()
+    text = G.write_program(j, feed, link, machine=HAAS, safe_z_mm=safe, clear_z_mm=clear)
+    mv = G.read_program(text, HAAS)
+    # Every rapid that turns the table does so at safe Z.
+    prev_j = np.vstack([np.zeros(5), mv.joints[:-1]])
+    turns = mv.rapid & (np.abs(mv.joints[:, 3:] - prev_j[:, 3:]) > 1e-6).any(axis=1)
+    np.testing.assert_allclose(mv.joints[turns, 2], safe, atol=1e-4)
+    np.testing.assert_allclose(mv.joints[~mv.rapid], j, atol=0.51e-4)

@@ -12,7 +12,7 @@ from scipy.optimize import minimize
 
 from ofdpath.machine.ik import (
     LIMIT_PENALTY, branch_joints, c_candidates, choose_branch, compose_maps, fk, ik, ik_checked,
-    ik_pointwise, machine_coords, part_coords, prefix_scan, tool_axis, wrap_deg,
+    ik_pointwise, machine_coords, part_coords, prefix_scan, tool_axis, top_z, wrap_deg,
 )
 from ofdpath.machine.machines import Machine, builtin_machines, load_machine
 from ofdpath.machine.refine import refine_path
@@ -574,3 +574,16 @@ def test_taut_string_keeps_a_feasible_rate_runs_apart_and_compiled_equals_python
     g_lo[-1] = g_hi[-1] = c[-1]
     (cx, cy), (px, py) = (taut_vertices(x, g_lo, g_hi, compiled=flag) for flag in (True, False))
     assert np.allclose(cx, px) and np.allclose(cy, py)
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), kind=st.sampled_from(["xyzac-trt", "xyzbc-trt"]),
+       offset=st.tuples(*[st.floats(-100, 100)] * 3), k=st.integers(1, 150))
+def test_top_z_is_the_highest_point_in_each_pose(seed, kind, offset, k):
+    rng = np.random.default_rng(seed)
+    m = _machine(kind, offset=offset)
+    p = rng.normal(size=(300, 3)) * 40
+    joints = np.column_stack([rng.normal(size=(k, 3)), rng.uniform(-120, 120, k),
+                              rng.uniform(-720, 720, k)])
+    want = np.array([machine_coords(m, p, joints[i])[:, 2].max() for i in range(k)])
+    np.testing.assert_allclose(top_z(m, p, joints, chunk=7), want, atol=1e-9)

@@ -13,7 +13,9 @@ Program layout::
     S12000 M3
     G0 Z<safe>
     for every point i with link[i] == 2 (retract, rapid, plunge):
-        G0 Z<safe>             retract (machine Z above which any table rotation is free)
+        G0 Z<safe>             retract (machine Z above which any table rotation is free;
+                               where the table does not turn, the part's top in its pose
+                               plus a clearance may be given instead: retract_heights)
         G0 X.. Y.. A.. C..     move over the target and turn the table, at safe Z only
         G0 Z<z_i + approach>   approach point above the target along machine Z
         G1 Z<z_i> F..          plunge
@@ -42,7 +44,7 @@ from ofdpath.errors import ProgramError
 from ofdpath.machine.ik import part_coords
 from ofdpath.machine.machines import Machine, load_machine
 
-__all__ = ["write_program", "read_program", "Moves", "LINEAR_DECIMALS", "ANGLE_DECIMALS",
+__all__ = ["write_program", "retract_heights", "read_program", "Moves", "LINEAR_DECIMALS", "ANGLE_DECIMALS",
            "format_fixed", "fast_records", "parse_line", "RECORD_COLUMNS"]
 
 LINEAR_DECIMALS = 4  # 0.1 µm
@@ -129,6 +131,33 @@ def _check_range(name: str, values: np.ndarray) -> None:
         raise ValueError(f"{name}: |value| must stay below {_MAX_ABS:g}")
 
 
+def retract_heights(joints: FloatArray, link: np.ndarray, safe_z_mm: float,
+                    clear_z_mm: FloatArray | None, approach_mm: float = 2.0) -> FloatArray:
+    """The Z every retract block rises to, (N,) (used at the link-2 points).
+
+    Safe Z where the table turns (the printed rotary words change) and for the first point;
+    elsewhere ``clear_z_mm`` of the point (the part's top in its pose plus a clearance) when
+    given, but never below the point left or the approach point, nor above safe Z.
+    """
+    j = np.asarray(joints, dtype=np.float64)
+    n = len(j)
+    safe = float(safe_z_mm)
+    z = np.full(n, safe)
+    if clear_z_mm is None or n < 2:
+        return z
+    lk = np.asarray(link).reshape(-1)
+    rot = np.column_stack([_rounded(j[:, a], ANGLE_DECIMALS) for a in (3, 4)])
+    still = np.concatenate([[False], (rot[1:] == rot[:-1]).all(axis=1)])
+    use = (lk == 2) & still
+    clear = np.asarray(clear_z_mm, dtype=np.float64).reshape(-1)
+    if clear.shape != (n,) or not np.isfinite(clear[use]).all():
+        raise ValueError("clear_z_mm must be (N,) and finite at the retract points")
+    prev_z = np.concatenate([[safe], j[:-1, 2]])
+    low = np.maximum(clear, np.maximum(prev_z, j[:, 2] + float(approach_mm)))
+    z[use] = np.minimum(low[use], safe)
+    return z
+
+
 def write_program(
     joints: FloatArray,
     feed_mm_s: FloatArray | float,
@@ -144,6 +173,7 @@ def write_program(
     duration_s: FloatArray | None = None,
     length_mm: FloatArray | None = None,
     blend_tol_mm: float | None = None,
+    clear_z_mm: FloatArray | None = None,
     modal: bool = True,
     comments: Sequence[str] = (),
 ) -> str:
@@ -187,6 +217,9 @@ def write_program(
     blend_tol_mm : float, optional
         ``G64 P<tol>`` in the header: the controller may round corners by at most this much
         (LinuxCNC's blending tolerance); without it the controller's default G64.
+    clear_z_mm : (N,) float, optional
+        Where the table does not turn, a retract before point i rises only to this Z (see
+        :func:`retract_heights`); safe Z everywhere without it.
     modal : bool
         Cutting lines carry only the words whose printed value changes (all five after a
         retract block are set by it); False writes every word on every line.
@@ -250,7 +283,8 @@ def write_program(
     switch = g93 != np.concatenate([[False], g93[:-1]])   # the header says G94
 
     # Feed words: mm/min (FEED_DECIMALS) or inverse minutes (INVERSE_TIME_DECIMALS).
-    plunge_len = np.where(appr > 0, appr, np.maximum(safe - j[:, 2], 0.0))
+    z_retract = retract_heights(j, lk, safe, clear_z_mm, appr)
+    plunge_len = np.where(appr > 0, appr, np.maximum(z_retract - j[:, 2], 0.0))
     if duration_s is not None:
         dur = np.asarray(duration_s, dtype=np.float64).reshape(-1)
         if dur.shape != (n,) or not (np.isfinite(dur[cut]) & (dur[cut] > 0)).all():
@@ -306,10 +340,9 @@ def write_program(
     if len(ret):
         r = len(ret)
         jr = j[ret]
-        z_safe = np.full(r, safe)
-        rows.append(_lines([_literal("G0", r), _word("Z", z_safe, LINEAR_DECIMALS)]))
+        rows.append(_lines([_literal("G0", r), _word("Z", z_retract[ret], LINEAR_DECIMALS)]))
         # At safe Z the tool clears the part in any table pose and over any X Y: the table
-        # turns while X Y move, one rapid.
+        # turns while X Y move, one rapid (at a lower retract Z the table stands still).
         rows.append(_lines([_literal("G0", r), _word("X", jr[:, 0], LINEAR_DECIMALS),
                             _word("Y", jr[:, 1], LINEAR_DECIMALS),
                             _word(tilt, jr[:, 3], ANGLE_DECIMALS),

@@ -130,6 +130,23 @@ def machine_coords(machine: Machine, p_part: FloatArray, joints: FloatArray) -> 
     return _rotate(machine, p - o, j[:, 3], j[:, 4]) + o
 
 
+def top_z(machine: Machine, p_part: FloatArray, joints: FloatArray, chunk: int = 64) -> FloatArray:
+    """The highest machine Z of the part points p_part (n, 3) at each rotary pose of joints
+    (k, 5), (k,): the Z row of each pose's rotation against every point, poses in chunks."""
+    p = np.asarray(p_part, dtype=np.float64).reshape(-1, 3)
+    j = np.asarray(joints, dtype=np.float64).reshape(-1, 5)
+    o = np.asarray(machine.pivot_offset_mm, dtype=np.float64)
+    k = len(j)
+    # machine_coords of e_x, e_y, e_z (about the pivot) give each pose's rotation columns.
+    basis = np.tile(np.eye(3), (k, 1)) + o
+    rows = (machine_coords(machine, basis, np.repeat(j, 3, axis=0))[:, 2] - o[2]).reshape(k, 3)
+    q = p - o
+    out = np.empty(k)
+    for s in range(0, k, chunk):
+        out[s:s + chunk] = (q @ rows[s:s + chunk].T).max(axis=0)
+    return out + o[2]
+
+
 def part_coords(machine: Machine, m_machine: FloatArray, joints: FloatArray) -> FloatArray:
     """Inverse of :func:`machine_coords`: part coordinates (N, 3) of machine points."""
     m = np.asarray(m_machine, dtype=np.float64).reshape(-1, 3)

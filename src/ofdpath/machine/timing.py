@@ -166,7 +166,8 @@ class Timing:
             "cut_accel_s", "link_accel_s", "rapid_accel_s", "length_mm", "feed_mean_mm_s")}
 
 
-def _link_phases(machine: Machine, j0: np.ndarray, j1: np.ndarray, safe_z: float | None,
+def _link_phases(machine: Machine, j0: np.ndarray, j1: np.ndarray,
+                 safe_z: float | np.ndarray | None,
                  approach: float, plunge: np.ndarray, accel: bool) -> np.ndarray:
     """Time of retract + (rotate while moving X Y) + descent + plunge from j0 (m,5) to j1 (m,5)."""
     rv, am = machine.rapid, machine.amax
@@ -188,7 +189,7 @@ def _link_phases(machine: Machine, j0: np.ndarray, j1: np.ndarray, safe_z: float
     return up + np.maximum(rot, xy) + _descent(machine, j1[:, 2], safe_z, approach, plunge, accel)
 
 
-def _descent(machine: Machine, z: np.ndarray, safe_z: float, approach: float,
+def _descent(machine: Machine, z: np.ndarray, safe_z: float | np.ndarray, approach: float,
              plunge: np.ndarray, accel: bool) -> np.ndarray:
     rv, am = machine.rapid[2], machine.amax[2]
     if approach > 0:
@@ -206,7 +207,8 @@ def machining_time(machine: Machine, cc: FloatArray, joints: FloatArray,
                    feed_mm_s: FloatArray | float, link: np.ndarray, *,
                    safe_z_mm: float | None = None, approach_mm: float = 2.0,
                    plunge_feed_mm_s: float | None = None,
-                   length_mm: FloatArray | None = None) -> Timing:
+                   length_mm: FloatArray | None = None,
+                   retract_z_mm: FloatArray | None = None) -> Timing:
     """Machining time of a toolpath (eq 2.8–2.9, links, and an acceleration-limited estimate).
 
     Parameters
@@ -230,6 +232,9 @@ def machining_time(machine: Machine, cc: FloatArray, joints: FloatArray,
     length_mm : (N-1,) float, optional
         Path length of each segment, replacing ``|cc[k+1] - cc[k]|`` (e.g. where the contact
         point stands still while the ball rolls over a groove rim).
+    retract_z_mm : (N,) float, optional
+        With ``safe_z_mm``: the Z the retract before each point rises to
+        (:func:`ofdpath.machine.gcode.retract_heights`); safe Z without it.
 
     Returns
     -------
@@ -256,9 +261,12 @@ def machining_time(machine: Machine, cc: FloatArray, joints: FloatArray,
     t, feed, limiting = segment_time(machine, j[:-1], j[1:], length, f_in[1:])
     rapid_seg = seg_link == 2
     fed = ~rapid_seg
-    t_link = _link_phases(machine, j[:-1][rapid_seg], j[1:][rapid_seg], safe, appr,
+    z_link = safe
+    if safe is not None and retract_z_mm is not None:
+        z_link = np.asarray(retract_z_mm, dtype=np.float64).reshape(-1)[1:][rapid_seg]
+    t_link = _link_phases(machine, j[:-1][rapid_seg], j[1:][rapid_seg], z_link, appr,
                           plunge[1:][rapid_seg], accel=False)
-    ta_link = _link_phases(machine, j[:-1][rapid_seg], j[1:][rapid_seg], safe, appr,
+    ta_link = _link_phases(machine, j[:-1][rapid_seg], j[1:][rapid_seg], z_link, appr,
                            plunge[1:][rapid_seg], accel=True)
     t = t.copy()
     t[rapid_seg] = t_link

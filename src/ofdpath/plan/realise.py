@@ -15,15 +15,19 @@ from ofdpath.machine.axis import AxisConfig, Clearance, tool_axes
 from ofdpath.machine.cutter import (clear_retracts, lift_clear, ray_clear, refine_segments,
                                     retract_ends)
 from ofdpath.machine.controller_model import predict_time
-from ofdpath.machine.gcode import write_program
-from ofdpath.machine.ik import ik, tool_axis
+from ofdpath.machine.gcode import retract_heights, write_program
+from ofdpath.machine.ik import ik, tool_axis, top_z
 from ofdpath.machine.refine import refine_path
 from ofdpath.machine.timing import machining_time
 from ofdpath.paths.toolpath import Toolpath
 from ofdpath.plan.products import Analysis, Program
 from ofdpath.plan.stages import StageTimer
 
-__all__ = ["realise"]
+__all__ = ["realise", "RETRACT_CLEARANCE_MM"]
+
+#: Where the table stands still over a retract, the tool tip clears the part's top in its pose
+#: by this much plus the ball's radius (mm).
+RETRACT_CLEARANCE_MM = 2.0
 
 
 def realise(analysis: Analysis, toolpath: Toolpath, strategy: str, alpha_deg: float | None,
@@ -161,6 +165,13 @@ def _realise(analysis: Analysis, toolpath: Toolpath, strategy: str, alpha_deg: f
         # the ball, the approach distance and a clearance.
         pivot = np.asarray(machine.pivot_offset_mm, float)
         safe_z = float(np.linalg.norm(mesh.V - pivot, axis=1).max() + pivot[2]) + 2 * r + 2.0 + 10.0
+        # Where the table does not turn, a retract need only lift the tool tip above the
+        # part's top in that pose (and the ball's height above the point it leaves).
+        clear_z = np.full(len(joints), safe_z)
+        rets = np.flatnonzero(link == 2)
+        if len(rets):
+            clear_z[rets] = top_z(machine, mesh.V, joints[rets]) + r + RETRACT_CLEARANCE_MM
+        retract_z = retract_heights(joints, link, safe_z, clear_z)
     with stage("time"):
         # l_k between CC points (eq 2.8); where the ball is lifted out of a groove its contact
         # jumps between the rims or stands still, and the ball-centre step is the path length.
@@ -170,7 +181,7 @@ def _realise(analysis: Analysis, toolpath: Toolpath, strategy: str, alpha_deg: f
         lifted_seg = big[1:] | big[:-1]
         length = np.where(lifted_seg | (l_cc <= 0.05 * l_c), l_c, l_cc)
         timing = machining_time(machine, cc, joints, config.tool.feed_mm_s, link, safe_z_mm=safe_z,
-                                length_mm=length)
+                                length_mm=length, retract_z_mm=retract_z)
     with stage("gcode"):
         comments = [f"ofdpath plan: {mesh.path}",
                     f"strategy {strategy}" + (f" at {alpha_deg:.2f} deg" if alpha_deg is not None else ""),
@@ -185,7 +196,8 @@ def _realise(analysis: Analysis, toolpath: Toolpath, strategy: str, alpha_deg: f
         duration = np.concatenate([[1.0], np.where(still, 1.0, timing.segment_time_s)])
         text = write_program(joints, feed_in, link, machine=machine, safe_z_mm=safe_z,
                              feed_mode=config.feed_mode, duration_s=duration,
-                             blend_tol_mm=config.kin_tol_mm, comments=comments)
+                             blend_tol_mm=config.kin_tol_mm, clear_z_mm=clear_z,
+                             comments=comments)
     with stage("controller"):
         # The time the user reads and the planner minimises: LinuxCNC's planner on the text.
         controller = predict_time(text, machine)
