@@ -291,6 +291,53 @@ def test_boundary_band_is_excluded(flat, machine):
     assert np.all((d >= R) == (want >= R))
 
 
+def _strip(width: float = 2.0, length: float = 30.0):
+    """A flat strip ``length`` x ``width`` mm at z = 0, normals up."""
+    xs = np.linspace(-length / 2, length / 2, 61)
+    ys = np.linspace(-width / 2, width / 2, 5)
+    X, Y = np.meshgrid(xs, ys)
+    V = np.column_stack([X.ravel(), Y.ravel(), np.zeros(X.size)])
+    n = len(xs)
+    F = np.array([f for j in range(len(ys) - 1) for i in range(n - 1)
+                  for f in ([j * n + i, j * n + i + 1, (j + 1) * n + i + 1],
+                            [j * n + i, (j + 1) * n + i + 1, (j + 1) * n + i])])
+    return V, F, np.tile([0.0, 0.0, 1.0], (len(V), 1))
+
+
+def test_no_counted_sample_is_no_pass(machine):
+    """A strip narrower than 2r has no sample r from its boundary: the fractions read 100 %
+    on nothing, which must not pass."""
+    V, F, N = _strip(width=2.0)
+    J, rapid, _ = zigzag(1.0, half=15.0)
+    res = verify_moves(V, F, N, J, rapid, tool=TOOL, machine=machine, samples=5000)
+    assert res.counted_samples == 0 and res.judged_samples == 0
+    assert res.scallop_ok_fraction == 1.0 and res.max_gouge_mm < 1e-9   # the empty verdict
+    assert not res.passed
+    assert "only 0 of" in res.evidence_problem and "boundary" in res.evidence_problem
+    # A ball as wide as the part: the same on the 20 mm plane.
+    V, F, N = plane(20.0, 21)[0], plane(20.0, 21)[1], np.tile([0.0, 0.0, 1.0], (441, 1))
+    big = ToolConfig(radius_mm=1000.0, scallop_mm=H)
+    res = verify_moves(V, F, N, J, rapid, tool=big, machine=machine, samples=5000)
+    assert res.counted_samples == 0 and not res.passed
+
+
+def test_too_few_judged_samples_is_no_pass(flat, machine):
+    """Below 200 judged samples, or 1 % of those drawn, there is no verdict."""
+    V, F, N = flat
+    J, rapid, _ = zigzag(1.0)
+    # 64 % of a 20 mm plane lies 2 mm inside its edges: 1000 samples give ~640.
+    assert verify_moves(V, F, N, J, rapid, tool=TOOL, machine=machine, samples=1000).passed
+    few = verify_moves(V, F, N, J, rapid, tool=TOOL, machine=machine, samples=250)
+    assert 0 < few.judged_samples < 200 and not few.passed
+    assert few.evidence_problem is not None
+    # A strip whose counted band is below 1 % of the samples drawn.
+    V, F, N = _strip(width=4.04)
+    J, rapid, _ = zigzag(1.0, half=15.0)
+    res = verify_moves(V, F, N, J, rapid, tool=TOOL, machine=machine, samples=40000)
+    assert 200 <= res.judged_samples < 400 and not res.passed
+    assert "fewer than the 400" in res.evidence_problem
+
+
 def test_subdivision_follows_the_joint_space_path(machine):
     """Sub-points keep the ball-centre chord within the tolerance of the curved path."""
     j0 = np.array([[10.0, -20.0, 30.0, 0.0, 0.0], [5.0, 5.0, 5.0, 10.0, -40.0]])
@@ -380,6 +427,25 @@ def test_cli_bad_input_exits_2_with_one_line(tmp_path, flat, capsys):
     assert "bad.nc" in err and len(err.splitlines()) == 1
     assert main(["verify", str(stl), str(bad), "--samples", "0"]) == 2
     assert "--samples" in capsys.readouterr().err
+
+
+def test_cli_verify_without_evidence_fails_and_says_why(tmp_path, flat, machine, capsys):
+    V, F, _ = flat
+    stl = _stl(tmp_path, V, F)
+    text, _ = flat_program(machine, 1.2)
+    nc = tmp_path / "toolpath.nc"
+    nc.write_text(text)
+    assert main(["verify", str(stl), str(nc), "--samples", "5000", "--tool-radius", "1000"]) == 0
+    out = capsys.readouterr().out
+    assert "verdict: FAIL" in out
+    why = [ln for ln in out.splitlines() if "no verdict" in ln]
+    assert len(why) == 1 and "only 0 of" in why[0]
+    assert main(["verify", str(stl), str(nc), "--samples", "5000", "--tool-radius", "1000",
+                 "--json"]) == 0
+    captured = capsys.readouterr()
+    assert json.loads(captured.out)["samples"] > 0
+    err = captured.err.strip().splitlines()
+    assert len(err) == 1 and "toolpath.nc" in err[0] and "no verdict" in err[0]
 
 
 def test_boundary_distance_face_filter_changes_nothing():

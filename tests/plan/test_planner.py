@@ -228,6 +228,28 @@ def test_a_gouging_program_is_never_written(tmp_path, capsys, monkeypatch):
     assert "nothing written" in err[0]
 
 
+def test_a_program_verified_on_no_sample_is_never_written(tmp_path, capsys):
+    """A strip 2 mm wide has no point 2 mm (r) from its boundary: the simulation judges no
+    sample, which is no proof; plan writes nothing and says why in one line (exit 2)."""
+    xs, ys = np.linspace(-15, 15, 61), np.linspace(-1, 1, 5)
+    X, Y = np.meshgrid(xs, ys)
+    V = np.column_stack([X.ravel(), Y.ravel(), np.zeros(X.size)])
+    n = len(xs)
+    F = np.array([f for j in range(len(ys) - 1) for i in range(n - 1)
+                  for f in ([j * n + i, j * n + i + 1, (j + 1) * n + i + 1],
+                            [j * n + i, (j + 1) * n + i + 1, (j + 1) * n + i])])
+    import trimesh
+
+    src = tmp_path / "strip.stl"
+    trimesh.Trimesh(V, F, process=False).export(src)
+    out = tmp_path / "out"
+    rc = main(["plan", str(src), "--out", str(out), "--verify-samples", "5000", "--quiet"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and not out.exists()
+    assert len(err) == 1
+    assert "strip.stl" in err[0] and "cannot be verified" in err[0] and "only 0 of" in err[0]
+
+
 def _steep_cap():
     V, F = sphere_cap(radius=12.0, half_angle_deg=75.0, n_rings=30)
     return from_arrays(V, F, name="cap75")

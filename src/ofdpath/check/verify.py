@@ -46,6 +46,15 @@ REACH_EPS = 1e-3
 SCALLOP_OK_BAR = 0.995
 GOUGE_BAR_MM = 0.01
 
+#: The least evidence a verdict rests on: the samples the scallop bar is judged on (reachable
+#: and at least r from the boundary) must number at least :data:`MIN_JUDGED_SAMPLES` and at
+#: least :data:`MIN_JUDGED_FRACTION` of the samples drawn. The bar lets 0.5 % of them miss,
+#: one sample in 200: on fewer the fraction cannot tell a pass from a miss, and a verdict on
+#: under 1 % of the surface (a sliver, a ball as wide as the part) speaks for almost none of it.
+#: Without that evidence a verification fails (:attr:`VerifyResult.evidence_problem` says why).
+MIN_JUDGED_SAMPLES = 200
+MIN_JUDGED_FRACTION = 0.01
+
 
 @dataclass
 class VerifyResult:
@@ -70,6 +79,8 @@ class VerifyResult:
     time_s: float
     scallop_mm: float = 0.0
     radius_mm: float = 0.0
+    counted_samples: int = 0
+    judged_samples: int = 0
     points: FloatArray = field(default_factory=lambda: np.zeros((0, 3)), repr=False)
     normals: FloatArray = field(default_factory=lambda: np.zeros((0, 3)), repr=False)
     residual: FloatArray = field(default_factory=lambda: np.zeros(0), repr=False)
@@ -93,10 +104,29 @@ class VerifyResult:
         return out
 
     @property
+    def evidence_problem(self) -> str | None:
+        """Why too few samples were judged for a verdict (:data:`MIN_JUDGED_SAMPLES`,
+        :data:`MIN_JUDGED_FRACTION`), as one phrase; None when there are enough."""
+        need = max(MIN_JUDGED_SAMPLES, math.ceil(MIN_JUDGED_FRACTION * self.samples))
+        if self.judged_samples >= need:
+            return None
+        r = f"{self.radius_mm:g}"
+        if self.counted_samples < need:
+            what = (f"only {self.counted_samples} of {self.samples} samples lie r = {r} mm or "
+                    "more from the mesh boundary")
+        else:
+            what = (f"only {self.judged_samples} of the {self.counted_samples} samples r = {r} mm "
+                    f"or more from the boundary can be reached by the {r} mm ball")
+        return (f"{what}, fewer than the {need} a verdict needs (part too small or too thin "
+                "for the ball, or too few samples)")
+
+    @property
     def passed(self) -> bool:
         """SPEC §5: scallop <= h on >= :data:`SCALLOP_OK_BAR` of the reachable samples, no gouge
-        > :data:`GOUGE_BAR_MM`, no rapid touching the part, no tilt past the limits."""
-        return (self.scallop_ok_fraction >= SCALLOP_OK_BAR and self.max_gouge_mm <= GOUGE_BAR_MM
+        > :data:`GOUGE_BAR_MM`, no rapid touching the part, no tilt past the limits; and enough
+        samples judged for that to mean something (:attr:`evidence_problem`)."""
+        return (self.evidence_problem is None
+                and self.scallop_ok_fraction >= SCALLOP_OK_BAR and self.max_gouge_mm <= GOUGE_BAR_MM
                 and self.rapid_contacts == 0 and self.a_limit_violations == 0)
 
 
@@ -605,6 +635,7 @@ def verify_moves(V: FloatArray, F: IntArray, N: FloatArray, joints: FloatArray,
         reachable_fraction=reach_frac, uncut_fraction=uncut, max_gouge_mm=max_gouge,
         gouge_fraction=gouge_frac, rapid_contacts=rapid_contacts, a_limit_violations=a_viol,
         samples=len(P), time_s=time.perf_counter() - t_start, scallop_mm=h, radius_mm=r,
+        counted_samples=n_counted, judged_samples=n_rc,
         points=P, normals=Nrm, residual=residual, reachable=reachable, counted=counted,
         gouge_centres=gouge_centres, gouge_depth_mm=gouge_depth, timings_s=timings)
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 from ofdpath.cli import (add_machine_options, add_mesh_options, add_tool_options,
@@ -71,6 +72,8 @@ def run(args: argparse.Namespace) -> int:
                         title=f"{prog.name} on {Path(args.mesh).name}")
     if args.json:
         print(json.dumps(js))
+        if res.evidence_problem is not None:
+            print(f"{args.program}: no verdict: {res.evidence_problem}", file=sys.stderr)
     else:
         print(format_summary(res, args))
     return 0
@@ -91,6 +94,8 @@ def format_summary(res, args: argparse.Namespace) -> str:
         f"  verdict: {'PASS' if res.passed else 'FAIL'} (scallop <= h on >= 99.5 % of the reachable "
         f"samples, no gouge deeper than 0.01 mm)",
     ]
+    if res.evidence_problem is not None:
+        lines.append(f"  no verdict: {res.evidence_problem}")
     if res.reachable_fraction < 0.995:
         lines.append(f"  note: {100 * (1 - res.reachable_fraction):.1f} % of the surface cannot be "
                      f"reached by a {res.radius_mm:g} mm ball from any direction (grooves, tight "

@@ -169,6 +169,11 @@ def choose(analysis: Analysis, stage: StageTimer) -> tuple[Program, list[dict], 
             p = dataclasses.replace(p, verify=verify_program(
                 analysis.mesh, p.gcode, tool=config.tool, machine=analysis.machine,
                 samples=config.verify_samples, seed=config.seed))
+        if p.verify.evidence_problem is not None:
+            # The judged samples depend on the surface, the ball and the samples, not on the
+            # program: no other candidate can do better, and a pass on no evidence is no pass.
+            raise MeshError(f"{analysis.mesh.name}: the simulated program cannot be verified: "
+                            f"{p.verify.evidence_problem}; nothing written")
         settled.append(settle_spacing(analysis, p, stage))
     ok = [sn for sn in settled if sn[0].verify.passed] or settled[:1]
     best, snotes = min(ok, key=lambda sn: sn[0].time_s)
