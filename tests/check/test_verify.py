@@ -429,6 +429,40 @@ def test_cli_bad_input_exits_2_with_one_line(tmp_path, flat, capsys):
     assert "--samples" in capsys.readouterr().err
 
 
+def test_cli_named_pipes_are_refused_not_read(tmp_path, flat, machine, capsys):
+    """A FIFO as the program, the mesh or the machine file would block the read forever."""
+    import os
+    import signal
+
+    V, F, _ = flat
+    stl = _stl(tmp_path, V, F)
+    text, _ = flat_program(machine, 1.2)
+    nc = tmp_path / "toolpath.nc"
+    nc.write_text(text)
+    fifos = {name: tmp_path / name for name in ("fifo.nc", "fifo.stl", "fifo.toml")}
+    for f in fifos.values():
+        os.mkfifo(f)
+
+    def hung(*_):
+        raise TimeoutError("the command blocked on a named pipe")
+
+    old = signal.signal(signal.SIGALRM, hung)
+    signal.alarm(120)
+    try:
+        for argv, name in ((["verify", str(stl), str(fifos["fifo.nc"])], "fifo.nc"),
+                           (["verify", str(fifos["fifo.stl"]), str(nc)], "fifo.stl"),
+                           (["verify", str(stl), str(nc), "--machine", str(fifos["fifo.toml"])],
+                            "fifo.toml")):
+            assert main(argv + ["--samples", "5000"]) == 2, name
+            captured = capsys.readouterr()
+            err = captured.err.strip().splitlines()
+            assert len(err) == 1 and name in err[0] and "not a regular file" in err[0], err
+            assert captured.out == ""
+    finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, old)
+
+
 def test_cli_verify_without_evidence_fails_and_says_why(tmp_path, flat, machine, capsys):
     V, F, _ = flat
     stl = _stl(tmp_path, V, F)

@@ -52,6 +52,9 @@ def run(args: argparse.Namespace) -> int:
     tool = tool_config(args)
     machine = load_machine(args.machine)
     prog = Path(args.program)
+    # A named pipe or a device would block the read (or never end): regular files only.
+    if prog.exists() and not prog.is_file():
+        raise ProgramError(f"{args.program}: not a regular file")
     try:
         text = prog.read_text()
     except FileNotFoundError:

@@ -154,6 +154,8 @@ def load_machine(name_or_path: str | os.PathLike | Machine) -> Machine:
     if looks_like_path or (Path(text_name).is_file() and text_name not in builtin_machines()):
         path = Path(text_name)
         where = f"machine file {text_name}"
+        if path.exists() and not path.is_file():   # a named pipe would block the read
+            raise MachineError(f"{where}: not a regular file")
         try:
             data = tomllib.loads(path.read_text(encoding="utf-8"))
         except OSError as exc:
