@@ -9,7 +9,7 @@ import pytest
 
 from ofdpath.cli import main
 from ofdpath.config import ToolConfig
-from ofdpath.errors import ConfigError
+from ofdpath.errors import ConfigError, FieldError
 from ofdpath.field.fieldfile import load_field
 from ofdpath.field.ofd import optimal_feed
 from ofdpath.field.raster import (OrientationField, doubled_angle, grid_for, push_corners,
@@ -191,3 +191,45 @@ def test_zero_confidence_gives_zero_weight_but_an_orientation():
     g = A @ [0.0, 1.0]
     np.testing.assert_allclose(of.doubled()[of.mask], np.exp(2j * np.arctan2(g[1], g[0])),
                                atol=1e-9)
+
+
+def _npy_header(shape, descr="<f8") -> bytes:
+    """A version 1.0 ``.npy`` header claiming ``shape``, written out by hand (no data)."""
+    head = f"{{'descr': '{descr}', 'fortran_order': False, 'shape': {tuple(shape)!r}, }}"
+    head += " " * (-(10 + len(head) + 1) % 64) + "\n"
+    return b"\x93NUMPY\x01\x00" + len(head).to_bytes(2, "little") + head.encode("latin1")
+
+
+def test_a_field_file_claiming_a_huge_array_is_refused_before_loading(tmp_path, capsys):
+    """A few hundred bytes whose headers claim 100000 x 100000 float64 (74.5 GiB): refused
+    from the headers, in one line naming the file, before any allocation."""
+    import zipfile
+
+    bomb = tmp_path / "bomb.npz"
+    with zipfile.ZipFile(bomb, "w", zipfile.ZIP_DEFLATED) as zf:
+        zf.writestr("vx.npy", _npy_header((100000, 100000)))
+        zf.writestr("vy.npy", _npy_header((100000, 100000)))
+    assert bomb.stat().st_size < 1000
+    with pytest.raises(FieldError, match=r"bomb\.npz: 'vx' is a 100000 x 100000 array"):
+        load_field(bomb)
+    assert main(["detect", str(bomb)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "bomb.npz" in err[0] and "larger than a field of 4096" in err[0]
+    # Long and thin, or not 2-D: the side and the byte count are both bounded.
+    for shape in ((5000, 16), (10**9,)):
+        with zipfile.ZipFile(bomb, "w") as zf:
+            zf.writestr("vx.npy", _npy_header(shape))
+            zf.writestr("vy.npy", _npy_header((16, 16)))
+        with pytest.raises(FieldError, match="larger than a field"):
+            load_field(bomb)
+    # Arrays of the largest size pass the size check (these are then refused as truncated).
+    with zipfile.ZipFile(bomb, "w") as zf:
+        zf.writestr("vx.npy", _npy_header((4096, 4096)))
+        zf.writestr("vy.npy", _npy_header((4096, 4096)))
+    with pytest.raises(FieldError, match="unreadable"):
+        load_field(bomb)
+    # A real field still loads.
+    good = tmp_path / "good.npz"
+    np.savez(good, vx=np.ones((16, 16)), vy=np.zeros((16, 16)))
+    vx, vy, mask = load_field(good)
+    assert vx.shape == (16, 16) and mask.all()

@@ -27,6 +27,12 @@ __all__ = ["save_field", "load_field", "check_field"]
 
 _RESERVED = ("vx", "vy", "mask")
 
+#: The largest field a file may hold: what ``--field-size 4096`` (its maximum) produces, 4096
+#: cells on the long side, 8 bytes a cell. :func:`load_field` reads the ``.npy`` headers and
+#: refuses a larger array before loading it, so a tiny file cannot claim gigabytes.
+MAX_FIELD_SIDE = 4096
+MAX_FIELD_BYTES = MAX_FIELD_SIDE * MAX_FIELD_SIDE * 8
+
 
 def check_field(vx: ArrayLike, vy: ArrayLike, mask: ArrayLike | None = None, *,
                 name: str = "field") -> tuple[FloatArray, FloatArray, BoolArray]:
@@ -168,6 +174,7 @@ def load_field(path: str | os.PathLike) -> tuple[FloatArray, FloatArray, BoolArr
     if not zipfile.is_zipfile(path):
         raise FieldError(f"{name}: not an .npz archive")
     try:
+        _check_sizes(path, name)
         with np.load(path, allow_pickle=False) as data:
             keys = set(data.files)
             missing = [k for k in ("vx", "vy") if k not in keys]
@@ -184,3 +191,38 @@ def load_field(path: str | os.PathLike) -> tuple[FloatArray, FloatArray, BoolArr
         msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         raise FieldError(f"{name}: unreadable .npz ({msg})") from None
     return check_field(vx, vy, mask, name=name)
+
+
+def _check_sizes(path: Path, name: str) -> None:
+    """Refuse members ``vx``, ``vy``, ``mask`` larger than :data:`MAX_FIELD_BYTES` (or a
+    side longer than :data:`MAX_FIELD_SIDE`) from the zip directory and the ``.npy`` headers,
+    before any array is allocated."""
+    fmt = np.lib.format
+    limit = f"{MAX_FIELD_SIDE} x {MAX_FIELD_SIDE} cells of 8 bytes (--field-size {MAX_FIELD_SIDE})"
+    with zipfile.ZipFile(path) as zf:
+        for info in zf.infolist():
+            key = info.filename.removesuffix(".npy")
+            if key not in _RESERVED:
+                continue
+            if info.file_size > MAX_FIELD_BYTES + 65536:
+                raise FieldError(f"{name}: '{key}' holds {info.file_size} bytes, more than a "
+                                 f"field of {limit}")
+            with zf.open(info) as fh:
+                if fh.read(6) != fmt.MAGIC_PREFIX:
+                    continue    # not an array: np.load reads it as bytes, check_field refuses
+                fh.seek(0)
+                version = fmt.read_magic(fh)
+                if version == (1, 0):
+                    shape, _, dtype = fmt.read_array_header_1_0(fh)
+                elif version == (2, 0):
+                    shape, _, dtype = fmt.read_array_header_2_0(fh)
+                else:
+                    # 3.0 differs from 2.0 only in the header's text encoding (UTF-8).
+                    shape, _, dtype = fmt._read_array_header(fh, version)
+            cells = 1
+            for n in shape:
+                cells *= int(n)
+            nbytes = cells * max(1, dtype.itemsize)
+            if (len(shape) == 2 and max(shape) > MAX_FIELD_SIDE) or nbytes > MAX_FIELD_BYTES:
+                raise FieldError(f"{name}: '{key}' is a {' x '.join(map(str, shape))} array of "
+                                 f"{dtype}, larger than a field of {limit}")
