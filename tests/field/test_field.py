@@ -193,11 +193,13 @@ def test_zero_confidence_gives_zero_weight_but_an_orientation():
                                atol=1e-9)
 
 
-def _npy_header(shape, descr="<f8") -> bytes:
-    """A version 1.0 ``.npy`` header claiming ``shape``, written out by hand (no data)."""
+def _npy_header(shape, descr="<f8", version=1) -> bytes:
+    """A ``.npy`` header (format ``version``.0) claiming ``shape``, written by hand (no data)."""
     head = f"{{'descr': '{descr}', 'fortran_order': False, 'shape': {tuple(shape)!r}, }}"
-    head += " " * (-(10 + len(head) + 1) % 64) + "\n"
-    return b"\x93NUMPY\x01\x00" + len(head).to_bytes(2, "little") + head.encode("latin1")
+    n = 2 if version == 1 else 4
+    head += " " * (-(8 + n + len(head) + 1) % 64) + "\n"
+    return (b"\x93NUMPY" + bytes([version, 0]) + len(head).to_bytes(n, "little")
+            + head.encode("latin1"))
 
 
 def test_a_field_file_claiming_a_huge_array_is_refused_before_loading(tmp_path, capsys):
@@ -216,9 +218,9 @@ def test_a_field_file_claiming_a_huge_array_is_refused_before_loading(tmp_path, 
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "bomb.npz" in err[0] and "larger than a field of 4096" in err[0]
     # Long and thin, or not 2-D: the side and the byte count are both bounded.
-    for shape in ((5000, 16), (10**9,)):
+    for shape, version in (((5000, 16), 1), ((10**9,), 2), ((100000, 100000), 3)):
         with zipfile.ZipFile(bomb, "w") as zf:
-            zf.writestr("vx.npy", _npy_header(shape))
+            zf.writestr("vx.npy", _npy_header(shape, version=version))
             zf.writestr("vy.npy", _npy_header((16, 16)))
         with pytest.raises(FieldError, match="larger than a field"):
             load_field(bomb)

@@ -214,11 +214,13 @@ def _check_sizes(path: Path, name: str) -> None:
                 version = fmt.read_magic(fh)
                 if version == (1, 0):
                     shape, _, dtype = fmt.read_array_header_1_0(fh)
-                elif version == (2, 0):
+                elif version in ((2, 0), (3, 0)):
+                    # 3.0 differs from 2.0 only in the header's text encoding (UTF-8 for
+                    # field names of a structured dtype); the shape reads the same.
                     shape, _, dtype = fmt.read_array_header_2_0(fh)
                 else:
-                    # 3.0 differs from 2.0 only in the header's text encoding (UTF-8).
-                    shape, _, dtype = fmt._read_array_header(fh, version)
+                    raise FieldError(f"{name}: '{key}' has .npy format version "
+                                     f"{version[0]}.{version[1]}, not 1.0, 2.0 or 3.0")
             cells = 1
             for n in shape:
                 cells *= int(n)
