@@ -105,28 +105,96 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _config_file(argv: list[str]) -> str | None:
+    """The ``--config`` file of ``argv``; one only (a second would silently lose to the first,
+    or override it: the order would be a guess)."""
+    found: list[str] = []
     for i, a in enumerate(argv):
         if a == "--config" and i + 1 < len(argv):
-            return argv[i + 1]
-        if a.startswith("--config="):
-            return a.split("=", 1)[1]
-    return None
+            found.append(argv[i + 1])
+        elif a.startswith("--config="):
+            found.append(a.split("=", 1)[1])
+    if len(found) > 1:
+        raise ConfigError(f"--config: given {len(found)} times ({', '.join(found)}); "
+                          "give one file")
+    return found[0] if found else None
+
+
+def _toml_kind(value: object) -> str:
+    return {bool: "a boolean", int: "an integer", float: "a number", str: "a string",
+            list: "a list", dict: "a table"}.get(type(value), type(value).__name__)
+
+
+def _config_value(action: argparse.Action, value: object, where: str) -> object:
+    """``value`` of a config key checked as the command line checks the option's text: a flag
+    takes only true / false, a float option numbers, an int option integers, any other option
+    a string (through the option's own type), and a list only where the option takes several
+    values. Raises :class:`ConfigError` with ``where`` (the file and key)."""
+    if isinstance(action, (argparse._StoreTrueAction, argparse._StoreFalseAction)):
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where} must be true or false, got {_toml_kind(value)} {value!r}")
+        return value    # the key is the option's dest: its value, whichever way it stores
+    if not isinstance(action, argparse._StoreAction):
+        raise ConfigError(f"{where}: not an option a config file can set")
+    many = action.nargs in ("+", "*") or isinstance(action.nargs, int)
+    if isinstance(value, list):
+        if not many:
+            raise ConfigError(f"{where} takes one value, got a list {value!r}")
+        if action.nargs == "+" and not value:
+            raise ConfigError(f"{where} takes at least one value, got an empty list")
+        items = value
+    else:
+        items = [value]     # one value, also for an option that takes several (as on the line)
+
+    def one(v: object) -> object:
+        if action.type is float:
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise ConfigError(f"{where} must be a number, got {_toml_kind(v)} {v!r}")
+            v = float(v)
+        elif action.type is int:
+            if isinstance(v, bool) or not isinstance(v, int):
+                raise ConfigError(f"{where} must be an integer, got {_toml_kind(v)} {v!r}")
+        else:
+            if not isinstance(v, str):
+                raise ConfigError(f"{where} must be a string, got {_toml_kind(v)} {v!r}")
+            if action.type is not None:
+                try:
+                    v = action.type(v)
+                except (TypeError, ValueError, argparse.ArgumentTypeError):
+                    raise ConfigError(f"{where} = {v!r} is not valid") from None
+        if action.choices is not None and v not in action.choices:
+            raise ConfigError(f"{where} must be one of {', '.join(map(str, action.choices))}, "
+                              f"got {v!r}")
+        return v
+
+    out = [one(v) for v in items]
+    return out if many else out[0]
 
 
 def apply_config_file(parser: argparse.ArgumentParser, argv: list[str], path: str) -> None:
     """Make the values of a TOML file the defaults of the chosen command (the CLI overrides).
 
     Keys are option names with dashes or underscores (``tool-radius = 1.5``); tables are
-    flattened, so ``[tool] radius = 1.5`` is ``tool-radius``.
+    flattened, so ``[tool] radius = 1.5`` is ``tool-radius``. Values are checked as the command
+    line checks the option (:func:`_config_value`): ``no-verify = true`` (a TOML boolean, not
+    a string), numbers for number options, integers for integer options, strings for the
+    others, a list only for an option that takes several values. One ``--config`` only.
     """
+    where_file = f"--config {path}"
+    if os.path.exists(path) and not os.path.isfile(path):
+        raise ConfigError(f"{where_file}: not a regular file")   # a named pipe would block
     try:
         with open(path, "rb") as fh:
             data = tomllib.load(fh)
     except FileNotFoundError:
-        raise ConfigError(f"--config {path}: file not found") from None
-    except (OSError, tomllib.TOMLDecodeError) as exc:
-        raise ConfigError(f"--config {path}: cannot read TOML ({str(exc).splitlines()[0]})") from None
+        raise ConfigError(f"{where_file}: file not found") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{where_file}: not a UTF-8 text file") from None
+    except OSError as exc:
+        raise ConfigError(f"{where_file}: cannot read ({exc.strerror or exc})") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{where_file}: invalid TOML ({str(exc).splitlines()[0]})") from None
     flat: dict[str, object] = {}
+    shown: dict[str, str] = {}
 
     def walk(d: dict, prefix: str) -> None:
         for k, v in d.items():
@@ -135,6 +203,7 @@ def apply_config_file(parser: argparse.ArgumentParser, argv: list[str], path: st
                 walk(v, key + "_")
             else:
                 flat[key] = v
+                shown[key] = key.replace("_", "-")
 
     walk(data, "")
     sub_action = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
@@ -142,20 +211,11 @@ def apply_config_file(parser: argparse.ArgumentParser, argv: list[str], path: st
     if command is None:
         return
     sp = sub_action.choices[command]
-    dests = {a.dest: a for a in sp._actions}
+    dests = {a.dest: a for a in sp._actions if a.option_strings}
     for key, value in flat.items():
         if key not in dests or key in ("help", "config"):
-            raise ConfigError(f"--config {path}: unknown option {key.replace('_', '-')!r} for '{command}'")
-        action = dests[key]
-        if action.type is not None and value is not None and not isinstance(value, list):
-            try:
-                value = action.type(value)
-            except (TypeError, ValueError):
-                raise ConfigError(f"--config {path}: {key.replace('_', '-')} = {value!r} is not valid") from None
-        if action.choices is not None and value not in action.choices:
-            raise ConfigError(f"--config {path}: {key.replace('_', '-')} must be one of "
-                              f"{', '.join(map(str, action.choices))}, got {value!r}")
-        flat[key] = value
+            raise ConfigError(f"{where_file}: unknown option {shown[key]!r} for '{command}'")
+        flat[key] = _config_value(dests[key], value, f"{where_file}: {shown[key]}")
     sp.set_defaults(**flat)
 
 

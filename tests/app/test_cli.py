@@ -73,3 +73,86 @@ def test_help_names_each_default(capsys):
                    "cut simulation (default: 200000)", "table: bounding-box bottom centre at the "
                    "pivot (default); as-is: file origin"]:
         assert phrase in text, phrase
+
+
+# --------------------------------------------------------------------------- --config FILE.toml
+
+
+def _from_config(tmp_path, text: str, argv=("plan", "part.stl")):
+    """The PlanConfig and namespace `plan` builds with ``--config`` holding ``text``."""
+    path = tmp_path / "c.toml"
+    path.write_text(text)
+    argv = [*argv, "--config", str(path)]
+    parser = cli.build_parser()
+    cli.apply_config_file(parser, argv, str(path))
+    args = parser.parse_args(argv)
+    return args
+
+
+def test_config_values_are_taken_when_well_typed(tmp_path):
+    args = _from_config(tmp_path, 'no-verify = true\ntool-radius = 1\nfield-size = 64\n'
+                                  'strategy = "zigzag"\n[tool]\nside = "-z"\n')
+    cfg = config_from_args(args)
+    assert cfg.verify is False and cfg.tool.radius_mm == 1.0 and cfg.field_size == 64
+    assert isinstance(args.tool_radius, float) and cfg.strategy == "zigzag"
+    assert args.tool_side == "-z"
+    args = _from_config(tmp_path, "no-verify = false\n")
+    assert config_from_args(args).verify is True
+    # The command line overrides the file.
+    args = _from_config(tmp_path, "tool-radius = 1.5\n", argv=("plan", "p.stl", "--tool-radius", "3"))
+    assert args.tool_radius == 3.0
+    # An option of several values takes a list, or one value as on the command line.
+    args = _from_config(tmp_path, 'strategies = ["zigzag", "contour"]\n', argv=("compare", "p.stl"))
+    assert args.strategies == ["zigzag", "contour"]
+    args = _from_config(tmp_path, 'strategies = "zigzag"\n', argv=("compare", "p.stl"))
+    assert args.strategies == ["zigzag"]
+
+
+@pytest.mark.parametrize("text, words", [
+    ('no-verify = "false"\n', ["no-verify", "true or false", "'false'"]),
+    ("no-verify = 0\n", ["no-verify", "true or false"]),
+    ("tool-radius = true\n", ["tool-radius", "must be a number", "boolean"]),
+    ('tool-radius = "2"\n', ["tool-radius", "must be a number", "string"]),
+    ("field-size = 16.9\n", ["field-size", "must be an integer", "16.9"]),
+    ("field-size = true\n", ["field-size", "must be an integer"]),
+    ("strategy = 3\n", ["strategy", "must be a string"]),
+    ('strategy = "nonesuch"\n', ["strategy", "must be one of"]),
+    ("tool-radius = [1.0, 2.0]\n", ["tool-radius", "takes one value"]),
+    ("machine = 1979-05-27\n", ["machine", "must be a string"]),
+    ('mesh = "other.stl"\n', ["unknown option 'mesh'"]),
+    ('bogus = 1\n', ["unknown option 'bogus'"]),
+    ("tool-radius = \n", ["invalid TOML"]),
+])
+def test_config_values_are_checked_as_the_command_line_checks_them(tmp_path, capsys, text, words):
+    path = tmp_path / "c.toml"
+    path.write_text(text)
+    assert cli.main(["plan", str(tmp_path / "part.stl"), "--config", str(path),
+                     "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "c.toml" in err[0], err
+    for w in words:
+        assert w in err[0], (w, err[0])
+    assert not (tmp_path / "out").exists()
+
+
+def test_config_file_defects_are_one_line(tmp_path, capsys):
+    import os
+
+    latin = tmp_path / "latin.toml"
+    latin.write_bytes(b'strategy = "zigzag" # \xe9t\xe9\n')
+    fifo = tmp_path / "fifo.toml"
+    os.mkfifo(fifo)
+    one, two = tmp_path / "a.toml", tmp_path / "b.toml"
+    one.write_text("tool-radius = 1.0\n")
+    two.write_text("tool-radius = 3.0\n")
+    for argv, words in (
+            (["--config", str(latin)], ["latin.toml", "not a UTF-8"]),
+            (["--config", str(fifo)], ["fifo.toml", "not a regular file"]),
+            (["--config", str(tmp_path / "none.toml")], ["none.toml", "not found"]),
+            (["--config", str(one), f"--config={two}"], ["--config", "2 times", "a.toml",
+                                                         "b.toml"])):
+        assert cli.main(["plan", str(tmp_path / "part.stl"), *argv]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1, err
+        for w in words:
+            assert w in err[0], (w, err[0])

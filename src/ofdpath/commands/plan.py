@@ -86,8 +86,9 @@ def add_plan_options(p: argparse.ArgumentParser) -> None:
                    help="also write the orientation field (arrays vx, vy, mask) to FIELD.npz")
     o.add_argument("--quiet", action="store_true", help="no progress output")
     o.add_argument("--config", metavar="FILE.toml", default=None,
-                   help="TOML file with any of these options (keys as option names); the command "
-                        "line overrides it")
+                   help="TOML file with any of these options (keys as option names, values typed: "
+                        "true/false for flags, numbers, strings, lists); the command line "
+                        "overrides it; one file only")
 
 
 def config_from_args(args: argparse.Namespace) -> PlanConfig:
