@@ -63,6 +63,13 @@ class ToolConfig:
             )
 
 
+def check_seed(seed: int, name: str = "--seed") -> int:
+    """A random seed numpy takes (``default_rng``): a non-negative integer."""
+    if isinstance(seed, bool) or int(seed) != seed or int(seed) < 0:
+        raise ConfigError(f"{name}: {seed!r} must be a non-negative integer")
+    return int(seed)
+
+
 def _opt(field: str) -> str:
     """CLI option name of a config field: radius_mm -> tool-radius, scallop_mm -> scallop."""
     names = {"radius_mm": "tool-radius", "scallop_mm": "scallop", "feed_mm_s": "feed"}
@@ -136,6 +143,7 @@ class PlanConfig:
             raise ConfigError(f"--origin: unknown {self.origin!r} (choose table or as-is)")
         if int(self.verify_samples) < 1000:
             raise ConfigError(f"--verify-samples: {self.verify_samples!r} must be at least 1000")
+        check_seed(self.seed)
 
     def to_dict(self) -> dict:
         return asdict(self)

@@ -10,6 +10,7 @@ import pytest
 from ofdpath.check.controller import linuxcnc_lock
 from ofdpath.cli import main
 from ofdpath.config import PlanConfig, ToolConfig
+from ofdpath.errors import ConfigError
 from ofdpath.machine.controller_model import predict_time
 from ofdpath.surface.intake import from_arrays, load_mesh
 from ofdpath.plan.planner import plan
@@ -94,7 +95,8 @@ def test_sharp_corners_of_square_and_circle():
 
 
 @pytest.mark.parametrize("opts", [["--tool-radius", "-1"], ["--scallop", "3"], ["--machine", "nope"],
-                                  ["--feed", "nan"], ["--feed", "1e-9"], ["--feed", "1e9"]])
+                                  ["--feed", "nan"], ["--feed", "1e-9"], ["--feed", "1e9"],
+                                  ["--seed", "-1"]])
 def test_bad_plan_options_exit_2_and_write_nothing(tmp_path, capsys, opts):
     V, F = sphere_cap(radius=30, n_rings=10)
     import trimesh
@@ -107,6 +109,18 @@ def test_bad_plan_options_exit_2_and_write_nothing(tmp_path, capsys, opts):
     assert rc == 2
     assert len(err) == 1 and err[0].startswith("ofdpath: error:")
     assert not out.exists()
+
+
+def test_a_negative_seed_is_a_usage_error_everywhere(tmp_path, capsys):
+    """numpy's generators take no negative seed: one line naming --seed, not a traceback."""
+    with pytest.raises(ConfigError, match="--seed"):
+        PlanConfig(seed=-1)
+    assert PlanConfig(seed=2**40).seed == 2**40
+    for argv in (["verify", str(tmp_path / "m.stl"), str(tmp_path / "p.nc"), "--seed", "-1"],
+                 ["detect-bench", "--samples", "1", "--size", "16", "--seed", "-1"]):
+        assert main(argv) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "--seed" in err[0], err
 
 
 @pytest.mark.parametrize("opts", [["--strategy", "bogus"], ["--tool-radius"], ["--angle", "x"]])

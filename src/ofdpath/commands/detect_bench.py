@@ -16,7 +16,7 @@ import time
 
 import numpy as np
 
-from ofdpath.config import WINDOW_FRAC, ZETA
+from ofdpath.config import WINDOW_FRAC, ZETA, check_seed
 from ofdpath.errors import ConfigError
 
 # ofdpath.field.moments is imported in the functions that use it, not with this module: cli
@@ -211,6 +211,7 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--samples must be at least 1, got {args.samples}")
     if args.size < 16:
         raise ConfigError(f"--size must be at least 16, got {args.size}")
+    check_seed(args.seed)
     for s in args.sigma:
         if not (math.isfinite(s) and s >= 0):
             raise ConfigError(f"--sigma must be non-negative, got {s}")

@@ -9,7 +9,7 @@ from pathlib import Path
 
 from ofdpath.cli import (add_machine_options, add_mesh_options, add_tool_options,
                          load_mesh_from_args, tool_config)
-from ofdpath.config import PlanConfig
+from ofdpath.config import PlanConfig, check_seed
 from ofdpath.errors import ConfigError, ProgramError
 from ofdpath.outputs import Outputs
 
@@ -49,6 +49,7 @@ def run(args: argparse.Namespace) -> int:
 
     if args.samples < 1:
         raise ConfigError(f"--samples: must be a positive integer, got {args.samples}")
+    check_seed(args.seed)
     tool = tool_config(args)
     machine = load_machine(args.machine)
     prog = Path(args.program)
