@@ -14,6 +14,9 @@ On dense, area-uniform samples of the design surface (SPEC §5):
 - **reachable**: a ball of radius r centred at ``p + (r + h) n`` meets no other part of the
   surface (closest-point distance to the mesh >= r, libigl AABB).
 - **counted**: farther than r from the mesh boundary.
+- **judged**: reachable and counted, the samples the scallop bar is measured on. A verdict
+  needs at least :data:`MIN_JUDGED_SAMPLES` of them and :data:`MIN_JUDGED_FRACTION` of the
+  samples drawn; with fewer (a sliver, a ball as wide as the part) the verification fails.
 
 Gouges are also measured on the ball centres directly: ``r - d`` with ``d`` the exact distance
 from a centre to the mesh. Rapids are checked with the ball and the shank; tilt-axis positions
