@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 from ofdpath.cli import (add_machine_options, add_mesh_options, add_tool_options,
                          load_mesh_from_args, tool_config)
-from ofdpath.config import PlanConfig
+from ofdpath.config import PlanConfig, check_seed
 from ofdpath.errors import ConfigError, ProgramError
 from ofdpath.outputs import Outputs
 
@@ -48,9 +49,13 @@ def run(args: argparse.Namespace) -> int:
 
     if args.samples < 1:
         raise ConfigError(f"--samples: must be a positive integer, got {args.samples}")
+    check_seed(args.seed)
     tool = tool_config(args)
     machine = load_machine(args.machine)
     prog = Path(args.program)
+    # A named pipe or a device would block the read (or never end): regular files only.
+    if prog.exists() and not prog.is_file():
+        raise ProgramError(f"{args.program}: not a regular file")
     try:
         text = prog.read_text()
     except FileNotFoundError:
@@ -71,6 +76,8 @@ def run(args: argparse.Namespace) -> int:
                         title=f"{prog.name} on {Path(args.mesh).name}")
     if args.json:
         print(json.dumps(js))
+        if res.evidence_problem is not None:
+            print(f"{args.program}: no verdict: {res.evidence_problem}", file=sys.stderr)
     else:
         print(format_summary(res, args))
     return 0
@@ -91,6 +98,8 @@ def format_summary(res, args: argparse.Namespace) -> str:
         f"  verdict: {'PASS' if res.passed else 'FAIL'} (scallop <= h on >= 99.5 % of the reachable "
         f"samples, no gouge deeper than 0.01 mm)",
     ]
+    if res.evidence_problem is not None:
+        lines.append(f"  no verdict: {res.evidence_problem}")
     if res.reachable_fraction < 0.995:
         lines.append(f"  note: {100 * (1 - res.reachable_fraction):.1f} % of the surface cannot be "
                      f"reached by a {res.radius_mm:g} mm ball from any direction (grooves, tight "
