@@ -17,9 +17,15 @@ Measured (LinuxCNC 2.9.0~pre1 uspace, K = 10; model wall time after compilation)
 the planner ranked by the model, --feed-mode mixed (G93 where the rotaries turn), G64 P0.005:
 
     program          eq2.9   accel   model    lcnc   ratio   wall
-    demo             239.6   239.8   241.1   241.7  0.9974   0.2 s
-    crown             69.7   107.3   235.6   237.2  0.9931   0.1 s
-    nefertiti        183.3   193.5   207.9   208.0  0.9995   0.3 s  (iso-scallop, indexed axes)
+    demo             239.6   239.8   241.1   241.1  1.0000   0.1 s
+    crown             71.7    77.4    76.0    76.0  1.0000   0.1 s  (iso-scallop, indexed)
+    nefertiti        180.0   188.9   203.5   202.2  1.0063   0.2 s  (iso-scallop, indexed)
+    crown iso-u      168.2   234.5   551.2   551.2  1.0000   0.3 s
+    crown iso-v      185.3   265.2   605.4   605.4  1.0000   1.1 s
+    crown iso-planar 140.2   182.9   406.7   406.7  1.0000   0.4 s
+    crown sfc        122.1   146.8   273.7   273.7  1.0000   0.4 s
+    crown offset     142.1   215.1   455.0   455.0  1.0000   0.7 s
+    crown auto-axis-normal 109.6 195.2 466.9 466.9  1.0000   0.5 s
 
 Before (G94 throughout, F the contact point's eq 2.8 feed, no G64 P, ranked by eq 2.9):
 
