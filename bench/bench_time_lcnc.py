@@ -26,6 +26,8 @@ the planner ranked by the model, --feed-mode mixed (G93 where the rotaries turn)
     crown sfc        122.1   146.8   273.7   273.7  1.0000   0.4 s
     crown offset     142.1   215.1   455.0   455.0  1.0000   0.7 s
     crown auto-axis-normal 109.6 195.2 466.9 466.9  1.0000   0.5 s
+    crown auto-axis-min-rotation 69.8 111.2 249.5 249.5 1.0000 0.2 s
+    crown auto-axis-fixed 37.3 39.0 37.1  37.1   0.9999   0.0 s  (misses the scallop bar)
 
 Before (G94 throughout, F the contact point's eq 2.8 feed, no G64 P, ranked by eq 2.9):
 
