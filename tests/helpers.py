@@ -52,6 +52,19 @@ def _find_data() -> Path:
 DATA = _find_data()
 
 
+def flat_strip(width: float = 2.0, length: float = 30.0):
+    """A flat strip ``length`` x ``width`` mm at z = 0 (61 x 5 vertices): V, F, normals up."""
+    xs = np.linspace(-length / 2, length / 2, 61)
+    ys = np.linspace(-width / 2, width / 2, 5)
+    X, Y = np.meshgrid(xs, ys)
+    V = np.column_stack([X.ravel(), Y.ravel(), np.zeros(X.size)])
+    n = len(xs)
+    F = np.array([f for j in range(len(ys) - 1) for i in range(n - 1)
+                  for f in ([j * n + i, j * n + i + 1, (j + 1) * n + i + 1],
+                            [j * n + i, (j + 1) * n + i + 1, (j + 1) * n + i])])
+    return V, F, np.tile([0.0, 0.0, 1.0], (len(V), 1))
+
+
 def shared_mesh(name: str) -> Path:
     """Path of the shared test mesh ``name`` (e.g. ``"19.stl"``); skips the test if absent."""
     path = DATA / name

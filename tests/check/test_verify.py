@@ -21,6 +21,8 @@ from ofdpath.surface.intake import from_arrays
 from ofdpath.surface.proximity import MeshDistance
 from ofdpath.surface.read import write_stl
 
+from helpers import flat_strip
+
 R = 2.0
 H = 0.1
 TOOL = ToolConfig(radius_mm=R, scallop_mm=H)
@@ -291,23 +293,10 @@ def test_boundary_band_is_excluded(flat, machine):
     assert np.all((d >= R) == (want >= R))
 
 
-def _strip(width: float = 2.0, length: float = 30.0):
-    """A flat strip ``length`` x ``width`` mm at z = 0, normals up."""
-    xs = np.linspace(-length / 2, length / 2, 61)
-    ys = np.linspace(-width / 2, width / 2, 5)
-    X, Y = np.meshgrid(xs, ys)
-    V = np.column_stack([X.ravel(), Y.ravel(), np.zeros(X.size)])
-    n = len(xs)
-    F = np.array([f for j in range(len(ys) - 1) for i in range(n - 1)
-                  for f in ([j * n + i, j * n + i + 1, (j + 1) * n + i + 1],
-                            [j * n + i, (j + 1) * n + i + 1, (j + 1) * n + i])])
-    return V, F, np.tile([0.0, 0.0, 1.0], (len(V), 1))
-
-
 def test_no_counted_sample_is_no_pass(machine):
     """A strip narrower than 2r has no sample r from its boundary: the fractions read 100 %
     on nothing, which must not pass."""
-    V, F, N = _strip(width=2.0)
+    V, F, N = flat_strip(width=2.0)
     J, rapid, _ = zigzag(1.0, half=15.0)
     res = verify_moves(V, F, N, J, rapid, tool=TOOL, machine=machine, samples=5000)
     assert res.counted_samples == 0 and res.judged_samples == 0
@@ -331,7 +320,7 @@ def test_too_few_judged_samples_is_no_pass(flat, machine):
     assert 0 < few.judged_samples < 200 and not few.passed
     assert few.evidence_problem is not None
     # A strip whose counted band is below 1 % of the samples drawn.
-    V, F, N = _strip(width=4.04)
+    V, F, N = flat_strip(width=4.04)
     J, rapid, _ = zigzag(1.0, half=15.0)
     res = verify_moves(V, F, N, J, rapid, tool=TOOL, machine=machine, samples=40000)
     assert 200 <= res.judged_samples < 400 and not res.passed

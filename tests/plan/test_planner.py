@@ -17,7 +17,7 @@ from ofdpath.plan.planner import plan
 from ofdpath.geom import sharp_corners
 from ofdpath.surface.builtin import demo_surface, sphere_cap
 
-from helpers import shared_mesh
+from helpers import flat_strip, shared_mesh
 
 RS274 = shutil.which("rs274")
 
@@ -245,13 +245,7 @@ def test_a_gouging_program_is_never_written(tmp_path, capsys, monkeypatch):
 def test_a_program_verified_on_no_sample_is_never_written(tmp_path, capsys):
     """A strip 2 mm wide has no point 2 mm (r) from its boundary: the simulation judges no
     sample, which is no proof; plan writes nothing and says why in one line (exit 2)."""
-    xs, ys = np.linspace(-15, 15, 61), np.linspace(-1, 1, 5)
-    X, Y = np.meshgrid(xs, ys)
-    V = np.column_stack([X.ravel(), Y.ravel(), np.zeros(X.size)])
-    n = len(xs)
-    F = np.array([f for j in range(len(ys) - 1) for i in range(n - 1)
-                  for f in ([j * n + i, j * n + i + 1, (j + 1) * n + i + 1],
-                            [j * n + i, (j + 1) * n + i + 1, (j + 1) * n + i])])
+    V, F, _ = flat_strip(width=2.0)
     import trimesh
 
     src = tmp_path / "strip.stl"
