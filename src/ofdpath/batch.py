@@ -7,6 +7,12 @@ do not oversubscribe the cores. A part that fails is one row of the result (stat
 ``bad-input`` or ``internal-error`` with a one-line message); it never stops the others and
 leaves no output directory of its own.
 
+With ``scheduler=`` (``ofdpath batch --scheduler``) the parts are planned on a Dask
+distributed cluster instead (``tcp://HOST:PORT``, or ``local:N`` for a ``LocalCluster`` of N
+single-threaded worker processes): the workers load and plan, the results come back and
+this process writes each part with the same ``write`` as it finishes. dask is an optional
+dependency (the ``cluster`` extra), imported only on that path.
+
 >>> names = part_names([Path("a/crown.stl"), Path("b/crown.stl"), Path("b/molar.off")])
 >>> names
 ['crown', 'crown-2', 'molar']
@@ -147,7 +153,9 @@ class PartTask:
     out_dir: str
     config: PlanConfig
     load_options: dict
-    write: WriteFn
+    write: WriteFn | None
+    #: Where a cluster worker reads the mesh (absolute), when not ``path`` itself.
+    load_path: str | None = None
 
 
 @dataclass
@@ -225,6 +233,35 @@ def _remove_leftovers(out_dir: Path, existed: bool) -> None:
             shutil.rmtree(tmp, ignore_errors=True)
 
 
+def _plan_one(task: PartTask):
+    """Load and plan one part (raises for a bad part)."""
+    src = task.load_path or task.path
+    mesh = load_mesh(src, **task.load_options)
+    if src != task.path:  # loaded through an absolute path: record the path as given
+        mesh = dataclasses.replace(mesh, path=task.path)
+    result = plan(mesh, task.config)
+    return dataclasses.replace(result, intake_options=_intake_record(task.load_options))
+
+
+def _new_row(task: PartTask) -> dict:
+    row: dict = dict.fromkeys(ROW_KEYS)
+    row.update(part=task.name, mesh=task.path, message="")
+    return row
+
+
+def _record_failure(row: dict, task: PartTask, exc: Exception) -> None:
+    """Put the one-line message of ``exc`` into ``row`` (bad input or internal error)."""
+    src = task.load_path or task.path
+    if isinstance(exc, OfdpathError):
+        msg = _one_line(exc).replace(src, task.path)
+        if Path(task.path).name not in msg:
+            msg = f"{task.path}: {msg}"
+        row.update(status=STATUS_BAD_INPUT, message=msg)
+    else:  # a bug: reported in the row, the batch goes on
+        msg = _one_line(exc).replace(src, task.path)
+        row.update(status=STATUS_INTERNAL, message=f"{task.path}: {type(exc).__name__}: {msg}")
+
+
 def plan_part(task: PartTask) -> dict:
     """Load, plan and write one part; never raises for a bad part (runs in a worker).
 
@@ -234,26 +271,55 @@ def plan_part(task: PartTask) -> dict:
         The batch row (keys :data:`ROW_KEYS`).
     """
     t0 = time.perf_counter()
-    row: dict = dict.fromkeys(ROW_KEYS)
-    row.update(part=task.name, mesh=task.path, message="")
+    row = _new_row(task)
     out_dir = Path(task.out_dir)
     existed = out_dir.exists()
     try:
-        mesh = load_mesh(task.path, **task.load_options)
-        result = plan(mesh, task.config)
-        result = dataclasses.replace(result, intake_options=_intake_record(task.load_options))
+        result = _plan_one(task)
         task.write(result, out_dir)
         row.update(summary_row(result.summary()), status=STATUS_OK)
-    except OfdpathError as exc:
-        msg = _one_line(exc)
-        if Path(task.path).name not in msg:
-            msg = f"{task.path}: {msg}"
-        row.update(status=STATUS_BAD_INPUT, message=msg)
-    except Exception as exc:  # a bug: reported in the row, the batch goes on
-        row.update(status=STATUS_INTERNAL, message=f"{task.path}: {type(exc).__name__}: {_one_line(exc)}")
+    except Exception as exc:
+        _record_failure(row, task, exc)
     if row["status"] != STATUS_OK:
         _remove_leftovers(out_dir, existed)
     row["wall_s"] = round(time.perf_counter() - t0, 3)
+    return row
+
+
+def compute_part(task: PartTask) -> tuple[dict, Any]:
+    """Load and plan one part without writing it (runs on a cluster worker).
+
+    Returns
+    -------
+    (row, result)
+        The row so far (status None, or the failure) and the plan result (None on failure);
+        :func:`write_part` finishes the row where the outputs are written.
+    """
+    t0 = time.perf_counter()
+    row = _new_row(task)
+    result = None
+    try:
+        result = _plan_one(task)
+    except Exception as exc:
+        _record_failure(row, task, exc)
+    row["wall_s"] = time.perf_counter() - t0
+    return row, result
+
+
+def write_part(task: PartTask, row: dict, result: Any) -> dict:
+    """Write a part planned by :func:`compute_part` (in this process) and finish its row."""
+    t0 = time.perf_counter()
+    out_dir = Path(task.out_dir)
+    existed = out_dir.exists()
+    if result is not None:
+        try:
+            task.write(result, out_dir)
+            row.update(summary_row(result.summary()), status=STATUS_OK)
+        except Exception as exc:
+            _record_failure(row, task, exc)
+    if row["status"] != STATUS_OK:
+        _remove_leftovers(out_dir, existed)
+    row["wall_s"] = round((row["wall_s"] or 0.0) + time.perf_counter() - t0, 3)
     return row
 
 
@@ -286,11 +352,127 @@ def worker_pool(jobs: int) -> Iterator[ProcessPoolExecutor]:
                 os.environ[k] = v
 
 
+#: Seconds to reach a ``--scheduler`` and for its first worker to join.
+CONNECT_TIMEOUT_S = 10.0
+
+#: Times the cluster runs a part again after an error that escapes it (a part's own failure
+#: is its row and is never retried; a worker that dies mid-part is rescheduled by the
+#: scheduler, up to ``distributed.scheduler.allowed-failures`` deaths, default 3).
+CLUSTER_RETRIES = 2
+
+_SCHEDULER_HELP = "give tcp://HOST:PORT (a running Dask scheduler) or local:N (N worker processes)"
+
+
+def parse_scheduler(scheduler: str) -> tuple[str, str | int]:
+    """``("tcp", "tcp://HOST:PORT")`` or ``("local", N)``; ConfigError for anything else."""
+    s = scheduler.strip()
+    if s.startswith("local:"):
+        n = s[len("local:"):]
+        if not n.isdigit() or int(n) < 1:
+            raise ConfigError(f"--scheduler {scheduler}: local:N needs a worker count N of at least 1")
+        return "local", int(n)
+    if s.startswith("tcp://"):
+        host, sep, port = s[len("tcp://"):].rpartition(":")
+        if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+            raise ConfigError(f"--scheduler {scheduler}: {_SCHEDULER_HELP}")
+        return "tcp", s
+    raise ConfigError(f"--scheduler {scheduler}: {_SCHEDULER_HELP}")
+
+
+@contextmanager
+def cluster_client(scheduler: str, timeout: float | None = None) -> Iterator[Any]:
+    """A ``dask.distributed.Client`` on ``scheduler`` (see :func:`parse_scheduler`).
+
+    ``local:N`` starts a ``LocalCluster`` of N single-threaded worker processes, each with
+    :data:`WORKER_THREAD_ENV` set to 1 before it starts (a restarted worker too) and closes it
+    at the end; ``tcp://`` connects to a running scheduler and waits for one worker.
+    dask is imported here only: ``ofdpath --help`` and the local pool never load it.
+
+    Raises
+    ------
+    ConfigError
+        A bad address, dask not installed, the scheduler not reached or no worker joining
+        within ``timeout`` s (default :data:`CONNECT_TIMEOUT_S`).
+    """
+    kind, target = parse_scheduler(scheduler)
+    timeout = CONNECT_TIMEOUT_S if timeout is None else timeout
+    try:
+        import logging
+
+        from dask.distributed import Client, LocalCluster
+    except ImportError:
+        raise ConfigError(f"--scheduler {scheduler}: needs dask.distributed, not installed "
+                          "(pip install 'ofdpath[cluster]')") from None
+    cluster = None
+    try:
+        if kind == "local":
+            env = {k: "1" for k in WORKER_THREAD_ENV}
+            try:
+                cluster = LocalCluster(n_workers=int(target), threads_per_worker=1, processes=True,
+                                       dashboard_address=None, env=env,
+                                       silence_logs=logging.ERROR)
+                client = Client(cluster, timeout=timeout)
+            except Exception as exc:
+                raise ConfigError(f"--scheduler {scheduler}: cannot start the local cluster "
+                                  f"({_one_line(exc)})") from None
+        else:
+            try:
+                client = Client(str(target), timeout=timeout)
+            except (OSError, TimeoutError) as exc:
+                raise ConfigError(f"--scheduler {scheduler}: cannot reach the scheduler "
+                                  f"within {timeout:g} s ({_one_line(exc)})") from None
+            try:
+                client.wait_for_workers(1, timeout=timeout)
+            except (OSError, TimeoutError):
+                client.close()
+                raise ConfigError(f"--scheduler {scheduler}: no worker joined within "
+                                  f"{timeout:g} s") from None
+            # Workers started by hand: pin what can still be pinned (``dask worker`` already
+            # sets the OpenMP / BLAS limits before it starts a worker process).
+            client.run(_init_worker)
+        try:
+            yield client
+        finally:
+            client.close()
+    finally:
+        if cluster is not None:
+            cluster.close()
+
+
+def _run_on_cluster(client: Any, tasks: list[PartTask], order: list[int], rows: list,
+                    on_done: DoneFn | None) -> None:
+    """Plan ``tasks`` on the cluster; write each part here as it comes back."""
+    import uuid
+
+    from dask.distributed import as_completed as dask_as_completed
+
+    tag = uuid.uuid4().hex[:8]
+    futures = {}
+    for rank, i in enumerate(order):
+        # The worker plans, this process writes (``write`` stays here): no shared out dir.
+        remote = dataclasses.replace(tasks[i], write=None,
+                                     load_path=os.path.abspath(tasks[i].path))
+        fut = client.submit(compute_part, remote, key=f"ofdpath-part-{i}-{tag}", pure=False,
+                            retries=CLUSTER_RETRIES, priority=len(order) - rank)
+        futures[fut] = i
+    for done, fut in enumerate(dask_as_completed(futures), start=1):
+        i = futures.pop(fut)
+        try:
+            row, result = fut.result()
+        except Exception as exc:  # KilledWorker (it died too often), a result that does not unpickle
+            rows[i] = _failed_row(tasks[i], f"{type(exc).__name__}: {_one_line(exc)}")
+        else:
+            rows[i] = write_part(tasks[i], row, result)
+        fut.release()
+        if on_done is not None:
+            on_done(rows[i], done, len(tasks))
+
+
 def run_batch(paths: Sequence[str | os.PathLike], out_dir: str | os.PathLike,
               config: PlanConfig = PlanConfig(), *, write: WriteFn,
               load_options: Mapping[str, Any] | None = None, jobs: int | None = None,
-              on_done: DoneFn | None = None) -> BatchResult:
-    """Plan every mesh of ``paths`` with ``config`` in ``jobs`` worker processes.
+              on_done: DoneFn | None = None, scheduler: str | None = None) -> BatchResult:
+    """Plan every mesh of ``paths`` with ``config`` in ``jobs`` worker processes or on a cluster.
 
     Parameters
     ----------
@@ -303,6 +485,11 @@ def run_batch(paths: Sequence[str | os.PathLike], out_dir: str | os.PathLike,
     load_options : keywords of :func:`ofdpath.surface.intake.load_mesh` (units, scale, fit_mm, ...)
     jobs : worker processes (default :func:`default_jobs`), never more than there are parts
     on_done : ``on_done(row, n_done, n_total)`` in this process as each part finishes
+    scheduler : None (the local pool), ``tcp://HOST:PORT`` or ``local:N``: plan the parts on a
+        Dask cluster (:func:`cluster_client`). The workers load and plan (they read the meshes
+        by absolute path, so a remote worker needs the same file system); the results come
+        back here and this process writes each part with ``write`` as it finishes, so the
+        part directories are the local pool's, byte for byte. ``jobs`` must then be None
 
     Returns
     -------
@@ -312,12 +499,17 @@ def run_batch(paths: Sequence[str | os.PathLike], out_dir: str | os.PathLike,
     Raises
     ------
     ConfigError
-        ``jobs`` < 1, or ``out_dir`` is a file.
+        ``jobs`` < 1, or ``out_dir`` is a file, or ``jobs`` with ``scheduler``, or a scheduler
+        that cannot be used (see :func:`cluster_client`).
     MachineError
         ``config.machine`` cannot be loaded (checked once, before any part starts).
     """
     if jobs is not None and jobs < 1:
         raise ConfigError(f"--jobs {jobs}: must be at least 1")
+    if scheduler is not None and jobs is not None:
+        raise ConfigError(f"--jobs {jobs}: not with --scheduler (the cluster's workers do the work)")
+    if scheduler is not None:
+        parse_scheduler(scheduler)  # a bad address fails before anything is written
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise ConfigError(f"--out {out}: exists and is not a directory")
@@ -342,6 +534,12 @@ def run_batch(paths: Sequence[str | os.PathLike], out_dir: str | os.PathLike,
 
         # Largest files first: the long parts start early and the pool drains evenly.
         order = sorted(range(len(tasks)), key=lambda i: -size(i))
+        if scheduler is not None:
+            with cluster_client(scheduler) as client:
+                n_jobs = sum(client.nthreads().values())
+                _run_on_cluster(client, tasks, order, rows, on_done)
+            return BatchResult(rows=[r for r in rows if r is not None],
+                               wall_s=time.perf_counter() - t0, jobs=n_jobs, params=params)
         with worker_pool(n_jobs) as pool:
             futures = {pool.submit(plan_part, tasks[i]): i for i in order}
             for done, fut in enumerate(as_completed(futures), start=1):

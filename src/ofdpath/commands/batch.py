@@ -90,6 +90,13 @@ def run(args: argparse.Namespace) -> int:
                           "use `ofdpath plan --save-field` on the part")
     if args.jobs is not None and args.jobs < 1:
         raise ConfigError(f"--jobs {args.jobs}: must be at least 1")
+    if args.scheduler is not None:
+        from ofdpath.batch import parse_scheduler
+
+        parse_scheduler(args.scheduler)   # a bad address is a usage error before any work
+        if args.jobs is not None:
+            raise ConfigError(f"--jobs {args.jobs}: not with --scheduler "
+                              "(the cluster's workers do the work)")
     config = config_from_args(args)
     paths = expand_inputs(args.meshes)
     quiet = args.quiet or args.json
@@ -99,7 +106,7 @@ def run(args: argparse.Namespace) -> int:
 
     result = run_batch(paths, args.out, config, write=write_plan_outputs,
                        load_options=intake_kwargs(args), jobs=args.jobs,
-                       on_done=None if quiet else on_done)
+                       on_done=None if quiet else on_done, scheduler=args.scheduler)
     write_batch_files(result, args.out)
     if args.json:
         print(json.dumps(result.to_json(), indent=2, default=str))
@@ -124,4 +131,9 @@ def register(sub) -> None:
     g = p.add_argument_group("batch")
     g.add_argument("--jobs", type=int, default=None, metavar="N",
                    help="worker processes, one BLAS/numba thread each (default: number of cores)")
+    g.add_argument("--scheduler", default=None, metavar="ADDR",
+                   help="plan the parts on a Dask cluster instead: tcp://HOST:PORT of a running "
+                        "scheduler (workers must see the mesh files), or local:N to start N "
+                        "single-threaded worker processes here; this process writes every part "
+                        "(needs the 'cluster' extra: pip install 'ofdpath[cluster]')")
     p.set_defaults(func=run)

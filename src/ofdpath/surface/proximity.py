@@ -89,6 +89,11 @@ class MeshDistance:
         self.F = np.ascontiguousarray(F, dtype=np.int64)
         self.tree = mesh_cached("aabb", self.V, self.F, self._build)
 
+    def __reduce__(self):
+        # libigl's AABB does not pickle: send the arrays and build the tree again on arrival
+        # (a batch part planned on a cluster worker comes back to be written).
+        return (MeshDistance, (self.V, self.F))
+
     def _build(self):
         tree = igl.AABB()
         # libigl's AABB must be built on 3-D vertices (2-D input aborts the process).
