@@ -409,7 +409,7 @@ def cluster_client(scheduler: str, timeout: float | None = None) -> Iterator[Any
             env = {k: "1" for k in WORKER_THREAD_ENV}
             try:
                 cluster = LocalCluster(n_workers=int(target), threads_per_worker=1, processes=True,
-                                       dashboard_address=None, env=env,
+                                       dashboard_address=":0", env=env,
                                        silence_logs=logging.ERROR)
                 client = Client(cluster, timeout=timeout)
             except Exception as exc:
@@ -524,8 +524,6 @@ def run_batch(paths: Sequence[str | os.PathLike], out_dir: str | os.PathLike,
     rows: list[dict | None] = [None] * len(tasks)
     t0 = time.perf_counter()
     if tasks:
-        out.mkdir(parents=True, exist_ok=True)
-
         def size(i: int) -> int:
             try:
                 return paths[i].stat().st_size
@@ -535,11 +533,13 @@ def run_batch(paths: Sequence[str | os.PathLike], out_dir: str | os.PathLike,
         # Largest files first: the long parts start early and the pool drains evenly.
         order = sorted(range(len(tasks)), key=lambda i: -size(i))
         if scheduler is not None:
-            with cluster_client(scheduler) as client:
+            with cluster_client(scheduler) as client:   # unreachable: nothing written yet
+                out.mkdir(parents=True, exist_ok=True)
                 n_jobs = sum(client.nthreads().values())
                 _run_on_cluster(client, tasks, order, rows, on_done)
             return BatchResult(rows=[r for r in rows if r is not None],
                                wall_s=time.perf_counter() - t0, jobs=n_jobs, params=params)
+        out.mkdir(parents=True, exist_ok=True)
         with worker_pool(n_jobs) as pool:
             futures = {pool.submit(plan_part, tasks[i]): i for i in order}
             for done, fut in enumerate(as_completed(futures), start=1):
