@@ -199,3 +199,14 @@ def test_help_does_not_import_dask():
             "print('dask' in sys.modules or 'distributed' in sys.modules, file=sys.stderr)")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert r.stderr.strip().splitlines()[-1] == "False"
+
+
+def test_mesh_distance_pickles():
+    # A plan result travels back from a worker: its closest-point structure must pickle.
+    import pickle
+
+    from ofdpath.surface.proximity import MeshDistance
+
+    V, F = surfaces.plane(10.0, 5)
+    d = pickle.loads(pickle.dumps(MeshDistance(V, F)))
+    assert float(d.distance(np.array([[0.0, 0.0, 2.0]]))[0]) == 2.0
