@@ -270,20 +270,8 @@ def plan_part(task: PartTask) -> dict:
     dict
         The batch row (keys :data:`ROW_KEYS`).
     """
-    t0 = time.perf_counter()
-    row = _new_row(task)
-    out_dir = Path(task.out_dir)
-    existed = out_dir.exists()
-    try:
-        result = _plan_one(task)
-        task.write(result, out_dir)
-        row.update(summary_row(result.summary()), status=STATUS_OK)
-    except Exception as exc:
-        _record_failure(row, task, exc)
-    if row["status"] != STATUS_OK:
-        _remove_leftovers(out_dir, existed)
-    row["wall_s"] = round(time.perf_counter() - t0, 3)
-    return row
+    row, result = compute_part(task)
+    return write_part(task, row, result)
 
 
 def compute_part(task: PartTask) -> tuple[dict, Any]:
