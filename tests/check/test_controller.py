@@ -150,3 +150,30 @@ def test_a_program_the_controller_rejects_is_a_controller_error():
     with pytest.raises(ControllerError, match="tool 99 not found"):   # by LinuxCNC's task
         controller_time(program("G1 X10 F600", "T99 M6", "G1 X20"), MACHINE)
     assert no_controller_left()
+
+
+@needs_linuxcnc
+def test_processes_a_killed_measurement_left_are_stopped_by_the_next(tmp_path):
+    """A measurement whose owner is killed (SIGKILL: nothing of it runs any more) leaves the
+    controller's daemons holding LinuxCNC's shared memory; the next measurement stops them
+    and runs."""
+    import subprocess
+    import sys
+    import time
+
+    code = ("import sys; from ofdpath.check.controller import controller_time; "
+            "controller_time(sys.argv[1])")
+    long = program("G1 X2000 F600")   # 200 s: killed long before its end
+    p = subprocess.Popen([sys.executable, "-c", code, long])
+    try:
+        deadline = time.monotonic() + 60
+        while not controller.linuxcnc_in_use() and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert controller.linuxcnc_in_use(), "the first measurement did not start"
+        time.sleep(1.0)
+    finally:
+        p.kill()
+        p.wait()
+    r = controller_time(program("G1 X100 F600"), MACHINE)
+    assert abs(r.time_s - 10.002) <= 8 * CYCLE
+    assert no_controller_left() and not controller.linuxcnc_in_use()

@@ -61,7 +61,7 @@ from ofdpath.errors import ControllerError, ProgramError
 from ofdpath.machine.gcode import read_program
 from ofdpath.machine.machines import Machine, load_machine
 
-__all__ = ["controller_time", "ControllerTime", "linuxcnc_missing", "linuxcnc_lock",
+__all__ = ["controller_time", "ControllerTime", "linuxcnc_missing", "linuxcnc_lock", "linuxcnc_in_use",
            "scale_feeds", "program_start", "SPEEDUP", "SERVO_PERIOD_S"]
 
 BIN = Path("/usr/bin")
@@ -535,7 +535,44 @@ def _remove_stale_memory() -> None:
             subprocess.run(["ipcrm", "-M", hex(key)], capture_output=True, timeout=10)
 
 
-def _in_use() -> bool:
+def _reap_orphans() -> None:
+    """Stop the processes of earlier measurements that outlived them (their owner was killed
+    before it could stop them) and remove their directories.
+
+    Called with the lock held: the lock's holder is the only measurement running on this
+    machine, so every live process that carries a run's marker belongs to a dead run.
+    """
+    tag = (MARKER + "=").encode()
+    me = os.getpid()
+    found: dict[int, str] = {}
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit() or int(entry.name) == me:
+            continue
+        try:
+            env = (entry / "environ").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        for var in env:
+            if var.startswith(tag):
+                found[int(entry.name)] = var[len(tag):].decode(errors="replace")
+    if not found:
+        return
+    for pid in found:
+        _signal(pid, signal.SIGTERM)
+    deadline = time.monotonic() + 5.0
+    while any(_alive(pid) for pid in found) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    for pid in found:
+        if _alive(pid):
+            _signal(pid, signal.SIGKILL)
+    for d in set(found.values()):
+        if Path(d).name.startswith("ofdpath-lcnc-"):
+            shutil.rmtree(d, ignore_errors=True)
+    time.sleep(0.2)
+    _remove_stale_memory()
+
+
+def linuxcnc_in_use() -> bool:
     keys = _linuxcnc_keys()
     return any(key in keys and attached > 0 for key, attached in _shm_segments())
 
@@ -666,7 +703,8 @@ def controller_time(program: str, machine: Machine | str = "haas-vf2tr", *,
     move_lines = np.sort(moves.line)
     wall0 = time.monotonic()
     with _Lock(lock_timeout_s), _TermAsError():
-        if _in_use():
+        _reap_orphans()
+        if linuxcnc_in_use():
             raise ControllerError("LinuxCNC is already running on this machine (its shared "
                                   "memory is attached); stop it first")
         for attempt in range(2):
