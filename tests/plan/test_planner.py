@@ -67,6 +67,15 @@ def test_demo_surface_detects_shear_and_plans_a_valid_program(tmp_path):
     assert s["toolpath"]["time_s"] == round(predict_time(res.program.gcode).time_s, 3)
     assert s["toolpath"]["time_eq29_s"] == round(res.program.timing.time_s, 3)
     assert 1.0 <= s["toolpath"]["time_s"] / s["toolpath"]["time_eq29_s"] < 1.05
+    # Where the controller's time goes adds up to it, and so does eq 2.9's.
+    lost = s["toolpath"]["controller"]["time_lost_s"]
+    feed, links = lost["feed_moves"], lost["links"]
+    assert feed["controller_s"] + links["controller_s"] == pytest.approx(
+        s["toolpath"]["time_s"], abs=2e-3)
+    assert feed["eq29_s"] + links["eq29_s"] == pytest.approx(s["toolpath"]["time_eq29_s"],
+                                                              abs=2e-3)
+    assert lost["rotary_moves"]["controller_s"] == 0.0   # the demo's axis stands vertical
+    assert 0 < links["controller_s"] < 0.05 * s["toolpath"]["time_s"]
 
 
 @pytest.mark.slow

@@ -132,22 +132,42 @@ class Program:
         return float(self.controller.time_s)
 
     def time_causes(self) -> dict:
-        """Where the controller's time goes, against eq 2.9 (s): the fed moves that turn the
-        rotaries (which LinuxCNC 2.9 blends parabolically, each planned to stop), the rest
-        (X Y Z moves with their tangent and arc blends, plunges, retracts and rapids), and the
-        time eq 2.8's axis speed caps already take from the programmed feed."""
+        """Where the controller's time goes, against eq 2.9 (s).
+
+        ``feed_moves``: the cutting and fed-link moves, split into those that turn the rotaries
+        (LinuxCNC 2.9 blends them parabolically, each planned to stop, with half the
+        acceleration) and those in X Y Z only (accelerations, tangent and arc blends within
+        ``G64 P``); ``links``: retracts, rapids and plunges; ``axis_capped_s``: what eq 2.8's
+        axis speed caps already take from the programmed feed (inside eq 2.9's figure). The
+        controller's time per program line (the model's) gives the split.
+        """
         t, c = self.timing, self.controller
         fed = self.link[1:] != 2
         turns = fed & (np.abs(np.diff(self.joints[:, 3:], axis=0)) > 1e-9).any(axis=1)
         eq_rot = float(t.segment_time_s[turns].sum())
-        eq_rest = float(t.time_s) - eq_rot
-        ctrl_rest = c.xyz_s + c.rapid_s
+        eq_fed = float(t.cut_time_s + t.link_time_s)
+        eq_links = float(t.rapid_time_s)
+        lines = self.gcode.split("\n")
+        rapid = np.array([ln.startswith("G0") for ln in lines] + [False])
+        # A plunge is the G1 line right after the rapid that ends over its point.
+        plunge = np.concatenate([[False], rapid[:-1]]) & ~rapid
+        link_line = rapid | plunge
+        ln = np.fromiter(c.line_time_s.keys(), dtype=np.int64, count=len(c.line_time_s))
+        sec = np.fromiter(c.line_time_s.values(), dtype=np.float64, count=len(c.line_time_s))
+        ok = (ln >= 1) & (ln <= len(lines))
+        ctrl_links = float(sec[ok][link_line[ln[ok] - 1]].sum())
+        ctrl_fed = c.time_s - ctrl_links
+        ctrl_xyz = ctrl_fed - c.rotary_s
+
+        def part(ctrl: float, eq: float) -> dict:
+            return {"controller_s": rounded(ctrl, 3), "eq29_s": rounded(eq, 3),
+                    "lost_s": rounded(ctrl - eq, 3)}
+
         return {
-            "rotary_moves": {"controller_s": rounded(c.rotary_s, 3), "eq29_s": rounded(eq_rot, 3),
-                             "lost_s": rounded(c.rotary_s - eq_rot, 3)},
-            "xyz_moves_and_links": {"controller_s": rounded(ctrl_rest, 3),
-                                    "eq29_s": rounded(eq_rest, 3),
-                                    "lost_s": rounded(ctrl_rest - eq_rest, 3)},
+            "feed_moves": part(ctrl_fed, eq_fed),
+            "rotary_moves": part(c.rotary_s, eq_rot),
+            "xyz_moves": part(ctrl_xyz, eq_fed - eq_rot),
+            "links": part(ctrl_links, eq_links),
             "axis_capped_s": rounded(float(t.capped_s.sum()), 3),
         }
 
