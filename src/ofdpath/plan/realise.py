@@ -18,16 +18,32 @@ from ofdpath.machine.controller_model import predict_time
 from ofdpath.machine.gcode import retract_heights, write_program
 from ofdpath.machine.ik import ik, tool_axis, top_z
 from ofdpath.machine.refine import refine_path
-from ofdpath.machine.timing import machining_time
+from ofdpath.machine.timing import Timing, machining_time
 from ofdpath.paths.toolpath import Toolpath
 from ofdpath.plan.products import Analysis, Program
 from ofdpath.plan.stages import StageTimer
 
-__all__ = ["realise", "RETRACT_CLEARANCE_MM"]
+__all__ = ["realise", "program_feeds", "RETRACT_CLEARANCE_MM"]
 
 #: Where the table stands still over a retract, the tool tip clears the part's top in its pose
 #: by this much plus the ball's radius (mm).
 RETRACT_CLEARANCE_MM = 2.0
+
+
+def program_feeds(timing: Timing, f0_mm_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """The feed and the planned duration of the move into every point, (N,) each, for
+    :func:`ofdpath.machine.gcode.write_program`.
+
+    Every fed move's F word is written from its planned (eq 2.8) duration, so that the
+    controller's rate gives that time. The feed serves only where a duration cannot: a move
+    with no travel at all and a turn in place (no contact travel, so eq 2.8's feed is 0) keep
+    F0, never a zero feed.
+    """
+    still = timing.segment_time_s <= 0
+    turn = ~(timing.feed_mm_s > 0)
+    feed_in = np.concatenate([[f0_mm_s], np.where(still | turn, f0_mm_s, timing.feed_mm_s)])
+    duration = np.concatenate([[1.0], np.where(still, 1.0, timing.segment_time_s)])
+    return feed_in, duration
 
 
 def realise(analysis: Analysis, toolpath: Toolpath, strategy: str, alpha_deg: float | None,
@@ -187,13 +203,7 @@ def _realise(analysis: Analysis, toolpath: Toolpath, strategy: str, alpha_deg: f
                     f"strategy {strategy}" + (f" at {alpha_deg:.2f} deg" if alpha_deg is not None else ""),
                     f"ball r {r:g} mm, scallop {config.tool.scallop_mm:g} mm, "
                     f"F0 {config.tool.feed_mm_s:g} mm/s, machine {machine.name}"]
-        # Every fed move's F word is written from its planned (eq 2.8) duration, so that the
-        # controller's rate gives that time: G93 where the rotaries turn, G94 elsewhere. A move
-        # with no travel at all keeps F0.
-        still = timing.segment_time_s <= 0
-        feed_in = np.concatenate([[config.tool.feed_mm_s],
-                                  np.where(still, config.tool.feed_mm_s, timing.feed_mm_s)])
-        duration = np.concatenate([[1.0], np.where(still, 1.0, timing.segment_time_s)])
+        feed_in, duration = program_feeds(timing, config.tool.feed_mm_s)
         text = write_program(joints, feed_in, link, machine=machine, safe_z_mm=safe_z,
                              feed_mode=config.feed_mode, duration_s=duration,
                              blend_tol_mm=config.kin_tol_mm, clear_z_mm=clear_z,
