@@ -13,6 +13,8 @@ which, when it is absent.
 
 from __future__ import annotations
 
+import contextlib
+import io
 import os
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -20,6 +22,10 @@ from typing import TYPE_CHECKING
 import numpy as np
 import pytest
 from scipy.spatial import cKDTree
+
+from ofdpath import cli
+from ofdpath.surface.intake import from_arrays
+from ofdpath.surface.read import write_stl
 
 if TYPE_CHECKING:
     from ofdpath.paths.toolpath import Toolpath
@@ -50,6 +56,20 @@ def _find_data() -> Path:
 
 
 DATA = _find_data()
+
+
+def run_cli(argv: list[str]) -> tuple[int, str, str]:
+    """Run the CLI in this process; (exit code, stdout, stderr)."""
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        rc = cli.main(argv)
+    return rc, out.getvalue(), err.getvalue()
+
+
+def write_mesh(path: Path, V, F) -> Path:
+    """``V, F`` written to ``path`` as a binary STL (named after the file); the path."""
+    write_stl(from_arrays(V, F, name=path.name), path)
+    return path
 
 
 def flat_strip(width: float = 2.0, length: float = 30.0):

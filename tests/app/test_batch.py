@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import contextlib
 import csv
-import io
 import json
 import os
 from pathlib import Path
@@ -12,49 +10,35 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import ofdpath.cli as cli
 from ofdpath.surface import builtin as surfaces
 from ofdpath.batch import (STATUS_BAD_INPUT, STATUS_INTERNAL, STATUS_OK, WORKER_THREAD_ENV,
                            expand_inputs, part_names, run_batch, worker_pool)
 from ofdpath.commands.plan import write_plan_outputs
 from ofdpath.config import PlanConfig
 from ofdpath.errors import ConfigError
-from ofdpath.surface.intake import from_arrays
-from ofdpath.surface.read import write_stl
+
+from helpers import run_cli, write_mesh
 
 FAST = ["--verify-samples", "5000", "--quiet"]
-
-
-def _main(argv: list[str]) -> tuple[int, str, str]:
-    """Run the CLI in this process; (exit code, stdout, stderr)."""
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        rc = cli.main(argv)
-    return rc, out.getvalue(), err.getvalue()
-
-
-def _write(path: Path, V, F) -> Path:
-    write_stl(from_arrays(V, F, name=path.name), path)
-    return path
 
 
 @pytest.fixture(scope="module")
 def parts(tmp_path_factory) -> dict[str, Path]:
     d = tmp_path_factory.mktemp("parts")
     V, F = surfaces.sphere_cap(30.0, 35.0, 10)
-    cap = _write(d / "cap.stl", V, F)
+    cap = write_mesh(d / "cap.stl", V, F)
     V, F = surfaces.cylinder_patch(15.0, 30.0, 50.0, n_around=21, n_along=21)
-    cyl = _write(d / "cyl.stl", V, F)
+    cyl = write_mesh(d / "cyl.stl", V, F)
     V, F = surfaces.height_field(lambda x, y: 3 * np.sin(x / 8) * np.cos(y / 10),
                                  (-20, 20), (-15, 15), 21, 17)
-    wave = _write(d / "wave.stl", V, F)
+    wave = write_mesh(d / "wave.stl", V, F)
     return {"cap": cap, "cyl": cyl, "wave": wave}
 
 
 @pytest.fixture(scope="module")
 def batch3(parts, tmp_path_factory):
     out = tmp_path_factory.mktemp("batch") / "run"
-    rc, stdout, stderr = _main(["batch", *map(str, parts.values()), "--out", str(out),
+    rc, stdout, stderr = run_cli(["batch", *map(str, parts.values()), "--out", str(out),
                                 "--jobs", "2", "--verify-samples", "5000"])
     return rc, stdout, stderr, out
 
@@ -93,7 +77,7 @@ def test_batch_writes_every_part_like_plan(batch3, parts):
 @pytest.mark.slow
 def test_batch_part_equals_plan(batch3, parts, tmp_path):
     _, _, _, out = batch3
-    rc, _, err = _main(["plan", str(parts["cyl"]), "--out", str(tmp_path / "plan"), *FAST])
+    rc, _, err = run_cli(["plan", str(parts["cyl"]), "--out", str(tmp_path / "plan"), *FAST])
     assert rc == 0, err
     single = json.loads((tmp_path / "plan" / "plan.json").read_text())
     inbatch = json.loads((out / "cyl" / "plan.json").read_text())
@@ -117,7 +101,7 @@ def test_bad_part_does_not_stop_the_batch(parts, tmp_path):
                      + "endloop\nendfacet\n" for f in F)
     closed.write_text(f"solid closed\n{facets}endsolid closed\n")
     out = tmp_path / "run"
-    rc, stdout, stderr = _main(["batch", str(closed), str(parts["cap"]), "--out", str(out),
+    rc, stdout, stderr = run_cli(["batch", str(closed), str(parts["cap"]), "--out", str(out),
                                 "--jobs", "2", *FAST])
     assert rc == 2
     assert stderr == ""                                       # --quiet: no progress lines
@@ -177,6 +161,6 @@ def test_expand_inputs(tmp_path):
 
 
 def test_bad_jobs_is_bad_input(parts, tmp_path):
-    rc, _, err = _main(["batch", str(parts["cap"]), "--out", str(tmp_path / "o"), "--jobs", "0"])
+    rc, _, err = run_cli(["batch", str(parts["cap"]), "--out", str(tmp_path / "o"), "--jobs", "0"])
     assert rc == 2 and "--jobs" in err
     assert not (tmp_path / "o").exists()

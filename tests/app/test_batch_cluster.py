@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import contextlib
-import io
 import json
 import os
 import socket
@@ -14,36 +12,23 @@ import numpy as np
 import pytest
 
 import ofdpath.batch as batch
-import ofdpath.cli as cli
 from ofdpath.batch import STATUS_OK, WORKER_THREAD_ENV, run_batch
 from ofdpath.config import PlanConfig
 from ofdpath.surface import builtin as surfaces
-from ofdpath.surface.intake import from_arrays
-from ofdpath.surface.read import write_stl
+
+from helpers import run_cli, write_mesh
 
 distributed = pytest.importorskip("distributed")
-
-
-def _main(argv: list[str]) -> tuple[int, str, str]:
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        rc = cli.main(argv)
-    return rc, out.getvalue(), err.getvalue()
-
-
-def _write(path: Path, V, F) -> Path:
-    write_stl(from_arrays(V, F, name=path.name), path)
-    return path
 
 
 @pytest.fixture(scope="module")
 def parts(tmp_path_factory) -> list[Path]:
     d = tmp_path_factory.mktemp("parts")
     V, F = surfaces.sphere_cap(30.0, 35.0, 8)
-    cap = _write(d / "cap.stl", V, F)
+    cap = write_mesh(d / "cap.stl", V, F)
     V, F = surfaces.height_field(lambda x, y: 2 * np.sin(x / 8) * np.cos(y / 10),
                                  (-12, 12), (-10, 10), 11, 9)
-    wave = _write(d / "wave.stl", V, F)
+    wave = write_mesh(d / "wave.stl", V, F)
     return [cap, wave]
 
 
@@ -75,9 +60,9 @@ def test_cluster_batch_equals_local_pool(parts, tmp_path, monkeypatch):
     monkeypatch.chdir(parts[0].parent)            # relative mesh paths, as typed by hand
     names = [p.name for p in parts]
     common = ["batch", *names, "--no-verify", "--quiet"]
-    rc, _, err = _main([*common, "--out", str(tmp_path / "pool"), "--jobs", "2"])
+    rc, _, err = run_cli([*common, "--out", str(tmp_path / "pool"), "--jobs", "2"])
     assert rc == 0, err
-    rc, stdout, err = _main([*common, "--out", str(tmp_path / "dask"), "--scheduler", "local:2"])
+    rc, stdout, err = run_cli([*common, "--out", str(tmp_path / "dask"), "--scheduler", "local:2"])
     assert rc == 0, err
     assert "with 2 jobs" in stdout
     pool, dask_rows = _rows(tmp_path / "pool"), _rows(tmp_path / "dask")
@@ -162,14 +147,14 @@ def _free_port() -> int:
 @pytest.mark.parametrize("value", ["local:0", "local:x", "localhost:8786", "tcp://:8786",
                                    "tcp://host", "tcp://host:99999", "8786"])
 def test_bad_scheduler_is_a_usage_error(parts, tmp_path, value):
-    rc, out, err = _main(["batch", str(parts[0]), "--out", str(tmp_path / "o"), "--scheduler", value])
+    rc, out, err = run_cli(["batch", str(parts[0]), "--out", str(tmp_path / "o"), "--scheduler", value])
     assert rc == 2 and out == ""
     assert err.count("\n") == 1 and "--scheduler" in err, err
     assert not (tmp_path / "o").exists()
 
 
 def test_scheduler_with_jobs_is_a_usage_error(parts, tmp_path):
-    rc, _, err = _main(["batch", str(parts[0]), "--out", str(tmp_path / "o"),
+    rc, _, err = run_cli(["batch", str(parts[0]), "--out", str(tmp_path / "o"),
                         "--scheduler", "local:2", "--jobs", "2"])
     assert rc == 2 and err.count("\n") == 1 and "--scheduler" in err
 
@@ -177,7 +162,7 @@ def test_scheduler_with_jobs_is_a_usage_error(parts, tmp_path):
 def test_unreachable_scheduler_is_one_line(parts, tmp_path, monkeypatch):
     monkeypatch.setattr(batch, "CONNECT_TIMEOUT_S", 1.0)
     addr = f"tcp://127.0.0.1:{_free_port()}"
-    rc, _, err = _main(["batch", str(parts[0]), "--out", str(tmp_path / "o"), "--scheduler", addr])
+    rc, _, err = run_cli(["batch", str(parts[0]), "--out", str(tmp_path / "o"), "--scheduler", addr])
     assert rc == 2, err
     assert err.count("\n") == 1 and f"--scheduler {addr}: cannot reach" in err, err
     assert not (tmp_path / "o").exists()
@@ -185,7 +170,7 @@ def test_unreachable_scheduler_is_one_line(parts, tmp_path, monkeypatch):
 
 def test_missing_dask_is_one_line(parts, tmp_path, monkeypatch):
     monkeypatch.setitem(sys.modules, "dask.distributed", None)     # import fails
-    rc, _, err = _main(["batch", str(parts[0]), "--out", str(tmp_path / "o"),
+    rc, _, err = run_cli(["batch", str(parts[0]), "--out", str(tmp_path / "o"),
                         "--scheduler", "local:1"])
     assert rc == 2 and err.count("\n") == 1
     assert "--scheduler local:1: needs dask.distributed" in err, err

@@ -17,7 +17,7 @@ from ofdpath.plan.planner import plan
 from ofdpath.geom import sharp_corners
 from ofdpath.surface.builtin import demo_surface, sphere_cap
 
-from helpers import flat_strip, shared_mesh
+from helpers import flat_strip, run_cli, shared_mesh, write_mesh
 
 RS274 = shutil.which("rs274")
 
@@ -220,12 +220,10 @@ def test_no_widening_without_clear_slack():
 
 
 @pytest.mark.slow
-def test_a_gouging_program_is_never_written(tmp_path, capsys, monkeypatch):
+def test_a_gouging_program_is_never_written(tmp_path, monkeypatch):
     """If the simulation finds the final program cutting into the part, plan writes nothing
     and says so in one line (exit 2)."""
     import dataclasses
-
-    import trimesh
 
     import ofdpath.check.verify as verify
     from ofdpath.plan import planner, realise
@@ -240,30 +238,29 @@ def test_a_gouging_program_is_never_written(tmp_path, capsys, monkeypatch):
     monkeypatch.setattr(planner, "verify_program", gouging)
     monkeypatch.setattr(realise, "verify_program", gouging)
     V, F = sphere_cap(radius=30, n_rings=10)
-    src = tmp_path / "cap.stl"
-    trimesh.Trimesh(V, F, process=False).export(src)
-    out = tmp_path / "out"
-    rc = main(["plan", str(src), "--out", str(out), "--verify-samples", "5000", "--quiet"])
-    err = capsys.readouterr().err.strip().splitlines()
-    assert rc == 2 and not out.exists()
-    assert len(err) == 1
+    err = _plan_refused(tmp_path, "cap.stl", V, F)
     assert "cap.stl" in err[0] and "gouges 0.500 mm" in err[0] and "3 rapid moves" in err[0]
     assert "nothing written" in err[0]
 
 
-def test_a_program_verified_on_no_sample_is_never_written(tmp_path, capsys):
+def _plan_refused(tmp_path, name: str, V, F) -> list[str]:
+    """``ofdpath plan`` of the mesh V, F written as ``name``: exit 2, nothing written, one
+    line on stderr, which is returned."""
+    src = write_mesh(tmp_path / name, V, F)
+    out = tmp_path / "out"
+    rc, _, err = run_cli(["plan", str(src), "--out", str(out), "--verify-samples", "5000",
+                          "--quiet"])
+    lines = err.strip().splitlines()
+    assert rc == 2 and not out.exists()
+    assert len(lines) == 1, lines
+    return lines
+
+
+def test_a_program_verified_on_no_sample_is_never_written(tmp_path):
     """A strip 2 mm wide has no point 2 mm (r) from its boundary: the simulation judges no
     sample, which is no proof; plan writes nothing and says why in one line (exit 2)."""
     V, F, _ = flat_strip(width=2.0)
-    import trimesh
-
-    src = tmp_path / "strip.stl"
-    trimesh.Trimesh(V, F, process=False).export(src)
-    out = tmp_path / "out"
-    rc = main(["plan", str(src), "--out", str(out), "--verify-samples", "5000", "--quiet"])
-    err = capsys.readouterr().err.strip().splitlines()
-    assert rc == 2 and not out.exists()
-    assert len(err) == 1
+    err = _plan_refused(tmp_path, "strip.stl", V, F)
     assert "strip.stl" in err[0] and "cannot be verified" in err[0] and "only 0 of" in err[0]
 
 
