@@ -75,7 +75,7 @@ def plot_times(rows: list[dict], path: Path) -> None:
     x = np.arange(len(rows))
     t = [r["time_s"] for r in rows]
     te = [r.get("time_eq29_s") or 0.0 for r in rows]
-    ax.bar(x - 0.2, t, 0.4, label="LinuxCNC 2.9 planner", color="#3b75af")
+    ax.bar(x - 0.2, t, 0.4, label="LinuxCNC 2.9 planner (model)", color="#3b75af")
     ax.bar(x + 0.2, te, 0.4, label="eq 2.9", color="#ef8636")
     ax.set_xticks(x, [r["strategy"] for r in rows])
     ax.set_ylabel("machining time, s")

@@ -386,7 +386,7 @@ def _summary_rows(summary: Mapping) -> list[dict]:
             ("strategy angle deg", summary.get("strategy_angle_deg")),
             ("CC points", tp.get("n_cc")), ("tracks", tp.get("n_tracks")),
             ("retracts", tp.get("retracts")), ("path length mm", tp.get("length_mm")),
-            ("machining time s (LinuxCNC 2.9 planner)", tp.get("time_s")),
+            ("machining time s (LinuxCNC 2.9 planner, our model of it)", tp.get("time_s")),
             ("machining time s (eq 2.9)", tp.get("time_eq29_s")),
             ("machining time s (with accelerations)", tp.get("time_accel_s")),
             ("cut / link / rapid time s",
@@ -542,7 +542,7 @@ def build_report(summary: Mapping, *, V: FloatArray | None = None, F: IntArray |
         parts.append('<div id="compare-chart" class="plot2d"></div>')
         parts += by_section.pop("Strategies compared", [])
         names = [str(r.get("strategy")) for r in compare]
-        bars = [{"type": "bar", "name": "time s (LinuxCNC 2.9 planner)", "x": names,
+        bars = [{"type": "bar", "name": "time s (LinuxCNC 2.9 planner, model)", "x": names,
                  "y": [r.get("time_s") for r in compare]}]
         if any("time_eq29_s" in r for r in compare):
             bars.append({"type": "bar", "name": "time s (eq 2.9)", "x": names,
