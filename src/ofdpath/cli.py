@@ -15,7 +15,7 @@ import sys
 import tomllib
 
 from ofdpath import __version__
-from ofdpath.config import PlanConfig, ToolConfig
+from ofdpath.config import PlanConfig, ToolConfig, parse_tool
 from ofdpath.errors import ConfigError, OfdpathError
 from ofdpath.surface.intake import INTAKE_OPTIONS, TOOL_SIDES, UNITS_MM, load_mesh
 
@@ -46,11 +46,17 @@ def add_mesh_options(p: argparse.ArgumentParser) -> None:
 
 
 def add_tool_options(p: argparse.ArgumentParser) -> None:
-    """Ball-end mill and tolerance options (mm, mm/s)."""
+    """Cutter and tolerance options (mm, mm/s)."""
     t = ToolConfig
     g = p.add_argument_group("tool")
-    g.add_argument("--tool-radius", type=float, default=t.radius_mm, metavar="MM",
-                   help=f"ball radius r in mm (default: {t.radius_mm:g})")
+    g.add_argument("--tool", default=None, metavar="SHAPE:R[:RC]",
+                   help="the cutter: ball:R, bullnose:R:RC (corner radius RC < R) or flat:R, "
+                        f"radii in mm (default: a ball of --tool-radius, ball:{t.radius_mm:g})")
+    g.add_argument("--tool-radius", type=float, default=None, metavar="MM",
+                   help=f"ball radius r in mm (default: {t.radius_mm:g}; or use --tool)")
+    g.add_argument("--tool-lead", default=None, metavar="MIN[:MAX]",
+                   help="lead range in degrees of a flat or bull-nose cutter in the feed "
+                        f"direction (default: {t.lead_min_deg:g}:{t.lead_max_deg:g})")
     g.add_argument("--scallop", type=float, default=t.scallop_mm, metavar="MM",
                    help=f"maximum scallop height h in mm (default: {t.scallop_mm:g})")
     g.add_argument("--feed", type=float, default=t.feed_mm_s, metavar="MM_S",
@@ -73,10 +79,31 @@ def add_machine_options(p: argparse.ArgumentParser) -> None:
 
 def tool_config(args: argparse.Namespace) -> ToolConfig:
     """Build the checked :class:`~ofdpath.config.ToolConfig` from parsed options."""
-    return ToolConfig(radius_mm=args.tool_radius, scallop_mm=args.scallop, feed_mm_s=args.feed,
+    shape, radius, corner = "ball", ToolConfig.radius_mm, None
+    spec = getattr(args, "tool", None)
+    if spec is not None:
+        shape, radius, corner = parse_tool(spec)
+        if args.tool_radius is not None and args.tool_radius != radius:
+            raise ConfigError(f"--tool {spec} and --tool-radius {args.tool_radius:g}: give one "
+                              "of them")
+    elif args.tool_radius is not None:
+        radius = args.tool_radius
+    lead = {}
+    if getattr(args, "tool_lead", None) is not None:
+        parts = str(args.tool_lead).split(":")
+        try:
+            vals = [float(x) for x in parts]
+        except ValueError:
+            raise ConfigError(f"--tool-lead: {args.tool_lead!r}: expected MIN[:MAX] in degrees") from None
+        if len(vals) not in (1, 2):
+            raise ConfigError(f"--tool-lead: {args.tool_lead!r}: expected MIN[:MAX] in degrees")
+        lead = {"lead_min_deg": vals[0],
+                "lead_max_deg": vals[1] if len(vals) == 2 else max(vals[0], ToolConfig.lead_max_deg)}
+    return ToolConfig(radius_mm=radius, scallop_mm=args.scallop, feed_mm_s=args.feed,
                       shank_diameter_mm=args.shank_diameter, shank_length_mm=args.shank_length,
                       holder_diameter_mm=args.holder_diameter,
-                      holder_length_mm=args.holder_length)
+                      holder_length_mm=args.holder_length, shape=shape,
+                      corner_radius_mm=corner, **lead)
 
 
 def intake_kwargs(args: argparse.Namespace) -> dict:

@@ -23,12 +23,20 @@ def _finite_positive(name: str, value: float) -> float:
 FEED_RANGE_MM_S = (0.01, 1.0e5)
 
 
+#: Cutter shapes (``--tool SHAPE:R[:RC]``): a ball-end mill of radius R, a bull-nose
+#: (toroidal) end mill of radius R with corners of radius RC (0 < RC < R), a flat end mill.
+TOOL_SHAPES = ("ball", "bullnose", "flat")
+
+
 @dataclass(frozen=True)
 class ToolConfig:
-    """A ball-end mill and the finishing tolerance.
+    """A cutter and the finishing tolerance.
 
-    The shank and holder sizes are used by the collision checks (tool axis, retracts, the
-    simulation). The shank's diameter is the ball's unless given: a plain ball-end mill.
+    ``shape`` is ``ball`` (radius ``radius_mm``), ``bullnose`` (radius ``radius_mm``, corner
+    radius ``corner_radius_mm``) or ``flat`` (corner radius 0). The shank and holder sizes are
+    used by the collision checks (tool axis, retracts, the simulation). The shank's diameter is
+    the cutter's unless given. A flat or bull-nose cutter is inclined to the surface by a lead
+    between ``lead_min_deg`` and ``lead_max_deg`` in the feed direction (:mod:`ofdpath.machine.shape`).
     """
 
     radius_mm: float = 2.0
@@ -38,8 +46,42 @@ class ToolConfig:
     shank_diameter_mm: float | None = None
     holder_length_mm: float = 40.0
     holder_diameter_mm: float = 30.0
+    shape: str = "ball"
+    corner_radius_mm: float | None = None
+    lead_min_deg: float = 3.0
+    lead_max_deg: float = 30.0
 
     def __post_init__(self) -> None:
+        if self.shape not in TOOL_SHAPES:
+            raise ConfigError(f"--tool: unknown shape {self.shape!r} (choose from "
+                              f"{', '.join(TOOL_SHAPES)})")
+        if self.shape == "ball":
+            if self.corner_radius_mm is not None and self.corner_radius_mm != self.radius_mm:
+                raise ConfigError("--tool: a ball's corner radius is its radius")
+            object.__setattr__(self, "corner_radius_mm",
+                               _finite_positive("--tool-radius", self.radius_mm))
+        elif self.shape == "flat":
+            if self.corner_radius_mm not in (None, 0, 0.0):
+                raise ConfigError("--tool: a flat end mill has no corner radius "
+                                  "(use bullnose:R:RC)")
+            object.__setattr__(self, "corner_radius_mm", 0.0)
+        else:
+            R = _finite_positive("--tool", self.radius_mm)
+            rc = _finite_positive("--tool: corner radius", self.corner_radius_mm
+                                  if self.corner_radius_mm is not None else math.nan)
+            if not rc < R:
+                raise ConfigError(f"--tool: bullnose corner radius {rc:g} mm must be smaller "
+                                  f"than the radius {R:g} mm (bullnose:R:RC; RC = R is a ball)")
+            object.__setattr__(self, "corner_radius_mm", rc)
+        for name in ("lead_min_deg", "lead_max_deg"):
+            try:
+                v = float(getattr(self, name))
+            except (TypeError, ValueError):
+                raise ConfigError(f"--tool-lead: expected a number, got {getattr(self, name)!r}") from None
+            object.__setattr__(self, name, v)
+        if not (0.5 <= self.lead_min_deg <= self.lead_max_deg <= 60.0):
+            raise ConfigError(f"--tool-lead: {self.lead_min_deg:g}..{self.lead_max_deg:g} deg must "
+                              "satisfy 0.5 <= min <= max <= 60")
         if self.shank_diameter_mm is None:
             r = _finite_positive("--tool-radius", self.radius_mm)
             object.__setattr__(self, "shank_diameter_mm", 2.0 * r)
@@ -61,6 +103,42 @@ class ToolConfig:
                 f"--scallop: {self.scallop_mm:g} mm must be smaller than the tool radius "
                 f"{self.radius_mm:g} mm"
             )
+
+    @property
+    def is_ball(self) -> bool:
+        return self.shape == "ball"
+
+    @property
+    def core_radius_mm(self) -> float:
+        """Radius of the flat part of the bottom, ``R - rc`` (0 for a ball)."""
+        return float(self.radius_mm - self.corner_radius_mm)
+
+    def label(self) -> str:
+        """``ball:2``, ``bullnose:5:1``, ``flat:3`` (the ``--tool`` spelling)."""
+        if self.shape == "bullnose":
+            return f"bullnose:{self.radius_mm:g}:{self.corner_radius_mm:g}"
+        return f"{self.shape}:{self.radius_mm:g}"
+
+
+def parse_tool(text: str) -> tuple[str, float, float | None]:
+    """``--tool SHAPE:R[:RC]`` -> (shape, R, RC or None); RC only for ``bullnose``."""
+    parts = str(text).strip().split(":")
+    shape = parts[0].lower()
+    if shape not in TOOL_SHAPES:
+        raise ConfigError(f"--tool: {text!r}: unknown shape {parts[0]!r} (choose from "
+                          f"{', '.join(TOOL_SHAPES)}: ball:R, bullnose:R:RC, flat:R)")
+    want = 3 if shape == "bullnose" else 2
+    if len(parts) != want:
+        spell = "bullnose:R:RC" if shape == "bullnose" else f"{shape}:R"
+        raise ConfigError(f"--tool: {text!r}: expected {spell} (radii in mm)")
+    try:
+        vals = [float(x) for x in parts[1:]]
+    except ValueError:
+        raise ConfigError(f"--tool: {text!r}: radii must be numbers in mm") from None
+    for v in vals:
+        if not math.isfinite(v) or v <= 0:
+            raise ConfigError(f"--tool: {text!r}: radii must be positive finite numbers")
+    return shape, vals[0], (vals[1] if shape == "bullnose" else None)
 
 
 def check_seed(seed: int, name: str = "--seed") -> int:

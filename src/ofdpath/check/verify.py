@@ -36,6 +36,8 @@ from ofdpath import _jit
 from ofdpath._types import BoolArray, FloatArray, IntArray
 from ofdpath.errors import ConfigError, ProgramError
 from ofdpath.geom import boundary_edges, face_cross
+from ofdpath.check.sweep import sweep_residuals
+from ofdpath.machine.dropcutter import axial_lift
 from ofdpath.machine.gcode import read_program
 from ofdpath.machine.ik import fk
 from ofdpath.surface.proximity import MeshDistance, ray_mesh
@@ -562,6 +564,11 @@ def verify_moves(V: FloatArray, F: IntArray, N: FloatArray, joints: FloatArray,
     samples = int(samples)
     if samples < 1:
         raise ConfigError(f"--samples: must be a positive integer, got {samples}")
+    if not getattr(tool, "is_ball", True):
+        return _verify_inclined(V, F, N, joints, rapid, tool=tool, machine=machine,
+                                samples=samples, seed=seed, tol_mm=tol_mm,
+                                gouge_tol_mm=gouge_tol_mm, max_height_mm=max_height_mm,
+                                t_start=t_start)
     r = float(tool.radius_mm)
     h = float(tool.scallop_mm)
     hmax = r if max_height_mm is None else float(max_height_mm)
@@ -619,6 +626,101 @@ def verify_moves(V: FloatArray, F: IntArray, N: FloatArray, joints: FloatArray,
     a_viol = int(np.count_nonzero((tilt < lo - 1e-6) | (tilt > hi + 1e-6)))
     t0 = lap("rapids", t0)
 
+    return _result(P, Nrm, residual, reachable, counted, h=h, r=r, gouge_tol_mm=gouge_tol_mm,
+                   max_gouge=max_gouge, rapid_contacts=rapid_contacts, a_viol=a_viol,
+                   gouge_centres=gouge_centres, gouge_depth=gouge_depth, timings=timings,
+                   t_start=t_start)
+
+
+#: Step (mm) between the verified positions of a flat or bull-nose cutter (:mod:`ofdpath.check.sweep`).
+SWEEP_STEP_MM = 0.1
+
+
+def _verify_inclined(V, F, N, joints, rapid, *, tool, machine, samples, seed, tol_mm,
+                     gouge_tol_mm, max_height_mm, t_start) -> VerifyResult:
+    """:func:`verify_moves` for a flat or bull-nose cutter: the cutter at positions
+    :data:`SWEEP_STEP_MM` apart along the feed moves (:func:`ofdpath.check.sweep.sweep_residuals`),
+    gouges from the drop-cutter of those positions against the mesh, rapids likewise.
+    A sample is reachable where a ball of the cutter's radius R fits (as for a ball of R)."""
+    timings: dict[str, float] = {}
+
+    def lap(name: str, t0: float) -> float:
+        t1 = time.perf_counter()
+        timings[name] = round(t1 - t0, 4)
+        return t1
+
+    R = float(tool.radius_mm)
+    rc = float(tool.corner_radius_mm)
+    h = float(tool.scallop_mm)
+    hmax = R if max_height_mm is None else float(max_height_mm)
+    t0 = time.perf_counter()
+    P, Nrm, face = surface_samples(V, F, N, samples, seed=seed)
+    counted = boundary_distance(V, F, P, upper_mm=R, face=face) >= R
+    t0 = lap("samples", t0)
+    tree = MeshDistance(V, F)
+    reachable = reachable_samples(tree, P, Nrm, radius_mm=R, scallop_mm=h)
+    t0 = lap("reachability", t0)
+    idx = np.arange(1, len(joints))
+    feed = idx[~rapid[1:]]
+    tips = np.zeros((0, 3))
+    axes = np.zeros((0, 3))
+    if len(feed):
+        _, J = subdivide_moves(machine, joints[feed - 1], joints[feed], radius_mm=R,
+                               tol_mm=tol_mm, max_piece_mm=SWEEP_STEP_MM)
+        tips, axes = ball_centres(machine, J, 0.0)
+    t0 = lap("motion", t0)
+    max_gouge = 0.0
+    gouge_centres = np.zeros((0, 3))
+    gouge_depth = np.zeros(0)
+    if len(tips):
+        # The mesh's vertices and edges inside the cutter (the samples see the faces).
+        sub = slice(None, None, max(1, int(round(0.5 / SWEEP_STEP_MM))))
+        depth = axial_lift(tool, V, F, tips[sub], axes[sub], reach_mm=R, floor_mm=0.0)
+        depth = np.where(np.isfinite(depth), depth, 0.0)
+        max_gouge = max(0.0, float(depth.max()))
+        g = depth > gouge_tol_mm
+        gouge_centres, gouge_depth = tips[sub][g], depth[g]
+    t0 = lap("gouge", t0)
+    t_low, t_mid = -0.5 * R, min(2.0 * h, hmax)
+    residual = sweep_residuals(P, Nrm, tips, axes, radius_mm=R, corner_mm=rc, t_min_mm=t_low,
+                               t_max_mm=t_mid)
+    miss = np.flatnonzero(np.isinf(residual))
+    if len(miss) and hmax > t_mid:
+        residual[miss] = sweep_residuals(P[miss], Nrm[miss], tips, axes, radius_mm=R,
+                                         corner_mm=rc, t_min_mm=t_mid, t_max_mm=hmax)
+    t0 = lap("residual", t0)
+    rapid_contacts = _rapid_contacts_inclined(V, F, machine, joints, rapid, tool=tool,
+                                              tol_mm=tol_mm, clearance_tol_mm=gouge_tol_mm)
+    lo, hi = _tilt_limits(machine)
+    tilt = joints[:, 3]
+    a_viol = int(np.count_nonzero((tilt < lo - 1e-6) | (tilt > hi + 1e-6)))
+    t0 = lap("rapids", t0)
+    return _result(P, Nrm, residual, reachable, counted, h=h, r=R, gouge_tol_mm=gouge_tol_mm,
+                   max_gouge=max_gouge, rapid_contacts=rapid_contacts, a_viol=a_viol,
+                   gouge_centres=gouge_centres, gouge_depth=gouge_depth, timings=timings,
+                   t_start=t_start)
+
+
+def _rapid_contacts_inclined(V, F, machine, joints, rapid, *, tool, tol_mm: float,
+                             clearance_tol_mm: float) -> int:
+    """Rapid moves whose flat or bull-nose cutter (or shank, within its footprint) cuts into
+    the surface: drop-cutter lifts of the sub-positions above ``clearance_tol_mm``."""
+    ids = np.flatnonzero(rapid)
+    if len(ids) == 0:
+        return 0
+    R = float(tool.radius_mm)
+    start = np.where(ids > 0, ids - 1, ids)
+    move, J = subdivide_moves(machine, joints[start], joints[ids], radius_mm=R, tol_mm=tol_mm,
+                              max_piece_mm=0.25 * R)
+    tips, axes = ball_centres(machine, J, 0.0)
+    lift = axial_lift(tool, V, F, tips, axes, reach_mm=float(tool.shank_length_mm), floor_mm=0.0)
+    hit = np.isfinite(lift) & (lift > clearance_tol_mm)
+    return int(len(np.unique(move[hit])))
+
+
+def _result(P, Nrm, residual, reachable, counted, *, h, r, gouge_tol_mm, max_gouge,
+            rapid_contacts, a_viol, gouge_centres, gouge_depth, timings, t_start) -> VerifyResult:
+    """The verdict's figures from the residual heights of the samples."""
     n_counted = int(counted.sum())
     rc = reachable & counted
     n_rc = int(rc.sum())

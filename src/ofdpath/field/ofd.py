@@ -25,6 +25,7 @@ import numpy as np
 from ofdpath._types import BoolArray, FloatArray
 from ofdpath.config import ToolConfig
 from ofdpath.errors import ConfigError
+from ofdpath.machine import shape as cutter_shape
 from ofdpath.machine.ik import ik_pointwise
 from ofdpath.machine.timing import segment_feed
 
@@ -75,7 +76,9 @@ def strip_width(kappa: float | FloatArray, *, tool: ToolConfig) -> float | Float
 
 
 def flat_strip_width(tool: ToolConfig) -> float:
-    """Strip width on a plane in mm: ``sqrt(8 h r)`` (eq 2.1 with ``κ = 0``, ``R`` infinite).
+    """Strip width on a plane in mm: ``sqrt(8 h r)`` (eq 2.1 with ``κ = 0``, ``R`` infinite);
+    for a flat or bull-nose cutter the plane's width at its smallest lead
+    (:func:`ofdpath.machine.shape.flat_width`).
 
     The one source of the flat width: the width model's clip range, the default CC step and
     link length of the tracks and the reach of the iso-scallop adaptation are given in it.
@@ -87,7 +90,19 @@ def flat_strip_width(tool: ToolConfig) -> float:
     >>> flat_strip_width(t) == strip_width(0.0, tool=t)
     True
     """
-    return float(np.sqrt(8.0 * tool.scallop_mm * tool.radius_mm))
+    return cutter_shape.flat_width(tool)
+
+
+def widths(k_across: FloatArray, k_along: FloatArray, *, tool: ToolConfig
+           ) -> tuple[FloatArray, FloatArray]:
+    """Strip width (mm) and lead (rad) of any cutter for a feed whose normal curvatures
+    across and along are given (1/mm, concave > 0): eq 2.1 for a ball (lead 0), the
+    inclined cutter's (:func:`ofdpath.machine.shape.strip_width`) otherwise."""
+    if tool.is_ball:
+        w = np.asarray(strip_width(k_across, tool=tool), float)
+        return w, np.zeros(w.shape)
+    return cutter_shape.strip_width(tool, k_across, k_along)
+
 
 def tool_fits(kappa: float | FloatArray, *, tool: ToolConfig) -> bool | BoolArray:
     """True where the ball fits the curvature ``kappa`` (1/mm, concave > 0): ``r κ < 1``."""
@@ -114,7 +129,8 @@ class FeedField:
         Confidence below the threshold: every direction is about as good (sphere, plane).
     no_fit : (n,) bool
         The largest concave curvature is ≥ 1/r: the ball cannot reach the point without
-        gouging. f* there is the minimum-curvature direction d2, and it carries no weight.
+        gouging (a flat or bull-nose cutter: no direction has an admissible lead). f* there is
+        the minimum-curvature direction d2, and it carries no weight.
     mode : str
         ``"strip"`` or ``"kinematic"``.
     n_no_fit : int
@@ -132,6 +148,7 @@ class FeedField:
     mode: str
     n_no_fit: int
     feed_mm_s: FloatArray
+    lead_rad: FloatArray | None = None
 
     @property
     def n_isotropic(self) -> int:
@@ -149,6 +166,8 @@ class FeedField:
             "w_mm_p50": float(np.median(self.w_mm[ok])) if ok.any() else None,
             "mrr_mm2_s_p50": float(np.median(self.mrr[ok])) if ok.any() else None,
             "confidence_p50": float(np.median(self.confidence[ok])) if ok.any() else None,
+            **({"lead_deg_p50": float(np.degrees(np.median(self.lead_rad[ok])))}
+               if self.lead_rad is not None and ok.any() else {}),
         }
 
 
@@ -216,7 +235,8 @@ def optimal_feed(
             raise ConfigError(f"step_mm: must be positive, got {step_mm!r}")
 
     r = tool.radius_mm
-    no_fit = r * k1 >= 1.0
+    # A ball fits where r κ1 < 1; another cutter where some direction has a lead (below).
+    no_fit = r * k1 >= 1.0 if tool.is_ball else np.zeros(n, bool)
     dphi = np.pi / n_dirs
     phis = np.arange(n_dirs) * dphi
     c, s = np.cos(phis), np.sin(phis)
@@ -234,21 +254,28 @@ def optimal_feed(
         b = min(n, a + block)
         # Across the feed: κ_n(f⊥) = k1 sin² φ + k2 cos² φ.
         kap = k1[a:b, None] * (s * s)[None, :] + k2[a:b, None] * (c * c)[None, :]
-        mrr = strip_width(kap, tool=tool)
+        if tool.is_ball:
+            mrr = strip_width(kap, tool=tool)
+        else:
+            # Along the feed: κ_n(f) = k1 cos² φ + k2 sin² φ (the lead depends on it).
+            kal = k1[a:b, None] * (c * c)[None, :] + k2[a:b, None] * (s * s)[None, :]
+            mrr = widths(kap, kal, tool=tool)[0]
         if kin is None:
             mrr *= tool.feed_mm_s
         else:
             mrr *= kin.feed(a, b, np.broadcast_to(c, kap.shape), np.broadcast_to(s, kap.shape))
         phi_ref[a:b], phi_smp[a:b], hi[a:b], lo[a:b] = _refine(mrr, phis, dphi)
+        if not tool.is_ball:
+            no_fit[a:b] = np.isnan(mrr).all(axis=1)
 
     # Evaluate exactly at the refined direction; keep the sample where the parabola overshot.
     args = (tool, d1, d2, k1, k2, kin)
-    f, w, feed, mrr_star = _evaluate(phi_ref, *args)
+    f, w, feed, mrr_star, lead = _evaluate(phi_ref, *args)
     worse = ~(mrr_star >= hi)
     if worse.any():
-        f_s, w_s, feed_s, mrr_s = _evaluate(phi_smp, *args)
-        f[worse], w[worse], feed[worse], mrr_star[worse] = (
-            f_s[worse], w_s[worse], feed_s[worse], mrr_s[worse])
+        f_s, w_s, feed_s, mrr_s, lead_s = _evaluate(phi_smp, *args)
+        f[worse], w[worse], feed[worse], mrr_star[worse], lead[worse] = (
+            f_s[worse], w_s[worse], feed_s[worse], mrr_s[worse], lead_s[worse])
     top = np.fmax(hi, mrr_star)
     with np.errstate(invalid="ignore", divide="ignore"):
         conf = np.where(np.isfinite(top) & np.isfinite(lo) & (top > 0), (top - lo) / top, 0.0)
@@ -265,6 +292,7 @@ def optimal_feed(
     return FeedField(
         f=f, w_mm=w, mrr=mrr_star, confidence=conf, isotropic=isotropic, no_fit=no_fit,
         mode=mode, n_no_fit=int(np.count_nonzero(no_fit)), feed_mm_s=feed,
+        lead_rad=None if tool.is_ball else np.where(no_fit, np.nan, lead),
     )
 
 
@@ -296,24 +324,26 @@ def _refine(mrr: FloatArray, phis: FloatArray, dphi: float):
 
 
 def _evaluate(phi, tool, d1, d2, k1, k2, kin):
-    """Direction f (n, 3), width w (n,), feed F (n,) and MRR (n,) at one φ per vertex."""
+    """Direction f (n, 3), width w (n,), feed F (n,), MRR (n,) and lead (n,) at one φ per
+    vertex."""
     n = phi.shape[0]
     f = np.empty((n, 3))
     w = np.empty(n)
     feed = np.empty(n)
+    lead = np.zeros(n)
     for a in range(0, n, _BLOCK):
         b = min(n, a + _BLOCK)
         ph = phi[a:b]
         c, s = np.cos(ph), np.sin(ph)
         kap = k1[a:b] * s * s + k2[a:b] * c * c
-        wb = strip_width(kap, tool=tool)
+        wb, lead[a:b] = widths(kap, k1[a:b] * c * c + k2[a:b] * s * s, tool=tool)
         fb = d1[a:b] * c[:, None] + d2[a:b] * s[:, None]
         if kin is None:
             fd = np.full(b - a, tool.feed_mm_s)
         else:
             fd = kin.feed(a, b, c[:, None], s[:, None])[:, 0]
         f[a:b], w[a:b], feed[a:b] = fb, wb, fd
-    return f, w, feed, feed * w
+    return f, w, feed, feed * w, lead
 
 
 class KinematicModel:

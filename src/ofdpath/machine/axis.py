@@ -37,7 +37,10 @@ from ofdpath._types import BoolArray, FloatArray, IntArray
 from ofdpath.config import AXIS_MODES, PlanConfig, ToolConfig
 from ofdpath.errors import ConfigError
 from ofdpath.geom import unit
+from scipy.ndimage import maximum_filter1d
+
 from ofdpath.machine.cutter import fibonacci_sphere, nearest_passing, shank_clear
+from ofdpath.machine.shape import lead_axes, tip_from_contact
 from ofdpath.machine.taut import taut_string
 from ofdpath.surface.proximity import MeshDistance, ray_mesh
 
@@ -695,3 +698,117 @@ def tool_axes(cc: FloatArray, normal: FloatArray, piece: IntArray, *, V: FloatAr
         order=order,
         patch_axes=patch_axes,
     )
+
+
+def orient_pieces(tangent: FloatArray, piece: IntArray) -> FloatArray:
+    """Tangents with one sense of lean across neighbouring anti-parallel pieces.
+
+    A flat or bull-nose cutter cuts the same surface leaning with or against its travel (its
+    profile across the feed is symmetric), so the passes of a zigzag keep the lean of the
+    first one instead of swinging the tool by twice the lead at every turn: a piece whose mean
+    tangent points against its predecessor's (oriented) one by more than 60° is flipped.
+    Closed loops (mean tangent near zero) keep their travel sense.
+    """
+    t = np.asarray(tangent, float)
+    piece = np.asarray(piece)
+    if not len(t):
+        return t.copy()
+    ids, inv = np.unique(piece, return_inverse=True)
+    mean = np.zeros((len(ids), 3))
+    np.add.at(mean, inv, t)
+    cnt = np.bincount(inv, minlength=len(ids)).astype(float)
+    mean /= np.maximum(cnt, 1.0)[:, None]
+    ln = np.linalg.norm(mean, axis=1)
+    sign = np.ones(len(ids))
+    prev = None
+    for k in range(len(ids)):
+        if ln[k] < 0.5:
+            continue     # a loop or a turning piece: no clear sense
+        m = mean[k] / ln[k]
+        if prev is not None and float(m @ prev) < -0.5:
+            sign[k] = -1.0
+        prev = sign[k] * m
+    return t * sign[inv][:, None]
+
+
+def taut_axes(cc: FloatArray, ideal: FloatArray, run: IntArray, tol_deg: float) -> FloatArray:
+    """Axes within ``tol_deg`` of ``ideal`` that turn the machine as evenly as possible.
+
+    A controller blends segments that turn a rotary axis far worse than X Y Z moves, and what
+    costs is the rotary axes' acceleration: an axis that follows the surface point by point
+    (or jumps between held stretches) changes the rotary speeds at every segment. The tilt
+    from +Z (A) and the azimuth (C) of the ideal axes are each drawn as a taut string
+    (:func:`ofdpath.machine.taut.taut_string`: the path of least rotary time of eq 2.8 and the
+    least steepest slope) through a tube of ``tol/√2`` about them (the azimuth's widened by
+    1/sin of the tilt), so every axis stays within ``tol`` of its ideal one.
+    """
+    ideal = unit(np.asarray(ideal, float))
+    run = np.asarray(run)
+    n = len(ideal)
+    if n < 3 or tol_deg <= 0:
+        return ideal.copy()
+    d = math.radians(tol_deg) / math.sqrt(2.0)
+    tau = np.arccos(np.clip(ideal[:, 2], -1.0, 1.0))
+    psi = np.arctan2(ideal[:, 1], ideal[:, 0])
+    # Azimuth continuous along the path (unwrapped; a new run starts anew).
+    step = np.concatenate([[0.0], (np.diff(psi) + np.pi) % (2 * np.pi) - np.pi])
+    new_run = np.concatenate([[True], run[1:] != run[:-1]])
+    step[new_run] = 0.0
+    base = np.maximum.accumulate(np.where(new_run, np.arange(n), 0))
+    cum = np.cumsum(step)
+    psi_u = psi[base] + cum - cum[base]
+    s = _arc_length(cc, run)
+    t_new = taut_string(s, run, tau - d, tau + d, tau, tau)
+    sin_t = np.sin(np.maximum(tau, 1e-6))
+    w = np.where(tau > math.radians(0.5), np.minimum(d / sin_t, math.pi), math.pi)
+    p_new = taut_string(s, run, psi_u - w, psi_u + w, psi_u, psi_u)
+    st = np.sin(t_new)
+    return np.stack([st * np.cos(p_new), st * np.sin(p_new), np.cos(t_new)], axis=1)
+
+
+def inclined_axes(cc: FloatArray, normal: FloatArray, piece: IntArray, lead_rad: FloatArray, *,
+                  V: FloatArray, F: IntArray, tool: ToolConfig, config: AxisConfig = AxisConfig(),
+                  tilt_limits_deg: tuple[float, float] = (-120.0, 120.0),
+                  run: IntArray | None = None, hold_deg: float = 0.0) -> AxisResult:
+    """Tool axes of a flat or bull-nose cutter: the normal leaned by ``lead_rad`` in the feed
+    direction (:func:`ofdpath.machine.shape.lead_axes`), the lead kept at least as large as
+    each point needs over a window of ``config.smooth_mm`` (a moving maximum, then a moving
+    mean over half the window), the axis smoothed along the path like the ``normal`` mode and
+    drawn within ``hold_deg`` of that along each ``run`` as evenly as the machine can turn
+    (:func:`taut_axes`); the caller asks for ``hold_deg`` more lead than the surface needs
+    and plans the strips for ``2 hold_deg`` more.
+
+    The cutter's own sweep is checked by the drop-cutter in cutter location; here a point
+    whose axis leaves the machine's tilt range or whose shank or holder meets the part is
+    unreachable (another axis would change the cut, so it is not tilted away).
+    """
+    cc = np.asarray(cc, float)
+    normal = unit(np.asarray(normal, float))
+    piece = np.asarray(piece)
+    n = len(cc)
+    lam = np.asarray(lead_rad, float).copy()
+    lam = np.where(np.isfinite(lam), lam, np.radians(tool.lead_max_deg))
+    t = orient_pieces(feed_directions(cc, normal, piece), piece)
+    s = _arc_length(cc, piece)
+    if n and config.smooth_mm > 0:
+        step = float(np.median(np.diff(s))) if n > 1 else 1.0
+        k = int(max(1, round(config.smooth_mm / max(step, 1e-6))))
+        lam_max = maximum_filter1d(lam, size=2 * k + 1, mode="nearest")
+        lam = np.maximum(lam, smooth_along(lam_max[:, None], s, piece, 0.5 * config.smooth_mm)[:, 0])
+    axis = lead_axes(normal, t, lam)
+    if n and config.smooth_mm > 0:
+        axis = unit(smooth_along(axis, s, piece, config.smooth_mm))
+    if n and hold_deg > 0:
+        axis = taut_axes(cc, axis, piece if run is None else run, hold_deg)
+    zmax = np.radians(max(abs(tilt_limits_deg[0]), abs(tilt_limits_deg[1])))
+    reachable = np.arccos(np.clip(axis[:, 2], -1, 1)) <= zmax + 1e-9
+    if config.collision_check and n:
+        clear = Clearance(V, F, tool)
+        tip = tip_from_contact(tool, cc, normal, axis)
+        k = np.flatnonzero(reachable)
+        reachable[k] &= ~clear.collides(tip[k] + tool.radius_mm * axis[k], axis[k])
+    tilt = np.degrees(_angle(axis, normal))
+    return AxisResult(axis=axis, reachable=reachable, n_tilted=0,
+                      n_unreachable=int((~reachable).sum()),
+                      max_tilt_deg=float(tilt[reachable].max()) if reachable.any() else 0.0,
+                      mode="inclined")

@@ -10,7 +10,7 @@ import numpy as np
 
 from ofdpath._types import FloatArray, IntArray
 from ofdpath.config import ToolConfig
-from ofdpath.field.ofd import flat_strip_width, strip_width
+from ofdpath.field.ofd import flat_strip_width, strip_width, widths
 from ofdpath.surface.curvature import interpolate
 
 __all__ = ["WidthModel", "track_widths"]
@@ -25,9 +25,12 @@ class WidthModel:
     curv : Curvature or None
         Per-vertex curvature of ``F``'s mesh; None = flat everywhere (``w = sqrt(8 h r)``).
     F : (m, 3) int64, faces the curvature belongs to.
-    width_fn : callable ``kappa (k,) -> w (k,)`` in mm; default :func:`ofdpath.field.ofd.strip_width`.
+    width_fn : callable ``kappa (k,) -> w (k,)`` in mm; default :func:`ofdpath.field.ofd.strip_width`;
+        for a flat or bull-nose cutter ``(kappa_across, kappa_along) -> w`` (default
+        :func:`ofdpath.field.ofd.widths`: the width at the lead the curvatures ask for).
     min_factor, max_factor : the width is clipped to ``[min, max] * sqrt(8 h r)`` (guards
-        ``r κ → 1`` where eq 2.1 grows without bound and very sharp convex edges).
+        ``r κ → 1`` where eq 2.1 grows without bound and very sharp convex edges); for another
+        cutter to ``[min, 1] * `` its largest strip (0.95 of its diameter).
     """
 
     def __init__(self, tool: ToolConfig, curv=None, F: IntArray | None = None, *,
@@ -38,27 +41,49 @@ class WidthModel:
         self.F = F
         self.flat = flat_strip_width(tool)
         if width_fn is None:
-            def width_fn(kappa):
-                return strip_width(kappa, tool=tool)
+            if tool.is_ball:
+                def width_fn(kappa):
+                    return strip_width(kappa, tool=tool)
+            else:
+                def width_fn(kappa, k_along):
+                    return widths(kappa, k_along, tool=tool)[0]
         self.width_fn = width_fn
         self.lo, self.hi = min_factor * self.flat, max_factor * self.flat
+        if not tool.is_ball:
+            self.hi = min(self.hi, 0.95 * 2.0 * tool.radius_mm)
 
-    def across(self, face: IntArray, bary: FloatArray, normal: FloatArray,
-               tangent: FloatArray) -> FloatArray:
-        """Widths ``(k,)`` mm at points ``(face, bary)`` for feeds along ``tangent (k, 3)``."""
+    def curvatures(self, face: IntArray, bary: FloatArray, normal: FloatArray,
+                   tangent: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Normal curvatures ``(k,)`` across and along feeds along ``tangent`` (0 without a
+        curvature)."""
         k = len(face)
         kappa = np.zeros(k)
+        along = np.zeros(k)
         ok = face >= 0
         if self.curv is not None and ok.any():
             perp = np.cross(normal[ok], tangent[ok])
             kappa[ok] = interpolate(self.curv, self.F, face[ok], bary[ok], perp)
-        return self.of_curvature(kappa)
+            if not self.tool.is_ball:
+                along[ok] = interpolate(self.curv, self.F, face[ok], bary[ok], tangent[ok])
+        return kappa, along
 
-    def of_curvature(self, kappa: FloatArray) -> FloatArray:
+    def across(self, face: IntArray, bary: FloatArray, normal: FloatArray,
+               tangent: FloatArray) -> FloatArray:
+        """Widths ``(k,)`` mm at points ``(face, bary)`` for feeds along ``tangent (k, 3)``."""
+        kappa, along = self.curvatures(face, bary, normal, tangent)
+        return self.of_curvature(kappa, along)
+
+    def of_curvature(self, kappa: FloatArray, k_along: FloatArray | None = None) -> FloatArray:
         """Widths ``(k,)`` mm for normal curvatures ``kappa (k,)`` across the feed (eq 2.1,
-        the paper's sign), clipped like :meth:`across`."""
+        the paper's sign) and, for a flat or bull-nose cutter, ``k_along`` along it (default
+        0), clipped like :meth:`across`."""
         kappa = np.asarray(kappa, dtype=float).ravel()
-        w = np.asarray(self.width_fn(np.nan_to_num(kappa, nan=0.0)), dtype=float).reshape(len(kappa))
+        if self.tool.is_ball:
+            w = self.width_fn(np.nan_to_num(kappa, nan=0.0))
+        else:
+            kf = np.zeros(len(kappa)) if k_along is None else np.asarray(k_along, float).ravel()
+            w = self.width_fn(np.nan_to_num(kappa, nan=0.0), np.nan_to_num(kf, nan=0.0))
+        w = np.asarray(w, dtype=float).reshape(len(kappa))
         # NaN: the ball does not fit (r κ >= 1); those samples are unreachable anyway.
         w = np.where(np.isfinite(w), w, self.hi)
         return np.clip(w, self.lo, self.hi)

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ofdpath.field.ofd import strip_width
+from ofdpath.field.ofd import widths
 from ofdpath.field.regions import dominant_angle_deg, segment
 from ofdpath.paths.baselines import BASELINES, PLANAR_ANGLES_DEG, baseline_tracks
 from ofdpath.paths.isoscallop import isoscallop_tracks
@@ -59,7 +59,7 @@ def make_tracks(analysis: Analysis, strategy: str, alpha_deg: float | None, *,
     """
     config = analysis.config
     width_fn = None if width_factor == 1.0 else (
-        lambda kappa: width_factor * strip_width(kappa, tool=config.tool))
+        lambda kappa, k_along=0.0: width_factor * widths(kappa, k_along, tool=config.tool)[0])
 
     if strategy == "regions":
         regions = list(analysis.regions) or segment(analysis.field, analysis.detection)

@@ -6,20 +6,25 @@ in their tracks."""
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 
 from ofdpath.check.verify import verify_program
 from ofdpath.errors import ConfigError, MachineError
-from ofdpath.machine.axis import AxisConfig, Clearance, tool_axes
+from ofdpath.geom import unit
+from ofdpath.machine.axis import AxisConfig, Clearance, feed_directions, inclined_axes, tool_axes
 from ofdpath.machine.cutter import (clear_retracts, lift_clear, ray_clear, refine_segments,
                                     retract_ends)
 from ofdpath.machine.controller_model import predict_time
+from ofdpath.machine.dropcutter import drop_clear, refine_drop
 from ofdpath.machine.gcode import retract_heights, write_program
 from ofdpath.machine.ik import ik, tool_axis, top_z
 from ofdpath.machine.refine import refine_path
+from ofdpath.machine.shape import AXIS_HOLD_DEG, lead_for, tip_from_contact
 from ofdpath.machine.timing import Timing, machining_time
 from ofdpath.paths.toolpath import Toolpath
+from ofdpath.surface.curvature import interpolate
 from ofdpath.plan.products import Analysis, Program
 from ofdpath.plan.stages import StageTimer
 
@@ -46,6 +51,35 @@ def program_feeds(timing: Timing, f0_mm_s: float) -> tuple[np.ndarray, np.ndarra
     return feed_in, duration
 
 
+def cc_leads(analysis: Analysis, tp: Toolpath, piece: np.ndarray) -> np.ndarray:
+    """The lead (rad) a flat or bull-nose cutter needs at every CC point of ``tp``: the
+    smallest that avoids a local gouge for the surface's curvatures across and along the
+    track there (:func:`ofdpath.machine.shape.lead_for`); NaN where none does."""
+    mesh, tool = analysis.mesh, analysis.config.tool
+    n = len(tp.cc)
+    lam = np.full(n, np.nan)
+    face = np.asarray(tp.face, np.int64)
+    ok = face >= 0
+    if not ok.any():
+        return lam
+    tri = mesh.V[mesh.F[face[ok]]]
+    e1, e2 = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
+    d = tp.cc[ok] - tri[:, 0]
+    g11, g12, g22 = (e1 * e1).sum(1), (e1 * e2).sum(1), (e2 * e2).sum(1)
+    b1, b2 = (d * e1).sum(1), (d * e2).sum(1)
+    det = np.where(np.abs(g11 * g22 - g12 ** 2) > 1e-300, g11 * g22 - g12 ** 2, 1.0)
+    v = (g22 * b1 - g12 * b2) / det
+    w = (g11 * b2 - g12 * b1) / det
+    bary = np.clip(np.stack([1 - v - w, v, w], axis=1), 0.0, 1.0)
+    bary /= bary.sum(axis=1, keepdims=True)
+    t = feed_directions(tp.cc, tp.normal, piece)[ok]
+    nrm = tp.normal[ok]
+    across = interpolate(analysis.curvature, mesh.F, face[ok], bary, np.cross(nrm, t))
+    along = interpolate(analysis.curvature, mesh.F, face[ok], bary, t)
+    lam[ok] = lead_for(tool, across, along)
+    return lam
+
+
 def realise(analysis: Analysis, toolpath: Toolpath, strategy: str, alpha_deg: float | None,
             stage: StageTimer, *, verify: bool, quick: bool = False,
             axis_mode: str | None = None) -> Program:
@@ -70,32 +104,69 @@ def _realise(analysis: Analysis, toolpath: Toolpath, strategy: str, alpha_deg: f
              stage: StageTimer, *, verify: bool, quick: bool, axis_mode: str | None,
              spread_c: bool) -> Program:
     config, machine, mesh = analysis.config, analysis.machine, analysis.mesh
-    r = config.tool.radius_mm
+    tool = config.tool
+    ball = tool.is_ball
+    # The centre the later stages keep on the path is the ball's centre, or for a flat or
+    # bull-nose cutter the centre of its core's bottom (rc above the tip): tip = centre - r u.
+    r = tool.corner_radius_mm
+    R = tool.radius_mm
+    if axis_mode == "inclined" or not ball:
+        axis_mode = None        # a flat or bull-nose cutter's axis follows its lead
     tp = toolpath
     with stage("tool_axis"):
         axis_cfg = AxisConfig(mode=axis_mode or config.axis, lead_deg=config.lead_deg,
                               tilt_deg=config.tilt_deg,
                               collision_check=config.collision_check and not quick,
                               max_tilt_deg=config.max_tilt_deg, min_lead_deg=config.min_lead_deg,
-                              axis_tol_deg=config.axis_tol_deg, spread_c=spread_c)
+                              axis_tol_deg=config.axis_tol_deg if ball else 0.0,
+                              spread_c=spread_c)
         piece = np.cumsum(tp.link != 0)
-        axes = tool_axes(tp.cc, tp.normal, piece, V=mesh.V, F=mesh.F, tool=config.tool,
-                         config=axis_cfg, tilt_limits_deg=tuple(machine.tilt_limits_deg),
-                         run=np.cumsum(tp.link == 2))
+        if ball:
+            axes = tool_axes(tp.cc, tp.normal, piece, V=mesh.V, F=mesh.F, tool=tool,
+                             config=axis_cfg, tilt_limits_deg=tuple(machine.tilt_limits_deg),
+                             run=np.cumsum(tp.link == 2))
+        else:
+            hold = math.radians(AXIS_HOLD_DEG)
+            axes = inclined_axes(tp.cc, tp.normal, piece, cc_leads(analysis, tp, piece) + hold,
+                                 V=mesh.V, F=mesh.F, tool=tool, config=axis_cfg,
+                                 tilt_limits_deg=tuple(machine.tilt_limits_deg),
+                                 run=np.cumsum(tp.link == 2), hold_deg=AXIS_HOLD_DEG)
     with stage("cutter_location"):
-        lifted = lift_clear(tp.cc + r * tp.normal, axes.axis, analysis.distance, r)
+        if ball:
+            lifted = lift_clear(tp.cc + r * tp.normal, axes.axis, analysis.distance, r)
+            lift_ok, lift_centre, lift_all = lifted.ok, lifted.centre, lifted.lift_mm
+        else:
+            # Drop-cutter along the axis over the footprint and the shank's height: the
+            # cutter clears the part there, so its retracts and plunges along the axis do.
+            tip0 = tip_from_contact(tool, tp.cc, tp.normal, axes.axis)
+            tip1, lift_all, lift_ok = drop_clear(tool, mesh.V, mesh.F, tip0, axes.axis,
+                                                 reach_mm=tool.shank_length_mm + R)
+            lift_centre = tip1 + r * axes.axis
         # Points in cut order; a point left out (unreachable, or no clear lift) forces a
         # retract before the next one kept, as does every patch change of an indexed program.
-        sel, link = dataclasses.replace(axes, reachable=axes.reachable & lifted.ok).select(tp.link)
+        sel, link = dataclasses.replace(axes, reachable=axes.reachable & lift_ok).select(tp.link)
         if not len(sel):
             raise ConfigError("no CC point can be reached by the tool without collision "
                               "(check --tool-radius and the tool sizes)")
         cc, normal, axis = tp.cc[sel], tp.normal[sel], axes.axis[sel]
-        centre, lift_mm = lifted.centre[sel], lifted.lift_mm[sel]
+        centre, lift_mm = lift_centre[sel], lift_all[sel]
         track = tp.track[sel]
         if quick:
             pos = np.arange(len(centre), dtype=float)
             contact, cnormal = cc, normal
+            broken = np.zeros(len(centre), bool)
+        elif not ball:
+            # Chords of concave stretches: the cutter moving straight between two positions
+            # may cut in; insert lifted midpoints there (contact and normal interpolated).
+            pos, tip_r, axis, lift_ins = refine_drop(tool, mesh.V, mesh.F, centre - r * axis,
+                                                     axis, link,
+                                                     reach_mm=tool.shank_length_mm + R)
+            centre = tip_r + r * axis
+            lo_i = np.floor(pos).astype(np.int64)
+            hi_i = np.minimum(lo_i + 1, len(cc) - 1)
+            fr = (pos - lo_i)[:, None]
+            contact = (1 - fr) * cc[lo_i] + fr * cc[hi_i]
+            cnormal = unit((1 - fr) * normal[lo_i] + fr * normal[hi_i])
             broken = np.zeros(len(centre), bool)
         else:
             zmax = max(abs(float(a)) for a in machine.tilt_limits_deg)
@@ -103,8 +174,11 @@ def _realise(analysis: Analysis, toolpath: Toolpath, strategy: str, alpha_deg: f
                 centre, axis, link, analysis.distance, r, max_tilt_from_z_deg=zmax)
         inserted = pos != np.floor(pos)
         prev_i, next_i = np.floor(pos).astype(np.int64), np.ceil(pos).astype(np.int64)
-        lift_mm = np.where(inserted, np.linalg.norm(centre - (contact + r * cnormal), axis=1),
-                           lift_mm[prev_i])
+        if ball:
+            lift_mm = np.where(inserted, np.linalg.norm(centre - (contact + r * cnormal), axis=1),
+                               lift_mm[prev_i])
+        elif not quick:
+            lift_mm = np.where(inserted, lift_ins, lift_mm[prev_i])
         # Where the ball was lifted (or a point inserted) the contact is no longer the planned
         # CC point but the closest point of the surface to the ball centre.
         moved = inserted | (lift_mm > 0)
@@ -118,16 +192,17 @@ def _realise(analysis: Analysis, toolpath: Toolpath, strategy: str, alpha_deg: f
         keep = np.concatenate([[True], (step > 1e-6) | (link[1:] == 2)])
         cc, normal, axis, centre = cc[keep], normal[keep], axis[keep], centre[keep]
         lift_mm, track, link = lift_mm[keep], track[keep], link[keep]
-        if not quick:
+        turned = np.zeros(len(centre), bool)
+        n_blocked = 0
+        box = (mesh.V.min(axis=0), mesh.V.max(axis=0))
+        rs = 0.5 * config.tool.shank_diameter_mm
+        if not quick and ball:
             # Retracts, approaches and plunges run straight along the tool axis: turn the
             # tool in place where that line would meet the part.
             collides = Clearance(mesh.V, mesh.F, config.tool).collides \
                 if config.collision_check else None
-            box = (mesh.V.min(axis=0), mesh.V.max(axis=0))
             # The shank goes up the line behind the ball; where it is wider than the ball it
             # is swept too (the verifier's rapid check sees it).
-            rs = 0.5 * config.tool.shank_diameter_mm
-            n_blocked = 0
             for attempt in range(4):
                 src, axis2, link2, turned, left = clear_retracts(
                     centre, axis, normal, link, analysis.distance, r, box=box,
@@ -152,6 +227,8 @@ def _realise(analysis: Analysis, toolpath: Toolpath, strategy: str, alpha_deg: f
         # or reaches the part along its axis, a bent line may meet the part although the
         # planned one is clear. Such ends (and the turned ones) keep their exact axis.
         exact = np.zeros(len(link), bool) if quick else turned.copy()
+        if not ball:
+            exact[:] = True     # the axis decides the cut: never bent
         if not quick:
             ends = np.unique(np.concatenate(retract_ends(link)))
         for _ in range(3):
@@ -163,7 +240,7 @@ def _realise(analysis: Analysis, toolpath: Toolpath, strategy: str, alpha_deg: f
                 # to try.
                 raise MachineError(f"{mesh.name}: {strategy} toolpath: {exc} (the surface wraps "
                                    "past the tilt range; try another --tool-side)") from None
-            if quick:
+            if quick or not ball:
                 break
             a_end = tool_axis(machine, joints[ends])
             bent = ends[~exact[ends] & ~ray_clear(centre[ends], a_end, analysis.distance, r,
@@ -180,20 +257,20 @@ def _realise(analysis: Analysis, toolpath: Toolpath, strategy: str, alpha_deg: f
         # Above this machine Z any table rotation is clear: the part's radius about the pivot,
         # the ball, the approach distance and a clearance.
         pivot = np.asarray(machine.pivot_offset_mm, float)
-        safe_z = float(np.linalg.norm(mesh.V - pivot, axis=1).max() + pivot[2]) + 2 * r + 2.0 + 10.0
+        safe_z = float(np.linalg.norm(mesh.V - pivot, axis=1).max() + pivot[2]) + 2 * R + 2.0 + 10.0
         # Where the table does not turn, a retract need only lift the tool tip above the
         # part's top in that pose (and the ball's height above the point it leaves).
         clear_z = np.full(len(joints), safe_z)
         rets = np.flatnonzero(link == 2)
         if len(rets):
-            clear_z[rets] = top_z(machine, mesh.V, joints[rets]) + r + RETRACT_CLEARANCE_MM
+            clear_z[rets] = top_z(machine, mesh.V, joints[rets]) + R + RETRACT_CLEARANCE_MM
         retract_z = retract_heights(joints, link, safe_z, clear_z)
     with stage("time"):
         # l_k between CC points (eq 2.8); where the ball is lifted out of a groove its contact
         # jumps between the rims or stands still, and the ball-centre step is the path length.
         l_cc = np.linalg.norm(np.diff(cc, axis=0), axis=1)
         l_c = np.linalg.norm(np.diff(centre, axis=0), axis=1)
-        big = lift_mm > 0.05 * r
+        big = lift_mm > 0.05 * R
         lifted_seg = big[1:] | big[:-1]
         length = np.where(lifted_seg | (l_cc <= 0.05 * l_c), l_c, l_cc)
         timing = machining_time(machine, cc, joints, config.tool.feed_mm_s, link, safe_z_mm=safe_z,
@@ -201,7 +278,8 @@ def _realise(analysis: Analysis, toolpath: Toolpath, strategy: str, alpha_deg: f
     with stage("gcode"):
         comments = [f"ofdpath plan: {mesh.path}",
                     f"strategy {strategy}" + (f" at {alpha_deg:.2f} deg" if alpha_deg is not None else ""),
-                    f"ball r {r:g} mm, scallop {config.tool.scallop_mm:g} mm, "
+                    (f"ball r {r:g} mm" if ball else f"tool {tool.label()}")
+                    + f", scallop {config.tool.scallop_mm:g} mm, "
                     f"F0 {config.tool.feed_mm_s:g} mm/s, machine {machine.name}"]
         feed_in, duration = program_feeds(timing, config.tool.feed_mm_s)
         text = write_program(joints, feed_in, link, machine=machine, safe_z_mm=safe_z,

@@ -1,0 +1,306 @@
+"""Drop-cutter along the tool axis for every cutter shape: how far a cutter must move up its
+axis to touch the mesh without cutting into it.
+
+For each tool position (tip ``T``, unit axis ``u``) every triangle near the cutter is tested in
+the cutter's frame (``z`` along ``u`` from the tip, ``ρ`` the distance from the axis), as
+drop-cutter does it for a vertical axis (OpenCAMLib's vertex, facet and edge tests), here
+along any axis and for the profile ``z(ρ) = 0`` for ``ρ <= a`` and
+``rc - sqrt(rc² - (ρ - a)²)`` for ``a < ρ <= R`` (:mod:`ofdpath.machine.shape`):
+
+* vertex: a vertex at ``(ρ, z)`` with ``ρ <= R`` needs the lift ``z - z(ρ)``;
+* facet: the cutter touches the triangle's plane (unit normal ``m``, ``m_z > 0``) at its
+  support point in ``-m``, ``(-a m_h/|m_h| - rc m_h, rc - rc m_z)``; if that point, lifted onto
+  the plane, lies inside the triangle, the lift is exact;
+* edge: the part of the edge over the flat bottom (``ρ <= a``, clipped exactly) needs its
+  highest point's height; over the corner (``a < ρ <= R``) the edge is sampled every
+  ``step_mm`` (the missed lift between samples is below ``step² / (8 rc)``).
+
+The lift of a position is the largest over its triangles (0 when clear). Triangles are found
+through a hash grid of their bounding spheres; positions run in parallel.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ofdpath import _jit
+from ofdpath._types import BoolArray, FloatArray, IntArray
+from ofdpath.config import ToolConfig
+
+prange = range
+
+
+def _prof_py(rho, a, rc):
+    if rho <= a:
+        return 0.0
+    d = rho - a
+    if d >= rc:
+        return rc
+    return rc - math.sqrt(rc * rc - d * d)
+
+
+def _lift_py(T, U, E1, E2, V, F, cen, rad, order, ukeys, starts, origin, cs, a, rc, R, reach,
+             step, floor, out):
+    W = np.int64(1 << 20)
+    OFF = np.int64(1 << 19)
+    n = T.shape[0]
+    for i in prange(n):
+        tx, ty, tz = T[i, 0], T[i, 1], T[i, 2]
+        ux, uy, uz = U[i, 0], U[i, 1], U[i, 2]
+        ax_, ay_, az_ = E1[i, 0], E1[i, 1], E1[i, 2]
+        bx_, by_, bz_ = E2[i, 0], E2[i, 1], E2[i, 2]
+        # Query sphere: around the point 0.5 reach up the axis.
+        cx, cy, cz = tx + 0.5 * reach * ux, ty + 0.5 * reach * uy, tz + 0.5 * reach * uz
+        qr = math.sqrt((0.5 * reach) ** 2 + R * R)
+        best = -1e300
+        px = np.empty(3)
+        py = np.empty(3)
+        pz = np.empty(3)
+        i0 = int(math.floor((cx - qr - origin[0]) / cs))
+        i1 = int(math.floor((cx + qr - origin[0]) / cs))
+        j0 = int(math.floor((cy - qr - origin[1]) / cs))
+        j1 = int(math.floor((cy + qr - origin[1]) / cs))
+        k0 = int(math.floor((cz - qr - origin[2]) / cs))
+        k1 = int(math.floor((cz + qr - origin[2]) / cs))
+        for ci in range(i0, i1 + 1):
+            for cj in range(j0, j1 + 1):
+                for ck in range(k0, k1 + 1):
+                    key = (np.int64(ci) + OFF) + W * ((np.int64(cj) + OFF) + W * (np.int64(ck) + OFF))
+                    lo, hi = 0, ukeys.shape[0]
+                    while lo < hi:
+                        mid = (lo + hi) // 2
+                        if ukeys[mid] < key:
+                            lo = mid + 1
+                        else:
+                            hi = mid
+                    if lo >= ukeys.shape[0] or ukeys[lo] != key:
+                        continue
+                    for s in range(starts[lo], starts[lo + 1]):
+                        f = order[s]
+                        dx = cen[f, 0] - cx
+                        dy = cen[f, 1] - cy
+                        dz = cen[f, 2] - cz
+                        if dx * dx + dy * dy + dz * dz > (qr + rad[f]) ** 2:
+                            continue
+                        # Only triangles over the cutter's disc, above the floor.
+                        wx, wy, wz = cen[f, 0] - tx, cen[f, 1] - ty, cen[f, 2] - tz
+                        zc = wx * ux + wy * uy + wz * uz
+                        if zc + rad[f] < -floor:
+                            continue
+                        rx, ry, rz = wx - zc * ux, wy - zc * uy, wz - zc * uz
+                        if rx * rx + ry * ry + rz * rz > (R + rad[f]) ** 2:
+                            continue
+                        # The triangle in the cutter frame.
+                        for k in range(3):
+                            v = F[f, k]
+                            wx, wy, wz = V[v, 0] - tx, V[v, 1] - ty, V[v, 2] - tz
+                            px[k] = wx * ax_ + wy * ay_ + wz * az_
+                            py[k] = wx * bx_ + wy * by_ + wz * bz_
+                            pz[k] = wx * ux + wy * uy + wz * uz
+                        # Vertices.
+                        for k in range(3):
+                            rho = math.sqrt(px[k] * px[k] + py[k] * py[k])
+                            if rho <= R:
+                                val = pz[k] - _prof_jit(rho, a, rc)
+                                if val > best:
+                                    best = val
+                        # Facet.
+                        e1x, e1y, e1z = px[1] - px[0], py[1] - py[0], pz[1] - pz[0]
+                        e2x, e2y, e2z = px[2] - px[0], py[2] - py[0], pz[2] - pz[0]
+                        mx = e1y * e2z - e1z * e2y
+                        my = e1z * e2x - e1x * e2z
+                        mz = e1x * e2y - e1y * e2x
+                        lm = math.sqrt(mx * mx + my * my + mz * mz)
+                        if lm > 1e-300:
+                            mx, my, mz = mx / lm, my / lm, mz / lm
+                            if mz < 0:
+                                mx, my, mz = -mx, -my, -mz
+                            if mz > 1e-9:
+                                sh = math.sqrt(mx * mx + my * my)
+                                if sh > 1e-12:
+                                    qx = -a * mx / sh - rc * mx
+                                    qy = -a * my / sh - rc * my
+                                else:
+                                    qx = 0.0
+                                    qy = 0.0
+                                qz0 = rc - rc * mz
+                                t = (mx * (px[0] - qx) + my * (py[0] - qy) + mz * (pz[0] - qz0)) / mz
+                                # Inside test in the xy projection (mz > 0: not degenerate).
+                                d0 = (px[1] - px[0]) * (qy - py[0]) - (py[1] - py[0]) * (qx - px[0])
+                                d1 = (px[2] - px[1]) * (qy - py[1]) - (py[2] - py[1]) * (qx - px[1])
+                                d2 = (px[0] - px[2]) * (qy - py[2]) - (py[0] - py[2]) * (qx - px[2])
+                                if (d0 >= 0 and d1 >= 0 and d2 >= 0) or (d0 <= 0 and d1 <= 0 and d2 <= 0):
+                                    if t > best:
+                                        best = t
+                        # Edges.
+                        for k in range(3):
+                            k2 = (k + 1) % 3
+                            x0, y0, z0 = px[k], py[k], pz[k]
+                            dxe, dye, dze = px[k2] - x0, py[k2] - y0, pz[k2] - z0
+                            aa = dxe * dxe + dye * dye
+                            if aa < 1e-24:
+                                continue
+                            bb = 2.0 * (x0 * dxe + y0 * dye)
+                            c0 = x0 * x0 + y0 * y0
+                            # Over the flat bottom: |p(s)|² <= a².
+                            if a > 0:
+                                disc = bb * bb - 4 * aa * (c0 - a * a)
+                                if disc >= 0:
+                                    sq = math.sqrt(disc)
+                                    s0 = max(0.0, (-bb - sq) / (2 * aa))
+                                    s1 = min(1.0, (-bb + sq) / (2 * aa))
+                                    if s0 <= s1:
+                                        zz = max(z0 + s0 * dze, z0 + s1 * dze)
+                                        if zz > best:
+                                            best = zz
+                            # Over the corner: |p(s)| in (a, R], sampled.
+                            disc = bb * bb - 4 * aa * (c0 - R * R)
+                            if disc > 0 and rc > 0:
+                                sq = math.sqrt(disc)
+                                s0 = max(0.0, (-bb - sq) / (2 * aa))
+                                s1 = min(1.0, (-bb + sq) / (2 * aa))
+                                if s0 < s1:
+                                    ln = (s1 - s0) * math.sqrt(aa)
+                                    m = int(ln / step) + 2
+                                    for j in range(m + 1):
+                                        s = s0 + (s1 - s0) * j / m
+                                        xx, yy = x0 + s * dxe, y0 + s * dye
+                                        rho = math.sqrt(xx * xx + yy * yy)
+                                        if rho > a and rho <= R:
+                                            val = z0 + s * dze - _prof_jit(rho, a, rc)
+                                            if val > best:
+                                                best = val
+        out[i] = best
+
+
+def _kernel():
+    return _jit.compiled(globals(), ("_lift_py",), parallel=("_lift_py",),
+                         helpers={"_prof_jit": "_prof_py"})[0]
+
+
+_prof_jit = _prof_py
+
+
+def _frames(U: FloatArray) -> tuple[FloatArray, FloatArray]:
+    ref = np.where(np.abs(U[:, 2:3]) < 0.9, np.array([[0.0, 0.0, 1.0]]), np.array([[1.0, 0.0, 0.0]]))
+    e1 = np.cross(U, ref)
+    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
+    e2 = np.cross(U, e1)
+    return e1, e2
+
+
+def axial_lift(tool: ToolConfig, V: FloatArray, F: IntArray, tip: FloatArray, axis: FloatArray,
+               *, reach_mm: float | None = None, step_mm: float = 0.05,
+               floor_mm: float = 1.0) -> FloatArray:
+    """Signed lift (mm) along each axis that makes the cutter at ``tip`` touch the mesh
+    without cutting into it (positive: it cuts in now; ``-inf`` where no triangle is within
+    ``reach_mm`` above the tip, default 4 R, or higher than ``floor_mm`` below it)."""
+    V = np.ascontiguousarray(V, float)
+    F = np.ascontiguousarray(F, np.int64)
+    T = np.ascontiguousarray(tip, float).reshape(-1, 3)
+    U = np.asarray(axis, float).reshape(-1, 3)
+    U = np.ascontiguousarray(U / np.linalg.norm(U, axis=1, keepdims=True))
+    n = len(T)
+    out = np.full(n, -np.inf)
+    if n == 0 or len(F) == 0:
+        return out
+    R, rc, a = tool.radius_mm, tool.corner_radius_mm, tool.core_radius_mm
+    reach = 4.0 * R if reach_mm is None else float(reach_mm)
+    tri = V[F]
+    cen = tri.mean(axis=1)
+    rad = np.linalg.norm(tri - cen[:, None, :], axis=2).max(axis=1)
+    cs = max(R, float(np.median(rad)) * 4.0)
+    origin = cen.min(axis=0) - 4 * cs
+    ijk = np.floor((cen - origin) / cs).astype(np.int64)
+    W, OFF = np.int64(1 << 20), np.int64(1 << 19)
+    span = float((cen.max(axis=0) - origin).max())
+    if span / cs >= OFF - 8:
+        cs = span / (OFF - 8)
+        ijk = np.floor((cen - origin) / cs).astype(np.int64)
+    keys = (ijk[:, 0] + OFF) + W * ((ijk[:, 1] + OFF) + W * (ijk[:, 2] + OFF))
+    order = np.argsort(keys, kind="stable").astype(np.int64)
+    ukeys, first = np.unique(keys[order], return_index=True)
+    starts = np.append(first, len(keys)).astype(np.int64)
+    # Bounding radii enter the cell range: grow the query by the largest.
+    E1, E2 = _frames(U)
+    _kernel()(T, U, np.ascontiguousarray(E1), np.ascontiguousarray(E2), V, F,
+              np.ascontiguousarray(cen), np.ascontiguousarray(rad + 0.0), order,
+              ukeys.astype(np.int64), starts, origin.astype(float), float(cs), float(a), float(rc),
+              float(R), float(reach + float(rad.max())), float(step_mm), float(floor_mm), out)
+    return out
+
+
+def drop_clear(tool: ToolConfig, V: FloatArray, F: IntArray, tip: FloatArray, axis: FloatArray,
+               *, tol_mm: float = 0.001, max_lift_mm: float | None = None,
+               reach_mm: float | None = None) -> tuple[FloatArray, FloatArray, BoolArray]:
+    """Tips lifted along their axes until the cutter no longer cuts into the mesh.
+
+    Returns ``(tip, lift_mm, ok)``: the new tips, the lift (0 where clear within ``tol_mm``)
+    and False where the lift would exceed ``max_lift_mm`` (default 3 R): not machinable there.
+    ``reach_mm``: how far above the tip the footprint is searched (:func:`axial_lift`).
+    """
+    tip = np.asarray(tip, float)
+    axis = np.asarray(axis, float)
+    lift = axial_lift(tool, V, F, tip, axis, reach_mm=reach_mm)
+    lift = np.where(lift > tol_mm, lift, 0.0)
+    max_lift = 3.0 * tool.radius_mm if max_lift_mm is None else float(max_lift_mm)
+    ok = lift <= max_lift
+    u = axis / np.linalg.norm(axis, axis=1, keepdims=True)
+    return tip + lift[:, None] * u, lift, ok
+
+
+def refine_drop(tool: ToolConfig, V: FloatArray, F: IntArray, tip: FloatArray, axis: FloatArray,
+                link, *, tol_mm: float = 0.002, rounds: int = 5, reach_mm: float | None = None):
+    """Insert points where the cutter, moving straight between two tool positions, would cut
+    into the mesh (the chord of a concave stretch): each round tests the midpoint of every fed
+    segment (``link`` of its end != 2) with :func:`axial_lift` and inserts it, lifted, where
+    the lift exceeds ``tol_mm``.
+
+    Returns ``(pos, tip, axis, lift_mm)``: ``pos (M,)`` the position of each point in the
+    original indexing (fractions for inserted points), the tips, axes and lifts of the
+    inserted points (0 for the original ones).
+    """
+    tip = np.asarray(tip, float)
+    axis = np.asarray(axis, float)
+    link = np.asarray(link)
+    pos = np.arange(len(tip), dtype=float)
+    lift = np.zeros(len(tip))
+    fed = np.concatenate([[False], link[1:] != 2])
+    for _ in range(rounds):
+        seg = np.flatnonzero(fed[1:])
+        if not len(seg):
+            break
+        mt = 0.5 * (tip[seg] + tip[seg + 1])
+        ma = axis[seg] + axis[seg + 1]
+        ma /= np.linalg.norm(ma, axis=1, keepdims=True)
+        lf = axial_lift(tool, V, F, mt, ma, reach_mm=reach_mm)
+        bad = np.isfinite(lf) & (lf > tol_mm)
+        if not bad.any():
+            break
+        k = seg[bad]
+        new_tip = mt[bad] + lf[bad, None] * ma[bad]
+        new_pos = 0.5 * (pos[k] + pos[k + 1])
+        order = np.argsort(np.concatenate([pos, new_pos]), kind="stable")
+        tip = np.concatenate([tip, new_tip])[order]
+        axis = np.concatenate([axis, ma[bad]])[order]
+        lift = np.concatenate([lift, lf[bad]])[order]
+        fed = np.concatenate([fed, np.ones(len(k), bool)])[order]
+        pos = np.concatenate([pos, new_pos])[order]
+        # Only the two halves of a split segment need testing again.
+        again = np.zeros(len(pos), bool)
+        ins = np.isin(pos, new_pos)
+        idx = np.flatnonzero(ins)
+        again[idx] = True
+        again[np.clip(idx + 1, 0, len(pos) - 1)] = True
+        fed = again & _fed_of(pos, link)
+        fed[0] = False
+    return pos, tip, axis, lift
+
+
+def _fed_of(pos: FloatArray, link) -> BoolArray:
+    """Fed flags of the refined points: a point inherits the link of the original point at
+    or after it (inserted points lie inside fed segments)."""
+    nxt = np.ceil(pos - 1e-12).astype(np.int64)
+    return np.asarray(link)[nxt] != 2
