@@ -26,7 +26,42 @@ from ofdpath.machine.shape import sdf_point
 prange = range
 
 
-def _sweep_py(P, Nn, T, U, M, order, ukeys, starts, origin, cs, reach, a, rc, top, rb,
+def _seg_dist_py(p0x, p0y, p0z, p1x, p1y, p1z, q0x, q0y, q0z, q1x, q1y, q1z):
+    """Distance between the segments p0-p1 and q0-q1 (clamped closest points)."""
+    dx, dy, dz = p1x - p0x, p1y - p0y, p1z - p0z
+    ex, ey, ez = q1x - q0x, q1y - q0y, q1z - q0z
+    rx, ry, rz = p0x - q0x, p0y - q0y, p0z - q0z
+    a = dx * dx + dy * dy + dz * dz
+    e = ex * ex + ey * ey + ez * ez
+    f = ex * rx + ey * ry + ez * rz
+    if a <= 1e-24 and e <= 1e-24:
+        return math.sqrt(rx * rx + ry * ry + rz * rz)
+    if a <= 1e-24:
+        s = 0.0
+        t = min(max(f / e, 0.0), 1.0)
+    else:
+        c = dx * rx + dy * ry + dz * rz
+        if e <= 1e-24:
+            t = 0.0
+            s = min(max(-c / a, 0.0), 1.0)
+        else:
+            b = dx * ex + dy * ey + dz * ez
+            den = a * e - b * b
+            s = min(max((b * f - c * e) / den, 0.0), 1.0) if den > 1e-24 else 0.0
+            t = (b * s + f) / e
+            if t < 0.0:
+                t = 0.0
+                s = min(max(-c / a, 0.0), 1.0)
+            elif t > 1.0:
+                t = 1.0
+                s = min(max((b - c) / a, 0.0), 1.0)
+    cx = p0x + s * dx - (q0x + t * ex)
+    cy = p0y + s * dy - (q0y + t * ey)
+    cz = p0z + s * dz - (q0z + t * ez)
+    return math.sqrt(cx * cx + cy * cy + cz * cz)
+
+
+def _sweep_py(P, Nn, T, U, M, order, ukeys, starts, origin, cs, reach, a, rc, top, rb, R,
               tlo, tmax, eps, out):
     W = np.int64(1 << 20)
     OFF = np.int64(1 << 19)
@@ -76,6 +111,13 @@ def _sweep_py(P, Nn, T, U, M, order, ukeys, starts, origin, cs, reach, a, rc, to
                         t = max(t0, ta)
                         tx, ty, tz = T[k, 0], T[k, 1], T[k, 2]
                         ux, uy, uz = U[k, 0], U[k, 1], U[k, 2]
+                        # The cutter lies within R of its axis segment [rc, top] above the
+                        # tip: skip it when the window's segment passes farther away.
+                        if _seg_dist_jit(px + t * nx, py + t * ny, pz + t * nz,
+                                         px + t_end * nx, py + t_end * ny, pz + t_end * nz,
+                                         tx + rc * ux, ty + rc * uy, tz + rc * uz,
+                                         tx + top * ux, ty + top * uy, tz + top * uz) > R:
+                            continue
                         for _ in range(200):
                             g = _sdf_jit(px + t * nx, py + t * ny, pz + t * nz,
                                          tx, ty, tz, ux, uy, uz, a, rc, top)
@@ -90,11 +132,12 @@ def _sweep_py(P, Nn, T, U, M, order, ukeys, starts, origin, cs, reach, a, rc, to
 
 
 _sdf_jit = sdf_point
+_seg_dist_jit = _seg_dist_py
 
 
 def _kernel():
     return _jit.compiled(globals(), ("_sweep_py",), parallel=("_sweep_py",),
-                         helpers={"_sdf_jit": "sdf_point"})[0]
+                         helpers={"_sdf_jit": "sdf_point", "_seg_dist_jit": "_seg_dist_py"})[0]
 
 
 def sweep_residuals(P: FloatArray, normals: FloatArray, tips: FloatArray, axes: FloatArray, *,
@@ -106,7 +149,8 @@ def sweep_residuals(P: FloatArray, normals: FloatArray, tips: FloatArray, axes: 
     entry below ``t_min`` counts as ``t_min``.
 
     radius_mm, corner_mm : the cutter's R and rc; top_mm : height of its cutting part above
-    the tip (default rc + 2 R).
+    the tip (default rc + R: the window sees the bottom, the flank's gouges are the
+    drop-cutter's).
     """
     P = np.ascontiguousarray(P, float)
     Nn = np.ascontiguousarray(normals, float)
@@ -119,7 +163,7 @@ def sweep_residuals(P: FloatArray, normals: FloatArray, tips: FloatArray, axes: 
     U = np.ascontiguousarray(U / np.linalg.norm(U, axis=1, keepdims=True))
     R, rc = float(radius_mm), float(corner_mm)
     a = R - rc
-    top = rc + 2.0 * R if top_mm is None else float(top_mm)
+    top = rc + R if top_mm is None else float(top_mm)
     # Bounding sphere of a cutter's cutting part: centre half-way up, radius to its rim.
     M = np.ascontiguousarray(T + 0.5 * top * U)
     rb = math.hypot(0.5 * top, R) + 1e-9
@@ -138,6 +182,6 @@ def sweep_residuals(P: FloatArray, normals: FloatArray, tips: FloatArray, axes: 
     ukeys, first = np.unique(keys[order], return_index=True)
     starts = np.append(first, len(keys)).astype(np.int64)
     _kernel()(P, Nn, T, U, M, order, ukeys.astype(np.int64), starts, origin.astype(float),
-              float(cs), float(reach), float(a), float(rc), float(top), float(rb), t_lo,
+              float(cs), float(reach), float(a), float(rc), float(top), float(rb), R, t_lo,
               float(t_max_mm), float(eps_mm), out)
     return out

@@ -42,7 +42,7 @@ def _prof_py(rho, a, rc):
 
 
 def _lift_py(T, U, E1, E2, V, F, cen, rad, order, ukeys, starts, origin, cs, a, rc, R, reach,
-             step, floor, out):
+             step, floor, radmax, out):
     W = np.int64(1 << 20)
     OFF = np.int64(1 << 19)
     n = T.shape[0]
@@ -54,16 +54,18 @@ def _lift_py(T, U, E1, E2, V, F, cen, rad, order, ukeys, starts, origin, cs, a, 
         # Query sphere: around the point 0.5 reach up the axis.
         cx, cy, cz = tx + 0.5 * reach * ux, ty + 0.5 * reach * uy, tz + 0.5 * reach * uz
         qr = math.sqrt((0.5 * reach) ** 2 + R * R)
+        # Cells hold bounding-sphere centres: reach out by the largest radius too.
+        qc = qr + radmax
         best = -1e300
         px = np.empty(3)
         py = np.empty(3)
         pz = np.empty(3)
-        i0 = int(math.floor((cx - qr - origin[0]) / cs))
-        i1 = int(math.floor((cx + qr - origin[0]) / cs))
-        j0 = int(math.floor((cy - qr - origin[1]) / cs))
-        j1 = int(math.floor((cy + qr - origin[1]) / cs))
-        k0 = int(math.floor((cz - qr - origin[2]) / cs))
-        k1 = int(math.floor((cz + qr - origin[2]) / cs))
+        i0 = int(math.floor((cx - qc - origin[0]) / cs))
+        i1 = int(math.floor((cx + qc - origin[0]) / cs))
+        j0 = int(math.floor((cy - qc - origin[1]) / cs))
+        j1 = int(math.floor((cy + qc - origin[1]) / cs))
+        k0 = int(math.floor((cz - qc - origin[2]) / cs))
+        k1 = int(math.floor((cz + qc - origin[2]) / cs))
         for ci in range(i0, i1 + 1):
             for cj in range(j0, j1 + 1):
                 for ck in range(k0, k1 + 1):
@@ -228,7 +230,7 @@ def axial_lift(tool: ToolConfig, V: FloatArray, F: IntArray, tip: FloatArray, ax
     _kernel()(T, U, np.ascontiguousarray(E1), np.ascontiguousarray(E2), V, F,
               np.ascontiguousarray(cen), np.ascontiguousarray(rad + 0.0), order,
               ukeys.astype(np.int64), starts, origin.astype(float), float(cs), float(a), float(rc),
-              float(R), float(reach + float(rad.max())), float(step_mm), float(floor_mm), out)
+              float(R), float(reach), float(step_mm), float(floor_mm), float(rad.max()), out)
     return out
 
 
@@ -252,11 +254,14 @@ def drop_clear(tool: ToolConfig, V: FloatArray, F: IntArray, tip: FloatArray, ax
 
 
 def refine_drop(tool: ToolConfig, V: FloatArray, F: IntArray, tip: FloatArray, axis: FloatArray,
-                link, *, tol_mm: float = 0.002, rounds: int = 5, reach_mm: float | None = None):
-    """Insert points where the cutter, moving straight between two tool positions, would cut
-    into the mesh (the chord of a concave stretch): each round tests the midpoint of every fed
-    segment (``link`` of its end != 2) with :func:`axial_lift` and inserts it, lifted, where
-    the lift exceeds ``tol_mm``.
+                link, *, tol_mm: float = 0.002, rounds: int = 6, probes: int = 7,
+                reach_mm: float | None = None):
+    """Insert points where the cutter, moving between two tool positions (tip on the chord,
+    axis turning with it), would cut into the mesh: the chord over a dome, or the corner
+    swinging down while the axis turns. Each round probes every fed segment (``link`` of its
+    end != 2) at ``probes`` interior fractions with :func:`axial_lift` and inserts the
+    deepest probe, lifted, where it cuts in by more than ``tol_mm``; the two new segments are
+    probed again in the next round.
 
     Returns ``(pos, tip, axis, lift_mm)``: ``pos (M,)`` the position of each point in the
     original indexing (fractions for inserted points), the tips, axes and lifts of the
@@ -268,30 +273,35 @@ def refine_drop(tool: ToolConfig, V: FloatArray, F: IntArray, tip: FloatArray, a
     pos = np.arange(len(tip), dtype=float)
     lift = np.zeros(len(tip))
     fed = np.concatenate([[False], link[1:] != 2])
+    fr = np.arange(1, probes + 1) / (probes + 1)
     for _ in range(rounds):
         seg = np.flatnonzero(fed[1:])
         if not len(seg):
             break
-        mt = 0.5 * (tip[seg] + tip[seg + 1])
-        ma = axis[seg] + axis[seg + 1]
+        f = np.tile(fr, len(seg))
+        k = np.repeat(seg, probes)
+        mt = (1 - f)[:, None] * tip[k] + f[:, None] * tip[k + 1]
+        ma = (1 - f)[:, None] * axis[k] + f[:, None] * axis[k + 1]
         ma /= np.linalg.norm(ma, axis=1, keepdims=True)
-        lf = axial_lift(tool, V, F, mt, ma, reach_mm=reach_mm)
-        bad = np.isfinite(lf) & (lf > tol_mm)
+        lf = axial_lift(tool, V, F, mt, ma, reach_mm=reach_mm).reshape(len(seg), probes)
+        lf = np.where(np.isfinite(lf), lf, -np.inf)
+        j = np.argmax(lf, axis=1)
+        worst = lf[np.arange(len(seg)), j]
+        bad = worst > tol_mm
         if not bad.any():
             break
-        k = seg[bad]
-        new_tip = mt[bad] + lf[bad, None] * ma[bad]
-        new_pos = 0.5 * (pos[k] + pos[k + 1])
+        sb = seg[bad]
+        row = np.flatnonzero(bad) * probes + j[bad]
+        new_tip = mt[row] + worst[bad, None] * ma[row]
+        new_pos = pos[sb] + fr[j[bad]] * (pos[sb + 1] - pos[sb])
         order = np.argsort(np.concatenate([pos, new_pos]), kind="stable")
         tip = np.concatenate([tip, new_tip])[order]
-        axis = np.concatenate([axis, ma[bad]])[order]
-        lift = np.concatenate([lift, lf[bad]])[order]
-        fed = np.concatenate([fed, np.ones(len(k), bool)])[order]
+        axis = np.concatenate([axis, ma[row]])[order]
+        lift = np.concatenate([lift, worst[bad]])[order]
         pos = np.concatenate([pos, new_pos])[order]
-        # Only the two halves of a split segment need testing again.
+        # Only the two halves of a split segment are probed again.
+        idx = np.flatnonzero(np.isin(pos, new_pos))
         again = np.zeros(len(pos), bool)
-        ins = np.isin(pos, new_pos)
-        idx = np.flatnonzero(ins)
         again[idx] = True
         again[np.clip(idx + 1, 0, len(pos) - 1)] = True
         fed = again & _fed_of(pos, link)

@@ -17,9 +17,9 @@ from ofdpath.machine.axis import AxisConfig, Clearance, feed_directions, incline
 from ofdpath.machine.cutter import (clear_retracts, lift_clear, ray_clear, refine_segments,
                                     retract_ends)
 from ofdpath.machine.controller_model import predict_time
-from ofdpath.machine.dropcutter import drop_clear, refine_drop
+from ofdpath.machine.dropcutter import axial_lift, drop_clear, refine_drop
 from ofdpath.machine.gcode import retract_heights, write_program
-from ofdpath.machine.ik import ik, tool_axis, top_z
+from ofdpath.machine.ik import fk, ik, machine_coords, tool_axis, top_z
 from ofdpath.machine.refine import refine_path
 from ofdpath.machine.shape import AXIS_HOLD_DEG, lead_for, tip_from_contact
 from ofdpath.machine.timing import Timing, machining_time
@@ -49,6 +49,26 @@ def program_feeds(timing: Timing, f0_mm_s: float) -> tuple[np.ndarray, np.ndarra
     feed_in = np.concatenate([[f0_mm_s], np.where(still | turn, f0_mm_s, timing.feed_mm_s)])
     duration = np.concatenate([[1.0], np.where(still, 1.0, timing.segment_time_s)])
     return feed_in, duration
+
+
+def _lift_inserted(tool, mesh, machine, joints: np.ndarray, inserted: np.ndarray, *,
+                   reach_mm: float) -> np.ndarray:
+    """Points the kinematic refinement inserted keep the core's centre on the chord while the
+    rotaries turn linearly: where the axis turns fast (a lead that changes sense between two
+    passes) the corner of a flat or bull-nose cutter swings down between the two ends. Such
+    points are lifted along their axis until the drop-cutter finds them clear."""
+    idx = np.flatnonzero(inserted)
+    if not len(idx):
+        return joints
+    tip, ax = fk(machine, joints[idx])
+    lift = axial_lift(tool, mesh.V, mesh.F, tip, ax, reach_mm=reach_mm)
+    up = np.isfinite(lift) & (lift > 0.001)
+    if not up.any():
+        return joints
+    joints = joints.copy()
+    k = idx[up]
+    joints[k, :3] = machine_coords(machine, tip[up] + lift[up, None] * ax[up], joints[k])
+    return joints
 
 
 def cc_leads(analysis: Analysis, tp: Toolpath, piece: np.ndarray) -> np.ndarray:
@@ -251,6 +271,9 @@ def _realise(analysis: Analysis, toolpath: Toolpath, strategy: str, alpha_deg: f
         # Kinematic error: insert points where the joint-linear motion leaves the path.
         ref = refine_path(machine, joints, link, tool_radius_mm=r, centres=centre, tol_mm=config.kin_tol_mm)
         joints = ref.joints
+        if not ball and not quick:
+            joints = _lift_inserted(tool, mesh, machine, joints, ref.frac != 1.0,
+                                    reach_mm=tool.shank_length_mm + R)
         cc, normal, centre = ref.take(cc), ref.take(normal, unit=True), ref.take(centre)
         lift_mm, track, link = ref.take(lift_mm), ref.take_int(track), ref.take_link(link)
         axis = tool_axis(machine, joints)
