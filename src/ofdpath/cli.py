@@ -53,7 +53,7 @@ def add_tool_options(p: argparse.ArgumentParser) -> None:
                    help="the cutter: ball:R, bullnose:R:RC (corner radius RC < R) or flat:R, "
                         f"radii in mm (default: a ball of --tool-radius, ball:{t.radius_mm:g})")
     g.add_argument("--tool-radius", type=float, default=None, metavar="MM",
-                   help=f"ball radius r in mm (default: {t.radius_mm:g}; or use --tool)")
+                   help=f"ball radius r in mm (default: {t.radius_mm:g}); another cutter: --tool")
     g.add_argument("--tool-lead", default=None, metavar="MIN[:MAX]",
                    help="lead range in degrees of a flat or bull-nose cutter in the feed "
                         f"direction (default: {t.lead_min_deg:g}:{t.lead_max_deg:g})")

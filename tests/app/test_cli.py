@@ -14,7 +14,7 @@ from ofdpath.surface.intake import INTAKE_OPTIONS, load_mesh
 
 #: `plan` option (argparse dest) -> (config, field); a ``no_`` flag is the negated field.
 PLAN_FIELDS = {
-    "tool_radius": (ToolConfig, "radius_mm"), "scallop": (ToolConfig, "scallop_mm"),
+    "scallop": (ToolConfig, "scallop_mm"),
     "feed": (ToolConfig, "feed_mm_s"), "shank_diameter": (ToolConfig, "shank_diameter_mm"),
     "shank_length": (ToolConfig, "shank_length_mm"),
     "holder_diameter": (ToolConfig, "holder_diameter_mm"),
@@ -30,6 +30,9 @@ PLAN_FIELDS = {
     "feed_mode": (PlanConfig, "feed_mode"), "no_verify": (PlanConfig, "verify"),
     "verify_samples": (PlanConfig, "verify_samples"), "seed": (PlanConfig, "seed"),
 }
+#: The cutter's options: unset (None) they mean the config's ball (``--tool`` spells the
+#: shape, radius and corner; ``--tool-radius`` the ball's radius; ``--tool-lead`` the range).
+TOOL_DESTS = {"tool", "tool_radius", "tool_lead"}
 #: Options of `plan` that are not planning settings (where and how to write).
 OUTPUT_DESTS = {"help", "mesh", "out", "json", "save_field", "quiet", "config"}
 
@@ -48,7 +51,9 @@ def _config_default(cls, name: str):
 def test_every_plan_option_defaults_to_the_config(command):
     actions = {a.dest: a for a in _subparser(command)._actions}
     intake = set(INTAKE_OPTIONS.values())
-    assert set(actions) - OUTPUT_DESTS - intake - {"meshes", "jobs", "scheduler"} == set(PLAN_FIELDS)
+    assert set(actions) - OUTPUT_DESTS - intake - TOOL_DESTS - {"meshes", "jobs", "scheduler"} \
+        == set(PLAN_FIELDS)
+    assert all(actions[d].default is None for d in TOOL_DESTS)
     for dest, (cls, name) in PLAN_FIELDS.items():
         want = _config_default(cls, name)
         if dest.startswith("no_"):
@@ -156,3 +161,33 @@ def test_config_file_defects_are_one_line(tmp_path, capsys):
         assert len(err) == 1, err
         for w in words:
             assert w in err[0], (w, err[0])
+
+
+@pytest.mark.parametrize("argv, want", [
+    (["--tool", "bullnose:5:1"], ToolConfig(radius_mm=5, corner_radius_mm=1, shape="bullnose")),
+    (["--tool", "flat:3", "--tool-lead", "2:10"],
+     ToolConfig(radius_mm=3, shape="flat", lead_min_deg=2, lead_max_deg=10)),
+    (["--tool", "ball:1.5"], ToolConfig(radius_mm=1.5)),
+    (["--tool-radius", "1.5"], ToolConfig(radius_mm=1.5)),
+])
+def test_tool_options_build_the_cutter(argv, want):
+    args = cli.build_parser().parse_args(["plan", "part.stl", *argv])
+    assert config_from_args(args).tool == want
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["--tool", "cone:3"], "unknown shape"),
+    (["--tool", "bullnose:5"], "bullnose:R:RC"),
+    (["--tool", "bullnose:2:2"], "smaller than the radius"),
+    (["--tool", "flat:-3"], "positive"),
+    (["--tool", "ball:2", "--tool-radius", "3"], "give one of them"),
+    (["--tool", "flat:3", "--tool-lead", "x"], "--tool-lead"),
+    (["--tool", "flat:3", "--tool-lead", "20:5"], "--tool-lead"),
+])
+def test_bad_tools_are_one_line_exit_2(tmp_path, argv, words):
+    from helpers import flat_strip, run_cli, write_mesh
+    V, F, _ = flat_strip(10.0, 20.0)
+    part = write_mesh(tmp_path / "strip.stl", V, F)
+    rc, out, err = run_cli(["plan", str(part), "--out", str(tmp_path / "o"), *argv])
+    assert rc == 2 and words in err and len(err.strip().splitlines()) == 1, err
+    assert not (tmp_path / "o").exists()
