@@ -10,7 +10,7 @@ import math
 
 import numpy as np
 
-from ofdpath.check.verify import verify_program
+from ofdpath.check.verify import subdivide_moves, verify_program
 from ofdpath.errors import ConfigError, MachineError
 from ofdpath.geom import unit
 from ofdpath.machine.axis import AxisConfig, Clearance, feed_directions, inclined_axes, tool_axes
@@ -20,7 +20,7 @@ from ofdpath.machine.controller_model import predict_time
 from ofdpath.machine.dropcutter import axial_lift, drop_clear, refine_drop
 from ofdpath.machine.gcode import retract_heights, write_program
 from ofdpath.machine.ik import fk, ik, machine_coords, tool_axis, top_z
-from ofdpath.machine.refine import refine_path
+from ofdpath.machine.refine import Refined, refine_path
 from ofdpath.machine.shape import AXIS_HOLD_DEG, lead_for, tip_from_contact
 from ofdpath.machine.timing import Timing, machining_time
 from ofdpath.paths.toolpath import Toolpath
@@ -51,24 +51,72 @@ def program_feeds(timing: Timing, f0_mm_s: float) -> tuple[np.ndarray, np.ndarra
     return feed_in, duration
 
 
-def _lift_inserted(tool, mesh, machine, joints: np.ndarray, inserted: np.ndarray, *,
-                   reach_mm: float) -> np.ndarray:
-    """Points the kinematic refinement inserted keep the core's centre on the chord while the
-    rotaries turn linearly: where the axis turns fast (a lead that changes sense between two
-    passes) the corner of a flat or bull-nose cutter swings down between the two ends. Such
-    points are lifted along their axis until the drop-cutter finds them clear."""
-    idx = np.flatnonzero(inserted)
-    if not len(idx):
-        return joints
-    tip, ax = fk(machine, joints[idx])
-    lift = axial_lift(tool, mesh.V, mesh.F, tip, ax, reach_mm=reach_mm)
-    up = np.isfinite(lift) & (lift > 0.001)
-    if not up.any():
-        return joints
-    joints = joints.copy()
-    k = idx[up]
-    joints[k, :3] = machine_coords(machine, tip[up] + lift[up, None] * ax[up], joints[k])
-    return joints
+#: Sub-positions of the joint-linear motion of a flat or bull-nose cutter tested against the
+#: part (the verifier's spacing, mm), and the depth from which one becomes a program point.
+MOTION_PROBE_MM = 0.5
+MOTION_LIFT_MM = 0.003
+
+
+def _clear_motion(tool, mesh, machine, ref: Refined, link: np.ndarray, *, reach_mm: float,
+                  rounds: int = 4) -> Refined:
+    """The controller moves every joint linearly between two program points; the corner of a
+    flat or bull-nose cutter, off the axis, then swings on curves of its own where the axis
+    turns (the kinematic refinement keeps only the core's centre on the chord). The motion is
+    probed every :data:`MOTION_PROBE_MM` as the verifier probes it; where a probe cuts into
+    the part by more than :data:`MOTION_LIFT_MM` the deepest probe of the move becomes a
+    program point, lifted clear along its axis (and points the refinement inserted are
+    lifted the same way)."""
+    J, index, frac = ref.joints.copy(), ref.index.copy(), ref.frac.copy()
+    R = tool.radius_mm
+    # The refinement's own points first.
+    idx = np.flatnonzero(frac < 1.0)
+    if len(idx):
+        tip, ax = fk(machine, J[idx])
+        lift = axial_lift(tool, mesh.V, mesh.F, tip, ax, reach_mm=reach_mm)
+        up = np.isfinite(lift) & (lift > 0.001)
+        J[idx[up], :3] = machine_coords(machine, tip[up] + lift[up, None] * ax[up], J[idx[up]])
+    for _ in range(rounds):
+        lk = np.asarray(link)[index].copy()
+        lk[frac < 1.0] = 0
+        seg = np.flatnonzero(lk[1:] != 2)           # move seg -> seg + 1 is fed
+        if not len(seg):
+            break
+        move, Js = subdivide_moves(machine, J[seg], J[seg + 1], radius_mm=R, tol_mm=0.002,
+                                   max_piece_mm=MOTION_PROBE_MM)
+        inner = np.concatenate([[False], move[1:] == move[:-1]]) & \
+            np.concatenate([move[1:] == move[:-1], [False]])
+        if not inner.any():
+            break
+        tip, ax = fk(machine, Js[inner])
+        lift = axial_lift(tool, mesh.V, mesh.F, tip, ax, reach_mm=reach_mm)
+        lift = np.where(np.isfinite(lift), lift, -np.inf)
+        mv = move[inner]
+        worst = np.full(len(seg), -np.inf)
+        np.maximum.at(worst, mv, lift)
+        bad = np.flatnonzero(worst > MOTION_LIFT_MM)
+        if not len(bad):
+            break
+        # The deepest probe of each bad move, lifted.
+        pick = np.flatnonzero((lift == worst[mv]) & (worst[mv] > MOTION_LIFT_MM))
+        _, first = np.unique(mv[pick], return_index=True)
+        pick = pick[first]
+        k = seg[mv[pick]]
+        inner_idx = np.flatnonzero(inner)[pick]
+        # Fraction of the sub-point along its move.
+        start = np.searchsorted(move, mv[pick], side="left")
+        end = np.searchsorted(move, mv[pick], side="right") - 1
+        s = (inner_idx - start) / np.maximum(end - start, 1)
+        newJ = Js[inner_idx].copy()
+        newJ[:, :3] = machine_coords(machine, tip[pick] + lift[pick, None] * ax[pick], newJ)
+        f0 = np.where(index[k] == index[k + 1], frac[k], 0.0)
+        new_frac = f0 + s * (frac[k + 1] - f0)
+        new_index = index[k + 1]
+        key = np.concatenate([np.arange(len(J), dtype=float), k + s])
+        order = np.argsort(key, kind="stable")
+        J = np.concatenate([J, newJ])[order]
+        index = np.concatenate([index, new_index])[order]
+        frac = np.concatenate([frac, new_frac])[order]
+    return Refined(joints=J, index=index, frac=frac, max_dev_mm=ref.max_dev_mm, rounds=ref.rounds)
 
 
 def cc_leads(analysis: Analysis, tp: Toolpath, piece: np.ndarray) -> np.ndarray:
@@ -272,8 +320,8 @@ def _realise(analysis: Analysis, toolpath: Toolpath, strategy: str, alpha_deg: f
         ref = refine_path(machine, joints, link, tool_radius_mm=r, centres=centre, tol_mm=config.kin_tol_mm)
         joints = ref.joints
         if not ball and not quick:
-            joints = _lift_inserted(tool, mesh, machine, joints, ref.frac != 1.0,
-                                    reach_mm=tool.shank_length_mm + R)
+            ref = _clear_motion(tool, mesh, machine, ref, link, reach_mm=tool.shank_length_mm + R)
+            joints = ref.joints
         cc, normal, centre = ref.take(cc), ref.take(normal, unit=True), ref.take(centre)
         lift_mm, track, link = ref.take(lift_mm), ref.take_int(track), ref.take_link(link)
         axis = tool_axis(machine, joints)
