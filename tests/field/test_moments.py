@@ -181,7 +181,7 @@ def test_clean_template_has_zero_distance_to_itself(kind):
     assert det.pattern == kind
     # not exactly 0: the coherence estimate sees the field turn between neighbours near the
     # singularity (1 - cos 2Δθ ~ 2/r², mean ~ 4 ln(R)/R² over the window)
-    assert det.distances[kind] < 5e-3
+    assert det.distances[kind] < 1e-2
     others = [v for k, v in det.distances.items() if k != kind]
     assert min(others) > 0.3                   # templates are well apart (ζ = 0.15)
 

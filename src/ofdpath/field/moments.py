@@ -123,12 +123,14 @@ cell by 1-D parabolic fits in x and y (≈ 0.1 cell error at σ = 0.2 on a 128²
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 from dataclasses import dataclass
 
 import numpy as np
 import scipy.fft as sfft
+from scipy import ndimage, special
 from numpy.typing import ArrayLike
 
 from ofdpath._types import BoolArray, FloatArray
@@ -148,7 +150,13 @@ __all__ = [
     "invariants",
     "detection_map",
     "detect",
+    "centre_sums",
+    "centre_candidates",
+    "sample_points",
+    "point_distances",
     "synthetic_field",
+    "SYNTHETIC_MASKS",
+    "NONE_Z2",
 ]
 
 #: Template order in maps and distance arrays.
@@ -160,8 +168,20 @@ RHO_MIN = 0.15
 #: A window takes part in the whole-field decision when it covers this share of its area.
 MIN_COVERAGE = 0.5
 FFT_WORKERS = 2
+#: A singularity is looked for at least this share of min(H, W) inside the domain's edge.
+CENTRE_MARGIN_FRAC = 0.1
+#: A centred template with |β| below the first angle is a star, above the second a curl, else
+#: a spiral (degrees): the midpoints between star (0°), curl (90°) and the spirals 20°–70°.
+STAR_CURL_SPLIT_DEG = (10.0, 80.0)
+#: Least significance ``Z² = |Σ ḡ f|²/N`` of the nearest template's family to name it
+#: (else ``none``): from pure-noise fields, ``ofdpath detect-bench --calibrate``.
+NONE_Z2 = {"centred": 10.0, "shear": 6.0}
+#: Least share of the field's coherence the nearest template must explain (``a / ρ̂``).
+MIN_EXPLAINED = 0.5
 
 _NONE = -1
+#: Mask shapes of :func:`synthetic_field`.
+SYNTHETIC_MASKS = ("square", "disk", "ellipse", "notched")
 
 
 # --------------------------------------------------------------------------------------------
@@ -473,11 +493,13 @@ class Detection:
     alpha_deg : float or None
         Shear angle α in degrees, (−90, 90], from ``arg(c00)/2`` of the whole field (shear only).
     beta_deg : float or None
-        Spiral angle β in degrees, signed, ``SPIRAL_BETA_RANGE_DEG`` in magnitude (spiral only).
+        Spiral angle β in degrees, signed (spiral only).
     centre_xy : (float, float) or None
         Singularity O_R in cell coordinates (x = column, y = row), sub-cell (curl/star/spiral).
     distances : dict[str, float]
-        Normalised distance ‖M − M0‖/‖M0‖ to each template (whole-field, see module docstring).
+        The paper's normalised distance ‖M − M0‖/‖M0‖ of the invariants to each template:
+        curl, star and spiral on the window centred on the singularity found, shear on the
+        whole field (module docstring).
     window : int
         Window side R_s in cells.
     map_pattern : (H, W) int8 or None
@@ -485,6 +507,21 @@ class Detection:
         not admissible (with ``with_map``).
     map_distance : (H, W, 4) float or None
         Per window centre distances in PATTERNS order, NaN where not admissible.
+    probabilities : dict[str, float]
+        Posterior probability of each template given that one of them is present (they add
+        up to 1; "Matched filter and calibration" in the module docstring).
+    confidence : float or None
+        ``probabilities[pattern]``; None for ``none``.
+    runner_up : str
+        The template of second highest probability.
+    score : float
+        Significance ``Z² = |Σ ḡ f|² / N`` of the nearest template's family (centred or shear).
+    threshold : float
+        The ``Z²`` that family needs to be named (:data:`NONE_Z2`); below it the answer is
+        ``none``.
+    explained : float
+        The share of the field's coherence the nearest template explains, ``a / ρ̂``
+        (at least :data:`MIN_EXPLAINED` to be named).
     """
 
     pattern: str
@@ -495,9 +532,17 @@ class Detection:
     window: int
     map_pattern: np.ndarray | None = None
     map_distance: np.ndarray | None = None
+    probabilities: dict = dataclasses.field(default_factory=dict)
+    confidence: float | None = None
+    runner_up: str = ""
+    score: float = 0.0
+    threshold: float = 0.0
+    explained: float = 0.0
 
     def to_json(self) -> dict:
-        """SPEC §3 ``detect --json`` object (plus ``beta_deg``, ``centre_xy``, ``window``)."""
+        """SPEC §3 ``detect --json`` object (plus ``beta_deg``, ``centre_xy``, ``window`` and
+        the calibrated answer: ``confidence``, ``probabilities``, ``runner_up``, ``score``,
+        ``threshold``, ``explained``)."""
         return {
             "pattern": self.pattern,
             "alpha_deg": self.alpha_deg,
@@ -505,6 +550,12 @@ class Detection:
             "beta_deg": self.beta_deg,
             "centre_xy": None if self.centre_xy is None else [float(c) for c in self.centre_xy],
             "window": self.window,
+            "confidence": self.confidence,
+            "probabilities": {k: float(v) for k, v in self.probabilities.items()},
+            "runner_up": self.runner_up,
+            "score": float(self.score),
+            "threshold": float(self.threshold),
+            "explained": float(self.explained),
         }
 
 
@@ -573,21 +624,99 @@ def _parabolic(dm: np.ndarray, i: int, j: int) -> tuple[float, float]:
     return dy, dx
 
 
+# --------------------------------------------------------------------------------------------
+# whole-field matched filter
+
+
+@functools.lru_cache(maxsize=4)
+def _centre_kernel_hat(h: int, w: int, pad: tuple[int, int]) -> np.ndarray:
+    """FFT of the flipped kernel ``conj(e^{2iφ}) = d̄/d`` over every offset of an (h, w) grid."""
+    dy = np.arange(-(h - 1), h, dtype=np.float64)
+    dx = np.arange(-(w - 1), w, dtype=np.float64)
+    d = dx[None, :] + 1j * dy[:, None]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        k = np.where(d != 0, np.conj(d) / np.where(d == 0, 1, d), 0)
+    return sfft.fft2(k[::-1, ::-1], s=pad, workers=FFT_WORKERS)
+
+
+def centre_sums(f: np.ndarray) -> np.ndarray:
+    """``T(c) = Σ_x conj(e^{2iφ_c(x)}) f(x)`` over the whole grid for every cell centre ``c``.
+
+    ``φ_c`` is the polar angle about ``c``; ``f`` is 0 off the valid cells, and the cell at
+    ``c`` counts 0. One FFT correlation with a kernel twice the grid's size.
+    """
+    h, w = f.shape
+    pad = (sfft.next_fast_len(3 * h - 2), sfft.next_fast_len(3 * w - 2))
+    full = sfft.ifft2(sfft.fft2(f, s=pad, workers=FFT_WORKERS) * _centre_kernel_hat(h, w, pad),
+                      workers=FFT_WORKERS)
+    return full[h - 1:2 * h - 1, w - 1:2 * w - 1]
+
+
+def _centre_sum_at(f: np.ndarray, valid: BoolArray, cx: float, cy: float) -> complex:
+    ys, xs = np.nonzero(valid)
+    d = (xs - cx) + 1j * (ys - cy)
+    keep = np.abs(d) > 1e-9
+    d = d[keep]
+    return complex(np.sum(np.conj(d) / d * f[ys[keep], xs[keep]]))
+
+
+def centre_candidates(valid: BoolArray) -> BoolArray:
+    """Cells where a singularity is looked for: valid cells at least
+    ``CENTRE_MARGIN_FRAC · min(H, W)`` (and 1.5 cells) from the domain's edge; the deepest
+    cells when none is."""
+    h, w = valid.shape
+    edt = ndimage.distance_transform_edt(np.pad(valid, 1))[1:-1, 1:-1]
+    ok = valid & (edt >= max(1.5, CENTRE_MARGIN_FRAC * min(h, w)))
+    if not ok.any():
+        ok = valid & (edt >= edt.max())
+    return ok
+
+
+def _wrapped_normal_mass(mu: float, sd: float, lo: float, hi: float) -> float:
+    """Mass of N(mu, sd²) wrapped to a period of π inside [lo, hi] (radians, |.| ≤ π/2)."""
+    if sd <= 0:
+        x = ((mu + np.pi / 2) % np.pi) - np.pi / 2
+        return float(lo <= x <= hi)
+    k = np.arange(-2, 3) * np.pi
+    z = (np.array([hi, lo])[:, None] - mu - k[None, :]) / (sd * math.sqrt(2.0))
+    return float(np.clip(0.5 * np.sum(special.erf(z[0]) - special.erf(z[1])), 0.0, 1.0))
+
+
+def _centred_split(beta: float, sd: float) -> dict:
+    """P(star), P(curl), P(spiral) of a centred template whose angle β is N(beta, sd²)."""
+    lo, hi = np.radians(STAR_CURL_SPLIT_DEG)
+    p_star = _wrapped_normal_mass(beta, sd, -lo, lo)
+    p_curl = (_wrapped_normal_mass(beta, sd, hi, np.pi / 2)
+              + _wrapped_normal_mass(beta, sd, -np.pi / 2, -hi))
+    p_curl = min(p_curl, 1.0 - p_star)
+    return {"star": p_star, "curl": p_curl, "spiral": max(0.0, 1.0 - p_star - p_curl)}
+
+
+def _centred_kind(beta_deg: float) -> str:
+    lo, hi = STAR_CURL_SPLIT_DEG
+    b = abs(beta_deg)
+    return "star" if b < lo else "curl" if b > hi else "spiral"
+
+
 def detect(vx: ArrayLike, vy: ArrayLike, mask: ArrayLike | None = None, *,
            window_frac: float = WINDOW_FRAC, zeta: float = ZETA,
            with_map: bool = False) -> Detection:
     """Classify an orientation field as curl, star, spiral, shear or none.
 
+    The whole-field matched filter decides (module docstring, "Matched filter and
+    calibration"); the paper's invariant distances are computed beside it.
+
     Parameters
     ----------
     vx, vy : (H, W) float
-        Field (orientation only; sign of each vector irrelevant).
+        Field (orientation only; sign and length of each vector irrelevant).
     mask : (H, W) bool, optional
         True inside the domain.
     window_frac : float
-        Sliding-window side as a fraction of min(H, W) (paper: 2/3).
+        Sliding-window side as a fraction of min(H, W) (paper: 2/3): the windows of the
+        paper's distances and of the map.
     zeta : float
-        Threshold on the normalised distance (paper: 0.15).
+        Threshold on the paper's distance in the per-window map (paper: 0.15).
     with_map : bool
         Also return the per-window map.
 
@@ -605,45 +734,116 @@ def detect(vx: ArrayLike, vy: ArrayLike, mask: ArrayLike | None = None, *,
     f, valid = doubled_field(vx, vy, mask)
     if not valid.any():
         raise FieldError("field: no non-zero vector inside the mask")
-    side = window_side(f.shape, window_frac)
-    s, d, beta, ok = _window_distances(f, valid, side)
     h, w = f.shape
-    kap = np.where(ok, np.abs(s["T"]) / np.maximum(s["N"], 1.0), np.nan)
-    ik, jk = np.unravel_index(np.nanargmax(kap), (h, w))
-    dc = np.where(ok[..., None], d[..., :3], np.inf).reshape(-1, 3)
-    dist = {PATTERNS[k]: float(dc[:, k].min()) for k in range(3)}
+    n = float(valid.sum())
+    side = window_side(f.shape, window_frac)
 
-    # shear over the whole field, one window centred on the covered cells' centroid
-    ys, xs = np.nonzero(valid)
-    cy, cx = ys.mean(), xs.mean()
-    half = side / 2.0
-    z = ((xs - cx) + 1j * (ys - cy)) / half
-    fv = f[valid]
+    # Matched filter: the centred family at the best centre, shear over the whole field.
+    cand = centre_candidates(valid)
+    T = centre_sums(f)
+    t2 = np.where(cand, np.abs(T) ** 2, -1.0)
+    ic, jc = np.unravel_index(int(np.argmax(t2)), t2.shape)
+    dy, dx = _parabolic(-np.where(cand, t2, np.nan), int(ic), int(jc))
+    cx, cy = float(jc + dx), float(ic + dy)
+    t_c = _centre_sum_at(f, valid, cx, cy)
+    if abs(t_c) < abs(T[ic, jc]):                        # the sub-cell step did not help
+        cx, cy, t_c = float(jc), float(ic), complex(T[ic, jc])
+    s00 = complex(np.sum(f[valid]))
+    z2_c = abs(t_c) ** 2 / n
+    z2_s = abs(s00) ** 2 / n
+    beta = 0.5 * float(np.angle(t_c))                    # (−π/2, π/2]
+
+    # Posterior probabilities (complex Gaussian residual of the best fit, variance s²).
+    a_best = math.sqrt(max(z2_c, z2_s) / n)
+    s2 = max(1.0 - a_best ** 2, 1e-9)
+    ll = np.array([z2_c, z2_s]) / s2
+    ll -= ll.max()
+    p_fam = np.exp(ll) / np.exp(ll).sum()
+    sd_beta = 0.5 * math.sqrt(n * s2 / 2.0) / max(abs(t_c), 1e-300)
+    split = _centred_split(beta, sd_beta)
+    probs = {k: float(p_fam[0] * split[k]) for k in ("curl", "star", "spiral")}
+    probs["shear"] = float(p_fam[1])
+    probs = {k: probs[k] for k in PATTERNS}
+
+    family = "shear" if z2_s > z2_c else "centred"
+    nearest = "shear" if family == "shear" else _centred_kind(math.degrees(beta))
+    score = z2_s if family == "shear" else z2_c
+    threshold = NONE_Z2[family]
     g, cnt = _lag_products(f, valid)
+    rho = math.sqrt(min(max(float(g.sum()) / max(float(cnt.sum()), 1.0), RHO_MIN ** 2), 1.0))
+    explained = a_best / rho
+    named = score >= threshold and explained >= MIN_EXPLAINED
+    pattern = nearest if named else "none"
+    ranked = sorted(PATTERNS, key=lambda k: -probs[k])
+    runner = next(k for k in ranked if k != nearest)
+
+    # The paper's distances: centred templates on the window centred at the singularity found,
+    # shear over the whole field.
+    s, d, beta_w, ok = _window_distances(f, valid, side)
+    iw, jw = int(round(cy)), int(round(cx))
+    if ok[iw, jw]:
+        dist = {PATTERNS[k]: float(d[iw, jw, k]) for k in range(3)}
+    else:
+        pd = point_distances(vx, vy, mask, [(iw, jw)], window_frac=window_frac)[0]
+        dist = {k: pd[k] for k in PATTERNS[:3]}
+    ys, xs = np.nonzero(valid)
+    z = ((xs - xs.mean()) + 1j * (ys - ys.mean())) / (side / 2.0)
+    fv = f[valid]
     dfull, _, alpha = _distances(np.sum(fv), np.sum(np.conj(z) ** 2 * fv), float(fv.size),
                                  float(np.sum(np.abs(z) ** 2)), np.sum(np.conj(z) ** 2), 0.0,
                                  float(g.sum()), float(cnt.sum()))
     dist["shear"] = float(dfull[3])
 
-    order = [dist[p] for p in PATTERNS]
-    k = int(np.argmin(order))
-    pattern = PATTERNS[k] if order[k] <= zeta else "none"
     alpha_deg = beta_deg = centre = None
     if pattern == "shear":
-        alpha_deg = float(np.degrees(alpha))
+        alpha_deg = float(np.degrees(0.5 * np.angle(s00)))
     elif pattern != "none":
-        # O_R: peak of the centre moment |κ| = |T|/N (module docstring), sub-cell by a parabolic
-        # fit. β is read at that window too: the window centred on the singularity is where
-        # b = e^{2iβ} holds, whereas the best spiral window under heavy noise may be anywhere.
-        dy, dx = _parabolic(-kap, int(ik), int(jk))
-        centre = (float(jk + dx), float(ik + dy))
+        centre = (cx, cy)
         if pattern == "spiral":
-            beta_deg = float(np.degrees(beta[ik, jk]))
+            beta_deg = float(np.degrees(beta))
     mp = md = None
     if with_map:
         mp, md = _classify_map(d, ok, zeta), d
     return Detection(pattern=pattern, alpha_deg=alpha_deg, beta_deg=beta_deg, centre_xy=centre,
-                     distances=dist, window=side, map_pattern=mp, map_distance=md)
+                     distances=dist, window=side, map_pattern=mp, map_distance=md,
+                     probabilities=probs,
+                     confidence=None if pattern == "none" else probs[pattern],
+                     runner_up=runner, score=float(score), threshold=float(threshold),
+                     explained=float(explained))
+
+
+def sample_points(det: Detection, shape: tuple[int, int]) -> list[tuple[int, int]]:
+    """Four window centres ``(row, col)`` for a Table 2/4-style print: the singularity found
+    (the grid centre when there is none), then 1/8 of the side diagonally down-right,
+    diagonally down-left and straight up from it, clipped to the grid."""
+    h, w = shape
+    if det.centre_xy is not None:
+        c_row, c_col = int(round(det.centre_xy[1])), int(round(det.centre_xy[0]))
+    else:
+        c_row, c_col = (h - 1) // 2, (w - 1) // 2
+    q = max(1, min(h, w) // 8)
+    pts = [(c_row, c_col), (c_row + q, c_col + q), (c_row + q, c_col - q), (c_row - q, c_col)]
+    return [(int(np.clip(r, 0, h - 1)), int(np.clip(c, 0, w - 1))) for r, c in pts]
+
+
+def point_distances(vx: ArrayLike, vy: ArrayLike, mask: ArrayLike | None, points, *,
+                    window_frac: float = WINDOW_FRAC) -> list[dict]:
+    """The paper's distances ‖M_ij − M0‖/‖M0‖ of the windows centred at ``points``
+    (``(row, col)``), every template, computed by direct summation (a window that is not
+    admissible for the map is still evaluated): Tables 2 and 4 of the paper."""
+    f, valid = doubled_field(vx, vy, mask)
+    side = window_side(f.shape, window_frac)
+    out = []
+    for r, c in points:
+        wm = window_moments(vx, vy, mask, centre_xy=(float(c), float(r)), window=side)
+        n = max(wm.n, 1)
+        rho2 = wm.rho2 if math.isfinite(wm.rho2) else 1.0
+        d, _, _ = _distances(wm.c[(0, 0)] * n, wm.c[(0, 2)] * n, float(n),
+                             float(wm.m[(1, 1)].real) * n, wm.m[(0, 2)] * n, wm.a_star * n,
+                             rho2, 1.0)
+        out.append({"row": int(r), "col": int(c), "cells": int(wm.n),
+                    **{p: float(d[k]) for k, p in enumerate(PATTERNS)}})
+    return out
 
 
 # --------------------------------------------------------------------------------------------
@@ -653,7 +853,7 @@ def detect(vx: ArrayLike, vy: ArrayLike, mask: ArrayLike | None = None, *,
 def synthetic_field(kind: str, size: int, *, centre: tuple[float, float] | None = None,
                     rotation_deg: float = 0.0, beta_deg: float = 45.0, alpha_deg: float = 0.0,
                     sigma: float = 0.0, rng: np.random.Generator | int | None = None,
-                    mask: str = "square", flip: bool = True
+                    mask: str = "square", flip: bool = True, magnitude: str = "unit"
                     ) -> tuple[FloatArray, FloatArray, BoolArray]:
     """A template field (SPEC §1), rotated, degraded by noise and random sign flips.
 
@@ -674,10 +874,16 @@ def synthetic_field(kind: str, size: int, *, centre: tuple[float, float] | None 
         before renormalising.
     rng : Generator or int, optional
         Random source (noise, flips, noise kind).
-    mask : {"square", "disk"}
-        All cells, or the inscribed disk about the grid centre.
+    mask : {"square", "disk", "ellipse", "notched"}
+        All cells; the inscribed disk about the grid centre; an ellipse of random semi-axes
+        (0.45–0.5 of the side) and orientation about the grid centre; the square less a random
+        rectangle cut in from one side (0.15–0.25 of the side deep, a third to a
+        half wide, never reaching the centre region).
     flip : bool
         Multiply each cell's vector by a random ±1 (the field is bidirectional).
+    magnitude : {"unit", "random"}
+        Unit vectors, or each scaled by a random length (log-uniform in [0.1, 10]): an
+        orientation field carries no information in its lengths.
 
     Returns
     -------
@@ -687,8 +893,10 @@ def synthetic_field(kind: str, size: int, *, centre: tuple[float, float] | None 
     """
     if kind not in ("star", "curl", "spiral", "shear", "noise"):
         raise ConfigError(f"unknown synthetic field kind {kind!r}")
-    if mask not in ("square", "disk"):
-        raise ConfigError(f"mask must be 'square' or 'disk', got {mask!r}")
+    if mask not in SYNTHETIC_MASKS:
+        raise ConfigError(f"mask must be one of {', '.join(SYNTHETIC_MASKS)}, got {mask!r}")
+    if magnitude not in ("unit", "random"):
+        raise ConfigError(f"magnitude must be 'unit' or 'random', got {magnitude!r}")
     rng = np.random.default_rng(rng)
     n = int(size)
     c0 = (n - 1) / 2.0
@@ -718,8 +926,26 @@ def synthetic_field(kind: str, size: int, *, centre: tuple[float, float] | None 
     if flip:
         s = rng.choice(np.array([-1.0, 1.0]), size=vx.shape)
         vx, vy = vx * s, vy * s
+    if magnitude == "random":
+        r = np.exp(rng.uniform(math.log(0.1), math.log(10.0), vx.shape))
+        vx, vy = vx * r, vy * r
     if mask == "disk":
         m = (xs - c0) ** 2 + (ys - c0) ** 2 <= (n / 2.0) ** 2
+    elif mask == "ellipse":
+        a, b = rng.uniform(0.45, 0.5, 2) * n
+        t = rng.uniform(0.0, np.pi)
+        ex = (xs - c0) * math.cos(t) + (ys - c0) * math.sin(t)
+        ey = -(xs - c0) * math.sin(t) + (ys - c0) * math.cos(t)
+        m = (ex / a) ** 2 + (ey / b) ** 2 <= 1.0
+    elif mask == "notched":
+        m = np.ones((n, n), dtype=bool)
+        depth = int(round(rng.uniform(0.15, 0.25) * n))
+        width = int(round(rng.uniform(1.0 / 3.0, 0.5) * n))
+        start = int(rng.integers(0, n - width + 1))
+        side = int(rng.integers(0, 4))
+        cut = np.zeros((n, n), dtype=bool)
+        cut[:depth, start:start + width] = True
+        m &= ~np.rot90(cut, side)
     else:
         m = np.ones((n, n), dtype=bool)
     vx = np.where(m, vx, 0.0)
