@@ -35,7 +35,7 @@ def run(args: argparse.Namespace) -> int:
     # (ofdpath.field.moments 1.7 s with scipy.fft; python -X importtime on this machine, after
     # numpy).
     from ofdpath.field.fieldfile import load_field
-    from ofdpath.field.moments import detect
+    from ofdpath.field.moments import MIN_EXPLAINED, PATTERNS, detect, point_distances, sample_points
     from ofdpath.report.plot_detect import plot_detection
 
     if not (math.isfinite(args.window_frac) and 0.0 < args.window_frac <= 1.0):
@@ -58,8 +58,12 @@ def run(args: argparse.Namespace) -> int:
         except BaseException:
             Path(tmp).unlink(missing_ok=True)
             raise
+    pts = point_distances(vx, vy, mask, sample_points(det, vx.shape),
+                          window_frac=args.window_frac)
     if args.json:
-        print(json.dumps(det.to_json()))
+        out = det.to_json()
+        out["sample_points"] = pts
+        print(json.dumps(out))
         return 0
     h, w = vx.shape
     lines = [f"{args.field}: {w}x{h} cells, {int(mask.sum())} inside the mask, "
@@ -72,8 +76,21 @@ def run(args: argparse.Namespace) -> int:
     if det.centre_xy is not None:
         head += f"  centre x = {det.centre_xy[0]:.2f}, y = {det.centre_xy[1]:.2f}"
     lines.append(head)
-    lines.append("distances (threshold {:g}): ".format(args.zeta)
+    if det.confidence is not None:
+        lines.append(f"confidence {det.confidence:.3f} (runner-up {det.runner_up} "
+                     f"{det.probabilities[det.runner_up]:.3f}); significance Z2 {det.score:.1f} "
+                     f">= {det.threshold:g}, explains {det.explained:.2f} of the coherence")
+    else:
+        lines.append(f"nearest template {max(det.probabilities, key=det.probabilities.get)}: "
+                     f"significance Z2 {det.score:.1f} (needs {det.threshold:g}), explains "
+                     f"{det.explained:.2f} of the coherence (needs {MIN_EXPLAINED:g})")
+    lines.append("distances ||M - M0|| (paper's invariants; map threshold {:g}): ".format(args.zeta)
                  + "  ".join(f"{k} {v:.4f}" for k, v in det.distances.items()))
+    lines.append(f"at sample points (Table 2/4 style, window {det.window} cells):")
+    lines.append(f"  {'(row, col)':<14}" + "".join(f"{p:>9}" for p in PATTERNS))
+    for r in pts:
+        lines.append(f"  {'(%d, %d)' % (r['row'], r['col']):<14}"
+                     + "".join(f"{r[p]:>9.4f}" for p in PATTERNS))
     if args.map is not None:
         lines.append(f"map: {args.map}")
     print("\n".join(lines))

@@ -41,7 +41,8 @@ from scipy.sparse.csgraph import dijkstra
 
 from ofdpath._types import BoolArray, FloatArray, IntArray
 from ofdpath.errors import ConfigError, FieldError
-from ofdpath.field.moments import PATTERNS, ZETA, detect, detection_map, doubled_field, sliding_moments
+from ofdpath.field.moments import (NONE_Z2, PATTERNS, RHO_MIN, STAR_CURL_SPLIT_DEG, ZETA, detect,
+                                  detection_map, doubled_field, sliding_moments)
 
 __all__ = ["Region", "segment", "face_labels", "dominant_angle_deg", "REGION_STRATEGY"]
 
@@ -57,6 +58,10 @@ MIN_PROPOSAL_FRAC = 0.02
 #: ... and a centred template this share in windows nearest to it (a discontinuity at the
 #: domain edge can look like a singularity to a few windows).
 MIN_CENTRED_FRAC = 0.01
+#: A window proposes a centred template when its centre moment explains this share of its
+#: coherence (and is significant, moments.NONE_Z2); at most MAX_CENTRED are proposed.
+CENTRED_EXPLAINED = 0.6
+MAX_CENTRED = 3
 #: Growth seeds: cells whose averaged residual is below SEED_RESIDUAL and this much below
 #: every other model's.
 SEED_MARGIN = 0.05
@@ -146,25 +151,30 @@ def _proposals(f: np.ndarray, valid: BoolArray, mp: np.ndarray, md: np.ndarray,
             if size >= MIN_PROPOSAL_FRAC * n_valid and abs(s) > 0:
                 out.append(_Model("shear", alpha=0.5 * float(np.angle(s)), support=float(size),
                                   seed=lab == c))
-    # Centred templates: the singularity at the peak of |κ| among the windows nearest it.
+    # Centred templates: the window whose centre moment T = Σ (z̄/z) f explains the largest
+    # share of its coherence (|T|/N / ρ̂, the matched filter of moments.detect on the window),
+    # where that is significant; then the next one a window away, up to MAX_CENTRED.
     s = sliding_moments(f, valid, side)
-    kap = np.abs(s["T"]) / np.maximum(s["N"], 1.0)
-    ok = np.isfinite(md).all(-1)
-    if ok.any():
-        nearest = np.argmin(np.where(ok[..., None], md, np.inf), axis=-1)
-        for k, kind in enumerate(PATTERNS[:3]):
-            dk = np.where(ok, md[..., k], np.inf)
-            if not np.isfinite(dk).any() or dk.min() > PROPOSE_ZETA:
-                continue
-            near = ok & (nearest == k) & (dk <= PROPOSE_ZETA)
-            if near.sum() < MIN_CENTRED_FRAC * n_valid:
-                continue
-            i, j = np.unravel_index(np.argmax(np.where(near, kap, -1.0)), kap.shape)
-            beta = 0.0
-            if kind == "spiral":
-                beta = 0.5 * float(np.angle(s["S02"][i, j]))
-            out.append(_Model(kind, centre=(float(j), float(i)), beta=beta,
-                              support=float(near.sum())))
+    nw = np.maximum(s["N"], 1.0)
+    rho = np.sqrt(np.clip(np.where(s["Gc"] > 0, s["G"] / np.maximum(s["Gc"], 1.0), 1.0),
+                          RHO_MIN ** 2, 1.0))
+    z2 = np.abs(s["T"]) ** 2 / nw
+    ok = np.isfinite(md).all(-1) & (z2 >= NONE_Z2["centred"])
+    expl = np.where(ok, np.abs(s["T"]) / nw / rho, -1.0)
+    h, w = f.shape
+    ys, xs = np.mgrid[0:h, 0:w]
+    for _ in range(MAX_CENTRED):
+        i, j = np.unravel_index(int(np.argmax(expl)), expl.shape)
+        if expl[i, j] < CENTRED_EXPLAINED:
+            break
+        beta = 0.5 * float(np.angle(s["T"][i, j]))
+        lo, hi = STAR_CURL_SPLIT_DEG
+        b = abs(math.degrees(beta))
+        kind = "star" if b < lo else "curl" if b > hi else "spiral"
+        near = (xs - j) ** 2 + (ys - i) ** 2 <= side ** 2
+        out.append(_Model(kind, centre=(float(j), float(i)), beta=beta,
+                          support=float((near & valid).sum())))
+        expl = np.where(near, -1.0, expl)
     # Merge near-duplicates (keep the best supported).
     out.sort(key=lambda m: -m.support)
     kept: list[_Model] = []
