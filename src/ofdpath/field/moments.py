@@ -96,18 +96,46 @@ In the doubled field star and curl differ only by the sign of ``f`` (``b = +1`` 
 the spiral family joins them; its β search is limited to ``10° ≤ |β| ≤ 80°`` so that star wins
 for ``|β̂| < 5°`` and curl for ``|β̂| > 85°`` (nearest template).
 
-Combining windows
------------------
-Per window (the detection map) every template gets a distance. For the whole field:
+Per window (the detection map) every template gets a distance and the nearest within ζ is the
+window's label. :func:`detect` reports the distances of the whole field (curl, star, spiral on
+the window centred on the singularity it finds, shear on the whole field as one window) and
+:func:`point_distances` those of any window, the paper's Tables 2 and 4; but the whole field's
+answer comes from the matched filter below, which holds on small noisy fields where the ρ̂
+normalisation and the minimum over windows do not (a 16–24 cell field at σ = 0.8 has ρ ≈ 0.31
+and its ρ̂ is as noisy as ρ itself).
 
-* curl, star, spiral: the minimum over admissible windows (centre cell inside the mask, covered
-  area ≥ ``MIN_COVERAGE`` of the window). Only the window centred on the singularity matches, so
-  the best window is the right statistic.
-* shear: the whole field as one window. Every window of a shear field matches, so the whole
-  field is the least noisy estimate, and it avoids a local window far from a curl's centre
-  (where a curl looks locally parallel) being taken for shear.
+Matched filter and calibration
+------------------------------
+Model the doubled field as ``f = a·g + n`` with ``g`` a unit template field, ``a`` a complex
+amplitude (the coherence ρ and a phase) and ``n`` complex noise of variance s² per cell. The
+least-squares fit over the N valid cells has ``|â| = |Σ ḡ f| / N`` and removes
+``Z² = |Σ ḡ f|² / N`` from the residual, so the template of largest ``Z²`` is the most likely.
+Every centred template about a centre ``c`` is ``g = e^{2iβ} e^{2iφ_c}``, so one sum serves the
+whole family: ``T(c) = Σ conj(e^{2iφ_c}) f`` (the centre moment κ of the module above, over the
+whole field), with ``β̂ = arg T(c)/2``; shear is ``g = e^{2iα}``, ``Σ f = N c00``,
+``α̂ = arg(c00)/2``. ``T`` is computed for every cell as a centre by one FFT correlation
+(:func:`centre_sums`), over the cells at least ``CENTRE_MARGIN_FRAC`` of the side inside the
+domain (:func:`centre_candidates`: at the domain's edge a shear fills a half-turn about any
+point), and refined below a cell by a parabolic fit. Both statistics are rotation invariant
+(``T`` and ``Σ f`` only turn by ``e^{2iψ}``) and flip invariant, and they need no ρ̂.
 
-The nearest template within ζ wins, else ``none``.
+* Family: centred if ``|T(c*)|² > |Σ f|²``, else shear. Within the centred family the
+  ``STAR_CURL_SPLIT_DEG`` boundaries (10°, 80°: midway between star 0°, the spirals of 20°–70°
+  and curl 90°) split β̂ into star, spiral and curl.
+* Probabilities: the two families' log-likelihoods ``Z²/s²`` (``s² = 1 − |â|²``, the residual of
+  the best fit) give ``P(family)``; β̂ is normal about β with standard deviation
+  ``½·sqrt(N s²/2)/|T|`` (the phase noise of ``T``), which shares the centred family's
+  probability among star, spiral and curl (wrapped to 180°). ``confidence`` is the
+  probability of the answer, ``runner_up`` the next template.
+* ``none``: under pure noise ``|Σ f|²/N`` is Exp(1) and ``max_c |T(c)|²/N`` the maximum of a
+  field of such variables whose correlation length is a fixed share of the domain, so its
+  distribution does not depend on the grid size. ``NONE_Z2`` holds the least significance
+  that names a template, chosen from the false-positive rate on pure-noise fields of 16 to 200
+  cells on four mask shapes (``ofdpath detect-bench`` prints the rate; 2100 such fields gave
+  centred 99th percentiles 9.0–9.2 and 0.4–0.7 % named at these thresholds). A field with a
+  coherent structure that no template fits (a saddle, a smooth bend) is significant for any
+  template once it is large enough, so the answer also needs the template to explain at
+  least ``MIN_EXPLAINED`` of the field's coherence, ``|â| / ρ̂``.
 
 Centre O_R
 ----------

@@ -62,6 +62,9 @@ MIN_CENTRED_FRAC = 0.01
 #: coherence (and is significant, moments.NONE_Z2); at most MAX_CENTRED are proposed.
 CENTRED_EXPLAINED = 0.6
 MAX_CENTRED = 3
+#: ... from a window that covers this share of its area (a window cut by the domain's edge
+#: sees a half-turn of any field there as a singularity).
+CENTRED_COVERAGE = 0.8
 #: Growth seeds: cells whose averaged residual is below SEED_RESIDUAL and this much below
 #: every other model's.
 SEED_MARGIN = 0.05
@@ -159,7 +162,8 @@ def _proposals(f: np.ndarray, valid: BoolArray, mp: np.ndarray, md: np.ndarray,
     rho = np.sqrt(np.clip(np.where(s["Gc"] > 0, s["G"] / np.maximum(s["Gc"], 1.0), 1.0),
                           RHO_MIN ** 2, 1.0))
     z2 = np.abs(s["T"]) ** 2 / nw
-    ok = np.isfinite(md).all(-1) & (z2 >= NONE_Z2["centred"])
+    ok = (np.isfinite(md).all(-1) & (z2 >= NONE_Z2["centred"])
+          & (s["N"] >= CENTRED_COVERAGE * side * side))
     expl = np.where(ok, np.abs(s["T"]) / nw / rho, -1.0)
     h, w = f.shape
     ys, xs = np.mgrid[0:h, 0:w]
