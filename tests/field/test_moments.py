@@ -10,8 +10,9 @@ from hypothesis import given, settings, strategies as st
 
 from ofdpath.errors import FieldError
 from ofdpath.field.fieldfile import load_field, save_field
-from ofdpath.field.moments import (PATTERNS, detect, detection_map, doubled_field, invariants,
-                             sliding_moments, synthetic_field, window_moments, window_side)
+from ofdpath.field.moments import (PATTERNS, centre_sums, detect, detection_map, doubled_field,
+                                   invariants, point_distances, sample_points,
+                                   sliding_moments, synthetic_field, window_moments, window_side)
 
 # ---------------------------------------------------------------------------------------------
 # analytic fields sampled on a grid
@@ -301,3 +302,103 @@ def test_bad_field_files_raise_one_line(tmp_path, case):
         load_field(p)
     msg = str(ei.value)
     assert "\n" not in msg and str(p) in msg
+
+
+# ---------------------------------------------------------------------------------------------
+# the matched filter: invariance, small noisy fields, calibration
+
+
+def test_centre_sums_equal_direct_sums():
+    rng = np.random.default_rng(4)
+    vx, vy, m = synthetic_field("spiral", 23, sigma=0.5, rng=rng, mask="notched")
+    f, valid = doubled_field(vx, vy, m)
+    T = centre_sums(f)
+    ys, xs = np.nonzero(valid)
+    for i, j in [(11, 11), (0, 0), (22, 5), (7, 19)]:
+        d = (xs - j) + 1j * (ys - i)
+        keep = d != 0
+        ref = np.sum(np.conj(d[keep]) / d[keep] * f[ys[keep], xs[keep]])
+        assert T[i, j] == pytest.approx(ref, abs=1e-9)
+
+
+@pytest.mark.parametrize("kind", ["star", "curl", "spiral", "shear"])
+def test_quarter_turn_gives_the_same_detection(kind):
+    """A 90° turn of domain and vectors maps the grid onto itself: the matched filter's
+    significance and probabilities are unchanged, the centre turns with the field."""
+    n = 21
+    vx, vy, m = synthetic_field(kind, n, sigma=0.8, rng=9, centre=(9.3, 11.6), beta_deg=40,
+                                alpha_deg=15, mask="ellipse", magnitude="random")
+    Y, X = np.mgrid[0:n, 0:n]
+    src = ((n - 1) - X, Y)
+    a = detect(vx, vy, m)
+    b = detect(-vy[src], vx[src], m[src])
+    assert a.pattern == b.pattern == kind
+    assert b.score == pytest.approx(a.score, rel=1e-9)
+    for k in PATTERNS:
+        assert b.probabilities[k] == pytest.approx(a.probabilities[k], abs=1e-9)
+    if a.centre_xy is not None:                # (x, y) -> (n - 1 - y, x)
+        assert b.centre_xy == pytest.approx((n - 1 - a.centre_xy[1], a.centre_xy[0]), abs=1e-6)
+    if kind == "shear":
+        assert _angle_err(b.alpha_deg, a.alpha_deg + 90.0) < 1e-6
+
+
+def _bench_sample(kind, rng, lo, hi, sigma, index):
+    from ofdpath.commands.detect_bench import sample_params
+
+    n = int(rng.integers(lo, hi + 1))
+    prm = sample_params(kind, n, rng, index)
+    return prm, synthetic_field(sigma=sigma, rng=rng, **prm)
+
+
+@pytest.mark.parametrize("kind", ["star", "curl", "spiral", "shear"])
+def test_small_noisy_windows_are_detected(kind):
+    """16-24 cells across, σ 0.8, random offsets, rotations, masks, lengths and flips (the
+    bench's generator): at least 95 % right in every pattern (40 seeded fields)."""
+    rng = np.random.default_rng([21, PATTERNS.index(kind)])
+    got = [detect(*_bench_sample(kind, rng, 16, 24, 0.8, i)[1]).pattern for i in range(40)]
+    assert sum(g == kind for g in got) >= 38, got
+
+
+def test_large_fields_are_detected_and_shear_angle_within_a_degree():
+    rng = np.random.default_rng(22)
+    for i in range(12):
+        kind = ("star", "curl", "spiral", "shear")[i % 4]
+        prm, (vx, vy, m) = _bench_sample(kind, rng, 96, 200, 0.4, i)
+        det = detect(vx, vy, m)
+        assert det.pattern == kind, (i, det.pattern)
+        assert det.confidence > 0.99
+        if kind == "shear":
+            assert _angle_err(det.alpha_deg, prm["alpha_deg"] + prm["rotation_deg"]) <= 1.0
+
+
+def test_pure_noise_is_none_and_templates_are_confident():
+    """The none threshold's false-positive rate on pure noise stays near the calibrated ~1 %
+    (at most 2 of 100 small fields named); a named answer carries its probability."""
+    rng = np.random.default_rng(23)
+    named = 0
+    for i in range(100):
+        det = detect(*_bench_sample("noise", rng, 16, 24, 0.0, i)[1])
+        assert sum(det.probabilities.values()) == pytest.approx(1.0)
+        if det.pattern == "none":
+            assert det.confidence is None
+            assert det.score < det.threshold or det.explained < 0.5
+        else:
+            named += 1
+    assert named <= 2
+    det = detect(*synthetic_field("curl", 20, sigma=0.8, rng=3, mask="disk"))
+    assert det.pattern == "curl" and det.confidence == det.probabilities["curl"] > 0.5
+    assert det.runner_up != "curl" and det.score >= det.threshold
+    assert det.to_json()["confidence"] == det.confidence
+
+
+def test_sample_point_distances_are_the_paper_distances():
+    """Table 2/4 style: the first sample point is the centre found; its window's distances are
+    those detect reports for the centred templates."""
+    vx, vy, m = synthetic_field("curl", 81, sigma=0.2, rng=5, mask="disk")
+    det = detect(vx, vy, m)
+    pts = sample_points(det, vx.shape)
+    assert len(pts) == 4 and pts[0] == (round(det.centre_xy[1]), round(det.centre_xy[0]))
+    rows = point_distances(vx, vy, m, pts)
+    for k in ("curl", "star", "spiral"):
+        assert rows[0][k] == pytest.approx(det.distances[k], abs=1e-9)
+    assert rows[0]["curl"] < 0.15 < min(rows[0]["star"], rows[0]["shear"])

@@ -216,3 +216,63 @@ def test_region_strategy_follows_the_pattern():
               polygon_uv=np.zeros((0, 2)))
     assert [Region(pattern=p, **kw).strategy for p in ("curl", "spiral", "star", "shear", "none")] \
         == ["contour", "spiral", "radial", "zigzag", "zigzag"]
+
+
+# -- two patterns side by side: a dome beside a ridged trough --------------------------------
+
+def dome_ridged_trough(x, y):
+    """120 x 60 mm: a trough along y with ridges along it (x < 0), blended into a dome
+    (x > 0). The ridges' curvature stays below the trough's, so the feed runs along y
+    throughout the trough (shear), and round the dome's top (curl)."""
+    s = np.clip((x + 6.0) / 12.0, 0.0, 1.0)
+    s = s * s * (3.0 - 2.0 * s)
+    trough = 0.01 * (x + 30.0) ** 2 + 0.15 * np.cos(2.0 * np.pi * x / 20.0)
+    dome = 19.5 - 0.5 * np.sqrt((x - 30.0) ** 2 + y ** 2 + 25.0)
+    return (1.0 - s) * trough + s * dome
+
+
+@lru_cache(maxsize=None)
+def _dome_trough_plan():
+    from ofdpath.plan.planner import plan
+    from ofdpath.surface import builtin as surfaces
+    from ofdpath.surface.intake import from_arrays
+
+    V, F = surfaces.height_field(dome_ridged_trough, (-60.0, 60.0), (-30.0, 30.0), 121, 61)
+    return plan(from_arrays(V, F, name="dome-trough"),
+                PlanConfig(verify_samples=20000, strategy="regions"))
+
+
+@pytest.mark.slow
+def test_dome_beside_ridged_trough_map_labels_the_area():
+    """The detection map's regions: the trough half shear along the trough (3D y), the dome
+    half curl; at least 90 % of the surface area carries its own half's pattern."""
+    from ofdpath.field.regions import face_labels
+
+    res = _dome_trough_plan().analysis
+    regs = list(res.regions)
+    assert sorted(r.pattern for r in regs) == ["curl", "shear"]
+    lab = face_labels(res.smap, res.field, regs)
+    pat = np.array([r.pattern for r in regs])[lab]
+    x = res.mesh.V[res.mesh.F].mean(axis=1)[:, 0]
+    truth = np.where(x < 0.5 * (res.mesh.V[:, 0].min() + res.mesh.V[:, 0].max()), "shear",
+                     "curl")
+    area = res.mesh.face_areas
+    assert area[pat == truth].sum() / area.sum() >= 0.90
+
+
+@pytest.mark.slow
+def test_dome_beside_ridged_trough_regions_plan_meets_the_bars():
+    """``--strategy regions``: each half with its own strategy (contour on the dome, zigzag
+    along the trough), one program, within the scallop and gouge bars (SPEC §5)."""
+    from ofdpath.check.verify import GOUGE_BAR_MM, SCALLOP_OK_BAR
+
+    p = _dome_trough_plan()
+    prog = p.program
+    assert prog.strategy == "regions"
+    parts = {r["pattern"]: r["strategy"] for r in prog.toolpath.meta["regions"]}
+    assert parts == {"curl": "contour", "shear": "zigzag"}
+    zz = [r for r in prog.toolpath.meta["regions"] if r["strategy"] == "zigzag"][0]
+    assert zz["cc_points"] > 100
+    v = prog.verify
+    assert v.scallop_ok_fraction >= SCALLOP_OK_BAR
+    assert v.max_gouge_mm <= GOUGE_BAR_MM and v.rapid_contacts == 0
