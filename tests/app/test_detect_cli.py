@@ -26,6 +26,24 @@ def test_json_has_the_spec_keys(shear_file, capsys):
     assert all(isinstance(v, float) for v in out["distances"].values())
     assert out["pattern"] == "shear"
     assert abs(out["alpha_deg"] - 30.0) < 2.0
+    # the calibrated answer
+    assert out["confidence"] == out["probabilities"]["shear"] > 0.99
+    assert sum(out["probabilities"].values()) == pytest.approx(1.0)
+    assert out["runner_up"] in out["probabilities"] and out["runner_up"] != "shear"
+    assert out["score"] >= out["threshold"] > 0
+    # Table 2/4 style: four sample points, the paper's distance to every template
+    pts = out["sample_points"]
+    assert len(pts) == 4 and all(set(out["distances"]) <= set(p) for p in pts)
+    assert max(p["shear"] for p in pts) < 0.15 < min(p["curl"] for p in pts)
+
+
+def test_noise_json_is_none_without_confidence(tmp_path, capsys):
+    vx, vy, m = synthetic_field("noise", 24, rng=1, mask="disk")
+    p = save_field(tmp_path / "noise.npz", vx, vy, m)
+    assert main(["detect", str(p), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["pattern"] == "none" and out["confidence"] is None
+    assert out["score"] < out["threshold"] or out["explained"] < 0.5
 
 
 def test_curl_json_gives_centre_and_null_alpha(tmp_path, capsys):
@@ -41,7 +59,9 @@ def test_human_summary_and_map(shear_file, tmp_path, capsys):
     png = tmp_path / "maps" / "map.png"
     assert main(["detect", str(shear_file), "--map", str(png), "--zeta", "0.2"]) == 0
     out = capsys.readouterr().out
-    assert "pattern: shear" in out and "alpha" in out
+    assert "pattern: shear" in out and "alpha" in out and "confidence" in out
+    assert "Table 2/4" in out
+    assert len([ln for ln in out.splitlines() if ln.startswith("  (") and "row" not in ln]) == 4
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert not [q for q in png.parent.iterdir() if q.name.startswith(".")]
 
@@ -95,8 +115,29 @@ def test_detect_bench_runs_and_reports_paper_rates(capsys):
     assert set(rows) == {"star", "curl", "spiral", "shear"}
     assert rows["curl"]["paper_pct"] == 100 and rows["shear"]["paper_pct"] == 98
     assert all(r["rate_pct"] == 100.0 for r in rows.values())
+    assert res["size"] == [40, 40] and res["noise"]["samples"] == 8
+    assert 0.0 <= res["noise"]["false_pos_pct"] <= 100.0
     assert set(res["sample_points"]["points"]) == set(rows)
     assert main(["detect-bench", "--samples", "1", "--sigma", "0.3", "--size", "32"]) == 0
     out = capsys.readouterr().out
-    assert "paper" in out and "shear" in out
+    assert "paper" in out and "shear" in out and "pure noise" in out
     assert main(["detect-bench", "--samples", "0"]) == 2
+
+
+def test_detect_bench_size_range_and_both_tables(capsys):
+    assert main(["detect-bench", "--samples", "2", "--sigma", "0.8", "--size", "16", "24",
+                 "--json"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res["size"] == [16, 24] and len(res["tables"]) == 1
+    assert main(["detect-bench", "--samples", "1", "--sigma", "0.2"]) == 0
+    out = capsys.readouterr().out
+    assert "96-200 cells across" in out and "16-24 cells across" in out
+    assert out.count("pure noise") == 2
+
+
+@pytest.mark.parametrize("opt", [["--size", "16", "20", "24"], ["--size", "24", "16"],
+                                 ["--size", "8"]])
+def test_detect_bench_bad_size_exits_2(capsys, opt):
+    assert main(["detect-bench", "--samples", "1", *opt]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--size" in err
