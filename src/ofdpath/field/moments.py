@@ -550,6 +550,8 @@ class Detection:
     explained : float
         The share of the field's coherence the nearest template explains, ``a / ρ̂``
         (at least :data:`MIN_EXPLAINED` to be named).
+    nearest : str
+        The template the matched filter fits best (``pattern`` unless that is ``none``).
     """
 
     pattern: str
@@ -566,6 +568,7 @@ class Detection:
     score: float = 0.0
     threshold: float = 0.0
     explained: float = 0.0
+    nearest: str = ""
 
     def to_json(self) -> dict:
         """SPEC §3 ``detect --json`` object (plus ``beta_deg``, ``centre_xy``, ``window`` and
@@ -584,6 +587,7 @@ class Detection:
             "score": float(self.score),
             "threshold": float(self.threshold),
             "explained": float(self.explained),
+            "nearest": self.nearest,
         }
 
 
@@ -837,7 +841,7 @@ def detect(vx: ArrayLike, vy: ArrayLike, mask: ArrayLike | None = None, *,
                      probabilities=probs,
                      confidence=None if pattern == "none" else probs[pattern],
                      runner_up=runner, score=float(score), threshold=float(threshold),
-                     explained=float(explained))
+                     explained=float(explained), nearest=nearest)
 
 
 def sample_points(det: Detection, shape: tuple[int, int]) -> list[tuple[int, int]]:

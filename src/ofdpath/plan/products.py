@@ -236,6 +236,8 @@ class Plan:
                 "beta_deg": rounded(det.beta_deg),
                 "centre_xy": jsonable(det.centre_xy),
                 "distances": {k: rounded(v, 5) for k, v in det.distances.items()},
+                "confidence": rounded(det.confidence, 4),
+                "nearest": det.nearest,
             },
             "strategy": p.strategy,
             "strategy_angle_deg": rounded(p.alpha_deg),
