@@ -552,6 +552,9 @@ class Detection:
         (at least :data:`MIN_EXPLAINED` to be named).
     nearest : str
         The template the matched filter fits best (``pattern`` unless that is ``none``).
+    fit_centre_xy : (float, float) or None
+        The centre of the best centred fit whatever the answer (``centre_xy`` is set only
+        when a centred template is named).
     """
 
     pattern: str
@@ -569,6 +572,7 @@ class Detection:
     threshold: float = 0.0
     explained: float = 0.0
     nearest: str = ""
+    fit_centre_xy: tuple[float, float] | None = None
 
     def to_json(self) -> dict:
         """SPEC §3 ``detect --json`` object (plus ``beta_deg``, ``centre_xy``, ``window`` and
@@ -841,16 +845,20 @@ def detect(vx: ArrayLike, vy: ArrayLike, mask: ArrayLike | None = None, *,
                      probabilities=probs,
                      confidence=None if pattern == "none" else probs[pattern],
                      runner_up=runner, score=float(score), threshold=float(threshold),
-                     explained=float(explained), nearest=nearest)
+                     explained=float(explained), nearest=nearest, fit_centre_xy=(cx, cy))
 
 
 def sample_points(det: Detection, shape: tuple[int, int]) -> list[tuple[int, int]]:
     """Four window centres ``(row, col)`` for a Table 2/4-style print: the singularity found
-    (the grid centre when there is none), then 1/8 of the side diagonally down-right,
+    (that of the best centred fit when the answer is ``none`` and the nearest template is
+    centred; the grid centre for shear), then 1/8 of the side diagonally down-right,
     diagonally down-left and straight up from it, clipped to the grid."""
     h, w = shape
-    if det.centre_xy is not None:
-        c_row, c_col = int(round(det.centre_xy[1])), int(round(det.centre_xy[0]))
+    c = det.centre_xy
+    if c is None and det.pattern == "none" and det.nearest in ("curl", "star", "spiral"):
+        c = det.fit_centre_xy
+    if c is not None:
+        c_row, c_col = int(round(c[1])), int(round(c[0]))
     else:
         c_row, c_col = (h - 1) // 2, (w - 1) // 2
     q = max(1, min(h, w) // 8)
