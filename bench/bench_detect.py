@@ -1,4 +1,6 @@
-"""Pattern detection: speed (512² map, 256² classification) and Table 1 rates vs σ and grid size.
+"""Pattern detection: speed (512² map, 256² classification) and Table 1 rates vs σ and grid size,
+with the small-window set (16-24 cells across at σ 0.8) and each table's pure-noise
+false-positive rate.
 
 Run: .venv/bin/python bench/bench_detect.py [--samples N]
 """
@@ -73,6 +75,9 @@ def main() -> None:
         print(format_table(res))
         print()
     res = run_bench(samples=args.samples, sigmas=(1.2, 1.5, 2.0), size=128)
+    print(format_table(res))
+    print()
+    res = run_bench(samples=args.samples, sigmas=(0.6, 0.8, 1.0), size=(16, 24))
     print(format_table(res))
 
 
