@@ -815,7 +815,7 @@ def detect(vx: ArrayLike, vy: ArrayLike, mask: ArrayLike | None = None, *,
 
     # The paper's distances: centred templates on the window centred at the singularity found,
     # shear over the whole field.
-    s, d, beta_w, ok = _window_distances(f, valid, side)
+    _, d, _, ok = _window_distances(f, valid, side)
     iw, jw = int(round(cy)), int(round(cx))
     if ok[iw, jw]:
         dist = {PATTERNS[k]: float(d[iw, jw, k]) for k in range(3)}

@@ -10,10 +10,13 @@ Segmentation by model fitting
 1. *Proposals.* The per-window classification of :func:`ofdpath.field.moments.detection_map` with a
    smaller window (``window_frac``, default 1/3) gives candidate templates: every connected
    set of windows that match shear within ζ proposes a shear of angle ``arg(Σ f)/2`` over the set;
-   every centred template (curl, star, spiral) whose best window lies within ``PROPOSE_ZETA``
-   proposes its singularity, placed at the peak of the centre moment ``|κ|`` (as
-   :func:`ofdpath.field.moments.detect`) among the windows nearest that template. Near-duplicates
-   are merged (shear angles within ``MERGE_ALPHA_DEG``, centres within half a window).
+   the window whose centre moment ``T = Σ (z̄/z) f`` (the matched filter of
+   :func:`ofdpath.field.moments.detect`, on the window) explains the largest share of its
+   coherence, ``|T|/N / ρ̂ ≥ CENTRED_EXPLAINED``, significantly (``moments.NONE_Z2``) and with
+   ``CENTRED_COVERAGE`` of its area covered, proposes a centred template at its centre (star,
+   spiral or curl by ``arg T / 2``), and so on one window away, up to ``MAX_CENTRED``.
+   Near-duplicates are merged (shear angles within ``MERGE_ALPHA_DEG``, centres within half a
+   window).
 2. *Assignment.* Each model k predicts a doubled field ``g_k`` at every cell (shear
    ``e^{2iα}``, star ``e^{2iφ}``, curl ``−e^{2iφ}``, spiral ``e^{2i(φ+β)}``, φ the polar angle
    about the model's centre). The residual ``1 − Re(f ḡ_k)`` (0 for a perfect fit, 2 for a
@@ -49,15 +52,10 @@ __all__ = ["Region", "segment", "face_labels", "dominant_angle_deg", "REGION_STR
 #: Region pattern -> strategy; ``none`` is a zigzag at the region's dominant angle.
 REGION_STRATEGY = {"curl": "contour", "spiral": "spiral", "star": "radial", "shear": "zigzag",
                    "none": "zigzag"}
-#: A centred template is proposed when its best window is within this distance.
-PROPOSE_ZETA = 0.5
 #: Shear proposals closer than this in angle are one model.
 MERGE_ALPHA_DEG = 12.0
 #: A shear proposal needs at least this share of the domain in matching windows.
 MIN_PROPOSAL_FRAC = 0.02
-#: ... and a centred template this share in windows nearest to it (a discontinuity at the
-#: domain edge can look like a singularity to a few windows).
-MIN_CENTRED_FRAC = 0.01
 #: A window proposes a centred template when its centre moment explains this share of its
 #: coherence (and is significant, moments.NONE_Z2); at most MAX_CENTRED are proposed.
 CENTRED_EXPLAINED = 0.6
