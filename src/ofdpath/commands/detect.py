@@ -35,7 +35,8 @@ def run(args: argparse.Namespace) -> int:
     # (ofdpath.field.moments 1.7 s with scipy.fft; python -X importtime on this machine, after
     # numpy).
     from ofdpath.field.fieldfile import load_field
-    from ofdpath.field.moments import MIN_EXPLAINED, PATTERNS, detect, point_distances, sample_points
+    from ofdpath.field.moments import (MIN_EXPLAINED, PATTERNS, detect, point_distances,
+                                       sample_points)
     from ofdpath.report.plot_detect import plot_detection
 
     if not (math.isfinite(args.window_frac) and 0.0 < args.window_frac <= 1.0):

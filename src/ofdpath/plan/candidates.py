@@ -99,8 +99,8 @@ def planar_angle(analysis: Analysis, stage: StageTimer) -> tuple[float, Toolpath
 
 def auto_candidates(analysis: Analysis) -> list[tuple[str, float | None]]:
     """Strategies ``auto`` weighs, as ``(strategy, angle)``: the detected pattern's (or the
-    template the detector fits best when none matched), zigzag along and across the field's
-    dominant orientation, every baseline (so that auto is never slower than a strategy the tool could
+    nearest template's when none matched), zigzag along and across the field's dominant
+    orientation, every baseline (so that auto is never slower than a strategy the tool could
     have planned; iso-planar's angle None: :func:`planar_angle` chooses it), iso-scallop rings
     and, where the detection map holds two or more patterns, ``regions``."""
     det = analysis.detection
