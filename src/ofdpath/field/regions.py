@@ -10,10 +10,13 @@ Segmentation by model fitting
 1. *Proposals.* The per-window classification of :func:`ofdpath.field.moments.detection_map` with a
    smaller window (``window_frac``, default 1/3) gives candidate templates: every connected
    set of windows that match shear within ζ proposes a shear of angle ``arg(Σ f)/2`` over the set;
-   every centred template (curl, star, spiral) whose best window lies within ``PROPOSE_ZETA``
-   proposes its singularity, placed at the peak of the centre moment ``|κ|`` (as
-   :func:`ofdpath.field.moments.detect`) among the windows nearest that template. Near-duplicates
-   are merged (shear angles within ``MERGE_ALPHA_DEG``, centres within half a window).
+   the window whose centre moment ``T = Σ (z̄/z) f`` (the matched filter of
+   :func:`ofdpath.field.moments.detect`, on the window) explains the largest share of its
+   coherence, ``|T|/N / ρ̂ ≥ CENTRED_EXPLAINED``, significantly (``moments.NONE_Z2``) and with
+   ``CENTRED_COVERAGE`` of its area covered, proposes a centred template at its centre (star,
+   spiral or curl by ``arg T / 2``), and so on one window away, up to ``MAX_CENTRED``.
+   Near-duplicates are merged (shear angles within ``MERGE_ALPHA_DEG``, centres within half a
+   window).
 2. *Assignment.* Each model k predicts a doubled field ``g_k`` at every cell (shear
    ``e^{2iα}``, star ``e^{2iφ}``, curl ``−e^{2iφ}``, spiral ``e^{2i(φ+β)}``, φ the polar angle
    about the model's centre). The residual ``1 − Re(f ḡ_k)`` (0 for a perfect fit, 2 for a
@@ -41,22 +44,25 @@ from scipy.sparse.csgraph import dijkstra
 
 from ofdpath._types import BoolArray, FloatArray, IntArray
 from ofdpath.errors import ConfigError, FieldError
-from ofdpath.field.moments import PATTERNS, ZETA, detect, detection_map, doubled_field, sliding_moments
+from ofdpath.field.moments import (NONE_Z2, PATTERNS, RHO_MIN, STAR_CURL_SPLIT_DEG, ZETA, detect,
+                                  detection_map, doubled_field, sliding_moments)
 
 __all__ = ["Region", "segment", "face_labels", "dominant_angle_deg", "REGION_STRATEGY"]
 
 #: Region pattern -> strategy; ``none`` is a zigzag at the region's dominant angle.
 REGION_STRATEGY = {"curl": "contour", "spiral": "spiral", "star": "radial", "shear": "zigzag",
                    "none": "zigzag"}
-#: A centred template is proposed when its best window is within this distance.
-PROPOSE_ZETA = 0.5
 #: Shear proposals closer than this in angle are one model.
 MERGE_ALPHA_DEG = 12.0
 #: A shear proposal needs at least this share of the domain in matching windows.
 MIN_PROPOSAL_FRAC = 0.02
-#: ... and a centred template this share in windows nearest to it (a discontinuity at the
-#: domain edge can look like a singularity to a few windows).
-MIN_CENTRED_FRAC = 0.01
+#: A window proposes a centred template when its centre moment explains this share of its
+#: coherence (and is significant, moments.NONE_Z2); at most MAX_CENTRED are proposed.
+CENTRED_EXPLAINED = 0.6
+MAX_CENTRED = 3
+#: ... from a window that covers this share of its area (a window cut by the domain's edge
+#: sees a half-turn of any field there as a singularity).
+CENTRED_COVERAGE = 0.8
 #: Growth seeds: cells whose averaged residual is below SEED_RESIDUAL and this much below
 #: every other model's.
 SEED_MARGIN = 0.05
@@ -146,25 +152,31 @@ def _proposals(f: np.ndarray, valid: BoolArray, mp: np.ndarray, md: np.ndarray,
             if size >= MIN_PROPOSAL_FRAC * n_valid and abs(s) > 0:
                 out.append(_Model("shear", alpha=0.5 * float(np.angle(s)), support=float(size),
                                   seed=lab == c))
-    # Centred templates: the singularity at the peak of |κ| among the windows nearest it.
+    # Centred templates: the window whose centre moment T = Σ (z̄/z) f explains the largest
+    # share of its coherence (|T|/N / ρ̂, the matched filter of moments.detect on the window),
+    # where that is significant; then the next one a window away, up to MAX_CENTRED.
     s = sliding_moments(f, valid, side)
-    kap = np.abs(s["T"]) / np.maximum(s["N"], 1.0)
-    ok = np.isfinite(md).all(-1)
-    if ok.any():
-        nearest = np.argmin(np.where(ok[..., None], md, np.inf), axis=-1)
-        for k, kind in enumerate(PATTERNS[:3]):
-            dk = np.where(ok, md[..., k], np.inf)
-            if not np.isfinite(dk).any() or dk.min() > PROPOSE_ZETA:
-                continue
-            near = ok & (nearest == k) & (dk <= PROPOSE_ZETA)
-            if near.sum() < MIN_CENTRED_FRAC * n_valid:
-                continue
-            i, j = np.unravel_index(np.argmax(np.where(near, kap, -1.0)), kap.shape)
-            beta = 0.0
-            if kind == "spiral":
-                beta = 0.5 * float(np.angle(s["S02"][i, j]))
-            out.append(_Model(kind, centre=(float(j), float(i)), beta=beta,
-                              support=float(near.sum())))
+    nw = np.maximum(s["N"], 1.0)
+    rho = np.sqrt(np.clip(np.where(s["Gc"] > 0, s["G"] / np.maximum(s["Gc"], 1.0), 1.0),
+                          RHO_MIN ** 2, 1.0))
+    z2 = np.abs(s["T"]) ** 2 / nw
+    ok = (np.isfinite(md).all(-1) & (z2 >= NONE_Z2["centred"])
+          & (s["N"] >= CENTRED_COVERAGE * side * side))
+    expl = np.where(ok, np.abs(s["T"]) / nw / rho, -1.0)
+    h, w = f.shape
+    ys, xs = np.mgrid[0:h, 0:w]
+    for _ in range(MAX_CENTRED):
+        i, j = np.unravel_index(int(np.argmax(expl)), expl.shape)
+        if expl[i, j] < CENTRED_EXPLAINED:
+            break
+        beta = 0.5 * float(np.angle(s["T"][i, j]))
+        lo, hi = STAR_CURL_SPLIT_DEG
+        b = abs(math.degrees(beta))
+        kind = "star" if b < lo else "curl" if b > hi else "spiral"
+        near = (xs - j) ** 2 + (ys - i) ** 2 <= side ** 2
+        out.append(_Model(kind, centre=(float(j), float(i)), beta=beta,
+                          support=float((near & valid).sum())))
+        expl = np.where(near, -1.0, expl)
     # Merge near-duplicates (keep the best supported).
     out.sort(key=lambda m: -m.support)
     kept: list[_Model] = []

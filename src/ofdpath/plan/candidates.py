@@ -108,7 +108,7 @@ def auto_candidates(analysis: Analysis) -> list[tuple[str, float | None]]:
     if det.pattern in PATTERN_STRATEGY:
         primary = PATTERN_STRATEGY[det.pattern]
     else:
-        nearest = min(det.distances, key=det.distances.get)
+        nearest = det.nearest or min(det.distances, key=det.distances.get)
         primary = PATTERN_STRATEGY[nearest]
 
     def wrap(a: float) -> float:
