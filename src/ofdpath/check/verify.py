@@ -509,7 +509,8 @@ def _thin_walls(V, F, P, Nrm, A, B, residual, *, radius_mm, t_low, t_mid, hmax, 
 def verify_moves(V: FloatArray, F: IntArray, N: FloatArray, joints: FloatArray,
                  rapid: BoolArray, *, tool, machine, samples: int = 200000, seed: int = 0,
                  tol_mm: float = 0.002, gouge_tol_mm: float = 0.01,
-                 max_height_mm: float | None = None) -> VerifyResult:
+                 max_height_mm: float | None = None,
+                 obstacle: tuple[FloatArray, IntArray] | None = None) -> VerifyResult:
     """Simulate the ball cutter along machine moves and measure scallop, gouges and reach.
 
     Parameters
@@ -535,6 +536,10 @@ def verify_moves(V: FloatArray, F: IntArray, N: FloatArray, joints: FloatArray,
         the search goes down to r/2, or half the wall's thickness where the part is thinner
         (:func:`wall_thickness`): a sample cut deeper counts as a gouge of that depth there
         (the exact depth of such gouges comes from the ball centres, ``max_gouge_mm``).
+    obstacle : (V, F), optional
+        The whole part when ``V, F`` are a selection of its faces: samples are drawn on the
+        selection, but reachability, gouges (ball centres against every face), thin walls and
+        rapid contacts are measured against the whole part.
 
     Returns
     -------
@@ -571,7 +576,9 @@ def verify_moves(V: FloatArray, F: IntArray, N: FloatArray, joints: FloatArray,
     P, Nrm, face = surface_samples(V, F, N, samples, seed=seed)
     counted = boundary_distance(V, F, P, upper_mm=r, face=face) >= r
     t0 = lap("samples", t0)
-    tree = MeshDistance(V, F)
+    VO, FO = (V, F) if obstacle is None else (np.asarray(obstacle[0], np.float64),
+                                              np.asarray(obstacle[1], np.int64))
+    tree = MeshDistance(VO, FO)
     reachable = reachable_samples(tree, P, Nrm, radius_mm=r, scallop_mm=h)
     t0 = lap("reachability", t0)
 
@@ -608,7 +615,7 @@ def verify_moves(V: FloatArray, F: IntArray, N: FloatArray, joints: FloatArray,
     if len(miss) and hmax > t_mid:
         residual[miss] = residual_heights(P[miss], Nrm[miss], A, B, radius_mm=r,
                                           t_min_mm=t_mid, t_max_mm=hmax)
-    residual = _thin_walls(V, F, P, Nrm, A, B, residual, radius_mm=r, t_low=t_low,
+    residual = _thin_walls(VO, FO, P, Nrm, A, B, residual, radius_mm=r, t_low=t_low,
                            t_mid=t_mid, hmax=hmax, gouge_tol_mm=gouge_tol_mm)
     t0 = lap("residual", t0)
 
@@ -675,7 +682,7 @@ def _rapid_contacts(tree, machine, joints: FloatArray, rapid: BoolArray, *, tool
 
 
 def verify_program(mesh, program, *, tool, machine, samples: int = 200000, seed: int = 0,
-                   name: str = "program", **kwargs) -> VerifyResult:
+                   name: str = "program", part=None, **kwargs) -> VerifyResult:
     """Verify a G-code program (text, or moves already read) against a ``Mesh``.
 
     Parameters
@@ -689,6 +696,9 @@ def verify_program(mesh, program, *, tool, machine, samples: int = 200000, seed:
         As :func:`verify_moves`.
     name : str
         Names the program in error messages.
+    part : Mesh, optional
+        The whole part when ``mesh`` is a selection of its faces (``obstacle`` of
+        :func:`verify_moves`).
     """
     if isinstance(program, str):
         moves = read_program(program, machine, name=name)
@@ -697,5 +707,7 @@ def verify_program(mesh, program, *, tool, machine, samples: int = 200000, seed:
     joints = np.asarray(moves.joints, float)
     if joints.size == 0:
         raise ProgramError(f"{name}: no motion lines")
+    if part is not None:
+        kwargs["obstacle"] = (part.V, part.F)
     return verify_moves(mesh.V, mesh.F, mesh.vertex_normals, joints, moves.rapid, tool=tool,
                         machine=machine, samples=samples, seed=seed, **kwargs)

@@ -105,25 +105,95 @@ def config_from_args(args: argparse.Namespace) -> PlanConfig:
     )
 
 
-def write_plan_outputs(result, out_dir: str | Path, *, progress=None) -> Path:
-    """toolpath.nc, plan.json, cc.csv, surface.stl and plots, staged and moved into place."""
+class _Under:
+    """``out.path`` of a staging area, inside a sub-directory ``prefix``."""
+
+    def __init__(self, out, prefix: str) -> None:
+        self.out, self.prefix = out, prefix
+
+    def path(self, name: str) -> Path:
+        return self.out.path(self.prefix + name)
+
+
+def write_plan_files(result, out, *, summary: dict | None = None, progress=None) -> None:
+    """toolpath.nc, plan.json (``summary``, default the plan's), cc.csv, surface.stl and the
+    report of one plan into the staging area ``out``."""
     # The report and its plots import matplotlib: ~700 ms (python -X importtime) that every
     # command, `--help` included, would pay at the top, against a start-up of ~270 ms.
     from ofdpath.report.outputs import write_report_files
 
+    prog = result.program
+    out.path("toolpath.nc").write_text(prog.gcode)
+    write_stl(result.analysis.mesh, out.path("surface.stl"))
+    cc = np.column_stack([prog.track, prog.cc, prog.normal, prog.axis])
+    header = "track,x,y,z,nx,ny,nz,tx,ty,tz"
+    np.savetxt(out.path("cc.csv"), cc, delimiter=",", header=header, comments="",
+               fmt=["%d"] + ["%.6f"] * 3 + ["%.8f"] * 6)
+    summary = result.summary() if summary is None else summary
+    out.path("plan.json").write_text(json.dumps(summary, indent=2) + "\n")
+    write_report_files(result, out, progress=progress)
+
+
+def write_plan_outputs(result, out_dir: str | Path, *, progress=None) -> Path:
+    """toolpath.nc, plan.json, cc.csv, surface.stl and plots, staged and moved into place."""
     out_dir = Path(out_dir)
     with Outputs(out_dir) as out:
-        prog = result.program
-        out.path("toolpath.nc").write_text(prog.gcode)
-        write_stl(result.analysis.mesh, out.path("surface.stl"))
-        cc = np.column_stack([prog.track, prog.cc, prog.normal, prog.axis])
-        header = "track,x,y,z,nx,ny,nz,tx,ty,tz"
-        np.savetxt(out.path("cc.csv"), cc, delimiter=",", header=header, comments="",
-                   fmt=["%d"] + ["%.6f"] * 3 + ["%.8f"] * 6)
-        summary = result.summary()
-        out.path("plan.json").write_text(json.dumps(summary, indent=2) + "\n")
-        write_report_files(result, out, progress=progress)
+        write_plan_files(result, out, progress=progress)
     return out_dir
+
+
+def write_part_outputs(result, out_dir: str | Path, *, progress=None) -> Path:
+    """A whole part's files. One setup with one patch: today's files (plan.json with a
+    ``part`` object). Otherwise plan.json and report.html (the patches in colour, each
+    setup's program) at the top, and per setup ``setupK/toolpath.nc`` (its one program),
+    ``setupK/surface.stl`` (the faces it finishes, in its placement), ``setupK/placement.txt``
+    and each patch's own plan files and report in ``setupK/patchJ/``."""
+    from ofdpath.report.part import write_part_report
+    from ofdpath.surface.intake import Mesh
+
+    out_dir = Path(out_dir)
+    with Outputs(out_dir) as out:
+        one = result.single
+        if one is not None:
+            write_plan_files(one, out, summary=result.summary(), progress=progress)
+            return out_dir
+        out.path("plan.json").write_text(json.dumps(result.summary(), indent=2) + "\n")
+        for s in result.setups:
+            d = f"setup{s.index}/"
+            out.path(d + "toolpath.nc").write_text(s.gcode)
+            write_stl(Mesh(s.part.V, s.part.F[s.faces], s.part.path, {}), out.path(d + "surface.stl"))
+            out.path(d + "placement.txt").write_text(
+                f"setup {s.index}: the part {s.placement.statement}; bounding-box bottom centre "
+                f"at the table's pivot (translation {np.round(s.part.intake.get('translation_mm', [0, 0, 0]), 4).tolist()} mm "
+                "after the turn); program toolpath.nc\n")
+            for k, p in enumerate(s.patches):
+                write_plan_files(p.plan, _Under(out, f"{d}patch{k + 1}/"), progress=progress)
+        write_part_report(result, out)
+    return out_dir
+
+
+def print_part_summary(result, out_dir: Path) -> None:
+    """The setups, their patches and the whole part's figures, a few lines."""
+    s = result.part_summary()
+    one = result.single
+    if one is not None:
+        print_summary(one, out_dir)
+    sel = s["selection"]
+    print(f"part      {sel['faces']} of {sel['of']} faces to finish ({sel['how']}), "
+          f"{len(s['setups'])} setup(s)")
+    for st in s["setups"]:
+        pats = ", ".join(f"{p['strategy']} {p['area_mm2']:.0f} mm2" for p in st["patches"])
+        print(f"setup {st['id']}   {st['placement']}: {st['time_s']:.1f} s, patches: {pats}")
+    un = s["unreached"]
+    print(f"unreached {un['faces']} faces, {100 * un['share']:.2f} % of the area to finish")
+    v = s["verify"]
+    if v and one is None:
+        print(f"verify    whole part: ok {100 * v['scallop_ok_fraction']:.2f} %, max gouge "
+              f"{v['max_gouge_mm']:.4f} mm, rapid contacts {v['rapid_contacts']}, "
+              f"{'passed' if v['passed'] else 'MISSES A BAR'}")
+    if one is None:
+        print(f"written   {out_dir}/: plan.json, report.html, patches.png, "
+              + ", ".join(f"setup{st['id']}/" for st in s["setups"]))
 
 
 def print_summary(result, out_dir: Path) -> None:
@@ -172,15 +242,79 @@ def execute(args: argparse.Namespace, mesh) -> int:
     return 0
 
 
+def add_selection_options(p: argparse.ArgumentParser) -> None:
+    """The faces to finish (the rest of the part stays in every collision and gouge check)
+    and the faces the fixture holds."""
+    g = p.add_argument_group("faces to finish (the other faces are never cut into)")
+    g.add_argument("--faces", metavar="FILE", default=None,
+                   help="face indices of the file to finish, one per line or a JSON list")
+    g.add_argument("--group", metavar="NAME", default=None,
+                   help="finish the faces of the OBJ group or object NAME")
+    g.add_argument("--face-property", metavar="NAME=VALUE", default=None,
+                   help="finish the faces of a PLY whose face property NAME equals VALUE")
+    g.add_argument("--boundary", metavar="FILE.json", default=None,
+                   help="finish the faces whose centroid lies inside this polygon of the part's "
+                        "XY ([[x, y], ...] in mm, after placement on the table)")
+    g.add_argument("--exclude-faces", metavar="FILE", default=None,
+                   help="face indices of the file held by the fixture: never finished, not "
+                        "counted as unreachable")
+    g.add_argument("--fixture-z", type=float, metavar="MM", default=None,
+                   help="faces lying wholly below MM above the part's bottom are held by the "
+                        "fixture (as --exclude-faces)")
+
+
+SELECTION_OPTIONS = ("faces", "group", "face_property", "boundary", "exclude_faces", "fixture_z")
+
+
+def selection_given(args: argparse.Namespace) -> bool:
+    return any(getattr(args, k, None) is not None for k in SELECTION_OPTIONS)
+
+
+def load_part(args: argparse.Namespace):
+    """The whole part (closed accepted), placed on the table, and the selection of its faces
+    to finish; ``(part, None)`` when neither a selection is given nor the part is closed."""
+    from ofdpath.cli import intake_kwargs
+    from ofdpath.surface.intake import load_mesh, place_on_table
+    from ofdpath.surface.select import select_faces
+
+    part = load_mesh(args.mesh, closed=True, **intake_kwargs(args))
+    if not selection_given(args) and part.boundary_loops:
+        return part, None
+    part = place_on_table(part, origin=args.origin)
+    sel = select_faces(part, faces=args.faces, group=args.group,
+                       face_property=args.face_property, boundary=args.boundary,
+                       exclude_faces=args.exclude_faces, fixture_z_mm=args.fixture_z)
+    return part, sel
+
+
 def run(args: argparse.Namespace) -> int:
-    return execute(args, load_mesh_from_args(args, args.mesh))
+    part, sel = load_part(args)
+    if sel is None:
+        return execute(args, part)
+    from ofdpath.plan.setups import plan_part
+
+    config = config_from_args(args)
+    check_out_dir(args.out)
+    with progress_from_args(args) as progress:
+        result = plan_part(part, sel, config, progress=progress,
+                           largest_component=args.largest_component)
+        result = result.with_intake_options(
+            {dest: getattr(args, dest) for dest in INTAKE_OPTIONS.values()})
+        out_dir = write_part_outputs(result, args.out, progress=progress)
+    if args.json:
+        print(json.dumps(result.summary(), indent=2))
+    else:
+        print_part_summary(result, out_dir)
+    return 0
 
 
 def register(sub) -> None:
     p = sub.add_parser("plan", help="one verified toolpath and program for a mesh",
                        description="Plan a 5-axis finishing toolpath for MESH (units: mm, s, deg).")
-    p.add_argument("mesh", metavar="MESH", help="STL, OBJ, PLY or OFF file of an open surface")
+    p.add_argument("mesh", metavar="MESH", help="STL, OBJ, PLY or OFF file: an open surface, or a "
+                   "closed part (planned in the setups that reach it)")
     add_plan_options(p)
+    add_selection_options(p)
     p.set_defaults(func=run)
 
 

@@ -44,10 +44,33 @@ from ofdpath.errors import ProgramError
 from ofdpath.machine.ik import part_coords
 from ofdpath.machine.machines import Machine, load_machine
 
-__all__ = ["write_program", "retract_heights", "read_program", "Moves", "LINEAR_DECIMALS", "ANGLE_DECIMALS",
+__all__ = ["write_program", "join_programs", "retract_heights", "read_program", "Moves", "LINEAR_DECIMALS", "ANGLE_DECIMALS",
            "format_fixed", "fast_records", "parse_line", "RECORD_COLUMNS"]
 
 LINEAR_DECIMALS = 4  # 0.1 µm
+
+
+def join_programs(texts: list[str], labels: list[str] | None = None) -> str:
+    """Programs of :func:`write_program` (one setup, the same safe Z) run one after another as
+    one program: the first one's header, every program's moves from its first rapid to its
+    last retract to safe Z (each ends in G94 at safe Z, and each starts with a rapid to safe Z
+    and a table turn there: the safe move between them), then ``M5 M30`` once. ``labels``
+    become comments before each part's moves."""
+    if not texts:
+        raise ValueError("no program to join")
+    out: list[str] = []
+    for k, text in enumerate(texts):
+        lines = text.rstrip("\n").split("\n")
+        first = next(i for i, ln in enumerate(lines) if ln.startswith("G0 "))
+        last = max(i for i, ln in enumerate(lines) if ln == "M5")
+        if k == 0:
+            out += lines[:first]
+        if labels is not None:
+            clean = str(labels[k]).replace("(", "[").replace(")", "]").replace("\n", " ")
+            out.append(f"({clean[:240]})")
+        out += lines[first:last]
+    out += ["M5", "M30"]
+    return "\n".join(out) + "\n"
 ANGLE_DECIMALS = 4  # 0.0001 deg
 FEED_DECIMALS = 3  # mm/min
 INVERSE_TIME_DECIMALS = 5  # 1/min

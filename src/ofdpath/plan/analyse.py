@@ -29,7 +29,7 @@ def choose_flatten(mesh: Mesh) -> str:
 
 
 def analyse(mesh: Mesh, config: PlanConfig, machine: Machine, *, square: bool = False,
-            stage: StageTimer | None = None) -> Analysis:
+            stage: StageTimer | None = None, part: Mesh | None = None) -> Analysis:
     """Curvature, flattening, feed directions, orientation field, detection and regions.
 
     Parameters
@@ -39,6 +39,8 @@ def analyse(mesh: Mesh, config: PlanConfig, machine: Machine, *, square: bool = 
     machine : the machine (the kinematic feed-direction mode reads its limits).
     square : also make the harmonic square map (iso-u / iso-v tracks run on it).
     stage : timer for the stages (curvature, flatten, feed_directions, field, detect, regions).
+    part : the whole part when ``mesh`` is a selection of its faces (same coordinates): the
+        obstacle of the collision and gouge checks.
     """
     stage = stage or StageTimer()
     V, F, N = mesh.V, mesh.F, mesh.vertex_normals
@@ -65,7 +67,9 @@ def analyse(mesh: Mesh, config: PlanConfig, machine: Machine, *, square: bool = 
         regions = tuple(segment(field, detection))
     with stage("distance"):
         distance = MeshDistance(V, F)
+        part_distance = MeshDistance(part.V, part.F) if part is not None else None
     return Analysis(mesh=mesh, config=config, machine=machine, curvature=curvature,
                     flattening=flattening, smap=smap, square_smap=square_smap, feed=feed,
                     field=field, detection=detection, regions=regions, distance=distance,
-                    time_floor_s=time_floor(V, F, feed.mrr))
+                    time_floor_s=time_floor(V, F, feed.mrr), part=part,
+                    part_distance=part_distance)

@@ -24,6 +24,7 @@ from ofdpath.plan.realise import realise
 from ofdpath.plan.settle import settle_spacing
 from ofdpath.plan.stages import ProgressFn, StageTimer
 from ofdpath.surface.intake import Mesh, place_on_table
+from ofdpath.surface.select import translate
 
 __all__ = ["plan", "prepare", "choose", "tracks_for", "QUICK_MARGIN", "SETTLE_MARGIN", "SETTLE_MAX"]
 
@@ -38,7 +39,7 @@ SETTLE_MAX = 3
 
 
 def plan(mesh: Mesh, config: PlanConfig = PlanConfig(), *, progress: ProgressFn | None = None,
-         also: tuple[str, ...] = ()) -> Plan:
+         also: tuple[str, ...] = (), part: Mesh | None = None) -> Plan:
     """Run the whole pipeline on an intake-validated mesh (part coordinates, +Z toward the tool).
 
     The mesh is placed on the table (bounding-box bottom centre at the pivot) unless
@@ -46,26 +47,33 @@ def plan(mesh: Mesh, config: PlanConfig = PlanConfig(), *, progress: ProgressFn 
     :func:`auto_candidates` are each planned and timed (eq 2.8-2.9) and the fastest is kept
     (:func:`choose`). The kept program is verified by simulation and settled
     (:func:`settle_spacing`). ``also`` names strategies a caller will ask for tracks of later
-    (``compare``), so that the analysis holds what they need.
+    (``compare``), so that the analysis holds what they need. ``part``: the whole part when
+    ``mesh`` is a selection of its faces (same coordinates); it is placed on the table and
+    ``mesh`` moved with it, and the tool must not hit any of its faces.
     """
     timings: dict[str, float] = {}
     stage = StageTimer(timings, progress)
-    analysis = prepare(mesh, config, also=also, stage=stage)
+    analysis = prepare(mesh, config, also=also, stage=stage, part=part)
     program, candidates, notes = choose(analysis, stage)
     return Plan(analysis=analysis, program=program, candidates=tuple(candidates),
                 notes=tuple(notes), timings_s=timings)
 
 
 def prepare(mesh: Mesh, config: PlanConfig = PlanConfig(), *, also: tuple[str, ...] = (),
-            stage: StageTimer | None = None) -> Analysis:
+            stage: StageTimer | None = None, part: Mesh | None = None) -> Analysis:
     """The machine loaded, the mesh placed on the table and analysed: everything
-    :func:`plan` does before the first track. ``also``: as in :func:`plan`."""
+    :func:`plan` does before the first track. ``also``, ``part``: as in :func:`plan`."""
     stage = stage or StageTimer()
     with stage("setup"):
         machine = load_machine(config.machine)
-        mesh = place_on_table(mesh, origin=config.origin)
+        if part is None:
+            mesh = place_on_table(mesh, origin=config.origin)
+        else:
+            placed = place_on_table(part, origin=config.origin)
+            mesh = translate(mesh, placed.V[0] - part.V[0])
+            part = placed
     return analyse(mesh, config, machine, stage=stage,
-                   square=needs_square_map((config.strategy, *also)))
+                   square=needs_square_map((config.strategy, *also)), part=part)
 
 
 def tracks_for(analysis: Analysis, strategy: str, alpha_deg: float | None, stage: StageTimer):
@@ -168,7 +176,7 @@ def choose(analysis: Analysis, stage: StageTimer) -> tuple[Program, list[dict], 
         with stage("verify"):
             p = dataclasses.replace(p, verify=verify_program(
                 analysis.mesh, p.gcode, tool=config.tool, machine=analysis.machine,
-                samples=config.verify_samples, seed=config.seed))
+                samples=config.verify_samples, seed=config.seed, part=analysis.part))
         if p.verify.evidence_problem is not None:
             # The judged samples depend on the surface, the ball and the samples, not on the
             # program: no other candidate can do better, and a pass on no evidence is no pass.

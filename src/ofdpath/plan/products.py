@@ -60,6 +60,10 @@ class Analysis:
     distance : closest-point queries on the design surface.
     time_floor_s : lower bound of the cutting time of any program keeping eq 2.1's strip
         width (:func:`ofdpath.machine.timing.time_floor`), s.
+    part : the whole part when ``mesh`` is a selection of its faces (same coordinates), else
+        None; the faces it holds beyond ``mesh`` are never finished but stay in every
+        collision and gouge check.
+    part_distance : closest-point queries on ``part`` (None without a part).
     """
 
     mesh: Mesh
@@ -75,6 +79,18 @@ class Analysis:
     regions: tuple[Region, ...]
     distance: MeshDistance
     time_floor_s: float
+    part: Mesh | None = None
+    part_distance: MeshDistance | None = None
+
+    @property
+    def obstacle(self) -> Mesh:
+        """The surface the tool must not hit: the whole part, or the design surface itself."""
+        return self.part if self.part is not None else self.mesh
+
+    @property
+    def clear_distance(self) -> MeshDistance:
+        """Closest-point queries on :attr:`obstacle` (the collision and gouge checks)."""
+        return self.part_distance if self.part_distance is not None else self.distance
 
 
 @dataclass(frozen=True, eq=False)

@@ -70,6 +70,8 @@ def _realise(analysis: Analysis, toolpath: Toolpath, strategy: str, alpha_deg: f
              stage: StageTimer, *, verify: bool, quick: bool, axis_mode: str | None,
              spread_c: bool) -> Program:
     config, machine, mesh = analysis.config, analysis.machine, analysis.mesh
+    # The collision and gouge checks see the whole part (a selection's other faces too).
+    solid, clear = analysis.obstacle, analysis.clear_distance
     r = config.tool.radius_mm
     tp = toolpath
     with stage("tool_axis"):
@@ -79,11 +81,11 @@ def _realise(analysis: Analysis, toolpath: Toolpath, strategy: str, alpha_deg: f
                               max_tilt_deg=config.max_tilt_deg, min_lead_deg=config.min_lead_deg,
                               axis_tol_deg=config.axis_tol_deg, spread_c=spread_c)
         piece = np.cumsum(tp.link != 0)
-        axes = tool_axes(tp.cc, tp.normal, piece, V=mesh.V, F=mesh.F, tool=config.tool,
+        axes = tool_axes(tp.cc, tp.normal, piece, V=solid.V, F=solid.F, tool=config.tool,
                          config=axis_cfg, tilt_limits_deg=tuple(machine.tilt_limits_deg),
                          run=np.cumsum(tp.link == 2))
     with stage("cutter_location"):
-        lifted = lift_clear(tp.cc + r * tp.normal, axes.axis, analysis.distance, r)
+        lifted = lift_clear(tp.cc + r * tp.normal, axes.axis, clear, r)
         # Points in cut order; a point left out (unreachable, or no clear lift) forces a
         # retract before the next one kept, as does every patch change of an indexed program.
         sel, link = dataclasses.replace(axes, reachable=axes.reachable & lifted.ok).select(tp.link)
@@ -100,7 +102,7 @@ def _realise(analysis: Analysis, toolpath: Toolpath, strategy: str, alpha_deg: f
         else:
             zmax = max(abs(float(a)) for a in machine.tilt_limits_deg)
             pos, centre, axis, contact, cnormal, broken = refine_segments(
-                centre, axis, link, analysis.distance, r, max_tilt_from_z_deg=zmax)
+                centre, axis, link, clear, r, max_tilt_from_z_deg=zmax)
         inserted = pos != np.floor(pos)
         prev_i, next_i = np.floor(pos).astype(np.int64), np.ceil(pos).astype(np.int64)
         lift_mm = np.where(inserted, np.linalg.norm(centre - (contact + r * cnormal), axis=1),
@@ -121,16 +123,16 @@ def _realise(analysis: Analysis, toolpath: Toolpath, strategy: str, alpha_deg: f
         if not quick:
             # Retracts, approaches and plunges run straight along the tool axis: turn the
             # tool in place where that line would meet the part.
-            collides = Clearance(mesh.V, mesh.F, config.tool).collides \
+            collides = Clearance(solid.V, solid.F, config.tool).collides \
                 if config.collision_check else None
-            box = (mesh.V.min(axis=0), mesh.V.max(axis=0))
+            box = (solid.V.min(axis=0), solid.V.max(axis=0))
             # The shank goes up the line behind the ball; where it is wider than the ball it
             # is swept too (the verifier's rapid check sees it).
             rs = 0.5 * config.tool.shank_diameter_mm
             n_blocked = 0
             for attempt in range(4):
                 src, axis2, link2, turned, left = clear_retracts(
-                    centre, axis, normal, link, analysis.distance, r, box=box,
+                    centre, axis, normal, link, clear, r, box=box,
                     max_tilt_from_z_deg=zmax, collides=collides, shank_radius_mm=rs)
                 if not len(left) or attempt == 3 or len(left) >= len(centre):
                     break
@@ -166,7 +168,7 @@ def _realise(analysis: Analysis, toolpath: Toolpath, strategy: str, alpha_deg: f
             if quick:
                 break
             a_end = tool_axis(machine, joints[ends])
-            bent = ends[~exact[ends] & ~ray_clear(centre[ends], a_end, analysis.distance, r,
+            bent = ends[~exact[ends] & ~ray_clear(centre[ends], a_end, clear, r,
                                                   box=box, shank_radius_mm=rs)]
             if not len(bent):
                 break
@@ -180,13 +182,13 @@ def _realise(analysis: Analysis, toolpath: Toolpath, strategy: str, alpha_deg: f
         # Above this machine Z any table rotation is clear: the part's radius about the pivot,
         # the ball, the approach distance and a clearance.
         pivot = np.asarray(machine.pivot_offset_mm, float)
-        safe_z = float(np.linalg.norm(mesh.V - pivot, axis=1).max() + pivot[2]) + 2 * r + 2.0 + 10.0
+        safe_z = float(np.linalg.norm(solid.V - pivot, axis=1).max() + pivot[2]) + 2 * r + 2.0 + 10.0
         # Where the table does not turn, a retract need only lift the tool tip above the
         # part's top in that pose (and the ball's height above the point it leaves).
         clear_z = np.full(len(joints), safe_z)
         rets = np.flatnonzero(link == 2)
         if len(rets):
-            clear_z[rets] = top_z(machine, mesh.V, joints[rets]) + r + RETRACT_CLEARANCE_MM
+            clear_z[rets] = top_z(machine, solid.V, joints[rets]) + r + RETRACT_CLEARANCE_MM
         retract_z = retract_heights(joints, link, safe_z, clear_z)
     with stage("time"):
         # l_k between CC points (eq 2.8); where the ball is lifted out of a groove its contact
@@ -220,7 +222,8 @@ def _realise(analysis: Analysis, toolpath: Toolpath, strategy: str, alpha_deg: f
     if verify:
         with stage("verify"):
             checked = verify_program(mesh, text, tool=config.tool, machine=machine,
-                                     samples=config.verify_samples, seed=config.seed)
+                                     samples=config.verify_samples, seed=config.seed,
+                                     part=analysis.part)
     return Program(strategy=strategy, alpha_deg=alpha_deg, toolpath=tp, axes=axes, cc=cc,
                    normal=normal, axis=axis, track=track, link=link, joints=joints, timing=timing,
                    controller=controller, gcode=text, safe_z_mm=safe_z, centre=centre, lift_mm=lift_mm,

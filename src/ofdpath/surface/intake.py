@@ -171,7 +171,8 @@ class Mesh:
 
 def load_mesh(path: str | os.PathLike, *, units: str = "mm", scale: float = 1.0,
               fit_mm: float | None = None, tool_side: str = "+z",
-              largest_component: bool = False, fill_holes: bool = False) -> Mesh:
+              largest_component: bool = False, fill_holes: bool = False,
+              closed: bool = False) -> Mesh:
     """Read and validate a surface file (STL binary/ASCII, OBJ, PLY, OFF).
 
     Parameters
@@ -190,6 +191,9 @@ def load_mesh(path: str | os.PathLike, *, units: str = "mm", scale: float = 1.0,
         Keep the largest connected component (by area) instead of refusing several.
     fill_holes : bool
         Close the inner boundary loops (the longest loop stays the outer boundary).
+    closed : bool
+        Accept a closed surface (a whole part: its faces are then oriented outward); the
+        planner machines the faces a selection or the setups pick of it.
 
     Returns
     -------
@@ -207,12 +211,13 @@ def load_mesh(path: str | os.PathLike, *, units: str = "mm", scale: float = 1.0,
     name = p.name or str(path)
     V, F, fmt = read_file(p, name)
     return _intake(V, F, path=str(path), name=name, fmt=fmt, opts=opts,
-                   largest_component=largest_component, fill_holes=fill_holes)
+                   largest_component=largest_component, fill_holes=fill_holes, closed=closed)
 
 
 def from_arrays(V: FloatArray, F: IntArray, *, name: str = "<arrays>", units: str = "mm",
                 scale: float = 1.0, fit_mm: float | None = None, tool_side: str = "+z",
-                largest_component: bool = False, fill_holes: bool = False) -> Mesh:
+                largest_component: bool = False, fill_holes: bool = False,
+                closed: bool = False) -> Mesh:
     """Validate in-memory arrays exactly as :func:`load_mesh` validates a file.
 
     Parameters
@@ -241,7 +246,7 @@ def from_arrays(V: FloatArray, F: IntArray, *, name: str = "<arrays>", units: st
     if not np.issubdtype(F.dtype, np.integer):
         raise MeshError(f"{name}: face indices must be integers, got {F.dtype}")
     return _intake(V, F.astype(np.int64), path=name, name=name, fmt="arrays", opts=opts,
-                   largest_component=largest_component, fill_holes=fill_holes)
+                   largest_component=largest_component, fill_holes=fill_holes, closed=closed)
 
 
 def place_on_table(mesh: Mesh, origin: str = "table") -> Mesh:
@@ -300,7 +305,7 @@ def _check_options(units: str, scale: float, fit_mm: float | None, tool_side: st
 
 
 def _intake(V: FloatArray, F: IntArray, *, path: str, name: str, fmt: str, opts: dict,
-            largest_component: bool, fill_holes: bool) -> Mesh:
+            largest_component: bool, fill_holes: bool, closed: bool = False) -> Mesh:
     rec: dict[str, Any] = {"format": fmt, "vertices_in": int(len(V)), "faces_in": int(len(F))}
     if len(F) == 0:
         raise MeshError(f"{name}: no faces")
@@ -375,7 +380,7 @@ def _intake(V: FloatArray, F: IntArray, *, path: str, name: str, fmt: str, opts:
         rec["components_dropped"] = n_comp - 1
 
     # 4. An open surface is needed.
-    if len(topo.boundary_halfedges) == 0:
+    if len(topo.boundary_halfedges) == 0 and not closed:
         raise MeshError(f"{name}: closed surface (no boundary edge); ofdpath machines an open "
                         "surface: export only the face to be machined")
 
