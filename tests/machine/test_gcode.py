@@ -446,3 +446,31 @@ def test_low_retracts_only_where_the_table_stands_still(seed, n):
     turns = mv.rapid & (np.abs(mv.joints[:, 3:] - prev_j[:, 3:]) > 1e-6).any(axis=1)
     np.testing.assert_allclose(mv.joints[turns, 2], safe, atol=1e-4)
     np.testing.assert_allclose(mv.joints[~mv.rapid], j, atol=0.51e-4)
+
+
+def test_join_programs_runs_both_in_one_program():
+    m = load_machine("haas-vf2tr")
+    rng = np.random.default_rng(3)
+    texts = []
+    for k in range(2):
+        n = 12
+        joints = np.column_stack([rng.uniform(-5, 5, (n, 3)) + [0, 0, 20],
+                                  np.linspace(0, 30 * (k + 1), n), np.zeros(n)])
+        link = np.zeros(n, np.int8)
+        link[0] = 2
+        texts.append(G.write_program(joints, np.full(n, 20.0), link, machine=m, safe_z_mm=60.0,
+                                     comments=[f"program {k}"]))
+    joined = G.join_programs(texts, ["first", "second"])
+    parts = [G.read_program(t, m) for t in texts]
+    both = G.read_program(joined, m)
+    assert joined.count("M30") == 1 and joined.count("M5") == 1
+    assert "(second)" in joined and "(program 1)" not in joined
+    # Every move of both programs, in order: the second one's own rapid to safe Z and its
+    # table turn there are the safe move between them.
+    n0 = len(parts[0].joints)
+    assert len(both.joints) == n0 + len(parts[1].joints)
+    assert np.allclose(both.joints[:n0], parts[0].joints)
+    # (the second one's first rapids name Z only: X Y A C stay where the first one left them)
+    assert np.allclose(both.joints[n0 + 2:], parts[1].joints[2:])
+    assert np.array_equal(both.rapid[n0:], parts[1].rapid)
+    assert (both.joints[n0 - 1:n0 + 2, 2] == 60.0).all()
