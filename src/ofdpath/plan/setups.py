@@ -252,6 +252,8 @@ def plan_part(part: Mesh, selection: Selection, config: PlanConfig = PlanConfig(
     else:
         whole = None
     if whole is not None:
+        # The share of the area to finish that some setup reaches (its faces within the tilt
+        # range in that setup's placement).
         whole["reachable_share"] = rounded(1.0 - float(A[unreached].sum()) / total, 6)
     timings["total"] = time.perf_counter() - t0
     return dataclasses.replace(out, verify=whole, timings_s=timings)
@@ -291,6 +293,7 @@ def verify_part(pp: PartPlan) -> dict:
             res = v.residual.copy()
             judged = v.reachable & v.counted
             counted = v.counted
+            ball = v.reachable & v.counted
         else:
             # The same samples turned with the part: back into setup 1's placement.
             R = np.asarray(s.placement.rotation, float)
@@ -324,5 +327,8 @@ def verify_part(pp: PartPlan) -> dict:
         "a_limit_violations": int(a_viol),
         "samples": int(len(res)),
         "judged_samples": int(len(rj)),
+        # SPEC 5's reach: the ball at p + (r + h) n meets no other face (narrow crevices fail
+        # it in every placement), over the samples at least r from the finished faces' edge.
+        "ball_reachable_fraction": rounded(float(ball.sum() / max(1, counted.sum())), 6),
         "passed": bool(passed),
     }
