@@ -51,6 +51,28 @@ def test_bad_selections_are_one_line_and_exit_2(tmp_path):
     assert "no face index" in _refused(tmp_path, src, "--faces", str(empty))
 
 
+def test_faces_no_setup_reaches_are_refused(tmp_path):
+    """On a table that tilts only 30 deg, the sides of a box face beyond reach in both
+    placements (upright and upside down): one line, exit 2."""
+    import trimesh
+
+    from importlib.resources import files
+
+    box = trimesh.creation.box(extents=(20.0, 20.0, 10.0))
+    src = tmp_path / "box.stl"
+    box.export(src)
+    part = load_mesh(src, closed=True)
+    sides = np.flatnonzero(np.abs(part.face_normals[:, 2]) < 0.1)
+    faces = tmp_path / "sides.json"
+    faces.write_text(json.dumps(sides.tolist()))
+    text = (files("ofdpath.machine") / "builtin" / "haas-vf2tr.toml").read_text()
+    machine = tmp_path / "stiff.toml"
+    machine.write_text(text.replace('name = "haas-vf2tr"', 'name = "stiff"')
+                       .replace("tilt_limits_deg = [-120.0, 120.0]", "tilt_limits_deg = [-30.0, 30.0]"))
+    msg = _refused(tmp_path, src, "--faces", str(faces), "--machine", str(machine))
+    assert "no setup reaches the selected faces" in msg and "box.stl" in msg
+
+
 @pytest.mark.slow
 def test_a_selected_half_plans_and_leaves_the_other_half_uncut(tmp_path):
     src = _cap(tmp_path)
@@ -83,3 +105,39 @@ def test_a_selected_half_plans_and_leaves_the_other_half_uncut(tmp_path):
     # ... while the program does reach past the seam: some samples of the other half within
     # a radius of it are cut to within h.
     assert (res.residual <= 0.1).any()
+
+
+@pytest.mark.slow
+def test_a_closed_part_plans_in_two_setups_and_passes_over_the_whole_part(tmp_path):
+    import trimesh
+
+    s = trimesh.creation.icosphere(subdivisions=3, radius=15.0)
+    src = tmp_path / "ball.stl"
+    s.export(src)
+    out = tmp_path / "out"
+    rc, stdout, err = run_cli(["plan", str(src), "--out", str(out), "--strategy", "spiral",
+                               "--verify-samples", "30000", "--fixture-z", "1", "--quiet"])
+    assert rc == 0, err
+    plan = json.loads((out / "plan.json").read_text())
+    part = plan["part"]
+    assert [st["id"] for st in part["setups"]] == [1, 2]
+    assert "180 deg about the part's X axis" in part["setups"][1]["placement"]
+    v = part["verify"]
+    assert v["passed"] and v["scallop_ok_fraction"] >= 0.995 and v["max_gouge_mm"] <= 0.01
+    assert v["rapid_contacts"] == 0 and v["reachable_share"] == 1.0
+    assert part["unreached"]["faces"] == 0 and part["selection"]["excluded_faces"] > 0
+    machine = load_machine(plan["machine"])
+    for st in part["setups"]:
+        d = out / f"setup{st['id']}"
+        text = (d / "toolpath.nc").read_text()
+        assert text.count("M30") == 1 and len(read_program(text, machine).joints) > 100
+        assert (d / "surface.stl").stat().st_size > 84 and (d / "placement.txt").read_text()
+        assert (d / "patch1" / "report.html").is_file()
+    # Setup 2's surface is in its own placement: turned over, still on the table.
+    from ofdpath.surface.read import read_file
+
+    V1, F1, _ = read_file(out / "setup1" / "surface.stl", "s1")
+    V2, F2, _ = read_file(out / "setup2" / "surface.stl", "s2")
+    assert V1[:, 2].min() >= -1e-4 and V2[:, 2].min() >= -1e-4
+    html = (out / "report.html").read_text()
+    assert "Setup 2" in html and "setup2/toolpath.nc" in html and (out / "patches.png").is_file()
