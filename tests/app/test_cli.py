@@ -31,6 +31,8 @@ PLAN_FIELDS = {
     "verify_samples": (PlanConfig, "verify_samples"), "seed": (PlanConfig, "seed"),
 }
 #: Options of `plan` that are not planning settings (where and how to write).
+from ofdpath.commands.plan import SELECTION_OPTIONS  # noqa: E402
+
 OUTPUT_DESTS = {"help", "mesh", "out", "json", "save_field", "quiet", "config"}
 
 
@@ -48,7 +50,11 @@ def _config_default(cls, name: str):
 def test_every_plan_option_defaults_to_the_config(command):
     actions = {a.dest: a for a in _subparser(command)._actions}
     intake = set(INTAKE_OPTIONS.values())
-    assert set(actions) - OUTPUT_DESTS - intake - {"meshes", "jobs", "scheduler"} == set(PLAN_FIELDS)
+    # The faces to finish are plan's alone, no planning setting, and none is selected unless asked.
+    selection = set(SELECTION_OPTIONS) if command == "plan" else set()
+    assert all(actions[d].default is None for d in selection)
+    assert set(actions) - OUTPUT_DESTS - intake - selection - {"meshes", "jobs", "scheduler"} \
+        == set(PLAN_FIELDS)
     for dest, (cls, name) in PLAN_FIELDS.items():
         want = _config_default(cls, name)
         if dest.startswith("no_"):
