@@ -34,6 +34,8 @@ PLAN_FIELDS = {
 #: shape, radius and corner; ``--tool-radius`` the ball's radius; ``--tool-lead`` the range).
 TOOL_DESTS = {"tool", "tool_radius", "tool_lead"}
 #: Options of `plan` that are not planning settings (where and how to write).
+from ofdpath.commands.plan import SELECTION_OPTIONS  # noqa: E402
+
 OUTPUT_DESTS = {"help", "mesh", "out", "json", "save_field", "quiet", "config"}
 
 
@@ -51,9 +53,11 @@ def _config_default(cls, name: str):
 def test_every_plan_option_defaults_to_the_config(command):
     actions = {a.dest: a for a in _subparser(command)._actions}
     intake = set(INTAKE_OPTIONS.values())
-    assert set(actions) - OUTPUT_DESTS - intake - TOOL_DESTS - {"meshes", "jobs", "scheduler"} \
-        == set(PLAN_FIELDS)
-    assert all(actions[d].default is None for d in TOOL_DESTS)
+    # The faces to finish are plan's alone, no planning setting, and none is selected unless asked.
+    selection = set(SELECTION_OPTIONS) if command == "plan" else set()
+    assert all(actions[d].default is None for d in selection | TOOL_DESTS)
+    assert set(actions) - OUTPUT_DESTS - intake - selection - TOOL_DESTS \
+        - {"meshes", "jobs", "scheduler"} == set(PLAN_FIELDS)
     for dest, (cls, name) in PLAN_FIELDS.items():
         want = _config_default(cls, name)
         if dest.startswith("no_"):

@@ -511,7 +511,8 @@ def _thin_walls(V, F, P, Nrm, A, B, residual, *, radius_mm, t_low, t_mid, hmax, 
 def verify_moves(V: FloatArray, F: IntArray, N: FloatArray, joints: FloatArray,
                  rapid: BoolArray, *, tool, machine, samples: int = 200000, seed: int = 0,
                  tol_mm: float = 0.002, gouge_tol_mm: float = 0.01,
-                 max_height_mm: float | None = None) -> VerifyResult:
+                 max_height_mm: float | None = None,
+                 obstacle: tuple[FloatArray, IntArray] | None = None) -> VerifyResult:
     """Simulate the ball cutter along machine moves and measure scallop, gouges and reach.
 
     Parameters
@@ -537,6 +538,10 @@ def verify_moves(V: FloatArray, F: IntArray, N: FloatArray, joints: FloatArray,
         the search goes down to r/2, or half the wall's thickness where the part is thinner
         (:func:`wall_thickness`): a sample cut deeper counts as a gouge of that depth there
         (the exact depth of such gouges comes from the ball centres, ``max_gouge_mm``).
+    obstacle : (V, F), optional
+        The whole part when ``V, F`` are a selection of its faces: samples are drawn on the
+        selection, but reachability, gouges (ball centres against every face), thin walls and
+        rapid contacts are measured against the whole part.
 
     Returns
     -------
@@ -568,7 +573,7 @@ def verify_moves(V: FloatArray, F: IntArray, N: FloatArray, joints: FloatArray,
         return _verify_inclined(V, F, N, joints, rapid, tool=tool, machine=machine,
                                 samples=samples, seed=seed, tol_mm=tol_mm,
                                 gouge_tol_mm=gouge_tol_mm, max_height_mm=max_height_mm,
-                                t_start=t_start)
+                                t_start=t_start, obstacle=obstacle)
     r = float(tool.radius_mm)
     h = float(tool.scallop_mm)
     hmax = r if max_height_mm is None else float(max_height_mm)
@@ -578,7 +583,9 @@ def verify_moves(V: FloatArray, F: IntArray, N: FloatArray, joints: FloatArray,
     P, Nrm, face = surface_samples(V, F, N, samples, seed=seed)
     counted = boundary_distance(V, F, P, upper_mm=r, face=face) >= r
     t0 = lap("samples", t0)
-    tree = MeshDistance(V, F)
+    VO, FO = (V, F) if obstacle is None else (np.asarray(obstacle[0], np.float64),
+                                              np.asarray(obstacle[1], np.int64))
+    tree = MeshDistance(VO, FO)
     reachable = reachable_samples(tree, P, Nrm, radius_mm=r, scallop_mm=h)
     t0 = lap("reachability", t0)
 
@@ -615,7 +622,7 @@ def verify_moves(V: FloatArray, F: IntArray, N: FloatArray, joints: FloatArray,
     if len(miss) and hmax > t_mid:
         residual[miss] = residual_heights(P[miss], Nrm[miss], A, B, radius_mm=r,
                                           t_min_mm=t_mid, t_max_mm=hmax)
-    residual = _thin_walls(V, F, P, Nrm, A, B, residual, radius_mm=r, t_low=t_low,
+    residual = _thin_walls(VO, FO, P, Nrm, A, B, residual, radius_mm=r, t_low=t_low,
                            t_mid=t_mid, hmax=hmax, gouge_tol_mm=gouge_tol_mm)
     t0 = lap("residual", t0)
 
@@ -637,7 +644,7 @@ SWEEP_STEP_MM = 0.1
 
 
 def _verify_inclined(V, F, N, joints, rapid, *, tool, machine, samples, seed, tol_mm,
-                     gouge_tol_mm, max_height_mm, t_start) -> VerifyResult:
+                     gouge_tol_mm, max_height_mm, t_start, obstacle=None) -> VerifyResult:
     """:func:`verify_moves` for a flat or bull-nose cutter: the cutter at positions
     :data:`SWEEP_STEP_MM` apart along the feed moves (:func:`ofdpath.check.sweep.sweep_residuals`),
     gouges from the drop-cutter of those positions against the mesh, rapids likewise.
@@ -657,7 +664,10 @@ def _verify_inclined(V, F, N, joints, rapid, *, tool, machine, samples, seed, to
     P, Nrm, face = surface_samples(V, F, N, samples, seed=seed)
     counted = boundary_distance(V, F, P, upper_mm=R, face=face) >= R
     t0 = lap("samples", t0)
-    tree = MeshDistance(V, F)
+    # Reach, gouges and rapids against the whole part (a selection's other faces too).
+    VO, FO = (V, F) if obstacle is None else (np.asarray(obstacle[0], np.float64),
+                                              np.asarray(obstacle[1], np.int64))
+    tree = MeshDistance(VO, FO)
     reachable = reachable_samples(tree, P, Nrm, radius_mm=R, scallop_mm=h)
     t0 = lap("reachability", t0)
     idx = np.arange(1, len(joints))
@@ -675,7 +685,7 @@ def _verify_inclined(V, F, N, joints, rapid, *, tool, machine, samples, seed, to
     if len(tips):
         # The mesh's vertices and edges inside the cutter (the samples see the faces).
         sub = slice(None, None, max(1, int(round(0.5 / SWEEP_STEP_MM))))
-        depth = axial_lift(tool, V, F, tips[sub], axes[sub], reach_mm=R, floor_mm=0.0)
+        depth = axial_lift(tool, VO, FO, tips[sub], axes[sub], reach_mm=R, floor_mm=0.0)
         depth = np.where(np.isfinite(depth), depth, 0.0)
         max_gouge = max(0.0, float(depth.max()))
         g = depth > gouge_tol_mm
@@ -689,7 +699,7 @@ def _verify_inclined(V, F, N, joints, rapid, *, tool, machine, samples, seed, to
         residual[miss] = sweep_residuals(P[miss], Nrm[miss], tips, axes, radius_mm=R,
                                          corner_mm=rc, t_min_mm=t_mid, t_max_mm=hmax)
     t0 = lap("residual", t0)
-    rapid_contacts = _rapid_contacts_inclined(V, F, machine, joints, rapid, tool=tool,
+    rapid_contacts = _rapid_contacts_inclined(VO, FO, machine, joints, rapid, tool=tool,
                                               tol_mm=tol_mm, clearance_tol_mm=gouge_tol_mm)
     lo, hi = _tilt_limits(machine)
     tilt = joints[:, 3]
@@ -777,7 +787,7 @@ def _rapid_contacts(tree, machine, joints: FloatArray, rapid: BoolArray, *, tool
 
 
 def verify_program(mesh, program, *, tool, machine, samples: int = 200000, seed: int = 0,
-                   name: str = "program", **kwargs) -> VerifyResult:
+                   name: str = "program", part=None, **kwargs) -> VerifyResult:
     """Verify a G-code program (text, or moves already read) against a ``Mesh``.
 
     Parameters
@@ -791,6 +801,9 @@ def verify_program(mesh, program, *, tool, machine, samples: int = 200000, seed:
         As :func:`verify_moves`.
     name : str
         Names the program in error messages.
+    part : Mesh, optional
+        The whole part when ``mesh`` is a selection of its faces (``obstacle`` of
+        :func:`verify_moves`).
     """
     if isinstance(program, str):
         moves = read_program(program, machine, name=name)
@@ -799,5 +812,7 @@ def verify_program(mesh, program, *, tool, machine, samples: int = 200000, seed:
     joints = np.asarray(moves.joints, float)
     if joints.size == 0:
         raise ProgramError(f"{name}: no motion lines")
+    if part is not None:
+        kwargs["obstacle"] = (part.V, part.F)
     return verify_moves(mesh.V, mesh.F, mesh.vertex_normals, joints, moves.rapid, tool=tool,
                         machine=machine, samples=samples, seed=seed, **kwargs)

@@ -172,6 +172,8 @@ def _realise(analysis: Analysis, toolpath: Toolpath, strategy: str, alpha_deg: f
              stage: StageTimer, *, verify: bool, quick: bool, axis_mode: str | None,
              spread_c: bool) -> Program:
     config, machine, mesh = analysis.config, analysis.machine, analysis.mesh
+    # The collision and gouge checks see the whole part (a selection's other faces too).
+    solid, clear = analysis.obstacle, analysis.clear_distance
     tool = config.tool
     ball = tool.is_ball
     # The centre the later stages keep on the path is the ball's centre, or for a flat or
@@ -190,24 +192,24 @@ def _realise(analysis: Analysis, toolpath: Toolpath, strategy: str, alpha_deg: f
                               spread_c=spread_c)
         piece = np.cumsum(tp.link != 0)
         if ball:
-            axes = tool_axes(tp.cc, tp.normal, piece, V=mesh.V, F=mesh.F, tool=tool,
+            axes = tool_axes(tp.cc, tp.normal, piece, V=solid.V, F=solid.F, tool=tool,
                              config=axis_cfg, tilt_limits_deg=tuple(machine.tilt_limits_deg),
                              run=np.cumsum(tp.link == 2))
         else:
             hold = math.radians(AXIS_HOLD_DEG)
             axes = inclined_axes(tp.cc, tp.normal, piece, cc_leads(analysis, tp, piece) + hold,
-                                 V=mesh.V, F=mesh.F, tool=tool, config=axis_cfg,
+                                 V=solid.V, F=solid.F, tool=tool, config=axis_cfg,
                                  tilt_limits_deg=tuple(machine.tilt_limits_deg),
                                  run=np.cumsum(tp.link == 2), hold_deg=AXIS_HOLD_DEG)
     with stage("cutter_location"):
         if ball:
-            lifted = lift_clear(tp.cc + r * tp.normal, axes.axis, analysis.distance, r)
+            lifted = lift_clear(tp.cc + r * tp.normal, axes.axis, clear, r)
             lift_ok, lift_centre, lift_all = lifted.ok, lifted.centre, lifted.lift_mm
         else:
             # Drop-cutter along the axis over the footprint and the shank's height: the
             # cutter clears the part there, so its retracts and plunges along the axis do.
             tip0 = tip_from_contact(tool, tp.cc, tp.normal, axes.axis)
-            tip1, lift_all, lift_ok = drop_clear(tool, mesh.V, mesh.F, tip0, axes.axis,
+            tip1, lift_all, lift_ok = drop_clear(tool, solid.V, solid.F, tip0, axes.axis,
                                                  reach_mm=tool.shank_length_mm + R)
             lift_centre = tip1 + r * axes.axis
         # Points in cut order; a point left out (unreachable, or no clear lift) forces a
@@ -226,7 +228,7 @@ def _realise(analysis: Analysis, toolpath: Toolpath, strategy: str, alpha_deg: f
         elif not ball:
             # Chords of concave stretches: the cutter moving straight between two positions
             # may cut in; insert lifted midpoints there (contact and normal interpolated).
-            pos, tip_r, axis, lift_ins = refine_drop(tool, mesh.V, mesh.F, centre - r * axis,
+            pos, tip_r, axis, lift_ins = refine_drop(tool, solid.V, solid.F, centre - r * axis,
                                                      axis, link,
                                                      reach_mm=tool.shank_length_mm + R)
             centre = tip_r + r * axis
@@ -239,7 +241,7 @@ def _realise(analysis: Analysis, toolpath: Toolpath, strategy: str, alpha_deg: f
         else:
             zmax = max(abs(float(a)) for a in machine.tilt_limits_deg)
             pos, centre, axis, contact, cnormal, broken = refine_segments(
-                centre, axis, link, analysis.distance, r, max_tilt_from_z_deg=zmax)
+                centre, axis, link, clear, r, max_tilt_from_z_deg=zmax)
         inserted = pos != np.floor(pos)
         prev_i, next_i = np.floor(pos).astype(np.int64), np.ceil(pos).astype(np.int64)
         if ball:
@@ -262,18 +264,18 @@ def _realise(analysis: Analysis, toolpath: Toolpath, strategy: str, alpha_deg: f
         lift_mm, track, link = lift_mm[keep], track[keep], link[keep]
         turned = np.zeros(len(centre), bool)
         n_blocked = 0
-        box = (mesh.V.min(axis=0), mesh.V.max(axis=0))
+        box = (solid.V.min(axis=0), solid.V.max(axis=0))
         rs = 0.5 * config.tool.shank_diameter_mm
         if not quick and ball:
             # Retracts, approaches and plunges run straight along the tool axis: turn the
             # tool in place where that line would meet the part.
-            collides = Clearance(mesh.V, mesh.F, config.tool).collides \
+            collides = Clearance(solid.V, solid.F, config.tool).collides \
                 if config.collision_check else None
             # The shank goes up the line behind the ball; where it is wider than the ball it
             # is swept too (the verifier's rapid check sees it).
             for attempt in range(4):
                 src, axis2, link2, turned, left = clear_retracts(
-                    centre, axis, normal, link, analysis.distance, r, box=box,
+                    centre, axis, normal, link, clear, r, box=box,
                     max_tilt_from_z_deg=zmax, collides=collides, shank_radius_mm=rs)
                 if not len(left) or attempt == 3 or len(left) >= len(centre):
                     break
@@ -311,7 +313,7 @@ def _realise(analysis: Analysis, toolpath: Toolpath, strategy: str, alpha_deg: f
             if quick or not ball:
                 break
             a_end = tool_axis(machine, joints[ends])
-            bent = ends[~exact[ends] & ~ray_clear(centre[ends], a_end, analysis.distance, r,
+            bent = ends[~exact[ends] & ~ray_clear(centre[ends], a_end, clear, r,
                                                   box=box, shank_radius_mm=rs)]
             if not len(bent):
                 break
@@ -320,7 +322,7 @@ def _realise(analysis: Analysis, toolpath: Toolpath, strategy: str, alpha_deg: f
         ref = refine_path(machine, joints, link, tool_radius_mm=r, centres=centre, tol_mm=config.kin_tol_mm)
         joints = ref.joints
         if not ball and not quick:
-            ref = _clear_motion(tool, mesh, machine, ref, link, reach_mm=tool.shank_length_mm + R)
+            ref = _clear_motion(tool, solid, machine, ref, link, reach_mm=tool.shank_length_mm + R)
             joints = ref.joints
         cc, normal, centre = ref.take(cc), ref.take(normal, unit=True), ref.take(centre)
         lift_mm, track, link = ref.take(lift_mm), ref.take_int(track), ref.take_link(link)
@@ -328,13 +330,13 @@ def _realise(analysis: Analysis, toolpath: Toolpath, strategy: str, alpha_deg: f
         # Above this machine Z any table rotation is clear: the part's radius about the pivot,
         # the ball, the approach distance and a clearance.
         pivot = np.asarray(machine.pivot_offset_mm, float)
-        safe_z = float(np.linalg.norm(mesh.V - pivot, axis=1).max() + pivot[2]) + 2 * R + 2.0 + 10.0
+        safe_z = float(np.linalg.norm(solid.V - pivot, axis=1).max() + pivot[2]) + 2 * R + 2.0 + 10.0
         # Where the table does not turn, a retract need only lift the tool tip above the
         # part's top in that pose (and the ball's height above the point it leaves).
         clear_z = np.full(len(joints), safe_z)
         rets = np.flatnonzero(link == 2)
         if len(rets):
-            clear_z[rets] = top_z(machine, mesh.V, joints[rets]) + R + RETRACT_CLEARANCE_MM
+            clear_z[rets] = top_z(machine, solid.V, joints[rets]) + R + RETRACT_CLEARANCE_MM
         retract_z = retract_heights(joints, link, safe_z, clear_z)
     with stage("time"):
         # l_k between CC points (eq 2.8); where the ball is lifted out of a groove its contact
@@ -369,7 +371,8 @@ def _realise(analysis: Analysis, toolpath: Toolpath, strategy: str, alpha_deg: f
     if verify:
         with stage("verify"):
             checked = verify_program(mesh, text, tool=config.tool, machine=machine,
-                                     samples=config.verify_samples, seed=config.seed)
+                                     samples=config.verify_samples, seed=config.seed,
+                                     part=analysis.part)
     return Program(strategy=strategy, alpha_deg=alpha_deg, toolpath=tp, axes=axes, cc=cc,
                    normal=normal, axis=axis, track=track, link=link, joints=joints, timing=timing,
                    controller=controller, gcode=text, safe_z_mm=safe_z, centre=centre, lift_mm=lift_mm,
