@@ -1,21 +1,49 @@
-"""End-to-end `plan` on height-field meshes of the demo surface: per-stage wall time.
+"""End-to-end `ofdpath plan` on generated height fields: wall time against the floor, stage
+timings, peak memory and the growth with size.
 
-Usage: python bench/bench_plan.py [--sizes 20000 200000 1000000] [--no-verify]
-Prints one row per mesh size with the time of every pipeline stage and the toolpath figures.
+Usage: python bench/bench_plan.py [--surface freeform|demo] [--sizes 20000 200000 1000000
+       2000000] [--no-verify] [--profile DIR]
+
+The default surface is the freeform height field of issue 20: 100 x 100 mm,
+z = 8 sin(x/9) cos(y/13) + 0.002 (x - 50)^2 (``demo`` is the old demo-like field). For every
+size the mesh is written as a binary STL, then two child processes run, one after the other:
+
+* the floor: read the STL, the cotangent Laplacian, one harmonic solve (circle boundary) with
+  SciPy's SuperLU, the least any planner that flattens the surface must pay;
+* ``ofdpath plan FILE.stl`` with the default tool and options.
+
+Each child is waited for with ``os.wait4``, whose resource use is that child's alone: its peak
+resident set (ru_maxrss) and CPU time. Printed per size: the wall times, their ratio, the
+plan's CPU share, the peak memory of both, the stage timings of plan.json and the strategy
+kept; then the growth exponents ``log(t2/t1) / log(n2/n1)`` of plan and floor between
+successive sizes and from the smallest size >= 200k to the largest.
+``--profile DIR`` runs the plan children under cProfile (DIR/plan-<size>.prof).
 """
 
 from __future__ import annotations
 
 import argparse
-import resource
+import json
+import math
+import os
+import subprocess
+import sys
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
-from ofdpath.config import PlanConfig
-from ofdpath.surface.intake import from_arrays
-from ofdpath.plan.planner import plan
 from ofdpath.surface.builtin import grid_faces
+
+
+def freeform(n_faces: int):
+    """Issue 20's freeform height field with about ``n_faces`` triangles."""
+    n = int(round(np.sqrt(n_faces / 2.0))) + 1
+    x = np.linspace(0.0, 100.0, n)
+    X, Y = np.meshgrid(x, x, indexing="xy")
+    Z = 8.0 * np.sin(X / 9.0) * np.cos(Y / 13.0) + 0.002 * (X - 50.0) ** 2
+    return np.column_stack([X.ravel(), Y.ravel(), Z.ravel()]), grid_faces(n, n)
 
 
 def demo_like(n_faces: int):
@@ -26,31 +54,116 @@ def demo_like(n_faces: int):
     u = (X - 50) * np.cos(a) + (Y - 50) * np.sin(a)
     v = -(X - 50) * np.sin(a) + (Y - 50) * np.cos(a)
     Z = 0.004 * v**2 + 2.0 * np.sin(u / 18.0)
-    V = np.column_stack([X.ravel(), Y.ravel(), Z.ravel()])
-    return V, grid_faces(n, n)
+    return np.column_stack([X.ravel(), Y.ravel(), Z.ravel()]), grid_faces(n, n)
+
+
+SURFACES = {"freeform": freeform, "demo": demo_like}
+
+
+def write_stl(V: np.ndarray, F: np.ndarray, path: Path) -> None:
+    rec = np.zeros(len(F), dtype=[("normal", "<f4", (3,)), ("v", "<f4", (3, 3)), ("attr", "<u2")])
+    T = V[F]
+    n = np.cross(T[:, 1] - T[:, 0], T[:, 2] - T[:, 0])
+    rec["normal"] = n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+    rec["v"] = T
+    with open(path, "wb") as fh:
+        fh.write(b"bench_plan freeform".ljust(80, b" "))
+        fh.write(np.uint32(len(F)).tobytes())
+        fh.write(rec.tobytes())
+
+
+def floor_child(path: str) -> None:
+    """Read + cotangent Laplacian + one harmonic solve with SciPy; prints the seconds."""
+    import scipy.sparse.linalg as spla
+
+    from ofdpath.surface.harmonic import boundary_positions
+    from ofdpath.surface.intake import load_mesh
+    from ofdpath.surface.laplacian import cotan_laplacian, dirichlet_system
+
+    t0 = time.perf_counter()
+    mesh = load_mesh(Path(path))
+    V, F = mesh.V, mesh.F
+    L = cotan_laplacian(V, F)
+    loop = mesh.boundary_loops[0]
+    fixed_uv = boundary_positions(V, loop, boundary="circle")
+    free = np.setdiff1d(np.arange(len(V)), loop)
+    A, rhs = dirichlet_system(L, loop, fixed_uv, free)
+    X = spla.spsolve(A.tocsc(), rhs)
+    assert np.all(np.isfinite(X))
+    print(json.dumps({"floor_s": time.perf_counter() - t0}))
+
+
+def run_child(cmd: list[str]) -> tuple[float, float, float, str]:
+    """(wall s, CPU s, peak RSS MB, stdout) of one child process."""
+    t0 = time.perf_counter()
+    with tempfile.TemporaryFile("w+") as out, tempfile.TemporaryFile("w+") as err:
+        proc = subprocess.Popen(cmd, stdout=out, stderr=err, text=True)
+        _, status, ru = os.wait4(proc.pid, 0)
+        proc.returncode = os.waitstatus_to_exitcode(status)
+        wall = time.perf_counter() - t0
+        out.seek(0)
+        err.seek(0)
+        if proc.returncode != 0:
+            raise SystemExit(f"{' '.join(cmd)} failed ({proc.returncode}): {err.read()[-2000:]}")
+        return wall, ru.ru_utime + ru.ru_stime, ru.ru_maxrss / 1024.0, out.read()
+
+
+def exponent(n1: float, t1: float, n2: float, t2: float) -> float:
+    return math.log(t2 / t1) / math.log(n2 / n1)
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--sizes", type=int, nargs="+", default=[20_000, 200_000, 1_000_000])
+    if len(sys.argv) == 3 and sys.argv[1] == "--floor-child":
+        floor_child(sys.argv[2])
+        return
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--surface", choices=sorted(SURFACES), default="freeform")
+    ap.add_argument("--sizes", type=int, nargs="+",
+                    default=[20_000, 200_000, 1_000_000, 2_000_000])
     ap.add_argument("--no-verify", action="store_true")
+    ap.add_argument("--profile", metavar="DIR", help="run the plan children under cProfile")
+    ap.add_argument("--keep", metavar="DIR", help="keep the meshes and plan outputs in DIR")
     args = ap.parse_args()
     rows = []
-    for size in args.sizes:
-        V, F = demo_like(size)
-        t0 = time.perf_counter()
-        mesh = from_arrays(V, F, name=f"demo-{size}")
-        t_in = time.perf_counter() - t0
-        res = plan(mesh, PlanConfig(verify=not args.no_verify))
-        total = time.perf_counter() - t0
-        st = dict(res.timings_s)
-        st["intake"] = t_in
-        rows.append((len(F), total, st, res.summary()["toolpath"]))
-        peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-        print(f"{len(F):>9} faces  total {total:6.2f} s  peak RSS {peak:7.0f} MB  "
-              f"n_cc {res.summary()['toolpath']['n_cc']}  time {res.summary()['toolpath']['time_s']:.1f} s",
-              flush=True)
-        print("           " + "  ".join(f"{k} {v:.2f}" for k, v in st.items()), flush=True)
+    with tempfile.TemporaryDirectory() as tmp:
+        work = Path(args.keep or tmp)
+        work.mkdir(parents=True, exist_ok=True)
+        for size in args.sizes:
+            V, F = SURFACES[args.surface](size)
+            stl = work / f"{args.surface}-{len(F)}.stl"
+            write_stl(V, F, stl)
+            del V
+            fw, _, fpeak, fout = run_child([sys.executable, __file__, "--floor-child", str(stl)])
+            floor_s = json.loads(fout.strip().splitlines()[-1])["floor_s"]
+            out = work / f"plan-{len(F)}"
+            cmd = [sys.executable]
+            if args.profile:
+                Path(args.profile).mkdir(parents=True, exist_ok=True)
+                cmd += ["-m", "cProfile", "-o", str(Path(args.profile) / f"plan-{len(F)}.prof")]
+            cmd += ["-m", "ofdpath", "plan", str(stl), "--out", str(out), "--quiet"]
+            if args.no_verify:
+                cmd.append("--no-verify")
+            wall, cpu, peak, _ = run_child(cmd)
+            summary = json.loads((out / "plan.json").read_text())
+            st = summary.get("timings_s", {})
+            tp = summary.get("toolpath", {})
+            rows.append((len(F), wall, floor_s))
+            print(f"{len(F):>9} faces  plan {wall:7.1f} s  floor {floor_s:6.2f} s (child "
+                  f"{fw:.1f} s)  ratio {wall / floor_s:5.2f}  CPU {100 * cpu / wall:4.0f} %  "
+                  f"peak {peak:6.0f} MB (floor {fpeak:.0f} MB)  {tp.get('strategy')} "
+                  f"n_cc {tp.get('n_cc')}  machine time {tp.get('time_s')} s", flush=True)
+            print("           " + "  ".join(f"{k} {v:.2f}" for k, v in
+                                            sorted(st.items(), key=lambda kv: -kv[1])), flush=True)
+    if len(rows) >= 2:
+        print("growth exponents (plan, floor):")
+        for (n1, t1, f1), (n2, t2, f2) in zip(rows, rows[1:]):
+            print(f"  {n1:>9} -> {n2:>9}  plan {exponent(n1, t1, n2, t2):.2f}  "
+                  f"floor {exponent(n1, f1, n2, f2):.2f}")
+        big = [r for r in rows if r[0] >= 190_000]
+        if len(big) >= 2 and big[-1][0] > big[0][0]:
+            (n1, t1, f1), (n2, t2, f2) = big[0], big[-1]
+            print(f"  {n1:>9} -> {n2:>9}  plan {exponent(n1, t1, n2, t2):.2f}  "
+                  f"floor {exponent(n1, f1, n2, f2):.2f}")
 
 
 if __name__ == "__main__":

@@ -15,13 +15,15 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
+import os
 import subprocess
 import sys
 import tempfile
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data"   # beside the repository
+DATA = Path(os.environ.get("OFDPATH_DATA")
+            or Path(__file__).resolve().parents[2] / "shared" / "data")   # beside the repository
 RUNS = {
     "demo": ["demo"],
     "crown": ["plan", str(DATA / "19.stl"), "--feed", "10"],

@@ -38,7 +38,7 @@ from ofdpath.errors import ConfigError, ProgramError
 from ofdpath.geom import boundary_edges, face_cross
 from ofdpath.machine.gcode import read_program
 from ofdpath.machine.ik import fk
-from ofdpath.surface.proximity import MeshDistance, ray_mesh
+from ofdpath.surface.proximity import MeshDistance, mesh_cached, ray_mesh
 
 #: Default relative slack of the reachability test (distance >= r (1 - eps)).
 REACH_EPS = 1e-3
@@ -243,6 +243,36 @@ def reachable_samples(tree_pack, P: FloatArray, normals: FloatArray, *, radius_m
     """SPEC §5 reachability: the ball at ``p + (r + h) n`` meets no other part of the surface."""
     c = P + (radius_mm + scallop_mm) * normals
     return _mesh_distance(tree_pack, c) >= radius_mm * (1.0 - eps)
+
+
+def judged_samples(V: FloatArray, F: IntArray, N: FloatArray, samples: int, *, seed: int,
+                   radius_mm: float, scallop_mm: float, tree=None):
+    """The surface samples of a verification and what does not depend on the program:
+    ``(points (m, 3), normals (m, 3), counted (m,), reachable (m,))`` (:func:`surface_samples`,
+    at least r from the boundary, :func:`reachable_samples`), read-only.
+
+    They depend on the surface, the ball, the scallop height, the number of samples and the
+    seed only, and every program of a plan is verified on the same ones: they are computed
+    once per mesh (``proximity.mesh_cached``, keyed by the mesh arrays, the vertex normals'
+    content and those figures), which at a million triangles saves most of each verification
+    after the first.
+    """
+    if tree is None:
+        tree = MeshDistance(V, F)
+    N = np.ascontiguousarray(N, np.float64)
+    kind = (f"verify-samples n={int(samples)} seed={int(seed)} r={float(radius_mm)!r} "
+            f"h={float(scallop_mm)!r} normals={hash(N.tobytes())}")
+
+    def build():
+        P, Nrm, face = surface_samples(V, F, N, samples, seed=seed)
+        counted = boundary_distance(V, F, P, upper_mm=radius_mm, face=face) >= radius_mm
+        reachable = reachable_samples(tree, P, Nrm, radius_mm=radius_mm, scallop_mm=scallop_mm)
+        out = (P, Nrm, counted, reachable)
+        for a in out:
+            a.setflags(write=False)
+        return out
+
+    return mesh_cached(kind, tree.V, tree.F, build)
 
 
 # --------------------------------------------------------------------------- cutter motion
@@ -568,12 +598,10 @@ def verify_moves(V: FloatArray, F: IntArray, N: FloatArray, joints: FloatArray,
     piece = min(0.25 * r, 0.5)
 
     t0 = time.perf_counter()
-    P, Nrm, face = surface_samples(V, F, N, samples, seed=seed)
-    counted = boundary_distance(V, F, P, upper_mm=r, face=face) >= r
-    t0 = lap("samples", t0)
     tree = MeshDistance(V, F)
-    reachable = reachable_samples(tree, P, Nrm, radius_mm=r, scallop_mm=h)
-    t0 = lap("reachability", t0)
+    P, Nrm, counted, reachable = judged_samples(V, F, N, samples, seed=seed, radius_mm=r,
+                                                scallop_mm=h, tree=tree)
+    t0 = lap("samples", t0)
 
     # Feed moves -> chains of ball centres -> capsules.
     idx = np.arange(1, len(joints))

@@ -19,7 +19,8 @@ import numpy as np
 from ofdpath._types import FloatArray, IntArray
 
 _CACHE: "OrderedDict[tuple, tuple]" = OrderedDict()
-_CACHE_SIZE = 4  # the AABB tree and the Embree scene of the last two meshes
+_CACHE_SIZE = 6  # the AABB tree, the Embree scene and the verification samples of the
+#                 last two meshes
 
 
 def _fingerprint(A: np.ndarray) -> tuple:
