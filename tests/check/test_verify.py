@@ -8,7 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from ofdpath.check.verify import (VerifyResult, ball_centres, boundary_distance, reachable_samples,
+from ofdpath.check.verify import (VerifyResult, ball_centres, boundary_distance, judged_samples,
+                                  reachable_samples,
                                   residual_heights, subdivide_moves, surface_samples,
                                   verify_moves, verify_program, wall_thickness)
 from ofdpath.cli import main
@@ -514,3 +515,28 @@ def test_ball_behind_a_thin_wall_is_no_gouge(machine):
     assert np.all(~np.isfinite(deep.residual[bottom]) | (deep.residual[bottom] >= -1e-9))
     t = wall_thickness(V, F, deep.points[:50], deep.normals[:50], upper_mm=2.0)
     assert np.allclose(t, 0.6, atol=1e-6)
+
+
+def test_judged_samples_are_computed_once_per_mesh_and_equal_a_fresh_computation():
+    """The program-independent part of a verification (samples, boundary band, reach) is kept
+    per mesh: a second call hands back the very arrays, read-only, equal to computing them
+    again; another seed, ball or normal field gets its own."""
+    V, F = sphere_cap(30.0, 35.0, n_rings=24)
+    mesh = from_arrays(V, F, name="cap")
+    N = mesh.vertex_normals
+    tree = MeshDistance(mesh.V, mesh.F)
+    first = judged_samples(mesh.V, mesh.F, N, 5000, seed=3, radius_mm=R, scallop_mm=H, tree=tree)
+    again = judged_samples(mesh.V, mesh.F, N, 5000, seed=3, radius_mm=R, scallop_mm=H)
+    assert all(a is b for a, b in zip(first, again))
+    assert not any(a.flags.writeable for a in first)
+    P, Nrm, face = surface_samples(mesh.V, mesh.F, N, 5000, seed=3)
+    counted = boundary_distance(mesh.V, mesh.F, P, upper_mm=R, face=face) >= R
+    reach = reachable_samples(tree, P, Nrm, radius_mm=R, scallop_mm=H)
+    for got, want in zip(first, (P, Nrm, counted, reach)):
+        np.testing.assert_array_equal(got, want)
+    other = judged_samples(mesh.V, mesh.F, N, 5000, seed=4, radius_mm=R, scallop_mm=H)
+    assert not np.array_equal(other[0], first[0])
+    bigger = judged_samples(mesh.V, mesh.F, N, 5000, seed=3, radius_mm=2 * R, scallop_mm=H)
+    assert bigger[2].sum() < first[2].sum()        # a wider boundary band counts fewer
+    flipped = judged_samples(mesh.V, mesh.F, -N, 5000, seed=3, radius_mm=R, scallop_mm=H)
+    np.testing.assert_array_equal(flipped[1], -first[1])

@@ -42,6 +42,7 @@ from ofdpath.paths.spacing import (
 )
 from ofdpath.paths.toolpath import Piece, Toolpath, build_toolpath
 from ofdpath.paths.width import WidthModel, track_widths
+from ofdpath.surface.proximity import mesh_cached
 
 __all__ = ["BASELINES", "PLANAR_ANGLES_DEG", "baseline_tracks", "iso_tracks",
            "planar_tracks", "sfc_tracks", "offset_tracks", "level_set_tracks", "hilbert_curve",
@@ -95,7 +96,11 @@ def baseline_tracks(analysis, strategy: str, *, angle_deg: float | None = None,
     if strategy == "sfc":
         return sfc_tracks(analysis.smap, width, **kw)
     if strategy == "offset":
-        phi = boundary_distance(analysis.mesh.V, analysis.mesh.F, analysis.mesh.boundary_loops)
+        mesh = analysis.mesh
+        # The same for every offset program of a plan (each settling step plans them again):
+        # computed once per mesh.
+        phi = mesh_cached("edge-boundary-distance", mesh.V, mesh.F,
+                          lambda: _frozen(boundary_distance(mesh.V, mesh.F, mesh.boundary_loops)))
         return offset_tracks(analysis.smap, width, phi, **kw)
     if angle_deg is None:
         raise ValueError("iso-planar needs its plane angle")
@@ -177,6 +182,11 @@ def iso_tracks(smap, width: WidthModel, *, along: str, chord_tol_mm: float = 0.0
 # ----------------------------------------------------------------------------------------------
 # Level sets of a per-vertex scalar (iso-planar, offset)
 # ----------------------------------------------------------------------------------------------
+
+def _frozen(a: np.ndarray) -> np.ndarray:
+    a.setflags(write=False)
+    return a
+
 
 def boundary_distance(V: FloatArray, F: IntArray, loops: list[IntArray]) -> FloatArray:
     """Distance (mm) of every vertex to the mesh boundary along the edge graph (Dijkstra)."""

@@ -5,7 +5,8 @@ Acceleration structures of a mesh (the AABB tree here, the ray intersector of th
 check in :mod:`ofdpath.machine.axis`) take about a second each to build at a million triangles and
 every candidate strategy of ``auto`` asks for them again; :func:`mesh_cached` keeps the last
 few per mesh (the same ``V`` and ``F`` array objects, unchanged), so they are built once per
-plan.
+plan. The verification's samples and the offset baseline's distance to the boundary, which
+depend on the mesh only and are asked for by every program of a plan, are kept the same way.
 """
 
 from __future__ import annotations
@@ -19,8 +20,9 @@ import numpy as np
 from ofdpath._types import FloatArray, IntArray
 
 _CACHE: "OrderedDict[tuple, tuple]" = OrderedDict()
-_CACHE_SIZE = 6  # the AABB tree, the Embree scene and the verification samples of the
-#                 last two meshes
+# The AABB tree, the Embree scene, the verification samples and the edge distance to the
+# boundary (offset tracks) of the last two meshes.
+_CACHE_SIZE = 8
 
 
 def _fingerprint(A: np.ndarray) -> tuple:
