@@ -150,7 +150,7 @@ def main() -> None:
             rows.append((len(F), wall, floor_s))
             print(f"{len(F):>9} faces  plan {wall:7.1f} s  floor {floor_s:6.2f} s (child "
                   f"{fw:.1f} s)  ratio {wall / floor_s:5.2f}  CPU {100 * cpu / wall:4.0f} %  "
-                  f"peak {peak:6.0f} MB (floor {fpeak:.0f} MB)  {tp.get('strategy')} "
+                  f"peak {peak:6.0f} MB (floor {fpeak:.0f} MB)  {summary.get('strategy')} "
                   f"n_cc {tp.get('n_cc')}  machine time {tp.get('time_s')} s", flush=True)
             print("           " + "  ".join(f"{k} {v:.2f}" for k, v in
                                             sorted(st.items(), key=lambda kv: -kv[1])), flush=True)
