@@ -133,7 +133,7 @@ def main() -> None:
             stl = work / f"{args.surface}-{len(F)}.stl"
             write_stl(V, F, stl)
             del V
-            fw, _, fpeak, fout = run_child([sys.executable, __file__, "--floor-child", str(stl)])
+            fw, fcpu, fpeak, fout = run_child([sys.executable, __file__, "--floor-child", str(stl)])
             floor_s = json.loads(fout.strip().splitlines()[-1])["floor_s"]
             out = work / f"plan-{len(F)}"
             cmd = [sys.executable]
@@ -148,8 +148,11 @@ def main() -> None:
             st = summary.get("timings_s", {})
             tp = summary.get("toolpath", {})
             rows.append((len(F), wall, floor_s))
+            # On a shared machine the wall times follow the other processes' load; the CPU
+            # seconds of both children (the plan's on every core it used) say what each cost.
             print(f"{len(F):>9} faces  plan {wall:7.1f} s  floor {floor_s:6.2f} s (child "
                   f"{fw:.1f} s)  ratio {wall / floor_s:5.2f}  CPU {100 * cpu / wall:4.0f} %  "
+                  f"CPU s plan {cpu:.1f} floor child {fcpu:.1f}  "
                   f"peak {peak:6.0f} MB (floor {fpeak:.0f} MB)  {summary.get('strategy')} "
                   f"n_cc {tp.get('n_cc')}  machine time {tp.get('time_s')} s", flush=True)
             print("           " + "  ".join(f"{k} {v:.2f}" for k, v in
