@@ -40,7 +40,7 @@ from ofdpath.check.sweep import sweep_residuals
 from ofdpath.machine.dropcutter import axial_lift
 from ofdpath.machine.gcode import read_program
 from ofdpath.machine.ik import fk
-from ofdpath.surface.proximity import MeshDistance, ray_mesh
+from ofdpath.surface.proximity import MeshDistance, mesh_cached, ray_mesh
 
 #: Default relative slack of the reachability test (distance >= r (1 - eps)).
 REACH_EPS = 1e-3
@@ -245,6 +245,40 @@ def reachable_samples(tree_pack, P: FloatArray, normals: FloatArray, *, radius_m
     """SPEC §5 reachability: the ball at ``p + (r + h) n`` meets no other part of the surface."""
     c = P + (radius_mm + scallop_mm) * normals
     return _mesh_distance(tree_pack, c) >= radius_mm * (1.0 - eps)
+
+
+def judged_samples(V: FloatArray, F: IntArray, N: FloatArray, samples: int, *, seed: int,
+                   radius_mm: float, scallop_mm: float, tree=None):
+    """The surface samples of a verification and what does not depend on the program:
+    ``(points (m, 3), normals (m, 3), counted (m,), reachable (m,))`` (:func:`surface_samples`,
+    at least r from the boundary, :func:`reachable_samples`), read-only.
+
+    They depend on the surface, the ball, the scallop height, the number of samples and the
+    seed only, and every program of a plan is verified on the same ones: they are computed
+    once per mesh (``proximity.mesh_cached``, keyed by the mesh arrays, the vertex normals'
+    content and those figures), which at a million triangles saves most of each verification
+    after the first.
+    """
+    if tree is None:
+        tree = MeshDistance(V, F)
+    N = np.ascontiguousarray(N, np.float64)
+    kind = (f"verify-samples n={int(samples)} seed={int(seed)} r={float(radius_mm)!r} "
+            f"h={float(scallop_mm)!r} normals={hash(N.tobytes())}")
+    if tree.V is not V or tree.F is not F:
+        # Samples of a selection, reach against the whole part: the selection is in the key.
+        kind += (f" design={hash(np.ascontiguousarray(V).tobytes())}"
+                 f",{hash(np.ascontiguousarray(F).tobytes())}")
+
+    def build():
+        P, Nrm, face = surface_samples(V, F, N, samples, seed=seed)
+        counted = boundary_distance(V, F, P, upper_mm=radius_mm, face=face) >= radius_mm
+        reachable = reachable_samples(tree, P, Nrm, radius_mm=radius_mm, scallop_mm=scallop_mm)
+        out = (P, Nrm, counted, reachable)
+        for a in out:
+            a.setflags(write=False)
+        return out
+
+    return mesh_cached(kind, tree.V, tree.F, build)
 
 
 # --------------------------------------------------------------------------- cutter motion
@@ -580,14 +614,12 @@ def verify_moves(V: FloatArray, F: IntArray, N: FloatArray, joints: FloatArray,
     piece = min(0.25 * r, 0.5)
 
     t0 = time.perf_counter()
-    P, Nrm, face = surface_samples(V, F, N, samples, seed=seed)
-    counted = boundary_distance(V, F, P, upper_mm=r, face=face) >= r
-    t0 = lap("samples", t0)
     VO, FO = (V, F) if obstacle is None else (np.asarray(obstacle[0], np.float64),
                                               np.asarray(obstacle[1], np.int64))
     tree = MeshDistance(VO, FO)
-    reachable = reachable_samples(tree, P, Nrm, radius_mm=r, scallop_mm=h)
-    t0 = lap("reachability", t0)
+    P, Nrm, counted, reachable = judged_samples(V, F, N, samples, seed=seed, radius_mm=r,
+                                                scallop_mm=h, tree=tree)
+    t0 = lap("samples", t0)
 
     # Feed moves -> chains of ball centres -> capsules.
     idx = np.arange(1, len(joints))
@@ -661,15 +693,13 @@ def _verify_inclined(V, F, N, joints, rapid, *, tool, machine, samples, seed, to
     h = float(tool.scallop_mm)
     hmax = R if max_height_mm is None else float(max_height_mm)
     t0 = time.perf_counter()
-    P, Nrm, face = surface_samples(V, F, N, samples, seed=seed)
-    counted = boundary_distance(V, F, P, upper_mm=R, face=face) >= R
-    t0 = lap("samples", t0)
     # Reach, gouges and rapids against the whole part (a selection's other faces too).
     VO, FO = (V, F) if obstacle is None else (np.asarray(obstacle[0], np.float64),
                                               np.asarray(obstacle[1], np.int64))
     tree = MeshDistance(VO, FO)
-    reachable = reachable_samples(tree, P, Nrm, radius_mm=R, scallop_mm=h)
-    t0 = lap("reachability", t0)
+    P, Nrm, counted, reachable = judged_samples(V, F, N, samples, seed=seed, radius_mm=R,
+                                                scallop_mm=h, tree=tree)
+    t0 = lap("samples", t0)
     idx = np.arange(1, len(joints))
     feed = idx[~rapid[1:]]
     tips = np.zeros((0, 3))
