@@ -22,6 +22,33 @@ def _finite_positive(name: str, value: float) -> float:
 #: no machine feeds faster than 100 m/s.
 FEED_RANGE_MM_S = (0.01, 1.0e5)
 
+# Sizes a table/tilting machine can hold. Checked up front (intake, the option sets and the
+# planner's setup) so that an absurd size is one line naming the input, never a MemoryError
+# or an overflow deep inside a stage.
+
+#: The largest extent of a part (mm): the tables of the largest table/tilting (trunnion)
+#: machines are about 1.5 m across. A machine file's ``[travel_mm]`` bounds it further.
+MAX_PART_MM = 2000.0
+#: The farthest a coordinate of the part may lie from the file's origin (mm).
+MAX_COORD_MM = 1.0e5
+#: The largest pivot offset of a machine file (mm): the table's centre from the part origin.
+MAX_PIVOT_OFFSET_MM = 1.0e4
+#: The smallest largest extent of a part (mm): one micrometre.
+MIN_PART_MM = 1.0e-3
+#: The largest ball radius (mm): ball-end mills end near 50 mm diameter.
+MAX_TOOL_RADIUS_MM = 50.0
+#: The longest shank or holder (mm).
+MAX_TOOL_LENGTH_MM = 1000.0
+#: The most CC points the planner estimates before it plans (the part's area over the strip
+#: width and the step): a narrower strip (a scallop far below the tool's reach) is refused.
+MAX_CC_POINTS = 2_000_000
+#: The most surface samples of a cut simulation (``--verify-samples``, ``verify --samples``):
+#: a sample costs about 1 kB while it is judged.
+MAX_VERIFY_SAMPLES = 5_000_000
+#: The largest orientation field side (``--field-size``): 1024 x 1024 cells take about 0.8 GB
+#: in the detection stage (4096 took 12.5 GB).
+MAX_FIELD_SIZE = 1024
+
 
 @dataclass(frozen=True)
 class ToolConfig:
@@ -56,6 +83,17 @@ class ToolConfig:
         lo, hi = FEED_RANGE_MM_S
         if not lo <= self.feed_mm_s <= hi:
             raise ConfigError(f"--feed: {self.feed_mm_s:g} mm/s is outside {lo:g} to {hi:g} mm/s")
+        if self.radius_mm > MAX_TOOL_RADIUS_MM:
+            raise ConfigError(f"--tool-radius: {self.radius_mm:g} mm is larger than the "
+                              f"{MAX_TOOL_RADIUS_MM:g} mm of the largest ball-end mill")
+        for name in ("shank_diameter_mm", "holder_diameter_mm"):
+            if getattr(self, name) > 2 * MAX_TOOL_RADIUS_MM * 3:
+                raise ConfigError(f"--{_opt(name)}: {getattr(self, name):g} mm is larger than "
+                                  f"the {6 * MAX_TOOL_RADIUS_MM:g} mm a spindle holds")
+        for name in ("shank_length_mm", "holder_length_mm"):
+            if getattr(self, name) > MAX_TOOL_LENGTH_MM:
+                raise ConfigError(f"--{_opt(name)}: {getattr(self, name):g} mm is longer than "
+                                  f"the {MAX_TOOL_LENGTH_MM:g} mm a spindle holds")
         if self.scallop_mm >= self.radius_mm:
             raise ConfigError(
                 f"--scallop: {self.scallop_mm:g} mm must be smaller than the tool radius "
@@ -68,6 +106,14 @@ def check_seed(seed: int, name: str = "--seed") -> int:
     if isinstance(seed, bool) or int(seed) != seed or int(seed) < 0:
         raise ConfigError(f"{name}: {seed!r} must be a non-negative integer")
     return int(seed)
+
+
+def check_samples(n: int, name: str = "--samples", least: int = 1) -> int:
+    """A count of simulation samples: from ``least`` to :data:`MAX_VERIFY_SAMPLES`."""
+    if isinstance(n, bool) or int(n) != n or not least <= int(n) <= MAX_VERIFY_SAMPLES:
+        raise ConfigError(f"{name}: {n!r} must be an integer from {least} to "
+                          f"{MAX_VERIFY_SAMPLES}")
+    return int(n)
 
 
 def _opt(field: str) -> str:
@@ -130,8 +176,9 @@ class PlanConfig:
             raise ConfigError(f"--ofd: unknown {self.ofd!r} (choose from {', '.join(OFD_MODES)})")
         if self.angle_deg is not None and not math.isfinite(float(self.angle_deg)):
             raise ConfigError(f"--angle: {self.angle_deg!r} is not a finite angle")
-        if not (16 <= int(self.field_size) <= 4096):
-            raise ConfigError(f"--field-size: {self.field_size!r} must be between 16 and 4096")
+        if not (16 <= int(self.field_size) <= MAX_FIELD_SIZE):
+            raise ConfigError(f"--field-size: {self.field_size!r} must be between 16 and "
+                              f"{MAX_FIELD_SIZE}")
         _finite_positive("--chord-tol", self.chord_tol_mm)
         _finite_positive("--kin-tol", self.kin_tol_mm)
         if self.max_step_mm is not None:
@@ -141,8 +188,7 @@ class PlanConfig:
                               f"{', '.join(FEED_MODES)})")
         if self.origin not in ORIGINS:
             raise ConfigError(f"--origin: unknown {self.origin!r} (choose table or as-is)")
-        if int(self.verify_samples) < 1000:
-            raise ConfigError(f"--verify-samples: {self.verify_samples!r} must be at least 1000")
+        check_samples(self.verify_samples, "--verify-samples", least=1000)
         check_seed(self.seed)
 
     def to_dict(self) -> dict:

@@ -305,7 +305,7 @@ def test_no_counted_sample_is_no_pass(machine):
     assert "only 0 of" in res.evidence_problem and "boundary" in res.evidence_problem
     # A ball as wide as the part: the same on the 20 mm plane.
     V, F, N = plane(20.0, 21)[0], plane(20.0, 21)[1], np.tile([0.0, 0.0, 1.0], (441, 1))
-    big = ToolConfig(radius_mm=1000.0, scallop_mm=H)
+    big = ToolConfig(radius_mm=40.0, scallop_mm=H)
     res = verify_moves(V, F, N, J, rapid, tool=big, machine=machine, samples=5000)
     assert res.counted_samples == 0 and not res.passed
 
@@ -394,13 +394,17 @@ def test_cli_writes_json_and_png(tmp_path, flat, machine, capsys):
     nc.write_text(text)
     out = tmp_path / "out"
     rc = main(["verify", str(stl), str(nc), "--out", str(out), "--json", "--samples", "20000"])
-    assert rc == 0
+    assert rc == 3      # a 0.05 mm gouge: FAIL, and the files written all the same
     js = json.loads(capsys.readouterr().out)
     assert js == json.loads((out / "verify.json").read_text()) | {"time_s": js["time_s"]}
     assert js["max_gouge_mm"] == pytest.approx(0.05, abs=0.005)
     assert (out / "scallop.png").read_bytes()[:4] == b"\x89PNG"
-    assert main(["verify", str(stl), str(nc), "--samples", "5000"]) == 0
+    assert main(["verify", str(stl), str(nc), "--samples", "5000"]) == 3
     assert "FAIL" in capsys.readouterr().out
+    ok, _ = flat_program(machine, 1.2)
+    nc.write_text(ok)
+    assert main(["verify", str(stl), str(nc), "--samples", "5000"]) == 0
+    assert "PASS" in capsys.readouterr().out
 
 
 def test_cli_bad_input_exits_2_with_one_line(tmp_path, flat, capsys):
@@ -458,13 +462,13 @@ def test_cli_verify_without_evidence_fails_and_says_why(tmp_path, flat, machine,
     text, _ = flat_program(machine, 1.2)
     nc = tmp_path / "toolpath.nc"
     nc.write_text(text)
-    assert main(["verify", str(stl), str(nc), "--samples", "5000", "--tool-radius", "1000"]) == 0
+    assert main(["verify", str(stl), str(nc), "--samples", "5000", "--tool-radius", "40"]) == 3
     out = capsys.readouterr().out
     assert "verdict: FAIL" in out
     why = [ln for ln in out.splitlines() if "no verdict" in ln]
     assert len(why) == 1 and "only 0 of" in why[0]
-    assert main(["verify", str(stl), str(nc), "--samples", "5000", "--tool-radius", "1000",
-                 "--json"]) == 0
+    assert main(["verify", str(stl), str(nc), "--samples", "5000", "--tool-radius", "40",
+                 "--json"]) == 3
     captured = capsys.readouterr()
     assert json.loads(captured.out)["samples"] > 0
     err = captured.err.strip().splitlines()

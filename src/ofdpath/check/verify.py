@@ -695,6 +695,8 @@ def verify_program(mesh, program, *, tool, machine, samples: int = 200000, seed:
     else:
         moves = program
     joints = np.asarray(moves.joints, float)
+    if not np.isfinite(joints).all():
+        raise ProgramError(f"{name}: non-finite axis value")
     if joints.size == 0:
         raise ProgramError(f"{name}: no motion lines")
     return verify_moves(mesh.V, mesh.F, mesh.vertex_normals, joints, moves.rapid, tool=tool,

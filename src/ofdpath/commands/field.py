@@ -7,7 +7,7 @@ import sys
 
 from ofdpath.cli import (add_machine_options, add_mesh_options, add_tool_options,
                          load_mesh_from_args, tool_config)
-from ofdpath.config import FLATTEN_METHODS, OFD_MODES, PlanConfig
+from ofdpath.config import FLATTEN_METHODS, MAX_FIELD_SIZE, OFD_MODES, PlanConfig
 from ofdpath.errors import ConfigError
 from ofdpath.outputs import Outputs
 
@@ -48,8 +48,8 @@ def run(args: argparse.Namespace) -> int:
     from ofdpath.plan import prepare
     from ofdpath.report.plot_field import plot_all
 
-    if not (16 <= args.size <= 4096):
-        raise ConfigError(f"--size: {args.size!r} must be between 16 and 4096")
+    if not (16 <= args.size <= MAX_FIELD_SIZE):
+        raise ConfigError(f"--size: {args.size!r} must be between 16 and {MAX_FIELD_SIZE}")
     if not str(args.output).endswith(".npz"):
         raise ConfigError(f"-o: {args.output!r} must end in .npz")
     config = PlanConfig(tool=tool_config(args), machine=args.machine, flatten=args.flatten,

@@ -9,9 +9,14 @@ from pathlib import Path
 
 from ofdpath.cli import (add_machine_options, add_mesh_options, add_tool_options,
                          load_mesh_from_args, tool_config)
-from ofdpath.config import PlanConfig, check_seed
+from ofdpath.config import PlanConfig, check_samples, check_seed
 from ofdpath.errors import ConfigError, ProgramError
 from ofdpath.outputs import Outputs
+
+
+#: Exit code of a program that was read and simulated but fails the verdict (or has too
+#: little evidence for one): a script must not take it for a pass (0), nor for bad input (2).
+EXIT_FAIL = 3
 
 
 def register(subparsers) -> None:
@@ -21,7 +26,8 @@ def register(subparsers) -> None:
                     "interpolated linearly, no TCP) and check it against the design surface "
                     "MESH (e.g. surface.stl of a plan, in part coordinates): residual height "
                     "on dense surface samples, gouges, uncut and unreachable areas, rapids that "
-                    "touch the part, tilt-limit violations.")
+                    "touch the part, tilt-limit violations. Exit code 0 PASS, 3 FAIL (or too "
+                    "few samples judged for a verdict), 2 bad input, 1 internal error.")
     p.add_argument("mesh", metavar="MESH", help="design surface (STL, OBJ, PLY, OFF)")
     p.add_argument("program", metavar="PROGRAM.nc", help="G-code program")
     p.add_argument("--out", default=None, metavar="DIR",
@@ -47,8 +53,7 @@ def run(args: argparse.Namespace) -> int:
     from ofdpath.machine.machines import load_machine
     from ofdpath.report.plot_verify import plot_verify
 
-    if args.samples < 1:
-        raise ConfigError(f"--samples: must be a positive integer, got {args.samples}")
+    check_samples(args.samples, "--samples")
     check_seed(args.seed)
     tool = tool_config(args)
     machine = load_machine(args.machine)
@@ -80,7 +85,7 @@ def run(args: argparse.Namespace) -> int:
             print(f"{args.program}: no verdict: {res.evidence_problem}", file=sys.stderr)
     else:
         print(format_summary(res, args))
-    return 0
+    return 0 if res.passed else EXIT_FAIL
 
 
 def format_summary(res, args: argparse.Namespace) -> str:

@@ -699,6 +699,12 @@ def read_program(text: str, machine: Machine | str | None = None, *,
                      np.array(slow_rows, dtype=np.float64).reshape(-1, RECORD_COLUMNS)])
     order = np.argsort(where, kind="stable")
     rec, lineno = rec[order], where[order] + 1
+    # A number too long for a float reads as inf; axis values as large as _MAX_ABS are no
+    # position of any machine (and would overflow the kinematics).
+    big = np.isinf(rec).any(axis=1) | (np.abs(np.nan_to_num(rec[:, 1:7])) >= _MAX_ABS).any(axis=1)
+    if big.any():
+        i = int(np.flatnonzero(big)[0])
+        raise fail(int(lineno[i]), f"a number out of range (|value| must stay below {_MAX_ABS:g})")
 
     scale = _ffill(rec[:, 8], 1.0)
     inv_event = np.where(rec[:, 7] >= 0, rec[:, 7], np.nan)

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from ofdpath._types import FloatArray
+from ofdpath.config import MAX_COORD_MM, MAX_PIVOT_OFFSET_MM
 from ofdpath.errors import MachineError
 
 __all__ = ["Machine", "load_machine", "builtin_machines", "KINDS", "DEFAULT_VMAX",
@@ -85,6 +86,9 @@ class Machine:
             arr = _vector(getattr(self, field), n, f"{where}: {field}")
             if field != "pivot_offset_mm" and not (arr > 0).all():
                 raise MachineError(f"{where}: {field} must be positive, got {arr.tolist()}")
+            if field == "pivot_offset_mm" and np.abs(arr).max() > MAX_PIVOT_OFFSET_MM:
+                raise MachineError(f"{where}: pivot_offset_mm {arr.tolist()} lies farther than "
+                                   f"{MAX_PIVOT_OFFSET_MM:g} mm from the part origin")
             object.__setattr__(self, field, _ro(arr))
         lo, hi = _vector(self.tilt_limits_deg, 2, f"{where}: tilt_limits_deg")
         if not (-180.0 <= lo < hi <= 180.0):
@@ -96,6 +100,9 @@ class Machine:
             if tr.shape != (3, 2) or not np.isfinite(tr).all() or not (tr[:, 0] < tr[:, 1]).all():
                 raise MachineError(f"{where}: travel_mm must be [[lo, hi]] for X, Y, Z "
                                    "with lo < hi")
+            if np.abs(tr).max() > MAX_COORD_MM:
+                raise MachineError(f"{where}: travel_mm reaches {np.abs(tr).max():g} mm, "
+                                   f"beyond the {MAX_COORD_MM:g} mm of any machine")
             object.__setattr__(self, "travel_mm", _ro(tr))
         cone = float(self.singular_cone_deg)
         if not (0.0 <= cone < 10.0):
@@ -177,6 +184,36 @@ def load_machine(name_or_path: str | os.PathLike | Machine) -> Machine:
     return _from_dict(data, where, default_name)
 
 
+_LISTS = {"velocity_max": 5, "acceleration_max": 5, "rapid_velocity": 5, "pivot_offset_mm": 3,
+          "tilt_limits_deg": 2}
+
+
+def _number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _check_types(data: dict, where: str) -> None:
+    """Every key of a machine file has the TOML type it needs (a string, a number, a list of
+    numbers), so that a wrong type is one line naming the key, not an error inside."""
+    for key in ("name", "kind", "description"):
+        if key in data and not isinstance(data[key], str):
+            raise MachineError(f"{where}: {key} must be a string, got {data[key]!r}")
+    for key, n in _LISTS.items():
+        if key in data:
+            v = data[key]
+            if not isinstance(v, list) or len(v) != n or not all(_number(x) for x in v):
+                raise MachineError(f"{where}: {key} must be a list of {n} numbers, got {v!r}")
+    if "singular_cone_deg" in data and not _number(data["singular_cone_deg"]):
+        raise MachineError(f"{where}: singular_cone_deg must be a number, got "
+                           f"{data['singular_cone_deg']!r}")
+    travel = data.get("travel_mm")
+    if isinstance(travel, dict):
+        for axis, v in travel.items():
+            if not isinstance(v, list) or len(v) != 2 or not all(_number(x) for x in v):
+                raise MachineError(f"{where}: travel_mm.{axis} must be [lo, hi] (two numbers), "
+                                   f"got {v!r}")
+
+
 def _from_dict(data: dict, where: str, default_name: str) -> Machine:
     unknown = sorted(set(data) - _KEYS)
     if unknown:
@@ -184,6 +221,7 @@ def _from_dict(data: dict, where: str, default_name: str) -> Machine:
     missing = [k for k in _REQUIRED if k not in data]
     if missing:
         raise MachineError(f"{where}: missing key(s) {', '.join(missing)}")
+    _check_types(data, where)
     travel = data.get("travel_mm")
     if travel is not None:
         if not isinstance(travel, dict) or set(travel) != {"x", "y", "z"}:

@@ -4,6 +4,7 @@ pattern detection -> regions, for a mesh on the table. Returns the frozen :class
 from __future__ import annotations
 
 from ofdpath.config import PlanConfig
+from ofdpath.errors import MeshError
 from ofdpath.field.moments import detect
 from ofdpath.field.ofd import optimal_feed
 from ofdpath.field.raster import rasterise
@@ -43,7 +44,10 @@ def analyse(mesh: Mesh, config: PlanConfig, machine: Machine, *, square: bool = 
     stage = stage or StageTimer()
     V, F, N = mesh.V, mesh.F, mesh.vertex_normals
     with stage("curvature"):
-        curvature = principal_curvature(V, F, N)
+        try:
+            curvature = principal_curvature(V, F, N)
+        except MeshError as exc:    # its messages name the arrays, not the file
+            raise MeshError(f"{mesh.name}: {exc}") from None
     with stage("flatten"):
         method = config.flatten if config.flatten != "auto" else choose_flatten(mesh)
         boundary = "square" if method == "harmonic-square" else "circle"

@@ -13,10 +13,11 @@ import dataclasses
 import numpy as np
 
 from ofdpath.check.verify import GOUGE_BAR_MM, verify_program
-from ofdpath.config import PlanConfig
-from ofdpath.errors import MeshError
+from ofdpath.config import MAX_CC_POINTS, PlanConfig
+from ofdpath.errors import ConfigError, MeshError
+from ofdpath.field.ofd import flat_strip_width
 from ofdpath.field.regions import dominant_angle_deg
-from ofdpath.machine.machines import load_machine
+from ofdpath.machine.machines import Machine, load_machine
 from ofdpath.plan.analyse import analyse
 from ofdpath.plan.candidates import auto_candidates, make_tracks, needs_square_map, planar_angle
 from ofdpath.plan.products import Analysis, Plan, Program, rounded
@@ -25,7 +26,7 @@ from ofdpath.plan.settle import settle_spacing
 from ofdpath.plan.stages import ProgressFn, StageTimer
 from ofdpath.surface.intake import Mesh, place_on_table
 
-__all__ = ["plan", "prepare", "choose", "tracks_for", "QUICK_MARGIN", "SETTLE_MARGIN", "SETTLE_MAX"]
+__all__ = ["plan", "prepare", "check_fits", "choose", "tracks_for", "QUICK_MARGIN", "SETTLE_MARGIN", "SETTLE_MAX"]
 
 # Candidates whose quick estimate is within this factor of the fastest are planned in full.
 QUICK_MARGIN = 1.2
@@ -63,9 +64,46 @@ def prepare(mesh: Mesh, config: PlanConfig = PlanConfig(), *, also: tuple[str, .
     stage = stage or StageTimer()
     with stage("setup"):
         machine = load_machine(config.machine)
+        check_fits(mesh, config, machine)
         mesh = place_on_table(mesh, origin=config.origin)
     return analyse(mesh, config, machine, stage=stage,
                    square=needs_square_map((config.strategy, *also)))
+
+
+def check_fits(mesh: Mesh, config: PlanConfig, machine: Machine) -> None:
+    """Refuse, before any stage runs, a part the machine cannot hold or the planner cannot
+    hold in memory: a part longer than the machine's longest axis travel (when its file gives
+    ``[travel_mm]``), a ball wider than the part, and a strip so narrow for the part that the
+    tracks would need more than :data:`~ofdpath.config.MAX_CC_POINTS` CC points (the part's
+    area over the flat strip width ``sqrt(8 h r)`` and the CC step).
+
+    Raises
+    ------
+    ConfigError
+        The message names the option or the machine and the limit.
+    """
+    size = float(mesh.bbox_mm.max())
+    if machine.travel_mm is not None:
+        span = machine.travel_mm[:, 1] - machine.travel_mm[:, 0]
+        k = int(np.argmax(span))
+        if size > span[k]:
+            raise ConfigError(f"{mesh.name}: the part is {size:.1f} mm across, longer than the "
+                              f"longest axis travel of machine {machine.name!r} "
+                              f"({'XYZ'[k]}, {span[k]:g} mm)")
+    tool = config.tool
+    if 2.0 * tool.radius_mm > size:
+        raise ConfigError(f"--tool-radius: a {2 * tool.radius_mm:g} mm ball is wider than the "
+                          f"part {mesh.name} ({size:.3g} mm across)")
+    w = flat_strip_width(tool)
+    step = config.max_step_mm if config.max_step_mm is not None else min(2.0, 2.0 * w)
+    estimate = mesh.area_mm2 / (w * step)
+    if estimate > MAX_CC_POINTS:
+        what = (f"--max-step {config.max_step_mm:g}" if config.max_step_mm is not None else
+                f"--scallop {tool.scallop_mm:g} with --tool-radius {tool.radius_mm:g}")
+        raise ConfigError(f"{what}: "
+                          f"a {w:.3g} mm strip over {mesh.name} ({mesh.area_mm2:.4g} mm²) needs "
+                          f"about {estimate:.3g} CC points, more than the {MAX_CC_POINTS:.0e} "
+                          "the planner holds (a larger --scallop or --max-step)")
 
 
 def tracks_for(analysis: Analysis, strategy: str, alpha_deg: float | None, stage: StageTimer):

@@ -43,6 +43,7 @@ from typing import Any
 import numpy as np
 
 from ofdpath._types import BoolArray, FloatArray, IntArray
+from ofdpath.config import MAX_COORD_MM, MAX_PART_MM, MIN_PART_MM
 from ofdpath.errors import ConfigError, MeshError
 from ofdpath.geom import edge_loops, face_cross, vertex_normals
 from ofdpath.surface import graph
@@ -311,6 +312,14 @@ def _intake(V: FloatArray, F: IntArray, *, path: str, name: str, fmt: str, opts:
         raise MeshError(f"{name}: {int(bad.sum())} vertices with NaN or infinite coordinates")
     if F.min() < 0 or F.max() >= len(V):
         raise MeshError(f"{name}: face indices out of range 0..{len(V) - 1}")
+    # Coordinates far from 1 (1e100, 1e-300) would overflow or underflow the cross products
+    # below: work on them scaled by a power of two (exact, so nothing else changes) and put
+    # that power back into the factor of step 5.
+    pow2 = 0
+    vmax = float(np.abs(V).max())
+    if vmax > _RESCALE_ABOVE or 0.0 < vmax < 1.0 / _RESCALE_ABOVE:
+        pow2 = math.frexp(vmax)[1]
+        V = np.ldexp(V, -pow2)
 
     # 1. Weld by position only; drop degenerate and duplicate faces; drop unused vertices.
     V, F = _compact(V, F)
@@ -385,11 +394,14 @@ def _intake(V: FloatArray, F: IntArray, *, path: str, name: str, fmt: str, opts:
         if ext.max() <= 0:
             raise MeshError(f"{name}: zero extent, cannot --fit")
         factor = opts["fit_mm"] / float(ext.max())
+        how = f"--fit {opts['fit_mm']:g}"
     else:
-        factor = UNITS_MM[opts["units"]] * opts["scale"]
+        factor = _scaled(UNITS_MM[opts["units"]] * opts["scale"], pow2)
+        how = f"--units {opts['units']} --scale {opts['scale']:g}"
+    _check_size(name, float(ext.max()), float(np.abs(V).max()), factor, how)
     R = _ROTATIONS[opts["tool_side"]]
     V = _rotate(V, R, factor)
-    rec.update(units=opts["units"], scale=factor, tool_side=opts["tool_side"],
+    rec.update(units=opts["units"], scale=_scaled(factor, -pow2), tool_side=opts["tool_side"],
                rotation=R.tolist())
     # Ratios of areas do not depend on the scale; the rotated z is R[2] . c.
     cz = _rotate(c, R[2:3])[:, 0]
@@ -450,6 +462,36 @@ def _seed_topology(dst: Mesh, src: Mesh) -> None:
 
 
 # --------------------------------------------------------------------------- helpers
+
+
+#: Intake works on coordinates scaled by a power of two when the largest is beyond this (or
+#: below its inverse), so that squares of areas stay finite.
+_RESCALE_ABOVE = 1.0e30
+
+
+def _scaled(x: float, pow2: int) -> float:
+    """``x * 2**pow2`` without overflow (inf when it is out of range)."""
+    try:
+        return math.ldexp(x, pow2)
+    except OverflowError:
+        return math.inf
+
+
+def _check_size(name: str, ext: float, vmax: float, factor: float, how: str) -> None:
+    """Refuse a part whose size in mm (``ext * factor``, coordinates up to ``vmax * factor``)
+    no table/tilting machine holds, before anything is computed at that size."""
+    size = ext * factor
+    if not math.isfinite(size) or size > MAX_PART_MM:
+        raise MeshError(f"{name}: the part is {size:.4g} mm across with {how}, larger than the "
+                        f"{MAX_PART_MM:g} mm a table/tilting machine holds (check --units and "
+                        "--scale, or give --fit MM)")
+    if size < MIN_PART_MM:
+        raise MeshError(f"{name}: the part is {size:.4g} mm across with {how}, smaller than the "
+                        f"{MIN_PART_MM:g} mm ofdpath plans (check --units and --scale, or give "
+                        "--fit MM)")
+    if not math.isfinite(vmax * factor) or vmax * factor > MAX_COORD_MM:
+        raise MeshError(f"{name}: coordinates reach {vmax * factor:.4g} mm with {how}, farther "
+                        f"than {MAX_COORD_MM:g} mm from the file's origin")
 
 
 def _rotate(X: FloatArray, R: FloatArray, factor: float = 1.0) -> FloatArray:

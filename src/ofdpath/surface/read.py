@@ -72,6 +72,9 @@ def read_file(p: Path, name: str) -> tuple[FloatArray, IntArray, str]:
         fmt = "stl-ascii"
     else:
         fmt = ext[1:]
+    if fmt in ("stl-ascii", "obj", "off"):
+        data = _text(data, name, fmt)
+    _check_counts(data, ext[1:], name)
     V, F = _read_trimesh(data, ext[1:], name)
     return V, F, fmt
 
@@ -102,6 +105,86 @@ def _read_stl_binary(data: bytes, name: str) -> tuple[FloatArray, IntArray] | No
         raise MeshError(f"{name}: truncated binary STL ({n} triangles need {84 + 50 * n} bytes, "
                         f"file has {len(data)})")
     raise MeshError(f"{name}: not a valid STL file (neither ASCII nor binary)")
+
+
+def _text(data: bytes, name: str, fmt: str) -> bytes:
+    """The bytes of a text mesh file as UTF-8.
+
+    The encoding rule: OBJ, OFF and ASCII STL files are ASCII text; their numbers and keywords
+    always are. Other bytes may only be in comments and names: they are read as UTF-8 when
+    they are valid UTF-8, else as Latin-1 (every byte one character), and never change a
+    number. A file with NUL bytes (UTF-16 or UTF-32, or binary data) is refused.
+    """
+    if data.startswith(b"\xef\xbb\xbf"):
+        data = data[3:]
+    if b"\x00" in data:
+        bom = data[:2] in (b"\xff\xfe", b"\xfe\xff")
+        raise MeshError(f"{name}: not an ASCII text {fmt.upper().replace('-ASCII', '')} file "
+                        f"({'UTF-16 or UTF-32 text' if bom else 'NUL bytes'}); save it as "
+                        "ASCII or UTF-8")
+    try:
+        data.decode("utf-8")
+    except UnicodeDecodeError:
+        data = data.decode("latin-1").encode("utf-8")
+    return data
+
+
+def _first_number_lines(data: bytes, n: int) -> list[bytes]:
+    """The first ``n`` lines of ``data`` that are neither empty nor ``#`` comments."""
+    out: list[bytes] = []
+    for line in data.splitlines():
+        t = line.split(b"#", 1)[0].strip()
+        if t:
+            out.append(t)
+            if len(out) >= n:
+                break
+    return out
+
+
+def _check_counts(data: bytes, ftype: str, name: str) -> None:
+    """Refuse an OFF or ASCII PLY file that holds fewer elements than its header promises (a
+    truncated file would otherwise be planned as if it were whole)."""
+    if ftype == "off":
+        head = _first_number_lines(data, 2)
+        if not head or not head[0].split()[0].upper().endswith(b"OFF"):
+            return                        # no OFF keyword: the parser says what is wrong
+        if b"BINARY" in head[0].upper():
+            return
+        words = head[0].split()[1:] or (head[1].split() if len(head) > 1 else [])
+        skip = 1 if head[0].split()[1:] else 2
+        try:
+            nv, nf = int(words[0]), int(words[1])
+        except (IndexError, ValueError):
+            raise MeshError(f"{name}: OFF header has no vertex and face counts") from None
+        if nv < 0 or nf < 0:
+            raise MeshError(f"{name}: OFF header counts {nv} {nf} are negative")
+        lines = sum(1 for line in data.splitlines() if line.split(b"#", 1)[0].strip())
+        have = lines - skip
+        if have < nv + nf:
+            raise MeshError(f"{name}: truncated OFF file (the header promises {nv} vertices and "
+                            f"{nf} faces, {nv + nf} lines; the file holds {max(have, 0)})")
+    elif ftype == "ply":
+        end = data.find(b"end_header")
+        if end < 0 or not data.startswith(b"ply"):
+            return
+        header = data[:end].decode("ascii", errors="replace").splitlines()
+        if not any(h.split()[:2] == ["format", "ascii"] for h in header if h.split()):
+            return                        # binary: trimesh checks the length
+        counts = {}
+        for h in header:
+            w = h.split()
+            if len(w) >= 3 and w[0] == "element":
+                try:
+                    counts[w[1]] = int(w[2])
+                except ValueError:
+                    raise MeshError(f"{name}: PLY header: bad element count {w[2]!r}") from None
+        body = data[end:].split(b"\n", 1)[1] if b"\n" in data[end:] else b""
+        have = sum(1 for line in body.splitlines() if line.strip())
+        want = sum(counts.values())
+        if have < want:
+            shown = ", ".join(f"{v} {k}" for k, v in counts.items())
+            raise MeshError(f"{name}: truncated PLY file (the header promises {shown}: {want} "
+                            f"lines; the file holds {have})")
 
 
 def _read_trimesh(data: bytes, ftype: str, name: str) -> tuple[FloatArray, IntArray]:
