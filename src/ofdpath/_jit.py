@@ -40,9 +40,20 @@ def compiled(g: dict, names: Sequence[str], *, helpers: Mapping[str, str] | None
         else:
             for alias, source in (helpers or {}).items():
                 if not hasattr(g[alias], "py_func"):
-                    g[alias] = numba.njit(cache=True, inline="always")(g[source])
+                    g[alias] = _njit(numba, g[source], inline="always")
             if parallel:
                 g[prange] = numba.prange
-            _DONE[key] = tuple(numba.njit(cache=True, parallel=n in parallel)(g[n])
-                               for n in names)
+            _DONE[key] = tuple(_njit(numba, g[n], parallel=n in parallel) for n in names)
     return _DONE[key]
+
+
+def _njit(numba, fn, **options):
+    """``numba.njit(cache=True, **options)(fn)``; without the disk cache where numba has
+    nowhere to write it (a read-only install and an unwritable HOME: numba refuses to cache
+    with "no locator available"), so the kernel is compiled in each process instead."""
+    try:
+        return numba.njit(cache=True, **options)(fn)
+    except RuntimeError as exc:
+        if "cannot cache" not in str(exc):
+            raise
+        return numba.njit(cache=False, **options)(fn)

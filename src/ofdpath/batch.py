@@ -129,12 +129,23 @@ def expand_inputs(items: Sequence[str | os.PathLike]) -> list[Path]:
     return out
 
 
+#: Names a part directory may not take: the batch's own files (a part ``batch.json.stl``
+#: would otherwise become the directory ``batch.json``).
+RESERVED_NAMES = ("batch.json", "batch.csv")
+
+
 def part_names(paths: Sequence[Path]) -> list[str]:
-    """Output directory name of each part: the file stem, ``stem-2``, ``stem-3`` ... on clashes."""
-    taken: set[str] = set()
+    """Output directory name of each part: the file stem, ``stem-2``, ``stem-3`` ... on clashes
+    (with each other and with :data:`RESERVED_NAMES`); a stem that starts with a dot (a hidden
+    name, as the staging directories are) loses the dot.
+
+    >>> part_names([Path("batch.json.stl"), Path(".hidden.stl")])
+    ['batch.json-2', 'hidden']
+    """
+    taken: set[str] = {n.lower() for n in RESERVED_NAMES}
     names = []
     for p in paths:
-        stem = Path(p).stem or "part"
+        stem = Path(p).stem.lstrip(".") or "part"
         name, k = stem, 1
         while name.lower() in taken:
             k += 1
@@ -185,9 +196,16 @@ class BatchResult:
         n = self.counts[STATUS_OK]
         return 3600.0 * n / self.wall_s if self.wall_s > 0 else 0.0
 
+    #: True when the batch was stopped (SIGINT, SIGTERM) before every part finished: ``rows``
+    #: holds the parts that finished.
+    interrupted: bool = False
+
     @property
     def exit_code(self) -> int:
-        """0 all parts planned, 1 any internal error, else 2 if any part had bad input."""
+        """0 all parts planned, 1 any internal error, else 2 if any part had bad input;
+        130 when interrupted."""
+        if self.interrupted:
+            return 130
         c = self.counts
         if c[STATUS_INTERNAL]:
             return 1
@@ -196,7 +214,15 @@ class BatchResult:
     def to_json(self) -> dict:
         return {"version": 1, "jobs": self.jobs, "wall_s": round(self.wall_s, 3),
                 "parts_per_hour": round(self.parts_per_hour, 2), "counts": self.counts,
-                "params": self.params, "parts": self.rows}
+                "interrupted": self.interrupted, "params": self.params, "parts": self.rows}
+
+
+class BatchInterrupted(KeyboardInterrupt):
+    """The batch was stopped; ``result`` holds the rows of the parts that finished."""
+
+    def __init__(self, result: BatchResult) -> None:
+        super().__init__("interrupted")
+        self.result = result
 
 
 def summary_row(summary: Mapping) -> dict:
@@ -231,6 +257,26 @@ def _remove_leftovers(out_dir: Path, existed: bool) -> None:
         # part named "<name>.v2" never loses its staging directory to this one.
         if tmp.is_dir() and "." not in tmp.name[len(prefix):]:
             shutil.rmtree(tmp, ignore_errors=True)
+
+
+def resumed_row(task: PartTask, expected_hash: str) -> dict | None:
+    """The row of a part whose outputs already exist for the same settings (``plan.json``'s
+    ``settings_sha256`` equals ``expected_hash`` and its ``toolpath.nc`` is there), else None."""
+    d = Path(task.out_dir)
+    try:
+        summary = json.loads((d / "plan.json").read_text())
+    except (OSError, ValueError):
+        return None
+    if not isinstance(summary, dict) or summary.get("settings_sha256") != expected_hash \
+            or not (d / "toolpath.nc").is_file():
+        return None
+    row = _new_row(task)
+    try:
+        row.update(summary_row(summary), status=STATUS_OK,
+                   message="resumed: outputs of the same settings exist", wall_s=0.0)
+    except (KeyError, TypeError):
+        return None
+    return row
 
 
 def _plan_one(task: PartTask):
@@ -428,7 +474,7 @@ def cluster_client(scheduler: str, timeout: float | None = None) -> Iterator[Any
 
 
 def _run_on_cluster(client: Any, tasks: list[PartTask], order: list[int], rows: list,
-                    on_done: DoneFn | None) -> None:
+                    on_done: DoneFn | None, skipped: int = 0) -> None:
     """Plan ``tasks`` on the cluster; write each part here as it comes back."""
     import uuid
 
@@ -443,7 +489,7 @@ def _run_on_cluster(client: Any, tasks: list[PartTask], order: list[int], rows: 
         fut = client.submit(compute_part, remote, key=f"ofdpath-part-{i}-{tag}", pure=False,
                             retries=CLUSTER_RETRIES, priority=len(order) - rank)
         futures[fut] = i
-    for done, fut in enumerate(dask_as_completed(futures), start=1):
+    for done, fut in enumerate(dask_as_completed(futures), start=skipped + 1):
         i = futures.pop(fut)
         try:
             row, result = fut.result()
@@ -459,7 +505,8 @@ def _run_on_cluster(client: Any, tasks: list[PartTask], order: list[int], rows: 
 def run_batch(paths: Sequence[str | os.PathLike], out_dir: str | os.PathLike,
               config: PlanConfig = PlanConfig(), *, write: WriteFn,
               load_options: Mapping[str, Any] | None = None, jobs: int | None = None,
-              on_done: DoneFn | None = None, scheduler: str | None = None) -> BatchResult:
+              on_done: DoneFn | None = None, scheduler: str | None = None,
+              resume: bool = False) -> BatchResult:
     """Plan every mesh of ``paths`` with ``config`` in ``jobs`` worker processes or on a cluster.
 
     Parameters
@@ -478,6 +525,8 @@ def run_batch(paths: Sequence[str | os.PathLike], out_dir: str | os.PathLike,
         by absolute path, so a remote worker needs the same file system); the results come
         back here and this process writes each part with ``write`` as it finishes, so the
         part directories are the local pool's, byte for byte. ``jobs`` must then be None
+    resume : skip a part whose directory already holds the outputs of the same settings and
+        the same mesh bytes (:func:`resumed_row`, the ``settings_sha256`` of its plan.json)
 
     Returns
     -------
@@ -486,6 +535,9 @@ def run_batch(paths: Sequence[str | os.PathLike], out_dir: str | os.PathLike,
 
     Raises
     ------
+    BatchInterrupted
+        SIGINT (or SIGTERM) during the batch: the workers are stopped at once, the parts in
+        progress leave nothing, and the exception's ``result`` holds the finished rows.
     ConfigError
         ``jobs`` < 1, or ``out_dir`` is a file, or ``jobs`` with ``scheduler``, or a scheduler
         that cannot be used (see :func:`cluster_client`).
@@ -501,6 +553,10 @@ def run_batch(paths: Sequence[str | os.PathLike], out_dir: str | os.PathLike,
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise ConfigError(f"--out {out}: exists and is not a directory")
+    for own in RESERVED_NAMES:
+        if (out / own).exists() and not (out / own).is_file():
+            raise ConfigError(f"--out {out}: {own} exists and is not a file; "
+                              "the batch writes it")
     load_machine(config.machine)
     paths = [Path(p) for p in paths]
     names = part_names(paths)
@@ -508,10 +564,25 @@ def run_batch(paths: Sequence[str | os.PathLike], out_dir: str | os.PathLike,
     tasks = [PartTask(path=str(p), name=n, out_dir=str(out / n), config=config,
                       load_options=opts, write=write) for p, n in zip(paths, names)]
     params = {**config.to_dict(), "intake": _intake_record(opts)}
-    n_jobs = max(1, min(jobs or default_jobs(), len(tasks)))
     rows: list[dict | None] = [None] * len(tasks)
     t0 = time.perf_counter()
-    if tasks:
+    if resume:
+        from ofdpath.plan.products import settings_hash
+        from ofdpath.surface.read import file_sha256
+
+        for i, task in enumerate(tasks):
+            rows[i] = resumed_row(task, settings_hash(params, file_sha256(task.path)))
+            if rows[i] is not None and on_done is not None:
+                on_done(rows[i], sum(r is not None for r in rows), len(tasks))
+    todo = [i for i in range(len(tasks)) if rows[i] is None]
+    n_jobs = max(1, min(jobs or default_jobs(), max(len(todo), 1)))
+
+    def finished(interrupted: bool = False) -> BatchResult:
+        return BatchResult(rows=[r for r in rows if r is not None],
+                           wall_s=time.perf_counter() - t0, jobs=n_jobs, params=params,
+                           interrupted=interrupted)
+
+    if todo:
         def size(i: int) -> int:
             try:
                 return paths[i].stat().st_size
@@ -519,18 +590,24 @@ def run_batch(paths: Sequence[str | os.PathLike], out_dir: str | os.PathLike,
                 return 0
 
         # Largest files first: the long parts start early and the pool drains evenly.
-        order = sorted(range(len(tasks)), key=lambda i: -size(i))
+        order = sorted(todo, key=lambda i: -size(i))
+        skipped = len(tasks) - len(todo)
         if scheduler is not None:
-            with cluster_client(scheduler) as client:   # unreachable: nothing written yet
-                out.mkdir(parents=True, exist_ok=True)
-                n_jobs = sum(client.nthreads().values())
-                _run_on_cluster(client, tasks, order, rows, on_done)
-            return BatchResult(rows=[r for r in rows if r is not None],
-                               wall_s=time.perf_counter() - t0, jobs=n_jobs, params=params)
+            try:
+                with cluster_client(scheduler) as client:   # unreachable: nothing written yet
+                    out.mkdir(parents=True, exist_ok=True)
+                    n_jobs = sum(client.nthreads().values())
+                    _run_on_cluster(client, tasks, order, rows, on_done, skipped)
+            except KeyboardInterrupt:
+                _clean_unfinished(tasks, rows)
+                raise BatchInterrupted(finished(True)) from None
+            return finished()
         out.mkdir(parents=True, exist_ok=True)
-        with worker_pool(n_jobs) as pool:
+        pool_cm = worker_pool(n_jobs)
+        pool = pool_cm.__enter__()
+        try:
             futures = {pool.submit(plan_part, tasks[i]): i for i in order}
-            for done, fut in enumerate(as_completed(futures), start=1):
+            for done, fut in enumerate(as_completed(futures), start=skipped + 1):
                 i = futures[fut]
                 try:
                     rows[i] = fut.result()
@@ -541,8 +618,40 @@ def run_batch(paths: Sequence[str | os.PathLike], out_dir: str | os.PathLike,
                     rows[i] = _failed_row(tasks[i], f"{type(exc).__name__}: {_one_line(exc)}")
                 if on_done is not None:
                     on_done(rows[i], done, len(tasks))
-    return BatchResult(rows=[r for r in rows if r is not None], wall_s=time.perf_counter() - t0,
-                       jobs=n_jobs, params=params)
+        except BaseException as exc:
+            # Stop now: no new part starts, the running ones are killed (waiting for them
+            # took as long as the longest part), and what they staged is removed.
+            pool.shutdown(wait=False, cancel_futures=True)
+            _stop_workers(pool)
+            pool_cm.__exit__(None, None, None)
+            _clean_unfinished(tasks, rows)
+            if isinstance(exc, (KeyboardInterrupt,)) or type(exc).__name__ == "Terminated":
+                raise BatchInterrupted(finished(True)) from None
+            raise
+        pool_cm.__exit__(None, None, None)
+    return finished()
+
+
+def _stop_workers(pool: ProcessPoolExecutor) -> None:
+    """Kill the worker processes of ``pool`` and wait for them (a few ms each)."""
+    procs = list((getattr(pool, "_processes", None) or {}).values())
+    for p in procs:
+        try:
+            p.kill()
+        except (OSError, AttributeError):
+            pass
+    for p in procs:
+        try:
+            p.join(5.0)
+        except (OSError, AssertionError, AttributeError):
+            pass
+
+
+def _clean_unfinished(tasks: Sequence[PartTask], rows: Sequence[dict | None]) -> None:
+    """Remove what the parts that did not finish staged (their own old outputs stay)."""
+    for task, row in zip(tasks, rows):
+        if row is None:
+            _remove_leftovers(Path(task.out_dir), existed=True)
 
 
 def _failed_row(task: PartTask, message: str) -> dict:

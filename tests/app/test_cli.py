@@ -48,7 +48,7 @@ def _config_default(cls, name: str):
 def test_every_plan_option_defaults_to_the_config(command):
     actions = {a.dest: a for a in _subparser(command)._actions}
     intake = set(INTAKE_OPTIONS.values())
-    assert set(actions) - OUTPUT_DESTS - intake - {"meshes", "jobs", "scheduler"} == set(PLAN_FIELDS)
+    assert set(actions) - OUTPUT_DESTS - intake - {"meshes", "jobs", "scheduler", "resume"} == set(PLAN_FIELDS)
     for dest, (cls, name) in PLAN_FIELDS.items():
         want = _config_default(cls, name)
         if dest.startswith("no_"):

@@ -174,7 +174,7 @@ def test_field_command(tmp_path):
     rc = main(["field", str(stl), "-o", str(out), "--size", "48", "--out", str(tmp_path / "png"),
                "--quiet"])
     assert rc == 0 and out.exists()
-    assert {p.name for p in (tmp_path / "png").iterdir()} == {
+    assert {p.name for p in (tmp_path / "png").iterdir() if p.name[0] != "."} == {
         "ofd_3d.png", "field_uv.png", "strip_width.png"}
     assert max(np.load(out)["vx"].shape) == 48
     assert main(["field", str(stl), "-o", str(tmp_path / "x.txt")]) == 2

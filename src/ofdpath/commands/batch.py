@@ -15,6 +15,7 @@ from pathlib import Path
 from ofdpath.cli import intake_kwargs
 from ofdpath.commands.plan import add_plan_options, config_from_args, write_plan_outputs
 from ofdpath.errors import ConfigError
+from ofdpath.outputs import check_out_dir
 
 DEFAULT_OUT = "out/batch"
 
@@ -83,7 +84,7 @@ def format_table(result) -> str:
 def run(args: argparse.Namespace) -> int:
     # ofdpath.batch imports the planner, the stage modules and a process pool: ~400 ms
     # (python -X importtime) against a ~270 ms start-up; only `batch` needs them.
-    from ofdpath.batch import expand_inputs, run_batch, write_batch_files
+    from ofdpath.batch import BatchInterrupted, expand_inputs, run_batch, write_batch_files
 
     if args.save_field:
         raise ConfigError("--save-field: one field file cannot hold a batch; "
@@ -98,15 +99,26 @@ def run(args: argparse.Namespace) -> int:
             raise ConfigError(f"--jobs {args.jobs}: not with --scheduler "
                               "(the cluster's workers do the work)")
     config = config_from_args(args)
+    check_out_dir(args.out)
     paths = expand_inputs(args.meshes)
     quiet = args.quiet or args.json
 
     def on_done(row: dict, done: int, total: int) -> None:
         print(progress_line(row, done, total), file=sys.stderr, flush=True)
 
-    result = run_batch(paths, args.out, config, write=write_plan_outputs,
-                       load_options=intake_kwargs(args), jobs=args.jobs,
-                       on_done=None if quiet else on_done, scheduler=args.scheduler)
+    try:
+        result = run_batch(paths, args.out, config, write=write_plan_outputs,
+                           load_options=intake_kwargs(args), jobs=args.jobs,
+                           on_done=None if quiet else on_done, scheduler=args.scheduler,
+                           resume=args.resume)
+    except BatchInterrupted as stop:
+        # What finished is kept and listed; the parts in progress left nothing.
+        result = stop.result
+        if Path(args.out).is_dir():
+            write_batch_files(result, args.out)
+        print(f"ofdpath: interrupted: {len(result.rows)} of {len(paths)} parts finished, "
+              f"listed in {Path(args.out) / 'batch.json'}", file=sys.stderr)
+        return result.exit_code
     write_batch_files(result, args.out)
     if args.json:
         print(json.dumps(result.to_json(), indent=2, default=str))
@@ -122,7 +134,8 @@ def register(sub) -> None:
                                    "(units: mm, s, deg). Each part is written into DIR/<mesh stem>/ "
                                    "as `ofdpath plan` writes it; DIR/batch.json and DIR/batch.csv "
                                    "list every part. Exit code 0 all parts planned, 2 a part had "
-                                   "bad input, 1 an internal error.")
+                                   "bad input, 1 an internal error, 130 interrupted (batch.json "
+                                   "lists the parts that finished).")
     p.add_argument("meshes", nargs="+", metavar="MESH",
                    help="STL, OBJ, PLY or OFF files, directories (every such file directly inside) "
                         "or quoted glob patterns")
@@ -136,4 +149,7 @@ def register(sub) -> None:
                         "scheduler (workers must see the mesh files), or local:N to start N "
                         "single-threaded worker processes here; this process writes every part "
                         "(needs the 'cluster' extra: pip install 'ofdpath[cluster]')")
+    g.add_argument("--resume", action="store_true",
+                   help="skip the parts whose directory already holds the outputs of the same "
+                        "settings and mesh bytes (plan.json's settings_sha256); plan the rest")
     p.set_defaults(func=run)

@@ -9,7 +9,7 @@ from ofdpath.cli import (add_machine_options, add_mesh_options, add_tool_options
                          load_mesh_from_args, tool_config)
 from ofdpath.config import FLATTEN_METHODS, MAX_FIELD_SIZE, OFD_MODES, PlanConfig
 from ofdpath.errors import ConfigError
-from ofdpath.outputs import Outputs
+from ofdpath.outputs import Outputs, check_out_dir, check_out_file
 
 
 def register(subparsers) -> None:
@@ -52,6 +52,9 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--size: {args.size!r} must be between 16 and {MAX_FIELD_SIZE}")
     if not str(args.output).endswith(".npz"):
         raise ConfigError(f"-o: {args.output!r} must end in .npz")
+    check_out_file(args.output, "-o")
+    if args.out:
+        check_out_dir(args.out)
     config = PlanConfig(tool=tool_config(args), machine=args.machine, flatten=args.flatten,
                         ofd=args.ofd, field_size=args.size, verify=False)
     # The same analysis as plan's: curvature, flattening, feed directions, field.

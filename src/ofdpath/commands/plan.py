@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import os
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -14,7 +16,8 @@ from ofdpath.cli import (add_machine_options, add_mesh_options, add_tool_options
 from ofdpath.config import (AXIS_MODES, FEED_MODES, FLATTEN_METHODS, OFD_MODES, ORIGINS, STRATEGIES,
                             PlanConfig)
 from ofdpath.field.raster import save as save_field
-from ofdpath.outputs import Outputs, check_out_dir
+from ofdpath.errors import ConfigError
+from ofdpath.outputs import Outputs, check_out_dir, check_out_file
 from ofdpath.progress import progress_from_args
 from ofdpath.surface.intake import INTAKE_OPTIONS
 from ofdpath.surface.read import write_stl
@@ -105,8 +108,11 @@ def config_from_args(args: argparse.Namespace) -> PlanConfig:
     )
 
 
-def write_plan_outputs(result, out_dir: str | Path, *, progress=None) -> Path:
-    """toolpath.nc, plan.json, cc.csv, surface.stl and plots, staged and moved into place."""
+def write_plan_outputs(result, out_dir: str | Path, *, progress=None,
+                       field_path: str | Path | None = None) -> Path:
+    """toolpath.nc, plan.json, cc.csv, surface.stl and plots, staged and published in one
+    step (:class:`~ofdpath.outputs.Outputs`); with ``field_path`` the orientation field too,
+    written first beside its target and moved into place after the directory."""
     # The report and its plots import matplotlib: ~700 ms (python -X importtime) that every
     # command, `--help` included, would pay at the top, against a start-up of ~270 ms.
     from ofdpath.report.outputs import write_report_files
@@ -123,6 +129,24 @@ def write_plan_outputs(result, out_dir: str | Path, *, progress=None) -> Path:
         summary = result.summary()
         out.path("plan.json").write_text(json.dumps(summary, indent=2) + "\n")
         write_report_files(result, out, progress=progress)
+        staged_field = None
+        if field_path is not None:
+            field_path = Path(field_path)
+            field_path.parent.mkdir(parents=True, exist_ok=True)
+            fd, staged_field = tempfile.mkstemp(prefix=f".{field_path.name}.",
+                                                suffix=".npz", dir=field_path.parent)
+            os.close(fd)
+            try:
+                save_field(result.analysis.field, staged_field)
+            except BaseException:
+                Path(staged_field).unlink(missing_ok=True)
+                raise
+    try:
+        if staged_field is not None:
+            os.replace(staged_field, field_path)
+    finally:
+        if staged_field is not None:
+            Path(staged_field).unlink(missing_ok=True)
     return out_dir
 
 
@@ -158,13 +182,16 @@ def execute(args: argparse.Namespace, mesh) -> int:
 
     config = config_from_args(args)
     check_out_dir(args.out)
+    if args.save_field:
+        if not str(args.save_field).endswith(".npz"):
+            raise ConfigError(f"--save-field {args.save_field}: must end in .npz")
+        check_out_file(args.save_field, "--save-field")
     with progress_from_args(args) as progress:
         result = plan(mesh, config, progress=progress)
         result = dataclasses.replace(
             result, intake_options={dest: getattr(args, dest) for dest in INTAKE_OPTIONS.values()})
-        out_dir = write_plan_outputs(result, args.out, progress=progress)
-    if args.save_field:
-        save_field(result.analysis.field, args.save_field)
+        out_dir = write_plan_outputs(result, args.out, progress=progress,
+                                     field_path=args.save_field or None)
     if args.json:
         print(json.dumps(result.summary(), indent=2))
     else:

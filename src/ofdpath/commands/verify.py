@@ -11,7 +11,7 @@ from ofdpath.cli import (add_machine_options, add_mesh_options, add_tool_options
                          load_mesh_from_args, tool_config)
 from ofdpath.config import PlanConfig, check_samples, check_seed
 from ofdpath.errors import ConfigError, ProgramError
-from ofdpath.outputs import Outputs
+from ofdpath.outputs import Outputs, check_out_dir
 
 
 #: Exit code of a program that was read and simulated but fails the verdict (or has too
@@ -54,6 +54,8 @@ def run(args: argparse.Namespace) -> int:
     from ofdpath.report.plot_verify import plot_verify
 
     check_samples(args.samples, "--samples")
+    if args.out is not None:
+        check_out_dir(args.out)
     check_seed(args.seed)
     tool = tool_config(args)
     machine = load_machine(args.machine)

@@ -15,6 +15,8 @@ Each is a frozen dataclass made once by one stage and only read after that:
 
 from __future__ import annotations
 
+import hashlib
+import json
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -229,6 +231,8 @@ class Plan:
                 "intake": jsonable(m.intake),
             },
             "params": jsonable({**a.config.to_dict(), "intake": self.intake_options}),
+            "settings_sha256": settings_hash({**a.config.to_dict(), "intake": self.intake_options},
+                                             m.intake.get("sha256")),
             "machine": a.machine.name,
             "pattern": {
                 "name": det.pattern,
@@ -300,6 +304,17 @@ class Plan:
             "timings_s": {k: round(v, 3) for k, v in self.timings_s.items()},
             "notes": list(self.notes),
         }
+
+
+def settings_hash(params: dict, mesh_sha256: str | None) -> str:
+    """The hash of what a plan depends on: its settings (``params`` as plan.json records
+    them), the mesh file's bytes (``mesh_sha256``) and the ofdpath version. Equal hashes mean
+    a rerun would plan the same part with the same settings (``batch --resume``)."""
+    from ofdpath import __version__
+
+    blob = json.dumps({"params": jsonable(params), "mesh_sha256": mesh_sha256,
+                       "ofdpath": __version__}, sort_keys=True, default=str)
+    return hashlib.sha256(blob.encode()).hexdigest()
 
 
 def rounded(v, nd: int = 4):

@@ -47,7 +47,7 @@ from ofdpath.config import MAX_COORD_MM, MAX_PART_MM, MIN_PART_MM
 from ofdpath.errors import ConfigError, MeshError
 from ofdpath.geom import edge_loops, face_cross, vertex_normals
 from ofdpath.surface import graph
-from ofdpath.surface.read import read_file
+from ofdpath.surface.read import file_sha256, read_file
 
 UNITS_MM = {"mm": 1.0, "inch": 25.4, "m": 1000.0}
 TOOL_SIDES = ("+z", "-z", "+x", "-x", "+y", "-y")
@@ -207,8 +207,10 @@ def load_mesh(path: str | os.PathLike, *, units: str = "mm", scale: float = 1.0,
     p = Path(path)
     name = p.name or str(path)
     V, F, fmt = read_file(p, name)
-    return _intake(V, F, path=str(path), name=name, fmt=fmt, opts=opts,
+    mesh = _intake(V, F, path=str(path), name=name, fmt=fmt, opts=opts,
                    largest_component=largest_component, fill_holes=fill_holes)
+    mesh.intake["sha256"] = file_sha256(p)
+    return mesh
 
 
 def from_arrays(V: FloatArray, F: IntArray, *, name: str = "<arrays>", units: str = "mm",

@@ -9,6 +9,7 @@ as binary STL.
 
 from __future__ import annotations
 
+import hashlib
 import io
 import os
 import warnings
@@ -77,6 +78,18 @@ def read_file(p: Path, name: str) -> tuple[FloatArray, IntArray, str]:
     _check_counts(data, ext[1:], name)
     V, F = _read_trimesh(data, ext[1:], name)
     return V, F, fmt
+
+
+def file_sha256(p: str | os.PathLike) -> str | None:
+    """The SHA-256 of a file's bytes (hex); None when it cannot be read."""
+    h = hashlib.sha256()
+    try:
+        with open(p, "rb") as fh:
+            for block in iter(lambda: fh.read(1 << 20), b""):
+                h.update(block)
+    except OSError:
+        return None
+    return h.hexdigest()
 
 
 def write_stl(mesh: Mesh, path: str | os.PathLike) -> None:
