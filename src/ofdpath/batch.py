@@ -621,8 +621,9 @@ def run_batch(paths: Sequence[str | os.PathLike], out_dir: str | os.PathLike,
         except BaseException as exc:
             # Stop now: no new part starts, the running ones are killed (waiting for them
             # took as long as the longest part), and what they staged is removed.
+            procs = list((getattr(pool, "_processes", None) or {}).values())
             pool.shutdown(wait=False, cancel_futures=True)
-            _stop_workers(pool)
+            _stop_workers(procs)
             pool_cm.__exit__(None, None, None)
             _clean_unfinished(tasks, rows)
             if isinstance(exc, (KeyboardInterrupt,)) or type(exc).__name__ == "Terminated":
@@ -632,9 +633,8 @@ def run_batch(paths: Sequence[str | os.PathLike], out_dir: str | os.PathLike,
     return finished()
 
 
-def _stop_workers(pool: ProcessPoolExecutor) -> None:
-    """Kill the worker processes of ``pool`` and wait for them (a few ms each)."""
-    procs = list((getattr(pool, "_processes", None) or {}).values())
+def _stop_workers(procs: list) -> None:
+    """Kill the worker processes ``procs`` of a pool and wait for them (a few ms each)."""
     for p in procs:
         try:
             p.kill()

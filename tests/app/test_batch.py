@@ -5,6 +5,11 @@ from __future__ import annotations
 import csv
 import json
 import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -164,3 +169,75 @@ def test_bad_jobs_is_bad_input(parts, tmp_path):
     rc, _, err = run_cli(["batch", str(parts["cap"]), "--out", str(tmp_path / "o"), "--jobs", "0"])
     assert rc == 2 and "--jobs" in err
     assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.slow
+def test_resume_skips_the_parts_planned_with_the_same_settings(batch3, parts, tmp_path):
+    from ofdpath.batch import PartTask, resumed_row
+    from ofdpath.cli import INTAKE_DEFAULTS
+    from ofdpath.surface.intake import INTAKE_OPTIONS
+    from ofdpath.plan.products import settings_hash
+    from ofdpath.surface.read import file_sha256
+
+    _, _, _, done = batch3
+    out = tmp_path / "run"
+    shutil.copytree(done, out)
+    stamps = {n: (out / n / "toolpath.nc").stat().st_mtime_ns for n in parts}
+    before = {r["part"]: r for r in json.loads((done / "batch.json").read_text())["parts"]}
+    # The writer fails: a part that were planned again would be an internal error.
+    config = PlanConfig(verify_samples=5000)
+    opts = {kw: INTAKE_DEFAULTS[dest] for kw, dest in INTAKE_OPTIONS.items()}   # as the CLI's
+    res = run_batch(list(parts.values()), out, config, write=_broken_write, jobs=1, resume=True,
+                    load_options=opts)
+    assert res.exit_code == 0 and [r["part"] for r in res.rows] == list(parts)
+    for r in res.rows:
+        assert r["status"] == STATUS_OK and r["message"].startswith("resumed")
+        for k in ("n_cc", "time_s", "max_scallop_mm", "strategy"):
+            assert r[k] == before[r["part"]][k], k
+    assert {n: (out / n / "toolpath.nc").stat().st_mtime_ns for n in parts} == stamps
+    # Other settings, or other mesh bytes, are not the same outputs.
+    summary = json.loads((out / "cap" / "plan.json").read_text())
+    params = {**config.to_dict(), "intake": summary["params"]["intake"]}
+    sha = file_sha256(parts["cap"])
+    assert settings_hash(params, sha) == summary["settings_sha256"]
+    task = PartTask(path=str(parts["cap"]), name="cap", out_dir=str(out / "cap"), config=config,
+                    load_options=opts, write=None)
+    assert resumed_row(task, settings_hash(params, sha)) is not None
+    assert resumed_row(task, settings_hash({**params, "seed": 1}, sha)) is None
+    assert resumed_row(task, settings_hash(params, "0" * 64)) is None
+    (out / "cap" / "toolpath.nc").unlink()
+    assert resumed_row(task, settings_hash(params, sha)) is None
+
+
+@pytest.mark.slow
+def test_sigint_stops_the_batch_at_once_and_lists_what_finished(parts, tmp_path):
+    out = tmp_path / "run"
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(Path(__file__).resolve().parents[2] / "src") + os.pathsep + \
+        env.get("PYTHONPATH", "")
+    p = subprocess.Popen([sys.executable, "-m", "ofdpath", "batch", *map(str, parts.values()),
+                          "--out", str(out), "--jobs", "1", "--verify-samples", "5000"],
+                         env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        line = p.stderr.readline()
+        assert line.startswith("[1/3]"), line
+        t0 = time.perf_counter()
+        p.send_signal(signal.SIGINT)
+        rc = p.wait(timeout=60)
+        stop_s = time.perf_counter() - t0
+    finally:
+        p.kill()
+    err = p.stderr.read()
+    p.stdout.close()
+    p.stderr.close()
+    assert rc == 130, err
+    print(f"batch stopped {stop_s:.2f} s after SIGINT")
+    doc = json.loads((out / "batch.json").read_text())
+    assert doc["interrupted"] is True and len(doc["parts"]) == 1
+    (row,) = doc["parts"]
+    assert row["status"] == STATUS_OK and (out / row["part"] / "toolpath.nc").is_file()
+    assert "interrupted: 1 of 3 parts" in err
+    left = sorted(q.name for q in out.iterdir())
+    # No staging directory, and no directory of a part that did not finish: the batch did
+    # not wait for the part in progress (it would have finished and been listed).
+    assert left == sorted([row["part"], "batch.json", "batch.csv"])

@@ -65,6 +65,9 @@ def read_file(p: Path, name: str) -> tuple[FloatArray, IntArray, str]:
     if not data.strip():
         raise MeshError(f"{name}: empty file")
     if ext == ".stl":
+        if data[:2] in (b"\xff\xfe", b"\xfe\xff") and b"s\x00o\x00l\x00i\x00d" in data[:64].lower():
+            raise MeshError(f"{name}: not an ASCII text STL file (UTF-16 or UTF-32 text); save "
+                            "it as ASCII or binary STL")
         binary = _read_stl_binary(data, name)
         if binary is not None:
             return binary[0], binary[1], "stl-binary"
