@@ -158,19 +158,24 @@ def load_machine(name_or_path: str | os.PathLike | Machine) -> Machine:
     text_name = os.fspath(name_or_path)
     looks_like_path = (text_name.endswith(".toml") or os.sep in text_name
                        or (os.altsep is not None and os.altsep in text_name))
-    if looks_like_path or (Path(text_name).is_file() and text_name not in builtin_machines()):
+    try:
+        is_file = Path(text_name).is_file()
+    except (OSError, ValueError):   # a name too long for a path, a NUL byte
+        is_file = False
+    if looks_like_path or (is_file and text_name not in builtin_machines()):
         path = Path(text_name)
         where = f"machine file {text_name}"
-        if path.exists() and not path.is_file():   # a named pipe would block the read
-            raise MachineError(f"{where}: not a regular file")
         try:
+            if path.exists() and not path.is_file():   # a named pipe would block the read
+                raise MachineError(f"{where}: not a regular file")
             data = tomllib.loads(path.read_text(encoding="utf-8"))
-        except OSError as exc:
-            raise MachineError(f"{where}: cannot read ({exc.strerror or exc})") from None
         except UnicodeDecodeError:
             raise MachineError(f"{where}: not a UTF-8 text file") from None
         except tomllib.TOMLDecodeError as exc:
             raise MachineError(f"{where}: invalid TOML ({str(exc).splitlines()[0]})") from None
+        except (OSError, ValueError) as exc:    # ValueError: a NUL byte in the name
+            msg = getattr(exc, "strerror", None) or exc
+            raise MachineError(f"{where}: cannot read ({msg})") from None
         default_name = path.stem
     else:
         names = builtin_machines()

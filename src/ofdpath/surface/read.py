@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import hashlib
 import io
+import logging
 import os
 import warnings
 from pathlib import Path
@@ -208,6 +209,10 @@ def _read_trimesh(data: bytes, ftype: str, name: str) -> tuple[FloatArray, IntAr
     # OBJ, PLY and OFF files need it.
     import trimesh
 
+    # Its parsers log tracebacks of what they recover from (to stderr, through logging's
+    # last-resort handler): nothing below CRITICAL while they run.
+    was = logging.root.manager.disable
+    logging.disable(logging.ERROR)
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
@@ -219,6 +224,8 @@ def _read_trimesh(data: bytes, ftype: str, name: str) -> tuple[FloatArray, IntAr
     except Exception as exc:  # parsers raise anything on garbage; the user only needs one line
         msg = str(exc).splitlines()[0][:120] if str(exc) else type(exc).__name__
         raise MeshError(f"{name}: cannot parse {ftype.upper()} file ({msg})") from None
+    finally:
+        logging.disable(was)
     if len(V) == 0 or F.size == 0:
         raise MeshError(f"{name}: no faces found (an empty or invalid {ftype.upper()} file)")
     if F.ndim != 2 or F.shape[1] != 3:
