@@ -289,7 +289,9 @@ def test_units_scale_fit():
     base = from_arrays(V, F)
     inch = from_arrays(V, F, units="inch")
     assert np.allclose(inch.V, 25.4 * base.V) and inch.intake["scale"] == 25.4
-    assert np.allclose(from_arrays(V, F, units="m", scale=0.5).V, 500 * base.V)
+    assert np.allclose(from_arrays(V, F, units="m", scale=0.01).V, 10 * base.V)
+    with pytest.raises(MeshError, match="larger than the 2000 mm"):
+        from_arrays(V, F, units="m", scale=0.5)          # 20 m: no table holds it
     fit = from_arrays(V, F, fit_mm=120.0, units="inch", scale=3.0)   # --fit overrides
     assert np.isclose(fit.bbox_mm.max(), 120.0)
     assert np.allclose(fit.V / fit.intake["scale"], base.V)
