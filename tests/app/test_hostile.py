@@ -324,3 +324,18 @@ def test_numba_without_a_disk_cache(monkeypatch):
     (fn,) = _jit.compiled(g, ["k"])
     assert fn(3) == 7 and hasattr(fn, "py_func")
     _jit._DONE.pop(("ofdpath.tests.nocache", ("k",)), None)
+
+
+def test_obj_vertices_with_too_few_coordinates(tmp_path):
+    # Found by bench/fuzz_intake.py: a damaged 'v' line made trimesh return (n, 1) or (n, 2)
+    # vertices, an IndexError (or numpy's 2-D cross product warning) in intake.
+    V, F = wave()
+    rows = [f"v {x!r} {y!r} {z!r}" for x, y, z in V.tolist()]
+    rows[24] = "v 37500.68"
+    rows += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in F.tolist()]
+    obj = tmp_path / "short.obj"
+    obj.write_text("\n".join(rows) + "\n")
+    refused(["inspect", str(obj)], "short.obj")
+    two = tmp_path / "flat.obj"
+    two.write_text("v 0 0\nv 1 0\nv 0 1\nv 1 1\nf 1 2 3\nf 2 4 3\n")
+    refused(["inspect", str(two)], "flat.obj")

@@ -228,6 +228,9 @@ def _read_trimesh(data: bytes, ftype: str, name: str) -> tuple[FloatArray, IntAr
         logging.disable(was)
     if len(V) == 0 or F.size == 0:
         raise MeshError(f"{name}: no faces found (an empty or invalid {ftype.upper()} file)")
+    if V.ndim != 2 or V.shape[1] != 3:
+        raise MeshError(f"{name}: vertices do not have 3 coordinates after parsing (shape "
+                        f"{V.shape}); a damaged {ftype.upper()} file")
     if F.ndim != 2 or F.shape[1] != 3:
         raise MeshError(f"{name}: faces are not triangles after parsing (shape {F.shape})")
     return V, F.astype(np.int64)
