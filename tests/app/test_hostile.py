@@ -339,3 +339,14 @@ def test_obj_vertices_with_too_few_coordinates(tmp_path):
     two = tmp_path / "flat.obj"
     two.write_text("v 0 0\nv 1 0\nv 0 1\nv 1 1\nf 1 2 3\nf 2 4 3\n")
     refused(["inspect", str(two)], "flat.obj")
+
+
+def test_a_signalling_nan_in_a_binary_stl(tmp_path):
+    V, F = wave()
+    rec = np.zeros(len(F), dtype=[("n", "<f4", (3,)), ("v", "<f4", (3, 3)), ("a", "<u2")])
+    rec["v"] = V[F]
+    raw = rec.view(np.uint8).reshape(len(F), -1).copy()
+    raw[5, 12:16] = np.frombuffer(np.uint32(0x7F800001).tobytes(), np.uint8)   # sNaN in x
+    stl = tmp_path / "snan.stl"
+    stl.write_bytes(b" " * 80 + np.uint32(len(F)).tobytes() + raw.tobytes())
+    refused(["inspect", str(stl)], "snan.stl", "NaN")

@@ -114,7 +114,8 @@ def _read_stl_binary(data: bytes, name: str) -> tuple[FloatArray, IntArray] | No
     n = int.from_bytes(data[80:84], "little") if len(data) >= 84 else -1
     if n >= 0 and len(data) == 84 + 50 * n:
         rec = np.frombuffer(data, dtype=_STL_DTYPE, count=n, offset=84)
-        V = rec["v"].reshape(-1, 3).astype(np.float64)
+        with np.errstate(invalid="ignore"):     # a signalling NaN: intake refuses it by name
+            V = rec["v"].reshape(-1, 3).astype(np.float64)
         return V, np.arange(3 * n, dtype=np.int64).reshape(-1, 3)
     if data.lstrip()[:5].lower() == b"solid" and b"facet" in data[:4096].lower():
         return None
