@@ -57,7 +57,7 @@ def test_every_plan_option_defaults_to_the_config(command):
     selection = set(SELECTION_OPTIONS) if command == "plan" else set()
     assert all(actions[d].default is None for d in selection | TOOL_DESTS)
     assert set(actions) - OUTPUT_DESTS - intake - selection - TOOL_DESTS \
-        - {"meshes", "jobs", "scheduler"} == set(PLAN_FIELDS)
+        - {"meshes", "jobs", "scheduler", "resume"} == set(PLAN_FIELDS)
     for dest, (cls, name) in PLAN_FIELDS.items():
         want = _config_default(cls, name)
         if dest.startswith("no_"):

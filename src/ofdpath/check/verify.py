@@ -840,6 +840,8 @@ def verify_program(mesh, program, *, tool, machine, samples: int = 200000, seed:
     else:
         moves = program
     joints = np.asarray(moves.joints, float)
+    if not np.isfinite(joints).all():
+        raise ProgramError(f"{name}: non-finite axis value")
     if joints.size == 0:
         raise ProgramError(f"{name}: no motion lines")
     if part is not None:
