@@ -20,6 +20,7 @@ import math
 import numpy as np
 
 from ofdpath import _jit
+from ofdpath._grid import cell_run, hash_grid
 from ofdpath._types import FloatArray
 from ofdpath.machine.shape import sdf_point
 
@@ -63,8 +64,6 @@ def _seg_dist_py(p0x, p0y, p0z, p1x, p1y, p1z, q0x, q0y, q0z, q1x, q1y, q1z):
 
 def _sweep_py(P, Nn, T, U, M, order, ukeys, starts, origin, cs, reach, a, rc, top, rb, R,
               tlo, tmax, eps, out):
-    W = np.int64(1 << 20)
-    OFF = np.int64(1 << 19)
     m = P.shape[0]
     for i in prange(m):
         px, py, pz = P[i, 0], P[i, 1], P[i, 2]
@@ -83,17 +82,8 @@ def _sweep_py(P, Nn, T, U, M, order, ukeys, starts, origin, cs, reach, a, rc, to
         for ci in range(i0, i1 + 1):
             for cj in range(j0, j1 + 1):
                 for ck in range(k0, k1 + 1):
-                    key = (np.int64(ci) + OFF) + W * ((np.int64(cj) + OFF) + W * (np.int64(ck) + OFF))
-                    lo, hi = 0, ukeys.shape[0]
-                    while lo < hi:
-                        mid = (lo + hi) // 2
-                        if ukeys[mid] < key:
-                            lo = mid + 1
-                        else:
-                            hi = mid
-                    if lo >= ukeys.shape[0] or ukeys[lo] != key:
-                        continue
-                    for s in range(starts[lo], starts[lo + 1]):
+                    a0, a1 = _cell_run_jit(ukeys, starts, ci, cj, ck)
+                    for s in range(a0, a1):
                         k = order[s]
                         # Ray vs the position's bounding sphere.
                         wx, wy, wz = px - M[k, 0], py - M[k, 1], pz - M[k, 2]
@@ -133,11 +123,13 @@ def _sweep_py(P, Nn, T, U, M, order, ukeys, starts, origin, cs, reach, a, rc, to
 
 _sdf_jit = sdf_point
 _seg_dist_jit = _seg_dist_py
+_cell_run_jit = cell_run
 
 
 def _kernel():
     return _jit.compiled(globals(), ("_sweep_py",), parallel=("_sweep_py",),
-                         helpers={"_sdf_jit": "sdf_point", "_seg_dist_jit": "_seg_dist_py"})[0]
+                         helpers={"_sdf_jit": "sdf_point", "_seg_dist_jit": "_seg_dist_py",
+                                  "_cell_run_jit": "cell_run"})[0]
 
 
 def sweep_residuals(P: FloatArray, normals: FloatArray, tips: FloatArray, axes: FloatArray, *,
@@ -172,16 +164,8 @@ def sweep_residuals(P: FloatArray, normals: FloatArray, tips: FloatArray, axes: 
     cs = reach
     origin = np.minimum(M.min(axis=0), P.min(axis=0)) - 2 * cs - abs(float(t_lo.min())) \
         - abs(float(t_max_mm))
-    W, OFF = np.int64(1 << 20), np.int64(1 << 19)
     span = float((np.maximum(M.max(axis=0), P.max(axis=0)) - origin).max()) + 2 * reach
-    if span / cs >= OFF - 8:
-        cs = span / (OFF - 8)
-    ijk = np.floor((M - origin) / cs).astype(np.int64)
-    keys = (ijk[:, 0] + OFF) + W * ((ijk[:, 1] + OFF) + W * (ijk[:, 2] + OFF))
-    order = np.argsort(keys, kind="stable").astype(np.int64)
-    ukeys, first = np.unique(keys[order], return_index=True)
-    starts = np.append(first, len(keys)).astype(np.int64)
-    _kernel()(P, Nn, T, U, M, order, ukeys.astype(np.int64), starts, origin.astype(float),
-              float(cs), float(reach), float(a), float(rc), float(top), float(rb), R, t_lo,
+    g = hash_grid(M, cs, origin, span)
+    _kernel()(P, Nn, T, U, M, g.order, g.ukeys, g.starts, g.origin, g.cs, float(reach), float(a), float(rc), float(top), float(rb), R, t_lo,
               float(t_max_mm), float(eps_mm), out)
     return out

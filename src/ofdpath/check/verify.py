@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 
 from ofdpath import _jit
+from ofdpath._grid import hash_grid
 from ofdpath._types import BoolArray, FloatArray, IntArray
 from ofdpath.errors import ConfigError, ProgramError
 from ofdpath.geom import boundary_edges, face_cross
@@ -477,21 +478,13 @@ def residual_heights(P: FloatArray, normals: FloatArray, A: FloatArray, B: Float
     reach = radius_mm + 0.5 * (t_max_mm - t_min_mm) + half + 1e-9
     cs = reach
     origin = np.minimum(mid.min(axis=0), P.min(axis=0)) - 2 * cs - abs(t_min_mm) - abs(t_max_mm)
-    ijk = np.floor((mid - origin) / cs).astype(np.int64)
-    W, OFF = np.int64(1 << 20), np.int64(1 << 19)
+    # Keys hold 2^19 cells per axis: coarser cells for a part that is huge against r.
     span = float((np.maximum(mid.max(axis=0), P.max(axis=0)) - origin).max()) + 2 * reach
-    if span / cs >= OFF - 8:
-        # Keys hold 2^19 cells per axis: coarser cells for a part that is huge against r.
-        cs = span / (OFF - 8)
-        ijk = np.floor((mid - origin) / cs).astype(np.int64)
-    keys = (ijk[:, 0] + OFF) + W * ((ijk[:, 1] + OFF) + W * (ijk[:, 2] + OFF))
-    order = np.argsort(keys, kind="stable").astype(np.int64)
-    ukeys, first = np.unique(keys[order], return_index=True)
-    starts = np.append(first, len(keys)).astype(np.int64)
+    g = hash_grid(mid, cs, origin, span)
     kern = _kernel()
     kern(np.ascontiguousarray(P, float), np.ascontiguousarray(normals, float), A, B,
-         np.ascontiguousarray(mid), order, ukeys.astype(np.int64), starts, origin.astype(float),
-         float(cs), float(reach), float(radius_mm), t_lo, float(t_max_mm), out)
+         np.ascontiguousarray(mid), g.order, g.ukeys, g.starts, g.origin,
+         g.cs, float(reach), float(radius_mm), t_lo, float(t_max_mm), out)
     return out
 
 

@@ -26,6 +26,7 @@ import math
 import numpy as np
 
 from ofdpath import _jit
+from ofdpath._grid import cell_run, hash_grid
 from ofdpath._types import BoolArray, FloatArray, IntArray
 from ofdpath.config import ToolConfig
 
@@ -43,8 +44,6 @@ def _prof_py(rho, a, rc):
 
 def _lift_py(T, U, E1, E2, V, F, cen, rad, order, ukeys, starts, origin, cs, a, rc, R, reach,
              step, floor, radmax, out):
-    W = np.int64(1 << 20)
-    OFF = np.int64(1 << 19)
     n = T.shape[0]
     for i in prange(n):
         tx, ty, tz = T[i, 0], T[i, 1], T[i, 2]
@@ -69,17 +68,8 @@ def _lift_py(T, U, E1, E2, V, F, cen, rad, order, ukeys, starts, origin, cs, a, 
         for ci in range(i0, i1 + 1):
             for cj in range(j0, j1 + 1):
                 for ck in range(k0, k1 + 1):
-                    key = (np.int64(ci) + OFF) + W * ((np.int64(cj) + OFF) + W * (np.int64(ck) + OFF))
-                    lo, hi = 0, ukeys.shape[0]
-                    while lo < hi:
-                        mid = (lo + hi) // 2
-                        if ukeys[mid] < key:
-                            lo = mid + 1
-                        else:
-                            hi = mid
-                    if lo >= ukeys.shape[0] or ukeys[lo] != key:
-                        continue
-                    for s in range(starts[lo], starts[lo + 1]):
+                    a0, a1 = _cell_run_jit(ukeys, starts, ci, cj, ck)
+                    for s in range(a0, a1):
                         f = order[s]
                         dx = cen[f, 0] - cx
                         dy = cen[f, 1] - cy
@@ -179,10 +169,11 @@ def _lift_py(T, U, E1, E2, V, F, cen, rad, order, ukeys, starts, origin, cs, a, 
 
 def _kernel():
     return _jit.compiled(globals(), ("_lift_py",), parallel=("_lift_py",),
-                         helpers={"_prof_jit": "_prof_py"})[0]
+                         helpers={"_prof_jit": "_prof_py", "_cell_run_jit": "cell_run"})[0]
 
 
 _prof_jit = _prof_py
+_cell_run_jit = cell_run
 
 
 def _frames(U: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -215,21 +206,12 @@ def axial_lift(tool: ToolConfig, V: FloatArray, F: IntArray, tip: FloatArray, ax
     rad = np.linalg.norm(tri - cen[:, None, :], axis=2).max(axis=1)
     cs = max(R, float(np.median(rad)) * 4.0)
     origin = cen.min(axis=0) - 4 * cs
-    ijk = np.floor((cen - origin) / cs).astype(np.int64)
-    W, OFF = np.int64(1 << 20), np.int64(1 << 19)
-    span = float((cen.max(axis=0) - origin).max())
-    if span / cs >= OFF - 8:
-        cs = span / (OFF - 8)
-        ijk = np.floor((cen - origin) / cs).astype(np.int64)
-    keys = (ijk[:, 0] + OFF) + W * ((ijk[:, 1] + OFF) + W * (ijk[:, 2] + OFF))
-    order = np.argsort(keys, kind="stable").astype(np.int64)
-    ukeys, first = np.unique(keys[order], return_index=True)
-    starts = np.append(first, len(keys)).astype(np.int64)
+    g = hash_grid(cen, cs, origin, float((cen.max(axis=0) - origin).max()))
     # Bounding radii enter the cell range: grow the query by the largest.
     E1, E2 = _frames(U)
     _kernel()(T, U, np.ascontiguousarray(E1), np.ascontiguousarray(E2), V, F,
-              np.ascontiguousarray(cen), np.ascontiguousarray(rad + 0.0), order,
-              ukeys.astype(np.int64), starts, origin.astype(float), float(cs), float(a), float(rc),
+              np.ascontiguousarray(cen), np.ascontiguousarray(rad + 0.0), g.order,
+              g.ukeys, g.starts, g.origin, g.cs, float(a), float(rc),
               float(R), float(reach), float(step_mm), float(floor_mm), float(rad.max()), out)
     return out
 
