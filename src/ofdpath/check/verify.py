@@ -282,6 +282,16 @@ def judged_samples(V: FloatArray, F: IntArray, N: FloatArray, samples: int, *, s
     return mesh_cached(kind, tree.V, tree.F, build)
 
 
+def _judged(V, F, N, obstacle, samples: int, seed: int, r: float, h: float):
+    """The obstacle (the whole part, or the surface itself), its distance tree and
+    :func:`judged_samples` on the surface judged for reach against it."""
+    VO, FO = (V, F) if obstacle is None else (np.asarray(obstacle[0], np.float64),
+                                              np.asarray(obstacle[1], np.int64))
+    tree = MeshDistance(VO, FO)
+    return VO, FO, tree, judged_samples(V, F, N, samples, seed=seed, radius_mm=r,
+                                        scallop_mm=h, tree=tree)
+
+
 # --------------------------------------------------------------------------- cutter motion
 
 
@@ -607,11 +617,7 @@ def verify_moves(V: FloatArray, F: IntArray, N: FloatArray, joints: FloatArray,
     piece = min(0.25 * r, 0.5)
 
     t0 = time.perf_counter()
-    VO, FO = (V, F) if obstacle is None else (np.asarray(obstacle[0], np.float64),
-                                              np.asarray(obstacle[1], np.int64))
-    tree = MeshDistance(VO, FO)
-    P, Nrm, counted, reachable = judged_samples(V, F, N, samples, seed=seed, radius_mm=r,
-                                                scallop_mm=h, tree=tree)
+    VO, FO, tree, (P, Nrm, counted, reachable) = _judged(V, F, N, obstacle, samples, seed, r, h)
     t0 = lap("samples", t0)
 
     # Feed moves -> chains of ball centres -> capsules.
@@ -686,12 +692,7 @@ def _verify_inclined(V, F, N, joints, rapid, *, tool, machine, samples, seed, to
     h = float(tool.scallop_mm)
     hmax = R if max_height_mm is None else float(max_height_mm)
     t0 = time.perf_counter()
-    # Reach, gouges and rapids against the whole part (a selection's other faces too).
-    VO, FO = (V, F) if obstacle is None else (np.asarray(obstacle[0], np.float64),
-                                              np.asarray(obstacle[1], np.int64))
-    tree = MeshDistance(VO, FO)
-    P, Nrm, counted, reachable = judged_samples(V, F, N, samples, seed=seed, radius_mm=R,
-                                                scallop_mm=h, tree=tree)
+    VO, FO, tree, (P, Nrm, counted, reachable) = _judged(V, F, N, obstacle, samples, seed, R, h)
     t0 = lap("samples", t0)
     idx = np.arange(1, len(joints))
     feed = idx[~rapid[1:]]
