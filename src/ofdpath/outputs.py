@@ -230,6 +230,30 @@ def _fsync_tree(root: Path) -> None:
                 os.close(fd)
 
 
+#: Name prefix of the probes that test a place for writing (the process id follows).
+PROBE_PREFIX = ".ofdpath-probe-"
+
+
+def _remove_stale_probes(where: Path) -> None:
+    """Remove the empty probes of processes that no longer run (killed between creating and
+    removing their probe)."""
+    try:
+        entries = list(Path(where).glob(PROBE_PREFIX + "*"))
+    except OSError:
+        return
+    for q in entries:
+        pid = q.name[len(PROBE_PREFIX):].split("-", 1)[0]
+        if not pid.isdigit() or _alive(int(pid)):
+            continue
+        try:
+            if q.is_dir():
+                q.rmdir()
+            elif q.is_file() and q.stat().st_size == 0:
+                q.unlink()
+        except OSError:
+            pass
+
+
 def check_out_dir(out_dir: str | os.PathLike, what: str = "--out") -> None:
     """Refuse an output directory that cannot be one, before any work is done: a file, the
     current directory or one of its parents (it would be replaced), or a place where no
@@ -249,8 +273,9 @@ def check_out_dir(out_dir: str | os.PathLike, what: str = "--out") -> None:
         anc = anc.parent
     if not anc.is_dir():
         raise ConfigError(f"{what} {p}: cannot create a directory under {anc}")
+    _remove_stale_probes(anc)
     try:
-        probe = tempfile.mkdtemp(prefix=".ofdpath-probe-", dir=anc)
+        probe = tempfile.mkdtemp(prefix=f"{PROBE_PREFIX}{os.getpid()}-", dir=anc)
     except OSError as exc:
         raise ConfigError(f"{what} {p}: cannot create a directory under {anc} "
                           f"({exc.strerror or exc})") from None
@@ -270,8 +295,9 @@ def check_out_file(path: str | os.PathLike, what: str) -> None:
         anc = anc.parent
     if not anc.is_dir():
         raise ConfigError(f"{what} {p}: cannot create a file under {anc}")
+    _remove_stale_probes(anc)
     try:
-        fd, probe = tempfile.mkstemp(prefix=".ofdpath-probe-", dir=anc)
+        fd, probe = tempfile.mkstemp(prefix=f"{PROBE_PREFIX}{os.getpid()}-", dir=anc)
     except OSError as exc:
         raise ConfigError(f"{what} {p}: cannot create a file under {anc} "
                           f"({exc.strerror or exc})") from None

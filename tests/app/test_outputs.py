@@ -169,3 +169,16 @@ def test_sigterm_and_sigint_leave_nothing(tmp_path, sig, code):
     assert len(err) == 1 and ("terminated" in err[0] or "interrupted" in err[0]), err
     assert not out.exists()
     assert not [q for q in tmp_path.iterdir() if q.name.startswith(".")]
+
+
+def test_probes_of_killed_runs_are_removed_by_the_next_check(tmp_path):
+    from ofdpath.outputs import PROBE_PREFIX, check_out_dir
+    p = subprocess.Popen([sys.executable, "-c", "pass"])
+    p.wait()
+    dead = tmp_path / f"{PROBE_PREFIX}{p.pid}-abc"
+    dead.mkdir()
+    live = tmp_path / f"{PROBE_PREFIX}{os.getpid()}-xyz"
+    live.mkdir()
+    check_out_dir(tmp_path / "out")
+    assert not dead.exists() and live.exists()
+    assert sorted(q.name for q in tmp_path.iterdir()) == [live.name]
