@@ -313,3 +313,20 @@ def sharp_corners(P: np.ndarray, *, min_turn_deg: float = 50.0, scale: float = 0
         idx = order[h & (run_id == r)]
         out.append(idx[np.argmax(turn[idx])])
     return np.asarray(out, np.int64)
+
+
+def barycentric(P: FloatArray, tri: FloatArray) -> FloatArray:
+    """Barycentric coordinates (k, 3) of points ``P (k, 3)`` in triangles ``tri (k, 3, 3)``
+    (of their projection on the triangle's plane), clipped into the triangle."""
+    a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
+    v0, v1, v2 = b - a, c - a, P - a
+    d00 = np.sum(v0 * v0, axis=1)
+    d01 = np.sum(v0 * v1, axis=1)
+    d11 = np.sum(v1 * v1, axis=1)
+    d20 = np.sum(v2 * v0, axis=1)
+    d21 = np.sum(v2 * v1, axis=1)
+    den = np.maximum(d00 * d11 - d01 * d01, 1e-300)
+    v = (d11 * d20 - d01 * d21) / den
+    w = (d00 * d21 - d01 * d20) / den
+    bary = np.clip(np.column_stack([1.0 - v - w, v, w]), 0.0, 1.0)
+    return bary / bary.sum(axis=1, keepdims=True)

@@ -268,18 +268,7 @@ def check_out_dir(out_dir: str | os.PathLike, what: str = "--out") -> None:
     if here is not None and p.exists() and (p.resolve() == here or p.resolve() in here.parents):
         raise ConfigError(f"{what} {p}: is the current directory or one of its parents; "
                           "give a directory of its own")
-    anc = p.absolute().parent
-    while not anc.exists():
-        anc = anc.parent
-    if not anc.is_dir():
-        raise ConfigError(f"{what} {p}: cannot create a directory under {anc}")
-    _remove_stale_probes(anc)
-    try:
-        probe = tempfile.mkdtemp(prefix=f"{PROBE_PREFIX}{os.getpid()}-", dir=anc)
-    except OSError as exc:
-        raise ConfigError(f"{what} {p}: cannot create a directory under {anc} "
-                          f"({exc.strerror or exc})") from None
-    os.rmdir(probe)
+    _probe(p, what, "directory")
 
 
 def check_out_file(path: str | os.PathLike, what: str) -> None:
@@ -290,19 +279,30 @@ def check_out_file(path: str | os.PathLike, what: str) -> None:
         raise ConfigError(f"{what} {p}: is a directory, not a file name")
     if p.exists() and not p.is_file():
         raise ConfigError(f"{what} {p}: exists and is not a regular file")
+    _probe(p, what, "file")
+
+
+def _probe(p: Path, what: str, kind: str) -> None:
+    """Refuse ``p`` (for ``what``) when no ``kind`` ("file" or "directory") can be created in
+    its nearest existing ancestor: one is created there and removed (its name carries the
+    process id, :func:`_remove_stale_probes`)."""
     anc = p.absolute().parent
     while not anc.exists():
         anc = anc.parent
     if not anc.is_dir():
-        raise ConfigError(f"{what} {p}: cannot create a file under {anc}")
+        raise ConfigError(f"{what} {p}: cannot create a {kind} under {anc}")
     _remove_stale_probes(anc)
+    prefix = f"{PROBE_PREFIX}{os.getpid()}-"
     try:
-        fd, probe = tempfile.mkstemp(prefix=f"{PROBE_PREFIX}{os.getpid()}-", dir=anc)
+        if kind == "directory":
+            os.rmdir(tempfile.mkdtemp(prefix=prefix, dir=anc))
+        else:
+            fd, probe = tempfile.mkstemp(prefix=prefix, dir=anc)
+            os.close(fd)
+            os.unlink(probe)
     except OSError as exc:
-        raise ConfigError(f"{what} {p}: cannot create a file under {anc} "
+        raise ConfigError(f"{what} {p}: cannot create a {kind} under {anc} "
                           f"({exc.strerror or exc})") from None
-    os.close(fd)
-    os.unlink(probe)
 
 
 def atomic_write_text(path: str | os.PathLike, text: str) -> None:

@@ -659,13 +659,10 @@ def verify_moves(V: FloatArray, F: IntArray, N: FloatArray, joints: FloatArray,
 
     rapid_contacts = _rapid_contacts(tree, machine, joints, rapid, tool=tool, tol_mm=tol_mm,
                                      clearance_tol_mm=gouge_tol_mm)
-    lo, hi = _tilt_limits(machine)
-    tilt = joints[:, 3]
-    a_viol = int(np.count_nonzero((tilt < lo - 1e-6) | (tilt > hi + 1e-6)))
     t0 = lap("rapids", t0)
 
     return _result(P, Nrm, residual, reachable, counted, h=h, r=r, gouge_tol_mm=gouge_tol_mm,
-                   max_gouge=max_gouge, rapid_contacts=rapid_contacts, a_viol=a_viol,
+                   max_gouge=max_gouge, rapid_contacts=rapid_contacts, joints=joints, machine=machine,
                    gouge_centres=gouge_centres, gouge_depth=gouge_depth, timings=timings,
                    t_start=t_start)
 
@@ -725,12 +722,9 @@ def _verify_inclined(V, F, N, joints, rapid, *, tool, machine, samples, seed, to
     t0 = lap("residual", t0)
     rapid_contacts = _rapid_contacts_inclined(VO, FO, machine, joints, rapid, tool=tool,
                                               tol_mm=tol_mm, clearance_tol_mm=gouge_tol_mm)
-    lo, hi = _tilt_limits(machine)
-    tilt = joints[:, 3]
-    a_viol = int(np.count_nonzero((tilt < lo - 1e-6) | (tilt > hi + 1e-6)))
     t0 = lap("rapids", t0)
     return _result(P, Nrm, residual, reachable, counted, h=h, r=R, gouge_tol_mm=gouge_tol_mm,
-                   max_gouge=max_gouge, rapid_contacts=rapid_contacts, a_viol=a_viol,
+                   max_gouge=max_gouge, rapid_contacts=rapid_contacts, joints=joints, machine=machine,
                    gouge_centres=gouge_centres, gouge_depth=gouge_depth, timings=timings,
                    t_start=t_start)
 
@@ -753,8 +747,13 @@ def _rapid_contacts_inclined(V, F, machine, joints, rapid, *, tool, tol_mm: floa
 
 
 def _result(P, Nrm, residual, reachable, counted, *, h, r, gouge_tol_mm, max_gouge,
-            rapid_contacts, a_viol, gouge_centres, gouge_depth, timings, t_start) -> VerifyResult:
-    """The verdict's figures from the residual heights of the samples."""
+            rapid_contacts, joints, machine, gouge_centres, gouge_depth, timings,
+            t_start) -> VerifyResult:
+    """The verdict's figures from the residual heights of the samples (and the tilt positions
+    outside the machine's range)."""
+    lo, hi = _tilt_limits(machine)
+    tilt = joints[:, 3]
+    a_viol = int(np.count_nonzero((tilt < lo - 1e-6) | (tilt > hi + 1e-6)))
     n_counted = int(counted.sum())
     rc = reachable & counted
     n_rc = int(rc.sum())

@@ -14,6 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from ofdpath._types import FloatArray, IntArray
+from ofdpath.geom import barycentric
 from ofdpath.paths.baselines import hilbert_curve
 from ofdpath.paths.toolpath import Toolpath
 from ofdpath.field.ofd import flat_strip_width
@@ -24,23 +25,6 @@ HILBERT_ORDER = 10
 #: (lifted clear where it would dip, a retract where nothing clears it), longer ones by a
 #: retract.
 LINK_WIDTHS = 16.0
-
-
-def _barycentric(P: FloatArray, tri: FloatArray) -> FloatArray:
-    """Barycentric coordinates (k, 3) of points ``P (k, 3)`` in triangles ``tri (k, 3, 3)``
-    (of their projection on the triangle's plane), clipped into the triangle."""
-    a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
-    v0, v1, v2 = b - a, c - a, P - a
-    d00 = np.sum(v0 * v0, axis=1)
-    d01 = np.sum(v0 * v1, axis=1)
-    d11 = np.sum(v1 * v1, axis=1)
-    d20 = np.sum(v2 * v0, axis=1)
-    d21 = np.sum(v2 * v1, axis=1)
-    den = np.maximum(d00 * d11 - d01 * d01, 1e-300)
-    v = (d11 * d20 - d01 * d21) / den
-    w = (d00 * d21 - d01 * d20) / den
-    bary = np.clip(np.column_stack([1.0 - v - w, v, w]), 0.0, 1.0)
-    return bary / bary.sum(axis=1, keepdims=True)
 
 
 def hilbert_rank(uv: FloatArray, order: int = HILBERT_ORDER) -> IntArray:
@@ -86,7 +70,7 @@ def rest_points(analysis, verify, *, spacing_mm: float | None = None,
     P, held = P[first[keep_order]], held[keep_order]
     _, face, C = analysis.distance.closest(P)
     smap = analysis.smap
-    bary = _barycentric(C, smap.V[smap.F[face]])
+    bary = barycentric(C, smap.V[smap.F[face]])
     uv = smap.to_uv(face, bary)
     normal = smap.normals_at(face, bary)
     cc = smap.point_at(face, bary)

@@ -12,7 +12,7 @@ import numpy as np
 
 from ofdpath.check.verify import subdivide_moves, verify_program
 from ofdpath.errors import ConfigError, MachineError
-from ofdpath.geom import unit
+from ofdpath.geom import barycentric, unit
 from ofdpath.machine.axis import AxisConfig, Clearance, feed_directions, inclined_axes, tool_axes
 from ofdpath.machine.cutter import (clear_retracts, lift_clear, ray_clear, refine_segments,
                                     retract_ends)
@@ -130,16 +130,7 @@ def cc_leads(analysis: Analysis, tp: Toolpath, piece: np.ndarray) -> np.ndarray:
     ok = face >= 0
     if not ok.any():
         return lam
-    tri = mesh.V[mesh.F[face[ok]]]
-    e1, e2 = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
-    d = tp.cc[ok] - tri[:, 0]
-    g11, g12, g22 = (e1 * e1).sum(1), (e1 * e2).sum(1), (e2 * e2).sum(1)
-    b1, b2 = (d * e1).sum(1), (d * e2).sum(1)
-    det = np.where(np.abs(g11 * g22 - g12 ** 2) > 1e-300, g11 * g22 - g12 ** 2, 1.0)
-    v = (g22 * b1 - g12 * b2) / det
-    w = (g11 * b2 - g12 * b1) / det
-    bary = np.clip(np.stack([1 - v - w, v, w], axis=1), 0.0, 1.0)
-    bary /= bary.sum(axis=1, keepdims=True)
+    bary = barycentric(tp.cc[ok], mesh.V[mesh.F[face[ok]]])
     t = feed_directions(tp.cc, tp.normal, piece)[ok]
     nrm = tp.normal[ok]
     across = interpolate(analysis.curvature, mesh.F, face[ok], bary, np.cross(nrm, t))
