@@ -6,7 +6,7 @@ Prints per program: eq 2.9 time and time_accel (plan.json / compare.json), the m
 (:func:`ofdpath.check.controller.controller_time`, skipped with --no-lcnc or when LinuxCNC is
 missing), the model / LinuxCNC ratio and the model's wall time.
 
-Run: .venv/bin/python bench/bench_time_lcnc.py --runs DIR [--compare] [--no-lcnc]
+Run: .venv/bin/python bench/bench_time_lcnc.py --runs DIR [--compare] [--cutters] [--no-lcnc]
 DIR holds the outputs of (generated there when missing, a few minutes each)
     ofdpath demo --out DIR/d
     ofdpath plan ../shared/data/19.stl --feed 10 --tool-radius 1 --scallop 0.05 --out DIR/c
@@ -57,6 +57,14 @@ RUNS = {
                     "--scallop", "0.05"]),
     "nefertiti": ("n", ["plan", str(DATA / "nefertiti.off"), "--fit", "80"]),
 }
+#: With --cutters: the bull-nose programs of docs/experiments.md beside the ball's.
+CUTTER_RUNS = {
+    "demo bullnose:5:1": ("db", ["demo", "--tool", "bullnose:5:1"]),
+    "crown bullnose:1:0.5": ("cb", ["plan", str(DATA / "19.stl"), "--tool", "bullnose:1:0.5",
+                                    "--feed", "10", "--scallop", "0.05"]),
+    "nefertiti bullnose:5:1": ("nb", ["plan", str(DATA / "nefertiti.off"), "--fit", "80",
+                                      "--tool", "bullnose:5:1"]),
+}
 COMPARE = ("cmp", ["compare", str(DATA / "19.stl"), "--feed", "10", "--tool-radius", "1",
                    "--scallop", "0.05"])
 
@@ -70,9 +78,11 @@ def _ensure(root: Path, sub: str, args: list[str], marker: str) -> Path:
     return out
 
 
-def _programs(root: Path, with_compare: bool) -> list[tuple[str, Path, float, float]]:
+def _programs(root: Path, with_compare: bool,
+              cutters: bool = False) -> list[tuple[str, Path, float, float]]:
     rows = []
-    for name, (sub, args) in RUNS.items():
+    runs = {**RUNS, **(CUTTER_RUNS if cutters else {})}
+    for name, (sub, args) in runs.items():
         out = _ensure(root, sub, args, "plan.json")
         tp = json.loads((out / "plan.json").read_text())["toolpath"]
         rows.append((name, out / "toolpath.nc", tp.get("time_eq29_s", tp["time_s"]),
@@ -92,6 +102,8 @@ def main() -> None:
     ap.add_argument("--runs", type=Path, required=True)
     ap.add_argument("--compare", action="store_true", help="also the crown compare rows")
     ap.add_argument("--no-lcnc", action="store_true", help="skip LinuxCNC")
+    ap.add_argument("--cutters", action="store_true",
+                    help="also the bull-nose programs (demo, crown, nefertiti)")
     a = ap.parse_args()
     from ofdpath.check.controller import controller_time, linuxcnc_missing, program_start
     from ofdpath.machine.controller_model import predict_time
@@ -100,7 +112,7 @@ def main() -> None:
     predict_time("G1 X1 F600\nM2\n")  # compile the kernels outside the timings
     print(f"{'program':28s} {'eq2.9':>8s} {'accel':>8s} {'model':>8s} {'lcnc':>8s} "
           f"{'ratio':>7s} {'wall':>6s}   model breakdown (rapid / rotary / xyz s)", flush=True)
-    for name, nc, t29, tacc in _programs(a.runs, a.compare):
+    for name, nc, t29, tacc in _programs(a.runs, a.compare, a.cutters):
         text = nc.read_text()
         t0 = time.perf_counter()
         m = predict_time(text)
