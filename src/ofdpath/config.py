@@ -237,6 +237,7 @@ class PlanConfig:
     max_tilt_deg: float = 60.0
     min_lead_deg: float = 0.0
     axis_tol_deg: float = 1.0
+    hold_tol_deg: float = 1.5
     kin_tol_mm: float = 0.005
     collision_check: bool = True
     origin: str = "table"
@@ -259,6 +260,8 @@ class PlanConfig:
                               f"{MAX_FIELD_SIZE}")
         _finite_positive("--chord-tol", self.chord_tol_mm)
         _finite_positive("--kin-tol", self.kin_tol_mm)
+        if not math.isfinite(float(self.hold_tol_deg)) or not (0.0 <= self.hold_tol_deg <= 10.0):
+            raise ConfigError(f"--hold-tol: {self.hold_tol_deg!r} deg must be in [0, 10]")
         if self.max_step_mm is not None:
             _finite_positive("--max-step", self.max_step_mm)
         if self.feed_mode not in FEED_MODES:

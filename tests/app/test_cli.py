@@ -25,6 +25,7 @@ PLAN_FIELDS = {
     "max_step": (PlanConfig, "max_step_mm"), "axis": (PlanConfig, "axis"),
     "max_tilt": (PlanConfig, "max_tilt_deg"), "min_lead": (PlanConfig, "min_lead_deg"),
     "axis_tol": (PlanConfig, "axis_tol_deg"), "kin_tol": (PlanConfig, "kin_tol_mm"),
+    "hold_tol": (PlanConfig, "hold_tol_deg"),
     "lead": (PlanConfig, "lead_deg"), "tilt": (PlanConfig, "tilt_deg"),
     "no_collision_check": (PlanConfig, "collision_check"), "origin": (PlanConfig, "origin"),
     "feed_mode": (PlanConfig, "feed_mode"), "no_verify": (PlanConfig, "verify"),

@@ -57,6 +57,10 @@ def add_plan_options(p: argparse.ArgumentParser) -> None:
                    help=f"smallest lead so the ball does not cut with its tip (default: {c.min_lead_deg:g})")
     a.add_argument("--axis-tol", type=float, default=c.axis_tol_deg, metavar="DEG",
                    help=f"axis deviation allowed to keep C steady near A = 0 (default: {c.axis_tol_deg:g})")
+    a.add_argument("--hold-tol", type=float, default=c.hold_tol_deg, metavar="DEG",
+                   help="hold the rotary axes over stretches within DEG of each point's axis, "
+                        "turning them in few larger steps (LinuxCNC blends every rotary "
+                        f"block as if to stop); 0 turns them at every point (default: {c.hold_tol_deg:g})")
     a.add_argument("--kin-tol", type=float, default=c.kin_tol_mm, metavar="MM",
                    help="largest ball-centre deviation of the joint-linear motion "
                         f"(default: {c.kin_tol_mm:g})")
@@ -102,7 +106,7 @@ def config_from_args(args: argparse.Namespace) -> PlanConfig:
         chord_tol_mm=args.chord_tol, max_step_mm=args.max_step, axis=args.axis,
         lead_deg=args.lead, tilt_deg=args.tilt, collision_check=not args.no_collision_check,
         max_tilt_deg=args.max_tilt, min_lead_deg=args.min_lead, axis_tol_deg=args.axis_tol,
-        kin_tol_mm=args.kin_tol,
+        hold_tol_deg=args.hold_tol, kin_tol_mm=args.kin_tol,
         origin=args.origin, feed_mode=args.feed_mode, verify=not args.no_verify,
         verify_samples=args.verify_samples, seed=args.seed,
     )

@@ -55,10 +55,10 @@ from ofdpath.config import ToolConfig
 GOUGE_MARGIN = 0.8
 #: A strip never spans more than this share of the cutter's diameter.
 MAX_WIDTH_SHARE = 0.95
-#: The tool axis of a flat or bull-nose cutter is held piecewise constant within this angle
-#: of its ideal axis (rotary moves are slow on the controller,
-#: :func:`ofdpath.machine.axis.hold_axes`): the ideal axis leans this much more than the
-#: surface needs, and the strips are planned for twice this much more.
+#: The tool axis of a flat or bull-nose cutter is drawn within this angle of its ideal axis,
+#: turning the machine as evenly as it can (:func:`ofdpath.machine.axis.taut_axes`): the
+#: ideal axis leans this much more than the surface needs, and the strips are planned for
+#: twice this much more.
 AXIS_HOLD_DEG = 1.0
 
 

@@ -30,7 +30,10 @@ from ofdpath.surface.select import translate
 __all__ = ["plan", "prepare", "check_fits", "choose", "tracks_for", "QUICK_MARGIN", "SETTLE_MARGIN", "SETTLE_MAX"]
 
 # Candidates whose quick estimate is within this factor of the fastest are planned in full.
-QUICK_MARGIN = 1.2
+# The quick program (no collision swing, no centre-segment refinement) runs short of the full
+# one where the table turns a lot: camelhead --fit 60, sfc 666 s quick / 961 s full,
+# iso-scallop 878 / 1019 s; the margin covers that spread.
+QUICK_MARGIN = 1.35
 # After the choice, runners-up whose time is within this factor of the fastest settled
 # program are settled as well, at most SETTLE_MAX programs in all (a rest pass may cost a
 # candidate its lead: on nefertiti iso-scallop's 161.6 s became 196.4 s, iso-planar's 188.4 s

@@ -22,6 +22,7 @@ from ofdpath.machine.gcode import retract_heights, write_program
 from ofdpath.machine.ik import fk, ik, machine_coords, tool_axis, top_z
 from ofdpath.machine.refine import Refined, refine_path
 from ofdpath.machine.shape import AXIS_HOLD_DEG, lead_for, tip_from_contact
+from ofdpath.machine.stepped import hold_rotaries
 from ofdpath.machine.timing import Timing, machining_time
 from ofdpath.paths.toolpath import Toolpath
 from ofdpath.surface.curvature import interpolate
@@ -117,6 +118,39 @@ def _clear_motion(tool, mesh, machine, ref: Refined, link: np.ndarray, *, reach_
         index = np.concatenate([index, new_index])[order]
         frac = np.concatenate([frac, new_frac])[order]
     return Refined(joints=J, index=index, frac=frac, max_dev_mm=ref.max_dev_mm, rounds=ref.rounds)
+
+
+def _hold(analysis: Analysis, joints: np.ndarray, link: np.ndarray, centre: np.ndarray,
+          normal: np.ndarray, exact: np.ndarray, axis_cfg: AxisConfig, *, clear_check: bool,
+          ends: np.ndarray | None) -> np.ndarray:
+    """The ball program's rotary joints held in steps (:func:`hold_rotaries`), each held axis
+    admissible where it is used: inside the axis mode's cone about the normal, the machine's
+    tilt range and, unless ranking only, with shank and holder clear of the part."""
+    config, machine = analysis.config, analysis.machine
+    tool = config.tool
+    if axis_cfg.mode == "min-rotation":
+        lo, hi = math.radians(axis_cfg.min_lead_deg), math.radians(axis_cfg.max_tilt_deg)
+    else:
+        lo, hi = 0.0, math.radians(axis_cfg.max_contact_deg)
+    zmax = math.radians(max(abs(float(a)) for a in machine.tilt_limits_deg))
+    r = tool.corner_radius_mm
+    collides = Clearance(analysis.obstacle.V, analysis.obstacle.F, tool).collides \
+        if clear_check and config.collision_check else None
+
+    def admissible(rows: np.ndarray, ax: np.ndarray) -> np.ndarray:
+        ang = np.arccos(np.clip(np.sum(ax * normal[rows], axis=1), -1.0, 1.0))
+        ok = (ang <= hi + 1e-9) & (ang >= lo - 1e-9) & (np.arccos(np.clip(ax[:, 2], -1, 1)) <= zmax)
+        if collides is not None and ok.any():
+            k = np.flatnonzero(ok)
+            ok[k] = ~collides(centre[rows[k]], ax[k])
+        return ok
+
+    keep = exact.copy()
+    if ends is not None:
+        keep[ends] = True
+    held, _ = hold_rotaries(machine, joints, link, centre, tool_radius_mm=r,
+                            tol_deg=config.hold_tol_deg, exact=keep, admissible=admissible)
+    return held
 
 
 def cc_leads(analysis: Analysis, tp: Toolpath, piece: np.ndarray) -> np.ndarray:
@@ -309,6 +343,12 @@ def _realise(analysis: Analysis, toolpath: Toolpath, strategy: str, alpha_deg: f
             if not len(bent):
                 break
             exact[bent] = True
+        if ball and config.hold_tol_deg > 0 and axis_cfg.mode in ("min-rotation", "normal"):
+            # LinuxCNC 2.9 blends every block that turns a rotary axis as if to stop at its
+            # end: hold the rotaries over stretches and turn them in few, larger steps.
+            joints = _hold(analysis, joints, link, centre, normal, exact, axis_cfg,
+                           clear_check=not quick,
+                           ends=None if quick else ends)
         # Kinematic error: insert points where the joint-linear motion leaves the path.
         ref = refine_path(machine, joints, link, tool_radius_mm=r, centres=centre, tol_mm=config.kin_tol_mm)
         joints = ref.joints
