@@ -135,7 +135,7 @@ def test_detect_bench_size_range_and_both_tables(capsys):
     assert out.count("pure noise") == 2
 
 
-@pytest.mark.parametrize("opt", [["--size", "16", "20", "24"], ["--size", "24", "16"],
+@pytest.mark.parametrize("opt", [["--size", "16", "20", "24"], ["--size", "24", "16"], ["--size", "16", "1025"],
                                  ["--size", "8"]])
 def test_detect_bench_bad_size_exits_2(capsys, opt):
     assert main(["detect-bench", "--samples", "1", *opt]) == 2

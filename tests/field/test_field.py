@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from ofdpath.cli import main
-from ofdpath.config import ToolConfig
+from ofdpath.config import MAX_FIELD_SIZE, ToolConfig
 from ofdpath.errors import ConfigError, FieldError
-from ofdpath.field.fieldfile import load_field
+from ofdpath.field.fieldfile import load_field, save_field
 from ofdpath.field.ofd import optimal_feed
 from ofdpath.field.raster import (OrientationField, doubled_angle, grid_for, push_corners,
                                   rasterise, save)
@@ -216,9 +216,11 @@ def test_a_field_file_claiming_a_huge_array_is_refused_before_loading(tmp_path, 
         load_field(bomb)
     assert main(["detect", str(bomb)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "bomb.npz" in err[0] and "larger than a field of 4096" in err[0]
-    # Long and thin, or not 2-D: the side and the byte count are both bounded.
-    for shape, version in (((5000, 16), 1), ((10**9,), 2), ((100000, 100000), 3)):
+    assert len(err) == 1 and "bomb.npz" in err[0] and "larger than a field of 1024" in err[0]
+    # Long and thin, or not 2-D, or the 4096 side --field-size once allowed: the side and the
+    # byte count are both bounded by the largest --field-size.
+    for shape, version in (((5000, 16), 1), ((10**9,), 2), ((100000, 100000), 3),
+                           ((4096, 4096), 1), ((MAX_FIELD_SIZE + 1, 16), 1)):
         with zipfile.ZipFile(bomb, "w") as zf:
             zf.writestr("vx.npy", _npy_header(shape, version=version))
             zf.writestr("vy.npy", _npy_header((16, 16)))
@@ -226,10 +228,22 @@ def test_a_field_file_claiming_a_huge_array_is_refused_before_loading(tmp_path, 
             load_field(bomb)
     # Arrays of the largest size pass the size check (these are then refused as truncated).
     with zipfile.ZipFile(bomb, "w") as zf:
-        zf.writestr("vx.npy", _npy_header((4096, 4096)))
-        zf.writestr("vy.npy", _npy_header((4096, 4096)))
+        zf.writestr("vx.npy", _npy_header((MAX_FIELD_SIZE, MAX_FIELD_SIZE)))
+        zf.writestr("vy.npy", _npy_header((MAX_FIELD_SIZE, MAX_FIELD_SIZE)))
     with pytest.raises(FieldError, match="unreadable"):
         load_field(bomb)
+    # A real field one cell longer than the largest --field-size: refused by `detect` in one
+    # line, and never written; one of the largest size loads.
+    wide = tmp_path / "wide.npz"
+    np.savez(wide, vx=np.ones((8, MAX_FIELD_SIZE + 1)), vy=np.zeros((8, MAX_FIELD_SIZE + 1)))
+    assert main(["detect", str(wide)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "wide.npz" in err[0] and f"larger than a field of {MAX_FIELD_SIZE}" in err[0]
+    with pytest.raises(FieldError, match=f"larger than {MAX_FIELD_SIZE} cells"):
+        save_field(tmp_path / "w2.npz", np.ones((8, MAX_FIELD_SIZE + 1)), np.ones((8, MAX_FIELD_SIZE + 1)))
+    assert not (tmp_path / "w2.npz").exists()
+    np.savez(wide, vx=np.ones((8, MAX_FIELD_SIZE)), vy=np.zeros((8, MAX_FIELD_SIZE)))
+    assert load_field(wide)[0].shape == (8, MAX_FIELD_SIZE)
     # A real field still loads.
     good = tmp_path / "good.npz"
     np.savez(good, vx=np.ones((16, 16)), vy=np.zeros((16, 16)))

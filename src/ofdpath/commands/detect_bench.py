@@ -18,7 +18,7 @@ import time
 
 import numpy as np
 
-from ofdpath.config import WINDOW_FRAC, ZETA, check_seed
+from ofdpath.config import MAX_FIELD_SIZE, WINDOW_FRAC, ZETA, check_seed
 from ofdpath.errors import ConfigError
 
 # ofdpath.field.moments is imported in the functions that use it, not with this module: cli
@@ -280,6 +280,9 @@ def run(args: argparse.Namespace) -> int:
             raise ConfigError(f"--size takes one or two numbers, got {len(args.size)}")
         if min(args.size) < 16:
             raise ConfigError(f"--size must be at least 16, got {min(args.size)}")
+        if max(args.size) > MAX_FIELD_SIZE:
+            raise ConfigError(f"--size must be at most {MAX_FIELD_SIZE} (the largest "
+                              f"--field-size), got {max(args.size)}")
         if args.size[0] > args.size[-1]:
             raise ConfigError(f"--size LO HI needs LO <= HI, got {args.size[0]} {args.size[-1]}")
     check_seed(args.seed)

@@ -21,16 +21,18 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from ofdpath._types import BoolArray, FloatArray
+from ofdpath.config import MAX_FIELD_SIZE
 from ofdpath.errors import FieldError
 
 __all__ = ["save_field", "load_field", "check_field"]
 
 _RESERVED = ("vx", "vy", "mask")
 
-#: The largest field a file may hold: what ``--field-size 4096`` (its maximum) produces, 4096
-#: cells on the long side, 8 bytes a cell. :func:`load_field` reads the ``.npy`` headers and
-#: refuses a larger array before loading it, so a tiny file cannot claim gigabytes.
-MAX_FIELD_SIDE = 4096
+#: The largest field a file may hold: what ``--field-size`` (and ``field --size``) may produce
+#: at most, :data:`ofdpath.config.MAX_FIELD_SIZE` cells on the long side, 8 bytes a cell (one
+#: limit for writing and reading). :func:`load_field` reads the ``.npy`` headers and refuses a
+#: larger array before loading it, so a tiny file cannot claim gigabytes.
+MAX_FIELD_SIDE = MAX_FIELD_SIZE
 MAX_FIELD_BYTES = MAX_FIELD_SIDE * MAX_FIELD_SIDE * 8
 
 
@@ -55,8 +57,8 @@ def check_field(vx: ArrayLike, vy: ArrayLike, mask: ArrayLike | None = None, *,
     Raises
     ------
     FieldError
-        Non-2D or mismatched arrays, non-finite values, an empty mask, or a field that is zero
-        everywhere inside the mask.
+        Non-2D or mismatched arrays, a side over :data:`MAX_FIELD_SIDE` cells, non-finite
+        values, an empty mask, or a field that is zero everywhere inside the mask.
     """
     vx = np.asarray(vx)
     vy = np.asarray(vy)
@@ -69,6 +71,9 @@ def check_field(vx: ArrayLike, vy: ArrayLike, mask: ArrayLike | None = None, *,
         raise FieldError(f"{name}: 'vx' {vx.shape} and 'vy' {vy.shape} have different shapes")
     if min(vx.shape) < 2:
         raise FieldError(f"{name}: field of shape {vx.shape} is too small (need at least 2x2)")
+    if max(vx.shape) > MAX_FIELD_SIDE:
+        raise FieldError(f"{name}: field of shape {vx.shape} is larger than {MAX_FIELD_SIDE} "
+                         f"cells on a side (the largest --field-size)")
     vx = vx.astype(np.float64)
     vy = vy.astype(np.float64)
     if mask is None:
@@ -198,7 +203,8 @@ def _check_sizes(path: Path, name: str) -> None:
     side longer than :data:`MAX_FIELD_SIDE`) from the zip directory and the ``.npy`` headers,
     before any array is allocated."""
     fmt = np.lib.format
-    limit = f"{MAX_FIELD_SIDE} x {MAX_FIELD_SIDE} cells of 8 bytes (--field-size {MAX_FIELD_SIDE})"
+    limit = (f"{MAX_FIELD_SIDE} x {MAX_FIELD_SIDE} cells of 8 bytes (the largest --field-size, "
+             f"{MAX_FIELD_SIDE})")
     with zipfile.ZipFile(path) as zf:
         for info in zf.infolist():
             key = info.filename.removesuffix(".npy")
