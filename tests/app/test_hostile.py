@@ -259,6 +259,32 @@ def test_gcode_numbers_out_of_range_name_the_file_and_line(tmp_path):
                 "out of range")
 
 
+def test_verify_of_a_program_too_long_to_simulate_names_the_line(tmp_path):
+    from ofdpath.check.verify import MAX_SIM_POSITIONS, check_positions, subdivide_moves
+    from ofdpath.config import ToolConfig
+    from ofdpath.machine.gcode import read_program
+    from ofdpath.machine.machines import load_machine
+
+    # 10 000 moves of 800 mm: a 2 mm ball is simulated every 0.5 mm, 1601 positions a move.
+    V, F = wave()
+    stl = write_mesh(tmp_path / "w.stl", V, F)
+    nc = tmp_path / "far.nc"
+    body = "\n".join("G1 X800 F6000" if k % 2 == 0 else "G1 X0" for k in range(10_000))
+    nc.write_text(f"G21 G90\nG0 X0 Y0 Z10 A0 C0\n{body}\nM30\n")
+    # The first rapid is its end point (2 positions); move k (line k + 2) passes the limit.
+    k = (MAX_SIM_POSITIONS - 2) // 1601 + 1
+    refused(["verify", str(stl), str(nc), "--samples", "5000"], "far.nc", f"line {k + 2}",
+            f"{MAX_SIM_POSITIONS:,} cutter positions")
+    machine = load_machine("haas-vf2tr")
+    moves = read_program(nc.read_text(), machine)
+    tool = ToolConfig()
+    assert check_positions(machine, moves.joints, moves.rapid, tool=tool, tol_mm=0.002,
+                           limit=10**9) == 2 + 1601 * 10_000
+    move, _ = subdivide_moves(machine, moves.joints[:10], moves.joints[1:11], radius_mm=2.0,
+                              tol_mm=0.002, max_piece_mm=0.5)
+    assert len(move) == 1601 * 10        # what the count says, made
+
+
 # --------------------------------------------------------------------------- output paths
 
 

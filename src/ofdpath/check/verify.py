@@ -295,22 +295,10 @@ def _judged(V, F, N, obstacle, samples: int, seed: int, r: float, h: float):
 # --------------------------------------------------------------------------- cutter motion
 
 
-def subdivide_moves(machine, j0: FloatArray, j1: FloatArray, *, radius_mm: float, tol_mm: float,
-                    max_piece_mm: float, max_sub: int = 20000) -> tuple[IntArray, FloatArray]:
-    """Joint-space sub-points of the moves ``j0 -> j1`` (linear in every joint).
-
-    The number of steps of a move bounds the chord error of the ball-centre path in part
-    coordinates: a point moving linearly in machine coordinates seen from the rotating part has
-    ``|p''| <= theta^2 rho + 2 theta |dm|`` (theta the rotary travel in radians, rho its distance
-    from the pivot), so ``n >= sqrt(|p''| / (8 tol))`` steps keep it within ``tol``; the steps
-    are also at most ``max_piece_mm`` long.
-
-    Returns
-    -------
-    move : (q,) int64, the move of each sub-point (sub-points of a move are consecutive,
-        ``n_i + 1`` of them including both ends)
-    J : (q, 5) float, the sub-point joints
-    """
+def move_steps(machine, j0: FloatArray, j1: FloatArray, *, radius_mm: float, tol_mm: float,
+               max_piece_mm: float, max_sub: int = 20000) -> IntArray:
+    """Steps of the moves ``j0 -> j1`` in :func:`subdivide_moves` ((m,) int64, each >= 1; a
+    move has one sub-point more than steps), without making the sub-points."""
     j0 = np.asarray(j0, float).reshape(-1, 5)
     j1 = np.asarray(j1, float).reshape(-1, 5)
     pivot = float(np.linalg.norm(np.asarray(getattr(machine, "pivot_offset_mm", (0, 0, 0)),
@@ -321,7 +309,29 @@ def subdivide_moves(machine, j0: FloatArray, j1: FloatArray, *, radius_mm: float
         + pivot + radius_mm
     n_dev = np.ceil(np.sqrt((theta**2 * rho + 2 * theta * dm) / (8 * tol_mm)))
     n_len = np.ceil((dm + theta * rho) / max_piece_mm)
-    n = np.clip(np.maximum(n_dev, n_len), 1, max_sub).astype(np.int64)
+    return np.clip(np.maximum(n_dev, n_len), 1, max_sub).astype(np.int64)
+
+
+def subdivide_moves(machine, j0: FloatArray, j1: FloatArray, *, radius_mm: float, tol_mm: float,
+                    max_piece_mm: float, max_sub: int = 20000) -> tuple[IntArray, FloatArray]:
+    """Joint-space sub-points of the moves ``j0 -> j1`` (linear in every joint).
+
+    The number of steps of a move bounds the chord error of the ball-centre path in part
+    coordinates: a point moving linearly in machine coordinates seen from the rotating part has
+    ``|p''| <= theta^2 rho + 2 theta |dm|`` (theta the rotary travel in radians, rho its distance
+    from the pivot), so ``n >= sqrt(|p''| / (8 tol))`` steps keep it within ``tol``; the steps
+    are also at most ``max_piece_mm`` long (:func:`move_steps`).
+
+    Returns
+    -------
+    move : (q,) int64, the move of each sub-point (sub-points of a move are consecutive,
+        ``n_i + 1`` of them including both ends)
+    J : (q, 5) float, the sub-point joints
+    """
+    j0 = np.asarray(j0, float).reshape(-1, 5)
+    j1 = np.asarray(j1, float).reshape(-1, 5)
+    n = move_steps(machine, j0, j1, radius_mm=radius_mm, tol_mm=tol_mm,
+                   max_piece_mm=max_piece_mm, max_sub=max_sub)
     move = np.repeat(np.arange(len(j0), dtype=np.int64), n + 1)
     k = np.arange(len(move)) - np.repeat(np.cumsum(n + 1) - (n + 1), n + 1)
     s = k / n[move]
@@ -545,11 +555,66 @@ def _thin_walls(V, F, P, Nrm, A, B, residual, *, radius_mm, t_low, t_mid, hmax, 
 # --------------------------------------------------------------------------- verification
 
 
+#: The most cutter positions one verification simulates (the sub-points of every feed and
+#: rapid move, :func:`subdivide_moves`; a ball's feed positions are at most 0.5 mm apart, so
+#: 10 million are 5 km of cut). A position costs up to about 250 bytes while the feed moves are
+#: judged: a program that needs more (thousands of moves metres long) is refused before any is
+#: made. The plans of ``../shared/data`` need under 100 000.
+MAX_SIM_POSITIONS = 10_000_000
+
+
+def _feed_piece_mm(tool) -> float:
+    """Longest step between the simulated positions of a feed move (mm)."""
+    if not getattr(tool, "is_ball", True):
+        return SWEEP_STEP_MM
+    return min(0.25 * float(tool.radius_mm), 0.5)
+
+
+def _rapid_piece_mm(tool) -> float:
+    """Longest step between the simulated positions of a rapid move (mm)."""
+    if not getattr(tool, "is_ball", True):
+        return 0.25 * float(tool.radius_mm)
+    return 0.5 * min(float(tool.radius_mm), 0.5 * float(tool.shank_diameter_mm))
+
+
+def check_positions(machine, joints: FloatArray, rapid: BoolArray, *, tool, tol_mm: float,
+                    name: str = "program", lines: IntArray | None = None,
+                    limit: int | None = None) -> int:
+    """The cutter positions the simulation of ``joints`` visits (the sub-points of every move,
+    counted without making them); ProgramError naming the program and the line of the move at
+    which they pass ``limit`` (default :data:`MAX_SIM_POSITIONS`)."""
+    limit = MAX_SIM_POSITIONS if limit is None else int(limit)
+    joints = np.asarray(joints, np.float64)
+    rapid = np.asarray(rapid, bool).ravel()
+    r = float(tool.radius_mm)
+    count = np.zeros(len(joints), np.int64)
+    feed = np.flatnonzero(~rapid[1:]) + 1
+    if len(feed):
+        count[feed] = move_steps(machine, joints[feed - 1], joints[feed], radius_mm=r,
+                                 tol_mm=tol_mm, max_piece_mm=_feed_piece_mm(tool)) + 1
+    ids = np.flatnonzero(rapid)
+    if len(ids):
+        start = np.where(ids > 0, ids - 1, ids)
+        count[ids] = move_steps(machine, joints[start], joints[ids], radius_mm=r, tol_mm=tol_mm,
+                                max_piece_mm=_rapid_piece_mm(tool)) + 1
+    total = np.cumsum(count)
+    if len(total) and total[-1] > limit:
+        i = int(np.argmax(total > limit))
+        where = f"line {int(lines[i])}" if lines is not None else f"move {i + 1}"
+        raise ProgramError(
+            f"{name}: {where}: the simulation would need more than {limit:,} cutter positions "
+            f"by this move ({int(total[-1]):,} for the whole program, one every "
+            f"{_feed_piece_mm(tool):g} mm of feed); split the program into shorter ones")
+    return int(total[-1]) if len(total) else 0
+
+
+
 def verify_moves(V: FloatArray, F: IntArray, N: FloatArray, joints: FloatArray,
                  rapid: BoolArray, *, tool, machine, samples: int = 200000, seed: int = 0,
                  tol_mm: float = 0.002, gouge_tol_mm: float = 0.01,
                  max_height_mm: float | None = None,
-                 obstacle: tuple[FloatArray, IntArray] | None = None) -> VerifyResult:
+                 obstacle: tuple[FloatArray, IntArray] | None = None, name: str = "program",
+                 lines: IntArray | None = None) -> VerifyResult:
     """Simulate the ball cutter along machine moves and measure scallop, gouges and reach.
 
     Parameters
@@ -579,10 +644,19 @@ def verify_moves(V: FloatArray, F: IntArray, N: FloatArray, joints: FloatArray,
         The whole part when ``V, F`` are a selection of its faces: samples are drawn on the
         selection, but reachability, gouges (ball centres against every face), thin walls and
         rapid contacts are measured against the whole part.
+    name, lines : str, (M,) int, optional
+        The program and the line of each move, named when the program needs more than
+        :data:`MAX_SIM_POSITIONS` cutter positions.
 
     Returns
     -------
     VerifyResult
+
+    Raises
+    ------
+    ProgramError
+        Joints that are not finite or not (M, 5), or a program whose moves need more than
+        :data:`MAX_SIM_POSITIONS` cutter positions (:func:`check_positions`).
     """
     t_start = time.perf_counter()
     timings: dict[str, float] = {}
@@ -606,6 +680,7 @@ def verify_moves(V: FloatArray, F: IntArray, N: FloatArray, joints: FloatArray,
     samples = int(samples)
     if samples < 1:
         raise ConfigError(f"--samples: must be a positive integer, got {samples}")
+    check_positions(machine, joints, rapid, tool=tool, tol_mm=tol_mm, name=name, lines=lines)
     if not getattr(tool, "is_ball", True):
         return _verify_inclined(V, F, N, joints, rapid, tool=tool, machine=machine,
                                 samples=samples, seed=seed, tol_mm=tol_mm,
@@ -614,7 +689,7 @@ def verify_moves(V: FloatArray, F: IntArray, N: FloatArray, joints: FloatArray,
     r = float(tool.radius_mm)
     h = float(tool.scallop_mm)
     hmax = r if max_height_mm is None else float(max_height_mm)
-    piece = min(0.25 * r, 0.5)
+    piece = _feed_piece_mm(tool)
 
     t0 = time.perf_counter()
     VO, FO, tree, (P, Nrm, counted, reachable) = _judged(V, F, N, obstacle, samples, seed, r, h)
@@ -697,7 +772,7 @@ def _verify_inclined(V, F, N, joints, rapid, *, tool, machine, samples, seed, to
     axes = np.zeros((0, 3))
     if len(feed):
         _, J = subdivide_moves(machine, joints[feed - 1], joints[feed], radius_mm=R,
-                               tol_mm=tol_mm, max_piece_mm=SWEEP_STEP_MM)
+                               tol_mm=tol_mm, max_piece_mm=_feed_piece_mm(tool))
         tips, axes = ball_centres(machine, J, 0.0)
     t0 = lap("motion", t0)
     max_gouge = 0.0
@@ -739,7 +814,7 @@ def _rapid_contacts_inclined(V, F, machine, joints, rapid, *, tool, tol_mm: floa
     R = float(tool.radius_mm)
     start = np.where(ids > 0, ids - 1, ids)
     move, J = subdivide_moves(machine, joints[start], joints[ids], radius_mm=R, tol_mm=tol_mm,
-                              max_piece_mm=0.25 * R)
+                              max_piece_mm=_rapid_piece_mm(tool))
     tips, axes = ball_centres(machine, J, 0.0)
     lift = axial_lift(tool, V, F, tips, axes, reach_mm=float(tool.shank_length_mm), floor_mm=0.0)
     hit = np.isfinite(lift) & (lift > clearance_tol_mm)
@@ -778,35 +853,119 @@ def _result(P, Nrm, residual, reachable, counted, *, h, r, gouge_tol_mm, max_gou
         gouge_centres=gouge_centres, gouge_depth_mm=gouge_depth, timings_s=timings)
 
 
-def _rapid_contacts(tree, machine, joints: FloatArray, rapid: BoolArray, *, tool,
-                    tol_mm: float, clearance_tol_mm: float) -> int:
-    """Number of rapid moves whose ball or shank comes into the surface.
+#: Sub-points of rapid moves simulated at a time: bounds the memory of the ball and shank
+#: distance queries whatever the program's length.
+RAPID_CHUNK_POINTS = 100_000
 
-    The shank is a cylinder of the shank diameter from the ball centre up the axis, covered by
-    spheres of its radius at half-radius spacing from one radius up; a sphere (or the ball)
-    deeper than ``clearance_tol_mm`` in the surface is a contact, so a rapid that ends with the
-    ball touching the surface does not count.
+#: The first part of a retract that leaves the surface (mm of ball-centre travel): the ball is
+#: still lifting off the point it cut, the mirror of the fed plunge over the last approach
+#: distance (``G0 Z<z + 2>``, then ``G1 Z<z>``, :func:`ofdpath.machine.gcode.write_program`).
+#: :func:`rapid_clearance` measures every rapid beyond it.
+LIFT_OFF_MM = 2.0
+
+
+def _rapid_points_clearance(tree, c: FloatArray, axis: FloatArray, *, r: float, rs: float,
+                            ls: float) -> FloatArray:
+    """Least clearance (mm) of the ball (centres ``c``) and the shank from the surface, (q,).
+
+    The shank is a cylinder of radius ``rs`` from the ball centre up the axis, covered by
+    spheres of its radius at half-radius spacing from one radius up. Where the ball centre is
+    farther than ``ls + rs + r`` from the surface the shank is not queried and the value is a
+    lower bound (at least r).
     """
+    dc = _mesh_distance(tree, c)
+    clear = dc - r
+    z = np.arange(rs, ls + 1e-9, 0.5 * rs) if ls > rs else np.zeros(0)
+    if len(z):
+        near = dc < ls + rs + r
+        clear[~near] = np.minimum(clear[~near], dc[~near] - ls - rs)
+        idx = np.flatnonzero(near)
+        if len(idx):
+            Q = (c[idx, None, :] + z[None, :, None] * axis[idx, None, :]).reshape(-1, 3)
+            d = _mesh_distance(tree, Q).reshape(len(idx), len(z))
+            clear[idx] = np.minimum(clear[idx], d.min(axis=1) - rs)
+    return clear
+
+
+def _rapid_reach(tree, machine, joints: FloatArray, rapid: BoolArray, *, tool, tol_mm: float,
+                 lift_off_mm: float) -> tuple[IntArray, FloatArray, FloatArray]:
+    """The rapid moves ``ids`` and, per move, the least clearance of the ball and shank over
+    all its sub-points and over those past the lift-off (``lift_off_mm`` of ball-centre travel
+    from the start of a rapid that follows a fed move; +inf when none is past it). The moves
+    are simulated :data:`RAPID_CHUNK_POINTS` sub-points at a time."""
     r = float(tool.radius_mm)
     rs = 0.5 * float(tool.shank_diameter_mm)
     ls = float(tool.shank_length_mm)
     ids = np.flatnonzero(rapid)
+    least = np.full(len(ids), np.inf)
+    beyond = np.full(len(ids), np.inf)
     if len(ids) == 0:
-        return 0
+        return ids, least, beyond
     start = np.where(ids > 0, ids - 1, ids)  # the first move: its end point only
-    move, J = subdivide_moves(machine, joints[start], joints[ids], radius_mm=r, tol_mm=tol_mm,
-                              max_piece_mm=0.5 * min(r, rs))
-    c, axis = ball_centres(machine, J, r)
-    dc = _mesh_distance(tree, c)
-    hit = dc < r - clearance_tol_mm
-    # The shank only where it can reach the surface at all.
-    near = np.flatnonzero(~hit & (dc < ls + rs + r))
-    z = np.arange(rs, ls + 1e-9, 0.5 * rs) if ls > rs else np.zeros(0)
-    if len(near) and len(z):
-        Q = (c[near, None, :] + z[None, :, None] * axis[near, None, :]).reshape(-1, 3)
-        d = _mesh_distance(tree, Q).reshape(len(near), len(z))
-        hit[near] = (d < rs - clearance_tol_mm).any(axis=1)
-    return int(len(np.unique(move[hit])))
+    leaves = (ids > 0) & ~rapid[start]
+    piece = _rapid_piece_mm(tool)
+    steps = move_steps(machine, joints[start], joints[ids], radius_mm=r, tol_mm=tol_mm,
+                       max_piece_mm=piece) + 1
+    block = (np.cumsum(steps) - 1) // RAPID_CHUNK_POINTS
+    cuts = np.concatenate([[0], np.flatnonzero(np.diff(block)) + 1, [len(ids)]])
+    for m0, m1 in zip(cuts[:-1].tolist(), cuts[1:].tolist()):
+        sl = slice(m0, m1)
+        move, J = subdivide_moves(machine, joints[start[sl]], joints[ids[sl]], radius_mm=r,
+                                  tol_mm=tol_mm, max_piece_mm=piece)
+        c, axis = ball_centres(machine, J, r)
+        clear = _rapid_points_clearance(tree, c, axis, r=r, rs=rs, ls=ls)
+        lo = np.full(m1 - m0, np.inf)
+        np.minimum.at(lo, move, clear)
+        least[sl] = lo
+        first = np.searchsorted(move, move)
+        past = ~leaves[sl][move] | (np.linalg.norm(c - c[first], axis=1) > lift_off_mm)
+        lo = np.full(m1 - m0, np.inf)
+        np.minimum.at(lo, move[past], clear[past])
+        beyond[sl] = lo
+    return ids, least, beyond
+
+
+def _rapid_contacts(tree, machine, joints: FloatArray, rapid: BoolArray, *, tool,
+                    tol_mm: float, clearance_tol_mm: float) -> int:
+    """Number of rapid moves whose ball or shank comes into the surface: the ball or a sphere
+    of the shank (:func:`_rapid_points_clearance`) deeper than ``clearance_tol_mm`` in it, so a
+    rapid that ends with the ball touching the surface does not count."""
+    _, least, _ = _rapid_reach(tree, machine, joints, rapid, tool=tool, tol_mm=tol_mm,
+                               lift_off_mm=LIFT_OFF_MM)
+    return int(np.count_nonzero(least < -clearance_tol_mm))
+
+
+def rapid_clearance(mesh, program, *, tool, machine, name: str = "program", part=None,
+                    tol_mm: float = 0.002, lift_off_mm: float = LIFT_OFF_MM) -> FloatArray:
+    """The least clearance (mm) of the ball cutter and its shank from the whole surface along
+    every rapid move of a program, as the verifier simulates it (joint-linear motion, exact
+    distances to the mesh's triangles), past the lift-off of a retract (:data:`LIFT_OFF_MM`).
+
+    Parameters
+    ----------
+    mesh : Mesh, program : str or Moves, tool : ToolConfig (a ball), machine : Machine
+        As :func:`verify_program`; ``part`` (the whole part of a selection) is the surface
+        measured against when given.
+
+    Returns
+    -------
+    (M,) float
+        Per program move: its least clearance past the lift-off for a rapid, NaN for a fed
+        move. Sub-points are ``0.5 min(r, shank radius)`` apart, so the clearance between two
+        of them is at most a quarter of that smaller.
+    """
+    moves = read_program(program, machine, name=name) if isinstance(program, str) else program
+    joints = np.asarray(moves.joints, float)
+    rapid = np.asarray(moves.rapid, bool).ravel()
+    if not getattr(tool, "is_ball", True):
+        raise ConfigError("rapid_clearance: measures a ball cutter's rapids only")
+    solid = part if part is not None else mesh
+    tree = MeshDistance(solid.V, solid.F)
+    ids, _, beyond = _rapid_reach(tree, machine, joints, rapid, tool=tool, tol_mm=tol_mm,
+                                  lift_off_mm=lift_off_mm)
+    out = np.full(len(joints), np.nan)
+    out[ids] = beyond
+    return out
 
 
 def verify_program(mesh, program, *, tool, machine, samples: int = 200000, seed: int = 0,
@@ -839,5 +998,7 @@ def verify_program(mesh, program, *, tool, machine, samples: int = 200000, seed:
         raise ProgramError(f"{name}: no motion lines")
     if part is not None:
         kwargs["obstacle"] = (part.V, part.F)
+    lines = getattr(moves, "line", None)
     return verify_moves(mesh.V, mesh.F, mesh.vertex_normals, joints, moves.rapid, tool=tool,
-                        machine=machine, samples=samples, seed=seed, **kwargs)
+                        machine=machine, samples=samples, seed=seed, name=name,
+                        lines=None if lines is None else np.asarray(lines), **kwargs)

@@ -74,7 +74,7 @@ def run(args: argparse.Namespace) -> int:
         raise ProgramError(f"{args.program}: no motion lines")
     mesh = load_mesh_from_args(args, args.mesh)
     res = verify_program(mesh, moves, tool=tool, machine=machine, samples=args.samples,
-                         seed=args.seed)
+                         seed=args.seed, name=str(args.program))
     js = res.to_json()
     if args.out is not None:
         with Outputs(args.out) as out:
