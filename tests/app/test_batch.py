@@ -79,20 +79,38 @@ def test_batch_writes_every_part_like_plan(batch3, parts):
     assert not [p for p in out.iterdir() if p.name.startswith(".")]
 
 
+#: The plan.json fields that differ between two runs of the same part and options: wall times.
+WALL_TIMES = (("timings_s",), ("verify", "time_s"))
+
+
+def _without_wall_times(path: Path) -> dict:
+    doc = json.loads(path.read_text())
+    for keys in WALL_TIMES:
+        d = doc
+        for k in keys[:-1]:
+            d = d[k]
+        assert keys[-1] in d, keys
+        del d[keys[-1]]
+    return doc
+
+
 @pytest.mark.slow
 def test_batch_part_equals_plan(batch3, parts, tmp_path):
+    """The same part and options through `batch` (a spawned worker) and `plan` (this process):
+    the same bytes of toolpath.nc, cc.csv and surface.stl, and the same plan.json but for the
+    wall times (`timings_s`, `verify.time_s`; report.html shows them too). Both runs name the
+    mesh by the same path, which plan.json records."""
     _, _, _, out = batch3
     rc, _, err = run_cli(["plan", str(parts["cyl"]), "--out", str(tmp_path / "plan"), *FAST])
     assert rc == 0, err
-    single = json.loads((tmp_path / "plan" / "plan.json").read_text())
-    inbatch = json.loads((out / "cyl" / "plan.json").read_text())
+    for f in ("toolpath.nc", "cc.csv", "surface.stl"):
+        assert (out / "cyl" / f).read_bytes() == (tmp_path / "plan" / f).read_bytes(), f
+    single = _without_wall_times(tmp_path / "plan" / "plan.json")
+    inbatch = _without_wall_times(out / "cyl" / "plan.json")
+    assert inbatch == single
     row = next(r for r in json.loads((out / "batch.json").read_text())["parts"] if r["part"] == "cyl")
-    for key in ("n_cc", "n_tracks", "time_s", "length_mm"):
-        assert inbatch["toolpath"][key] == single["toolpath"][key], key
     assert row["n_cc"] == single["toolpath"]["n_cc"]
     assert row["time_s"] == single["toolpath"]["time_s"]
-    assert inbatch["strategy"] == single["strategy"]
-    assert inbatch["params"] == single["params"]             # same settings, same intake record
 
 
 @pytest.mark.slow
