@@ -116,10 +116,25 @@ def load_mesh_from_args(args: argparse.Namespace, path: str):
     return load_mesh(path, **intake_kwargs(args))
 
 
+#: The exit codes of every command (``ofdpath --help`` and the README's table list them).
+EXIT_CODES = {
+    0: "done (verify: the program passes)",
+    1: "internal error: one line, --debug shows the traceback (batch: a part had one)",
+    2: "bad input: one line on stderr naming the file or option, nothing written "
+       "(plan: also no program passed its simulation; batch: a part had bad input)",
+    3: "verify only: the program fails the verdict, or too few samples were judged for one",
+    130: "interrupted (SIGINT): nothing half-written (batch keeps the finished parts)",
+    141: "the reader of stdout went away (a closed pipe)",
+    143: "terminated (SIGTERM): as SIGINT",
+}
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(
         prog="ofdpath",
         description="5-axis finishing toolpaths on triangular meshes. Units: mm, s, degrees.",
+        epilog="exit codes:\n" + "\n".join(f"  {k:<4} {v}" for k, v in EXIT_CODES.items()),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("--version", action="version", version=f"ofdpath {__version__}")
     parser.add_argument("--debug", action="store_true", help="show tracebacks of internal errors")

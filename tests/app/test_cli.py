@@ -195,3 +195,23 @@ def test_bad_tools_are_one_line_exit_2(tmp_path, argv, words):
     rc, out, err = run_cli(["plan", str(part), "--out", str(tmp_path / "o"), *argv])
     assert rc == 2 and words in err and len(err.strip().splitlines()) == 1, err
     assert not (tmp_path / "o").exists()
+
+
+def test_exit_codes_agree_in_help_and_readme(capsys):
+    """`ofdpath --help` and the README's table list the same exit codes with the same words;
+    0, 1 and 2 mean what the contract says."""
+    import re
+    from pathlib import Path
+
+    assert cli.EXIT_CODES[0].startswith("done") and cli.EXIT_CODES[1].startswith("internal")
+    assert cli.EXIT_CODES[2].startswith("bad input") and "verify" in cli.EXIT_CODES[3]
+    with pytest.raises(SystemExit):
+        cli.main(["--help"])
+    out = capsys.readouterr().out
+    helped = dict(re.findall(r"^  (\d+) +(.+)$", out.split("exit codes:")[1], re.M))
+    assert {int(k): v for k, v in helped.items()} == cli.EXIT_CODES
+    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text()
+    rows = dict(re.findall(r"^\| (\d+) \| (.+) \|$", readme, re.M))
+    assert {int(k): v.replace("`", "") for k, v in rows.items()} == cli.EXIT_CODES
+    from ofdpath.commands import verify
+    assert verify.EXIT_FAIL == 3
