@@ -247,3 +247,52 @@ def test_a_shank_wider_than_the_ball_is_swept_up_the_retract_line():
     assert src.tolist() == [0, 1, 1] and lk.tolist() == [2, 0, 1]
     assert ax[2, 0] < 0.0                                      # leaning away from the wall
     assert rapid_contacts(centre[src], ax) == 0
+
+
+def test_retract_lines_keep_the_rapid_clearance_from_a_wall_beside_them():
+    """Ball r = 2 mm on the floor 1.9 mm from the foot of a steep wall: straight up the
+    vertical axis the ball passes the wall by less than RAPID_CLEARANCE_MM, which a bare
+    contact test accepts. The rapid part of
+    the line (beyond the approach distance) must keep RAPID_CLEARANCE_MM, so clear_retracts
+    turns the tool; the verifier's own simulation of the retract measures both."""
+    from types import SimpleNamespace
+
+    from ofdpath.check.verify import rapid_clearance
+    from ofdpath.config import ToolConfig
+    from ofdpath.machine.cutter import APPROACH_MM, RAPID_CLEARANCE_MM
+    from ofdpath.machine.ik import ik
+    from ofdpath.machine.machines import load_machine
+
+    V, F = _floor_and_wall()
+    dist = MeshDistance(V, F)
+    box = (V.min(axis=0), V.max(axis=0))
+    tool = ToolConfig(radius_mm=2.0)
+    r = tool.radius_mm
+    machine = load_machine("haas-vf2tr")
+    z = np.array([0.0, 0.0, 1.0])
+    centre = np.array([[-5.0, 0.0, r], [-1.9, 0.0, r]])     # a fed move toward the wall
+    axis = np.tile(z, (2, 1))
+
+    def least_rapid_clearance(c, ax):
+        """The verifier's least clearance of the G0 straight up from the last point."""
+        joints = ik(machine, c - r * ax, ax, tool_radius_mm=r)
+        up = joints[-1].copy()
+        up[2] += 20.0
+        J = np.vstack([joints, up])
+        rapid = np.zeros(len(J), bool)
+        rapid[0] = rapid[-1] = True
+        clear = rapid_clearance(SimpleNamespace(V=V, F=F), SimpleNamespace(joints=J, rapid=rapid),
+                                tool=tool, machine=machine, lift_off_mm=APPROACH_MM)
+        return clear[-1]
+
+    assert dist.distance(centre[1:])[0] >= r - 1e-9           # the ball only touches the floor
+    before = least_rapid_clearance(centre, axis)
+    assert 0.05 < before < RAPID_CLEARANCE_MM                  # no contact, but too close
+    assert ray_clear(centre[1:], axis[1:], dist, r, box=box)[0]
+    assert not ray_clear(centre[1:], axis[1:], dist, r, box=box,
+                         clearance_mm=RAPID_CLEARANCE_MM)[0]
+    src, ax, lk, turned, left = clear_retracts(centre, axis, axis.copy(), np.array([2, 0]), dist,
+                                               r, box=box, max_tilt_from_z_deg=120.0)
+    assert len(left) == 0 and turned.tolist() == [False, False, True]
+    assert ax[2, 0] < 0.0                                      # leaning away from the wall
+    assert least_rapid_clearance(centre[src], ax) >= RAPID_CLEARANCE_MM

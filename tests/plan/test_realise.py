@@ -28,3 +28,29 @@ def test_a_turn_in_place_is_written_at_its_duration_not_at_a_zero_feed():
     turn = np.flatnonzero(~mv.rapid)[2]
     assert mv.inverse_time[turn]
     np.testing.assert_allclose(60.0 / mv.f_word[turn], timing.segment_time_s[1], rtol=1e-4)
+
+
+def test_every_rapid_of_a_program_keeps_the_clearance_from_the_whole_surface():
+    """A wavy height field no other test plans (z = 3 sin(x/4) cos(y/5) on 40 x 40 mm): the
+    verifier's own simulation of every rapid of the program (ball and shank, joint-linear,
+    exact distances to every triangle) keeps RAPID_CLEARANCE_MM from the whole surface past
+    the lift-off of a retract. Radial tracks: over a hundred retracts, traverses and approaches
+    (bench/bench_rapid_clearance.py measures every strategy's verified program)."""
+    from ofdpath.check.verify import rapid_clearance
+    from ofdpath.config import PlanConfig
+    from ofdpath.machine.cutter import RAPID_CLEARANCE_MM
+    from ofdpath.plan import plan
+    from ofdpath.surface.builtin import height_field
+    from ofdpath.surface.intake import from_arrays
+
+    V, F = height_field(lambda x, y: 3 * np.sin(x / 4) * np.cos(y / 5), (-20, 20), (-20, 20),
+                        41, 41)
+    res = plan(from_arrays(V, F, name="wavy"), PlanConfig(strategy="radial", verify=False))
+    machine = res.analysis.machine
+    moves = read_program(res.program.gcode, machine)
+    clear = rapid_clearance(res.analysis.mesh, moves, tool=res.analysis.config.tool,
+                            machine=machine, part=res.analysis.part)
+    kinds = [(moves.rapid[i - 1], moves.rapid[i + 1]) for i in np.flatnonzero(moves.rapid[1:-1]) + 1]
+    assert kinds.count((False, True)) >= 20 and kinds.count((True, False)) >= 20
+    assert np.isnan(clear[~moves.rapid]).all() and np.isfinite(clear[moves.rapid]).all()
+    assert clear[moves.rapid].min() >= RAPID_CLEARANCE_MM

@@ -918,7 +918,7 @@ def _rapid_reach(tree, machine, joints: FloatArray, rapid: BoolArray, *, tool, t
         np.minimum.at(lo, move, clear)
         least[sl] = lo
         first = np.searchsorted(move, move)
-        past = ~leaves[sl][move] | (np.linalg.norm(c - c[first], axis=1) > lift_off_mm)
+        past = ~leaves[sl][move] | (np.linalg.norm(c - c[first], axis=1) >= lift_off_mm - 1e-9)
         lo = np.full(m1 - m0, np.inf)
         np.minimum.at(lo, move[past], clear[past])
         beyond[sl] = lo

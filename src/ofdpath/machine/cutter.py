@@ -16,6 +16,17 @@ import numpy as np
 
 from ofdpath._types import BoolArray, FloatArray, IntArray
 
+#: How far (mm) the tool moves along its axis between the approach point and the point it
+#: cuts (``G0`` down to there, ``G1`` the rest: :func:`ofdpath.machine.gcode.write_program`'s
+#: ``approach_mm``); a retract rises this far from the point before its rapid part.
+APPROACH_MM = 2.0
+#: The least clearance (mm) of the ball and the shank from the whole part along every rapid:
+#: the retract, approach and plunge line of every end is accepted only where, beyond
+#: :data:`APPROACH_MM` from the point, it keeps this much more than the cutter's radius from
+#: the mesh (:func:`clear_retracts`); the traverses above the part keep more (the part's top
+#: plus the ball's radius plus 2 mm, or safe Z where the table turns).
+RAPID_CLEARANCE_MM = 0.25
+
 
 @dataclass(frozen=True)
 class Lift:
@@ -322,7 +333,8 @@ def _box_exit(c: FloatArray, a: FloatArray, lo: FloatArray, hi: FloatArray) -> F
 
 def shank_clear(centre: FloatArray, axis: FloatArray, dist, shank_radius_mm: float,
                 t_hi: FloatArray, *, box: tuple[FloatArray, FloatArray],
-                tol_mm: float = 0.004) -> BoolArray:
+                tol_mm: float = 0.004, clear_from_mm: float = math.inf,
+                clearance_mm: float = 0.0) -> BoolArray:
     """True where a shank of radius ``shank_radius_mm`` whose axis runs from
     ``centre + rs axis`` to ``centre + t_hi axis`` keeps clear of the mesh.
 
@@ -332,7 +344,9 @@ def shank_clear(centre: FloatArray, axis: FloatArray, dist, shank_radius_mm: flo
     ``m = sqrt(rs^2 + (rs/4)^2) - rs`` (0.03 rs) covers the axis points between two samples:
     no point of the mesh is then within ``rs - 0.01`` mm of any point of that axis segment,
     the verifier's contact depth, for ``tol_mm < 0.01``. Samples farther than ``rs + m``
-    from ``box`` (the part's bounding box) are clear without a query.
+    from ``box`` (the part's bounding box) are clear without a query. Samples from
+    ``clear_from_mm`` up the axis must keep ``clearance_mm`` more (the shank of a tool in a
+    rapid, :data:`RAPID_CLEARANCE_MM`), with the margin of a shank that much wider.
     """
     c = np.asarray(centre, float).reshape(-1, 3)
     a = np.asarray(axis, float).reshape(-1, 3)
@@ -340,8 +354,10 @@ def shank_clear(centre: FloatArray, axis: FloatArray, dist, shank_radius_mm: flo
     rs = float(shank_radius_mm)
     step = 0.5 * rs
     margin = math.hypot(rs, 0.5 * step) - rs
-    lo = np.asarray(box[0], float) - rs - margin
-    hi = np.asarray(box[1], float) + rs + margin
+    wide = rs + float(clearance_mm)
+    margin_far = math.hypot(wide, 0.5 * step) - wide
+    lo = np.asarray(box[0], float) - wide - margin_far
+    hi = np.asarray(box[1], float) + wide + margin_far
     # Only the stretch of each shank axis inside the inflated box can come near the part.
     t_top = np.minimum(np.broadcast_to(np.asarray(t_hi, float), (len(c),)), _box_exit(c, a, lo, hi))
     k = np.where(t_top >= rs, np.ceil(np.maximum(t_top - rs, 0.0) / step).astype(np.int64) + 1, 0)
@@ -353,13 +369,15 @@ def shank_clear(centre: FloatArray, axis: FloatArray, dist, shank_radius_mm: flo
     j = np.arange(len(row)) - np.repeat(np.cumsum(kk) - kk, kk)
     t = np.minimum(rs + j * step, t_top[row])
     d = dist.distance(c[row] + t[:, None] * a[row])
-    ok[rows] = np.minimum.reduceat(d, np.cumsum(kk) - kk) >= rs + margin - tol_mm
+    need = np.where(t >= clear_from_mm, wide + margin_far, rs + margin - tol_mm)
+    ok[rows] = np.minimum.reduceat(d - need, np.cumsum(kk) - kk) >= 0.0
     return ok
 
 
 def ray_clear(centre: FloatArray, axis: FloatArray, dist, radius_mm: float, *,
               box: tuple[FloatArray, FloatArray], tol_mm: float = 0.004,
-              step_mm: float | None = None, shank_radius_mm: float | None = None) -> BoolArray:
+              step_mm: float | None = None, shank_radius_mm: float | None = None,
+              clearance_mm: float = 0.0, approach_mm: float = APPROACH_MM) -> BoolArray:
     """True where the ball moved from ``centre`` up its ``axis`` until it has left ``box``
     (the part's bounding box, lo and hi corners) stays at least ``radius_mm - tol_mm`` from
     the mesh: the straight retract (and the approach and plunge, reversed) of a table/tilting
@@ -374,18 +392,25 @@ def ray_clear(centre: FloatArray, axis: FloatArray, dist, radius_mm: float, *,
 
     Sampled every ``step_mm`` (default r/8, which can miss a dip of at most
     r - sqrt(r^2 - (r/16)^2) = 0.002 r between samples).
+
+    With ``clearance_mm`` the rapid part of the line, from ``approach_mm`` up (the ball) and
+    from ``approach_mm`` plus the shank radius up (a wider shank), must keep that much more
+    from the mesh, the dip between samples of a ball that much larger added: the clearance
+    of a rapid (:data:`RAPID_CLEARANCE_MM`). The fed plunge below needs only to touch.
     """
     c = np.asarray(centre, float).reshape(-1, 3)
     a = np.asarray(axis, float).reshape(-1, 3)
     if not len(c):
         return np.zeros(0, bool)
     ok = np.ones(len(c), bool)
+    cl = float(clearance_mm)
     if shank_radius_mm is not None and shank_radius_mm > radius_mm:
         ok = shank_clear(c, a, dist, shank_radius_mm, np.full(len(c), np.inf), box=box,
-                         tol_mm=tol_mm)
+                         tol_mm=tol_mm, clear_from_mm=approach_mm + shank_radius_mm,
+                         clearance_mm=cl)
     step = 0.125 * radius_mm if step_mm is None else float(step_mm)
-    lo = np.asarray(box[0], float) - radius_mm
-    hi = np.asarray(box[1], float) + radius_mm
+    lo = np.asarray(box[0], float) - radius_mm - cl
+    hi = np.asarray(box[1], float) + radius_mm + cl
     # Exit parameter of each ray from the inflated box.
     t_exit = _box_exit(c, a, lo, hi)
     k = np.ceil(t_exit / step).astype(np.int64) + 1
@@ -393,14 +418,21 @@ def ray_clear(centre: FloatArray, axis: FloatArray, dist, radius_mm: float, *,
     j = np.arange(len(row)) - np.repeat(np.cumsum(k) - k, k)
     t = np.minimum(j * step, t_exit[row])
     d = dist.distance(c[row] + t[:, None] * a[row])
-    return ok & (np.minimum.reduceat(d, np.cumsum(k) - k) >= radius_mm - tol_mm)
+    if cl > 0:
+        far = radius_mm + cl
+        need = np.where(t >= approach_mm, far + far - math.sqrt(far**2 - (0.5 * step)**2),
+                        radius_mm - tol_mm)
+    else:
+        need = np.full(len(t), radius_mm - tol_mm)
+    return ok & (np.minimum.reduceat(d - need, np.cumsum(k) - k) >= 0.0)
 
 
 def clear_retracts(centre: FloatArray, axis: FloatArray, normal: FloatArray, link, dist,
                    radius_mm: float, *, box: tuple[FloatArray, FloatArray],
                    max_tilt_from_z_deg: float, max_contact_deg: float = 85.0,
                    collides=None, n_candidates: int = 600, batch: int = 12,
-                   shank_radius_mm: float | None = None):
+                   shank_radius_mm: float | None = None,
+                   clearance_mm: float = RAPID_CLEARANCE_MM):
     """Re-orient the tool where a retract, approach or plunge would run into the part.
 
     A program leaves a point before every retract (``link == 2`` of the next point, and after
@@ -411,7 +443,8 @@ def clear_retracts(centre: FloatArray, axis: FloatArray, normal: FloatArray, lin
     the surface), and, given ``collides(centre, axis) -> bool``, with shank and holder clear at
     that axis and along the swing to it. The tool then turns in place about the ball centre
     (a fed move) before it leaves, or after it arrives. ``shank_radius_mm``: a shank wider
-    than the ball is swept along the line too (:func:`ray_clear`).
+    than the ball is swept along the line too (:func:`ray_clear`). The rapid part of the
+    line (beyond :data:`APPROACH_MM`) must keep ``clearance_mm`` from the part.
 
     Returns
     -------
@@ -433,7 +466,7 @@ def clear_retracts(centre: FloatArray, axis: FloatArray, normal: FloatArray, lin
     arrive, depart = retract_ends(lk)
     ends = np.unique(np.concatenate([arrive, depart]))
     blocked = ends[~ray_clear(c[ends], ax[ends], dist, radius_mm, box=box,
-                              shank_radius_mm=shank_radius_mm)]
+                              shank_radius_mm=shank_radius_mm, clearance_mm=clearance_mm)]
     cand = fibonacci_sphere(n_candidates)
     cand = cand[cand[:, 2] >= np.cos(np.radians(max_tilt_from_z_deg)) - 1e-12]
     # Admissible: the contact stays on the ball.
@@ -441,7 +474,8 @@ def clear_retracts(centre: FloatArray, axis: FloatArray, normal: FloatArray, lin
 
     def test(rows: IntArray, cidx: IntArray) -> BoolArray:
         P, A = c[blocked[rows]], cand[cidx]
-        good = ray_clear(P, A, dist, radius_mm, box=box, shank_radius_mm=shank_radius_mm)
+        good = ray_clear(P, A, dist, radius_mm, box=box, shank_radius_mm=shank_radius_mm,
+                         clearance_mm=clearance_mm)
         if collides is not None and good.any():
             g = np.flatnonzero(good)
             a0 = ax[blocked[rows[g]]]

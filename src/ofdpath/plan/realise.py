@@ -14,8 +14,8 @@ from ofdpath.check.verify import subdivide_moves, verify_program
 from ofdpath.errors import ConfigError, MachineError
 from ofdpath.geom import barycentric, unit
 from ofdpath.machine.axis import AxisConfig, Clearance, feed_directions, inclined_axes, tool_axes
-from ofdpath.machine.cutter import (clear_retracts, lift_clear, ray_clear, refine_segments,
-                                    retract_ends)
+from ofdpath.machine.cutter import (RAPID_CLEARANCE_MM, clear_retracts, lift_clear, ray_clear,
+                                    refine_segments, retract_ends)
 from ofdpath.machine.controller_model import predict_time
 from ofdpath.machine.dropcutter import axial_lift, drop_clear, refine_drop
 from ofdpath.machine.gcode import retract_heights, write_program
@@ -305,7 +305,8 @@ def _realise(analysis: Analysis, toolpath: Toolpath, strategy: str, alpha_deg: f
                 break
             a_end = tool_axis(machine, joints[ends])
             bent = ends[~exact[ends] & ~ray_clear(centre[ends], a_end, clear, r,
-                                                  box=box, shank_radius_mm=rs)]
+                                                  box=box, shank_radius_mm=rs,
+                                                  clearance_mm=RAPID_CLEARANCE_MM)]
             if not len(bent):
                 break
             exact[bent] = True
