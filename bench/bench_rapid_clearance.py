@@ -5,7 +5,7 @@ strategy, and measures every rapid (G0) of each program with the verifier's own 
 (:func:`ofdpath.check.verify.rapid_clearance`: the ball and the shank moved joint-linearly,
 exact distances to every triangle, past the lift-off of a retract). Prints per program the
 number of rapids, the least clearance, the move (line) where it happens and what kind of rapid
-that is; the README states the guaranteed value (``ofdpath.plan.realise.RAPID_CLEARANCE_MM``).
+that is; the README states the guaranteed value (``ofdpath.machine.cutter.RAPID_CLEARANCE_MM``).
 
 Run: .venv/bin/python bench/bench_rapid_clearance.py [--strategies zigzag contour ...]
 """
