@@ -409,6 +409,8 @@ def ray_clear(centre: FloatArray, axis: FloatArray, dist, radius_mm: float, *,
                          tol_mm=tol_mm, clear_from_mm=approach_mm + shank_radius_mm,
                          clearance_mm=cl)
     step = 0.125 * radius_mm if step_mm is None else float(step_mm)
+    if cl > 0 and approach_mm > 0:
+        step = approach_mm / math.ceil(approach_mm / step - 1e-9)   # a sample at the approach point
     lo = np.asarray(box[0], float) - radius_mm - cl
     hi = np.asarray(box[1], float) + radius_mm + cl
     # Exit parameter of each ray from the inflated box.
