@@ -272,7 +272,7 @@ def _steep_cap():
 @pytest.mark.slow
 def test_spread_table_turn_is_used_on_a_steep_cap_and_dropped_if_it_leaves_the_range(monkeypatch):
     """Rings round a cap whose rim is 75 deg steep: min-rotation must tilt the tool there
-    (cone 60 deg), and spreading C keeps both bars. Should the spread axes ever leave the
+    (cone 60 deg), and spreading C keeps both bars and is faster on the machine. Should the spread axes ever leave the
     tilt range, the program is planned with the plain ones instead of failing."""
     from ofdpath.geom import unit
     from ofdpath.machine import axis as orient
@@ -283,7 +283,8 @@ def test_spread_table_turn_is_used_on_a_steep_cap_and_dropped_if_it_leaves_the_r
     with monkeypatch.context() as m:
         m.setattr(orient, "_spread_azimuth", lambda cc, normal, axis, *a, **k: (axis, 0))
         plain = plan(_steep_cap(), cfg)
-    assert spread.program.timing.time_s <= plain.program.timing.time_s
+    # On the machine's time (the rotary axes held in steps on both): 56.6 s against 66.2 s.
+    assert spread.program.time_s <= plain.program.time_s
 
     def beyond(cc, normal, axis, *a, **k):
         out = axis.copy()
