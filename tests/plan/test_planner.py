@@ -272,8 +272,9 @@ def _steep_cap():
 @pytest.mark.slow
 def test_spread_table_turn_is_used_on_a_steep_cap_and_dropped_if_it_leaves_the_range(monkeypatch):
     """Rings round a cap whose rim is 75 deg steep: min-rotation must tilt the tool there
-    (cone 60 deg), and spreading C keeps both bars and is faster on the machine. Should the spread axes ever leave the
-    tilt range, the program is planned with the plain ones instead of failing."""
+    (cone 60 deg), and spreading C keeps both bars and is faster on the machine. Should the
+    spread axes ever leave the tilt range, the program is planned with the plain ones instead
+    of failing."""
     from ofdpath.geom import unit
     from ofdpath.machine import axis as orient
 
