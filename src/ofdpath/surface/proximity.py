@@ -1,5 +1,7 @@
-"""Exact closest-point distances to a triangle mesh (libigl's AABB tree), shared by the
-cutter-location and verification stages.
+"""Exact closest-point distances to a triangle mesh, shared by the cutter-location and
+verification stages: libigl's AABB tree on small meshes, a compiled bounding-volume hierarchy
+of the faces (:func:`face_bvh`, queried on every core numba may use) from
+:data:`BVH_MIN_FACES` faces on.
 
 Acceleration structures of a mesh (the AABB tree here, the ray intersector of the collision
 check in :mod:`ofdpath.machine.axis`) take about a second each to build at a million triangles and
@@ -12,12 +14,22 @@ depend on the mesh only and are asked for by every program of a plan, are kept t
 from __future__ import annotations
 
 from collections import OrderedDict
+from dataclasses import dataclass
 from typing import Any, Callable
 
 import igl
 import numpy as np
 
+from ofdpath import _jit
 from ofdpath._types import FloatArray, IntArray
+
+#: From this many faces the queries run on the compiled hierarchy of :func:`face_bvh` (on
+#: every core numba may use: libigl's tree holds the GIL and one core, and at a million
+#: triangles cutter location and verification ask it for millions of points); below it
+#: libigl's AABB tree answers and no numba start-up is paid.
+BVH_MIN_FACES = _jit.NUMBA_MIN
+#: Faces per leaf of the hierarchy.
+BVH_LEAF = 4
 
 _CACHE: "OrderedDict[tuple, tuple]" = OrderedDict()
 # The AABB tree, the Embree scene, the verification samples and the edge distance to the
@@ -76,10 +88,197 @@ def ray_mesh(V: FloatArray, F: IntArray):
     return mesh_cached("embree", V, F, build)
 
 
+@dataclass(frozen=True)
+class FaceBVH:
+    """A complete binary tree over the faces in Morton order of their box centres, stored as a
+    heap: node ``k``'s children are ``2k + 1`` and ``2k + 2``, the leaves start at node
+    ``first_leaf`` and leaf ``j`` holds the faces ``order[j * leaf:(j + 1) * leaf]``. ``lo``,
+    ``hi`` (nodes, 3) are the nodes' boxes (empty leaves: ``+inf`` / ``-inf``)."""
+
+    order: IntArray
+    lo: FloatArray
+    hi: FloatArray
+    first_leaf: int
+    leaf: int
+
+
+def _spread_bits(x: np.ndarray) -> np.ndarray:
+    """The 21 low bits of ``x`` (uint64) moved to every third bit (a Morton code's axis)."""
+    x = x & np.uint64(0x1FFFFF)
+    for shift, mask in ((32, 0x1F00000000FFFF), (16, 0x1F0000FF0000FF), (8, 0x100F00F00F00F00F),
+                        (4, 0x10C30C30C30C30C3), (2, 0x1249249249249249)):
+        x = (x | (x << np.uint64(shift))) & np.uint64(mask)
+    return x
+
+
+def face_bvh(V: FloatArray, F: IntArray, leaf: int = BVH_LEAF) -> FaceBVH:
+    """The :class:`FaceBVH` of the mesh ``V (n, 3), F (m, 3)``, m >= 1 (vectorised: a sort
+    of the Morton codes and one reduction per tree level)."""
+    m = len(F)
+    tmin = np.minimum(np.minimum(V[F[:, 0]], V[F[:, 1]]), V[F[:, 2]])
+    tmax = np.maximum(np.maximum(V[F[:, 0]], V[F[:, 1]]), V[F[:, 2]])
+    cen = 0.5 * (tmin + tmax)
+    c0 = cen.min(axis=0)
+    span = max(float((cen.max(axis=0) - c0).max()), 1e-300)
+    q = np.clip((cen - c0) * ((1 << 21) - 1) / span, 0, (1 << 21) - 1).astype(np.uint64)
+    code = _spread_bits(q[:, 0]) | (_spread_bits(q[:, 1]) << np.uint64(1)) | \
+        (_spread_bits(q[:, 2]) << np.uint64(2))
+    order = np.argsort(code, kind="stable").astype(np.int64)
+    n_leaf = -(-m // leaf)
+    width = 1 << max(0, (n_leaf - 1).bit_length())      # leaves, padded to a power of two
+    first = width - 1
+    lo = np.full((2 * width - 1, 3), np.inf)
+    hi = np.full((2 * width - 1, 3), -np.inf)
+    starts = np.arange(0, m, leaf)
+    lo[first:first + n_leaf] = np.minimum.reduceat(tmin[order], starts, axis=0)
+    hi[first:first + n_leaf] = np.maximum.reduceat(tmax[order], starts, axis=0)
+    level = width
+    while level > 1:
+        k0 = level // 2 - 1                                  # first node of the parents' level
+        kids = np.arange(2 * k0 + 1, 2 * k0 + 1 + level)
+        lo[k0:k0 + level // 2] = np.minimum(lo[kids[0::2]], lo[kids[1::2]])
+        hi[k0:k0 + level // 2] = np.maximum(hi[kids[0::2]], hi[kids[1::2]])
+        level //= 2
+    return FaceBVH(order=order, lo=lo, hi=hi, first_leaf=first, leaf=leaf)
+
+
+def _box_d2(lo, hi, k, px, py, pz):
+    """Squared distance from ``(px, py, pz)`` to node ``k``'s box (inf for an empty one)."""
+    dx = max(lo[k, 0] - px, 0.0, px - hi[k, 0])
+    dy = max(lo[k, 1] - py, 0.0, py - hi[k, 1])
+    dz = max(lo[k, 2] - pz, 0.0, pz - hi[k, 2])
+    return dx * dx + dy * dy + dz * dz
+
+
+def _tri_closest(px, py, pz, ax, ay, az, bx, by, bz, cx, cy, cz):
+    """Closest point of triangle ``abc`` to ``p`` by its Voronoi regions (Ericson, Real-Time
+    Collision Detection 5.1.5, the regions libigl tests in the same order): ``(x, y, z)``."""
+    abx, aby, abz = bx - ax, by - ay, bz - az
+    acx, acy, acz = cx - ax, cy - ay, cz - az
+    apx, apy, apz = px - ax, py - ay, pz - az
+    d1 = abx * apx + aby * apy + abz * apz
+    d2 = acx * apx + acy * apy + acz * apz
+    if d1 <= 0.0 and d2 <= 0.0:
+        return ax, ay, az
+    bpx, bpy, bpz = px - bx, py - by, pz - bz
+    d3 = abx * bpx + aby * bpy + abz * bpz
+    d4 = acx * bpx + acy * bpy + acz * bpz
+    if d3 >= 0.0 and d4 <= d3:
+        return bx, by, bz
+    vc = d1 * d4 - d3 * d2
+    if (ax != bx or ay != by or az != bz) and vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:
+        v = d1 / (d1 - d3)
+        return ax + v * abx, ay + v * aby, az + v * abz
+    cpx, cpy, cpz = px - cx, py - cy, pz - cz
+    d5 = abx * cpx + aby * cpy + abz * cpz
+    d6 = acx * cpx + acy * cpy + acz * cpz
+    if d6 >= 0.0 and d5 <= d6:
+        return cx, cy, cz
+    vb = d5 * d2 - d1 * d6
+    if vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:
+        w = d2 / (d2 - d6)
+        return ax + w * acx, ay + w * acy, az + w * acz
+    va = d3 * d6 - d5 * d4
+    if va <= 0.0 and (d4 - d3) >= 0.0 and (d5 - d6) >= 0.0:
+        w = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+        return bx + w * (cx - bx), by + w * (cy - by), bz + w * (cz - bz)
+    denom = 1.0 / (va + vb + vc)
+    v = vb * denom
+    w = vc * denom
+    return ax + abx * v + acx * w, ay + aby * v + acy * w, az + abz * v + acz * w
+
+
+def _closest_py(Q, V, F, order, lo, hi, first_leaf, leaf, d2_out, face_out, c_out):
+    """For every query point the smallest squared distance, its face and closest point: a
+    depth-first descent, nearer child first, that skips every box no nearer than the best
+    face so far (a face replaces the best only when strictly nearer). The points go in blocks
+    of consecutive ones (one block per task), and each starts from the face the point before
+    it found: along a track that is near, and most boxes are skipped at once."""
+    m = F.shape[0]
+    n = Q.shape[0]
+    block = 64
+    for b in prange((n + block - 1) // block):
+        stack = np.empty(256, np.int64)
+        sd = np.empty(256)
+        prev = -1
+        for i in range(b * block, min(n, (b + 1) * block)):
+            px, py, pz = Q[i, 0], Q[i, 1], Q[i, 2]
+            best = np.inf
+            bf = -1
+            bx, by, bz = np.nan, np.nan, np.nan
+            if prev >= 0:
+                a, c, e = F[prev, 0], F[prev, 1], F[prev, 2]
+                bx, by, bz = _tri_closest_jit(px, py, pz, V[a, 0], V[a, 1], V[a, 2],
+                                              V[c, 0], V[c, 1], V[c, 2], V[e, 0], V[e, 1], V[e, 2])
+                best = (px - bx) ** 2 + (py - by) ** 2 + (pz - bz) ** 2
+                bf = prev
+            stack[0] = 0
+            sd[0] = _box_d2_jit(lo, hi, 0, px, py, pz)
+            sp = 1
+            while sp > 0:
+                sp -= 1
+                if sd[sp] >= best:
+                    continue
+                k = stack[sp]
+                if k >= first_leaf:
+                    j0 = (k - first_leaf) * leaf
+                    for j in range(j0, min(j0 + leaf, m)):
+                        f = order[j]
+                        a, c, e = F[f, 0], F[f, 1], F[f, 2]
+                        x, y, z = _tri_closest_jit(px, py, pz, V[a, 0], V[a, 1], V[a, 2],
+                                                   V[c, 0], V[c, 1], V[c, 2],
+                                                   V[e, 0], V[e, 1], V[e, 2])
+                        d2 = (px - x) ** 2 + (py - y) ** 2 + (pz - z) ** 2
+                        if d2 < best:
+                            best, bf, bx, by, bz = d2, f, x, y, z
+                else:
+                    l, r = 2 * k + 1, 2 * k + 2
+                    dl = _box_d2_jit(lo, hi, l, px, py, pz)
+                    dr = _box_d2_jit(lo, hi, r, px, py, pz)
+                    if dl > dr:
+                        l, r, dl, dr = r, l, dr, dl
+                    if dr < best:
+                        stack[sp] = r
+                        sd[sp] = dr
+                        sp += 1
+                    if dl < best:
+                        stack[sp] = l
+                        sd[sp] = dl
+                        sp += 1
+            d2_out[i] = best
+            face_out[i] = bf
+            c_out[i, 0], c_out[i, 1], c_out[i, 2] = bx, by, bz
+            prev = bf
+
+
+prange = range
+_box_d2_jit = _box_d2
+_tri_closest_jit = _tri_closest
+
+
+def _closest_kernel():
+    k = _jit.compiled(globals(), ("_closest_py",), parallel=("_closest_py",),
+                      helpers={"_box_d2_jit": "_box_d2", "_tri_closest_jit": "_tri_closest"})
+    return k[0] if k is not None else None
+
+
+def bvh_closest(bvh: FaceBVH, V: FloatArray, F: IntArray, Q: FloatArray, *,
+                compiled: bool = True) -> tuple[FloatArray, IntArray, FloatArray]:
+    """``(squared distance (k,), face (k,), closest point (k, 3))`` of the points ``Q (k, 3)``
+    on the mesh whose hierarchy is ``bvh``; ``compiled=False`` runs the plain Python kernel."""
+    n = len(Q)
+    d2, face, C = np.empty(n), np.empty(n, np.int64), np.empty((n, 3))
+    kern = _closest_kernel() if compiled else None
+    (kern or _closest_py)(Q, V, F, bvh.order, bvh.lo, bvh.hi, bvh.first_leaf, bvh.leaf,
+                          d2, face, C)
+    return d2, face, C
+
+
 class MeshDistance:
     """Closest-point queries against ``V (n, 3), F (m, 3)``.
 
-    The AABB tree is shared by every ``MeshDistance`` of the same (unchanged) arrays.
+    The AABB tree (or from :data:`BVH_MIN_FACES` faces the :class:`FaceBVH`) is shared by
+    every ``MeshDistance`` of the same (unchanged) arrays.
 
     >>> from ofdpath.surface.builtin import plane
     >>> V, F = plane(10.0, 5)
@@ -90,7 +289,12 @@ class MeshDistance:
     def __init__(self, V: FloatArray, F: IntArray) -> None:
         self.V = np.ascontiguousarray(V, dtype=np.float64)
         self.F = np.ascontiguousarray(F, dtype=np.int64)
-        self.tree = mesh_cached("aabb", self.V, self.F, self._build)
+        self.bvh: FaceBVH | None = None
+        self.tree = None
+        if len(self.F) >= BVH_MIN_FACES and _closest_kernel() is not None:
+            self.bvh = mesh_cached("bvh", self.V, self.F, lambda: face_bvh(self.V, self.F))
+        else:
+            self.tree = mesh_cached("aabb", self.V, self.F, self._build)
 
     def __reduce__(self):
         # libigl's AABB does not pickle: send the arrays and build the tree again on arrival
@@ -108,7 +312,10 @@ class MeshDistance:
         Q = np.ascontiguousarray(Q, dtype=np.float64).reshape(-1, 3)
         if len(Q) == 0:
             return np.zeros(0), np.zeros(0, np.int64), np.zeros((0, 3))
-        d2, face, C = self.tree.squared_distance(self.V, self.F, Q)
+        if self.bvh is not None:
+            d2, face, C = bvh_closest(self.bvh, self.V, self.F, Q)
+        else:
+            d2, face, C = self.tree.squared_distance(self.V, self.F, Q)
         return np.sqrt(np.maximum(d2, 0.0)), np.asarray(face, np.int64).ravel(), C
 
     def distance(self, Q: FloatArray) -> FloatArray:

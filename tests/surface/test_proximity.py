@@ -1,0 +1,89 @@
+"""The compiled closest-point hierarchy (proximity.face_bvh / bvh_closest) against libigl's
+AABB tree: the same squared distances, to the bit, on points on, near, under and far from a
+curved mesh; its plain Python kernel equal to the compiled one; MeshDistance switching to it
+from BVH_MIN_FACES faces."""
+
+import igl
+import numpy as np
+import pytest
+
+from ofdpath.geom import vertex_normals
+from ofdpath.surface import proximity as px
+from ofdpath.surface.builtin import grid_faces
+
+
+def _mesh(n=31):
+    x = np.linspace(0.0, 30.0, n)
+    X, Y = np.meshgrid(x, x, indexing="xy")
+    Z = 4.0 * np.sin(X / 5.0) * np.cos(Y / 7.0)
+    V = np.column_stack([X.ravel(), Y.ravel(), Z.ravel()])
+    F = grid_faces(n, n).astype(np.int64)
+    # A zero-area face (two corners the same) and a needle: both handled like libigl does.
+    V = np.vstack([V, [[12.0, 12.0, 9.0], [12.0, 12.0, 9.0], [15.0, 12.0, 9.0],
+                       [12.0, 12.0, 8.0], [20.0, 12.0, 8.0], [16.0, 12.0, 8.0 + 1e-9]]])
+    k = len(V)
+    F = np.vstack([F, [[k - 6, k - 5, k - 4], [k - 3, k - 2, k - 1]]])
+    return V, F
+
+
+def _queries(V, F, rng, k=400):
+    N = vertex_normals(V, F)
+    i = rng.integers(0, len(V) - 6, k)
+    f = rng.integers(0, len(F), k)
+    w = rng.dirichlet([1.0, 1.0, 1.0], k)
+    return {
+        "vertices": V[i],
+        "inside faces": np.einsum("kj,kjd->kd", w, V[F[f]]),
+        "a ball radius above": V[i] + 3.0 * N[i] + rng.normal(scale=0.05, size=(k, 3)),
+        "under": V[i] - 2.0 * N[i] + rng.normal(scale=0.05, size=(k, 3)),
+        "far": rng.uniform(-500.0, 500.0, (k, 3)),
+    }
+
+
+def _igl(V, F, Q):
+    tree = igl.AABB()
+    tree.init(V, F)
+    d2, face, C = tree.squared_distance(V, F, Q)
+    return d2, np.ravel(face), C
+
+
+@pytest.mark.parametrize("leaf", [1, 4])
+def test_hierarchy_gives_libigls_distances(leaf):
+    V, F = _mesh()
+    bvh = px.face_bvh(V, F, leaf=leaf)
+    rng = np.random.default_rng(3)
+    for name, Q in _queries(V, F, rng).items():
+        d2, face, C = px.bvh_closest(bvh, V, F, Q)
+        e2, g, D = _igl(V, F, Q)
+        assert np.array_equal(d2, e2), name
+        # Where several faces are equally near (a vertex, under a ridge) either may be
+        # named: the named face's own closest point is the one returned, at that distance.
+        T = V[F[face]]
+        own = np.array([px._tri_closest(*q, *t.ravel()) for q, t in zip(Q, T)])
+        assert np.abs(own - C).max() <= 1e-12, name
+        assert np.abs(np.sum((Q - C) ** 2, axis=1) - d2).max() <= 1e-9, name
+        if name in ("inside faces", "a ball radius above", "far"):
+            # A unique nearest point (noise breaks the ties): the same point.
+            assert np.abs(C - D).max() <= 1e-12, name
+
+
+def test_plain_python_kernel_equals_the_compiled_one():
+    V, F = _mesh(11)
+    bvh = px.face_bvh(V, F)
+    Q = np.concatenate(list(_queries(V, F, np.random.default_rng(5), k=40).values()))
+    a = px.bvh_closest(bvh, V, F, Q)
+    b = px.bvh_closest(bvh, V, F, Q, compiled=False)
+    for x, y in zip(a, b):
+        assert np.array_equal(x, y)
+
+
+def test_mesh_distance_uses_the_hierarchy_from_the_threshold(monkeypatch):
+    V, F = _mesh()
+    Q = _queries(V, F, np.random.default_rng(7), k=100)["a ball radius above"]
+    small = px.MeshDistance(V, F)
+    assert small.bvh is None and small.tree is not None
+    monkeypatch.setattr(px, "BVH_MIN_FACES", len(F))
+    big = px.MeshDistance(V.copy(), F.copy())
+    assert big.bvh is not None and big.tree is None
+    assert np.array_equal(big.distance(Q), small.distance(Q))
+    assert big.closest(np.zeros((0, 3)))[0].shape == (0,)
