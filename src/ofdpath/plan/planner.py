@@ -27,7 +27,8 @@ from ofdpath.plan.stages import ProgressFn, StageTimer
 from ofdpath.surface.intake import Mesh, place_on_table
 from ofdpath.surface.select import translate
 
-__all__ = ["plan", "prepare", "check_fits", "choose", "tracks_for", "QUICK_MARGIN", "SETTLE_MARGIN", "SETTLE_MAX"]
+__all__ = ["plan", "prepare", "check_fits", "choose", "tracks_for", "QUICK_MARGIN", "SETTLE_MARGIN",
+           "SETTLE_MAX", "QUICK_FLOOR"]
 
 # Candidates whose quick estimate is within this factor of the fastest are planned in full.
 QUICK_MARGIN = 1.2
@@ -37,6 +38,14 @@ QUICK_MARGIN = 1.2
 # became 180.6 s).
 SETTLE_MARGIN = 1.1
 SETTLE_MAX = 3
+#: The least a program's full time can be, as a share of its quick estimate, per axis mode.
+#: A candidate whose bound (quick time x this) already exceeds the time it must beat is not
+#: planned in full: it could be neither chosen nor settled. bench/quick_bounds.py on the
+#: shared meshes (demo, crown, nefertiti, inspired_mesh) found full / quick of 0.9996-1.1605
+#: (min-rotation, 13 programs), 1.0021-1.1065 (normal, 4), 0.9996-1.0939 (indexed, 4): the
+#: collision check and the refinement the quick estimate leaves out add time, almost never
+#: take any. The floors leave 5 % below the smallest.
+QUICK_FLOOR = {"min-rotation": 0.95, "normal": 0.95, "indexed": 0.95}
 
 
 def plan(mesh: Mesh, config: PlanConfig = PlanConfig(), *, progress: ProgressFn | None = None,
@@ -150,6 +159,7 @@ def choose(analysis: Analysis, stage: StageTimer) -> tuple[Program, list[dict], 
         cands = [(config.strategy, a)]
 
     full: dict[int, Program] = {}
+    lazy: list[_Lazy] = []
     if len(cands) == 1:
         alpha, tp = tracks_for(analysis, *cands[0], stage)
         best = realise(analysis, tp, cands[0][0], alpha, stage, verify=False)
@@ -161,10 +171,15 @@ def choose(analysis: Analysis, stage: StageTimer) -> tuple[Program, list[dict], 
         order = sorted(range(len(quick)), key=lambda i: quick[i][0].time_s)
         t_best = quick[order[0]][0].time_s
         finalists = [i for i in order if quick[i][0].time_s <= QUICK_MARGIN * t_best][:4]
-        full = {i: realise(analysis, quick[i][1], quick[i][0].strategy, quick[i][0].alpha_deg,
-                           stage, verify=False) for i in finalists}
-        bi = min(full, key=lambda i: full[i].time_s)
-        best = full[bi]
+        # The finalists are planned in full in the order of their bounds, and only those that
+        # may still be the fastest (a bound at most the fastest full time so far): the others
+        # cannot be chosen here, and are planned in full later only if the settling reaches
+        # them (_next_to_settle).
+        lazy = [_Lazy(analysis, stage, quick[i][0], quick[i][1], row_at=i) for i in finalists]
+        best_l = _fastest(lazy)
+        full = {i: e.full for i, e in zip(finalists, lazy) if e.full is not None}
+        bi = finalists[lazy.index(best_l)]
+        best = best_l.full
         for i, (qp, _) in enumerate(quick):
             row = (full[i] if i in full else qp).row()
             row["estimate"] = i not in full
@@ -174,15 +189,23 @@ def choose(analysis: Analysis, stage: StageTimer) -> tuple[Program, list[dict], 
                     row.pop(k, None)
             candidates.append(row)
 
-    others: list[Program] = []
+    others: list[_Lazy] = []
     if config.strategy == "auto" and config.axis == "min-rotation":
         # auto also weighs the other multi-axis modes on the chosen tracks (3-axis "fixed"
-        # is left to an explicit --axis: it leaves steep walls unreachable).
-        others = [realise(analysis, best.toolpath, best.strategy, best.alpha_deg, stage,
-                          verify=False, axis_mode=m) for m in ("normal", "indexed")]
+        # is left to an explicit --axis: it leaves steep walls unreachable): each estimated
+        # first, planned in full where its bound does not exceed the chosen program's time.
+        others = [_Lazy(analysis, stage, realise(analysis, best.toolpath, best.strategy,
+                                                 best.alpha_deg, stage, verify=False,
+                                                 quick=True, axis_mode=m), best.toolpath,
+                        axis_mode=m, row_at=len(candidates) + j)
+                  for j, m in enumerate(("normal", "indexed"))]
         for o in others:
-            candidates.append(o.row() | {"estimate": False, "chosen": False})
-        fastest = min([best] + others, key=lambda p: p.time_s)
+            if o.bound <= best.time_s:
+                o.realise()
+        fastest = min([best] + [o.full for o in others if o.full is not None],
+                      key=lambda p: p.time_s)
+        for o in others:
+            candidates.append(o.row() | {"chosen": False})
         if fastest is not best:
             for c in candidates:
                 c["chosen"] = (c["strategy"] == fastest.strategy and c["axis_mode"] == fastest.axes.mode
@@ -194,23 +217,27 @@ def choose(analysis: Analysis, stage: StageTimer) -> tuple[Program, list[dict], 
     # Settling may change a program's time either way (a rest pass, a tightened or widened
     # spacing): the runners-up within SETTLE_MARGIN of the fastest settled program are
     # settled too (at most SETTLE_MAX programs), and the fastest that meets both bars is kept.
-    pool = [best]
+    # They are taken in the order of their full times; a program only estimated so far is
+    # planned in full when its bound says it may come next (_next_to_settle).
     if config.strategy == "auto":
-        progs = list(full.values()) if len(cands) > 1 else [best]
-        progs += others
-        pool = sorted(progs, key=lambda p: p.time_s)
+        pool = lazy + others if len(cands) > 1 else [_Lazy.of(best)] + others
+    else:
+        pool = [_Lazy.of(best)]
+    settled: list[tuple[Program, list[str]]] = []
+    seen: list[Program] = []
+    while len(seen) < SETTLE_MAX:
+        done = [q for q, _ in settled if q.verify.passed]
+        bar = SETTLE_MARGIN * min(q.time_s for q in done) if done else np.inf
+        p = _next_to_settle(pool, bar)
+        if p is None:
+            break
         # Another axis mode may give the very same program (on a gentle surface indexed
         # and min-rotation both keep the axis vertical): settle it once.
-        uniq: list[Program] = []
-        for p in pool:
-            if not any(q.strategy == p.strategy and q.joints.shape == p.joints.shape
-                       and np.array_equal(q.joints, p.joints) for q in uniq):
-                uniq.append(p)
-        pool = uniq
-    settled: list[tuple[Program, list[str]]] = []
-    for p in pool[:SETTLE_MAX]:
-        done = [q for q, _ in settled if q.verify.passed]
-        if done and p.time_s > SETTLE_MARGIN * min(q.time_s for q in done):
+        if any(q.strategy == p.strategy and q.joints.shape == p.joints.shape
+               and np.array_equal(q.joints, p.joints) for q in seen):
+            continue
+        seen.append(p)
+        if p.time_s > bar:
             break
         with stage("verify"):
             p = dataclasses.replace(p, verify=verify_program(
@@ -222,6 +249,11 @@ def choose(analysis: Analysis, stage: StageTimer) -> tuple[Program, list[dict], 
             raise MeshError(f"{analysis.mesh.name}: the simulated program cannot be verified: "
                             f"{p.verify.evidence_problem}; nothing written")
         settled.append(settle_spacing(analysis, p, stage))
+    if lazy or others:
+        # The rows of the programs the settling planned in full.
+        for e in lazy + others:
+            if e.full is not None and e.row_at is not None:
+                candidates[e.row_at] = e.row() | {"chosen": candidates[e.row_at]["chosen"]}
     ok = [sn for sn in settled if sn[0].verify.passed] or settled[:1]
     best, snotes = min(ok, key=lambda sn: sn[0].time_s)
     notes.extend(snotes)
@@ -245,3 +277,77 @@ def choose(analysis: Analysis, stage: StageTimer) -> tuple[Program, list[dict], 
                         f"{' and '.join(what)}: nothing written (parts of the surface face "
                         "away from the tool; try another --tool-side)")
     return best, candidates, notes
+
+
+class _Lazy:
+    """A candidate program known by its quick estimate, planned in full on demand.
+
+    ``bound`` is its full time once planned, before that the least its full time can be
+    (:data:`QUICK_FLOOR` of its axis mode times the quick time). ``row_at``: its row in the
+    candidate rows."""
+
+    def __init__(self, analysis: Analysis | None, stage: StageTimer | None, quick: Program | None,
+                 tracks, *, axis_mode: str | None = None, row_at: int | None = None,
+                 full: Program | None = None) -> None:
+        self.analysis, self.stage, self.quick, self.tracks = analysis, stage, quick, tracks
+        self.axis_mode, self.row_at, self.full = axis_mode, row_at, full
+        self.taken = False
+
+    @classmethod
+    def of(cls, prog: Program) -> "_Lazy":
+        return cls(None, None, None, prog.toolpath, full=prog)
+
+    @property
+    def bound(self) -> float:
+        if self.full is not None:
+            return self.full.time_s
+        return QUICK_FLOOR.get(self.quick.axes.mode, 0.0) * self.quick.time_s
+
+    def realise(self) -> Program:
+        if self.full is None:
+            q = self.quick
+            self.full = realise(self.analysis, self.tracks, q.strategy, q.alpha_deg, self.stage,
+                                verify=False, axis_mode=self.axis_mode)
+        return self.full
+
+    def row(self) -> dict:
+        if self.full is not None:
+            return self.full.row() | {"estimate": False}
+        row = self.quick.row() | {"estimate": True}
+        for k in ("max_scallop_mm", "scallop_ok_fraction", "max_gouge_mm"):
+            row.pop(k, None)
+        return row
+
+
+def _fastest(entries: list[_Lazy]) -> _Lazy:
+    """The entry with the smallest full time (the first of equals), planning in full only
+    those whose bound does not exceed the fastest full time found so far."""
+    best: _Lazy | None = None
+    for e in sorted(entries, key=lambda e: e.bound):
+        if best is not None and e.bound > best.full.time_s:
+            break
+        e.realise()
+        if best is None or e.full.time_s < best.full.time_s or (
+                e.full.time_s == best.full.time_s and entries.index(e) < entries.index(best)):
+            best = e
+    return best
+
+
+def _next_to_settle(pool: list[_Lazy], bar: float) -> Program | None:
+    """The program of ``pool`` with the smallest full time among those not taken yet (the
+    first of equals), taken; None when none is left or when every one left has a bound above
+    ``bar`` (none of them would be settled). Entries are planned in full only where their
+    bound says they may come first."""
+    while True:
+        left = [(e.bound, k) for k, e in enumerate(pool) if not e.taken]
+        if not left:
+            return None
+        _, k = min(left)
+        e = pool[k]
+        if e.full is None:
+            if e.bound > bar:
+                return None
+            e.realise()
+            continue
+        e.taken = True
+        return e.full
