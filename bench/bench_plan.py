@@ -2,7 +2,7 @@
 timings, peak memory and the growth with size.
 
 Usage: python bench/bench_plan.py [--surface freeform|demo] [--sizes 20000 200000 1000000
-       2000000] [--no-verify] [--profile DIR]
+       2000000] [--no-verify] [--profile DIR] [--tool SHAPE:R[:RC] ...]
 
 The default surface is the freeform height field of issue 20: 100 x 100 mm,
 z = 8 sin(x/9) cos(y/13) + 0.002 (x - 50)^2 (``demo`` is the old demo-like field). For every
@@ -18,6 +18,12 @@ plan's CPU share, the peak memory of both, the stage timings of plan.json and th
 kept; then the growth exponents ``log(t2/t1) / log(n2/n1)`` of plan and floor between
 successive sizes and from the smallest size >= 200k to the largest.
 ``--profile DIR`` runs the plan children under cProfile (DIR/plan-<size>.prof).
+
+``--tool ball:2 --tool bullnose:5:1`` plans each size once per cutter (``plan --tool``), one
+child after the other, and prints each cutter's plan time as a ratio of the first's (issue 18:
+a bull-nose plan at most 1.5 x the ball's on the 200k mesh), with the load average of the
+machine (1 min, from ``os.getloadavg``) at the start and end of each child: on a shared
+machine the wall times follow the other processes' load.
 """
 
 from __future__ import annotations
@@ -123,7 +129,11 @@ def main() -> None:
     ap.add_argument("--no-verify", action="store_true")
     ap.add_argument("--profile", metavar="DIR", help="run the plan children under cProfile")
     ap.add_argument("--keep", metavar="DIR", help="keep the meshes and plan outputs in DIR")
+    ap.add_argument("--tool", action="append", metavar="SHAPE:R[:RC]",
+                    help="plan with this cutter (repeat: one plan per cutter, timed against "
+                         "the first; default: plan's default tool)")
     args = ap.parse_args()
+    tools = args.tool or [None]
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(args.keep or tmp)
@@ -135,28 +145,45 @@ def main() -> None:
             del V
             fw, fcpu, fpeak, fout = run_child([sys.executable, __file__, "--floor-child", str(stl)])
             floor_s = json.loads(fout.strip().splitlines()[-1])["floor_s"]
-            out = work / f"plan-{len(F)}"
-            cmd = [sys.executable]
-            if args.profile:
-                Path(args.profile).mkdir(parents=True, exist_ok=True)
-                cmd += ["-m", "cProfile", "-o", str(Path(args.profile) / f"plan-{len(F)}.prof")]
-            cmd += ["-m", "ofdpath", "plan", str(stl), "--out", str(out), "--quiet"]
-            if args.no_verify:
-                cmd.append("--no-verify")
-            wall, cpu, peak, _ = run_child(cmd)
-            summary = json.loads((out / "plan.json").read_text())
-            st = summary.get("timings_s", {})
-            tp = summary.get("toolpath", {})
-            rows.append((len(F), wall, floor_s))
-            # On a shared machine the wall times follow the other processes' load; the CPU
-            # seconds of both children (the plan's on every core it used) say what each cost.
-            print(f"{len(F):>9} faces  plan {wall:7.1f} s  floor {floor_s:6.2f} s (child "
-                  f"{fw:.1f} s)  ratio {wall / floor_s:5.2f}  CPU {100 * cpu / wall:4.0f} %  "
-                  f"CPU s plan {cpu:.1f} floor child {fcpu:.1f}  "
-                  f"peak {peak:6.0f} MB (floor {fpeak:.0f} MB)  {summary.get('strategy')} "
-                  f"n_cc {tp.get('n_cc')}  machine time {tp.get('time_s')} s", flush=True)
-            print("           " + "  ".join(f"{k} {v:.2f}" for k, v in
-                                            sorted(st.items(), key=lambda kv: -kv[1])), flush=True)
+            walls: list[tuple[str, float, float]] = []
+            for tool in tools:
+                name = tool or "default"
+                tag = "" if tool is None else "-" + tool.replace(":", "-")
+                out = work / f"plan-{len(F)}{tag}"
+                cmd = [sys.executable]
+                if args.profile:
+                    Path(args.profile).mkdir(parents=True, exist_ok=True)
+                    cmd += ["-m", "cProfile", "-o",
+                            str(Path(args.profile) / f"plan-{len(F)}{tag}.prof")]
+                cmd += ["-m", "ofdpath", "plan", str(stl), "--out", str(out), "--quiet"]
+                if tool is not None:
+                    cmd += ["--tool", tool]
+                if args.no_verify:
+                    cmd.append("--no-verify")
+                load0 = os.getloadavg()[0]
+                wall, cpu, peak, _ = run_child(cmd)
+                load1 = os.getloadavg()[0]
+                walls.append((name, wall, cpu))
+                summary = json.loads((out / "plan.json").read_text())
+                st = summary.get("timings_s", {})
+                tp = summary.get("toolpath", {})
+                if tool is tools[0]:
+                    rows.append((len(F), wall, floor_s))
+                # On a shared machine the wall times follow the other processes' load; the CPU
+                # seconds of both children (the plan's on every core it used) say what each cost.
+                print(f"{len(F):>9} faces  {'' if tool is None else tool + '  '}plan {wall:7.1f} s  "
+                      f"floor {floor_s:6.2f} s (child "
+                      f"{fw:.1f} s)  ratio {wall / floor_s:5.2f}  CPU {100 * cpu / wall:4.0f} %  "
+                      f"CPU s plan {cpu:.1f} floor child {fcpu:.1f}  "
+                      f"peak {peak:6.0f} MB (floor {fpeak:.0f} MB)  {summary.get('strategy')} "
+                      f"n_cc {tp.get('n_cc')}  machine time {tp.get('time_s')} s  "
+                      f"load {load0:.2f} -> {load1:.2f}", flush=True)
+                print("           " + "  ".join(f"{k} {v:.2f}" for k, v in
+                                                sorted(st.items(), key=lambda kv: -kv[1])),
+                      flush=True)
+            for name, wall, cpu in walls[1:]:
+                print(f"{len(F):>9} faces  {name} / {walls[0][0]}: wall {wall / walls[0][1]:.2f} x"
+                      f"  CPU {cpu / walls[0][2]:.2f} x", flush=True)
     if len(rows) >= 2:
         print("growth exponents (plan, floor):")
         for (n1, t1, f1), (n2, t2, f2) in zip(rows, rows[1:]):

@@ -45,13 +45,33 @@ def add_mesh_options(p: argparse.ArgumentParser) -> None:
                    help="close the inner boundary loops (holes) before planning")
 
 
-def add_tool_options(p: argparse.ArgumentParser) -> None:
-    """Cutter and tolerance options (mm, mm/s)."""
+class Several(argparse.Action):
+    """An option given once per value (``--tool ball:2 --tool bullnose:5:1``): the values in
+    order, a list. The command line's values replace a config file's (which sets the default)
+    instead of adding to them, as every other option's do."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        cur = getattr(namespace, self.dest, None)
+        if cur is None or cur is self.default:
+            cur = []
+        setattr(namespace, self.dest, [*cur, values])
+
+
+def add_tool_options(p: argparse.ArgumentParser, *, several: bool = False) -> None:
+    """Cutter and tolerance options (mm, mm/s); ``several``: ``--tool`` may be repeated (a
+    list, ``compare``)."""
     t = ToolConfig
     g = p.add_argument_group("tool")
-    g.add_argument("--tool", default=None, metavar="SHAPE:R[:RC]",
-                   help="the cutter: ball:R, bullnose:R:RC (corner radius RC < R) or flat:R, "
-                        f"radii in mm (default: a ball of --tool-radius, ball:{t.radius_mm:g})")
+    if several:
+        g.add_argument("--tool", default=None, metavar="SHAPE:R[:RC]", action=Several,
+                       help="the cutter: ball:R, bullnose:R:RC (corner radius RC < R) or "
+                            f"flat:R, radii in mm (default: a ball of --tool-radius, "
+                            f"ball:{t.radius_mm:g}); repeat it to compare cutters, one row each")
+    else:
+        g.add_argument("--tool", default=None, metavar="SHAPE:R[:RC]",
+                       help="the cutter: ball:R, bullnose:R:RC (corner radius RC < R) or "
+                            "flat:R, radii in mm (default: a ball of --tool-radius, "
+                            f"ball:{t.radius_mm:g})")
     g.add_argument("--tool-radius", type=float, default=None, metavar="MM",
                    help=f"ball radius r in mm (default: {t.radius_mm:g}); another cutter: --tool")
     g.add_argument("--tool-lead", default=None, metavar="MIN[:MAX]",
@@ -160,9 +180,10 @@ def _config_value(action: argparse.Action, value: object, where: str) -> object:
         if not isinstance(value, bool):
             raise ConfigError(f"{where} must be true or false, got {_toml_kind(value)} {value!r}")
         return value    # the key is the option's dest: its value, whichever way it stores
-    if not isinstance(action, argparse._StoreAction):
+    several = isinstance(action, Several)
+    if not isinstance(action, (argparse._StoreAction, Several)):
         raise ConfigError(f"{where}: not an option a config file can set")
-    many = action.nargs in ("+", "*") or isinstance(action.nargs, int)
+    many = action.nargs in ("+", "*") or isinstance(action.nargs, int) or several
     if isinstance(value, list):
         if not many:
             raise ConfigError(f"{where} takes one value, got a list {value!r}")
@@ -193,6 +214,8 @@ def _config_value(action: argparse.Action, value: object, where: str) -> object:
                               f"got {v!r}")
         return v
 
+    if several and not items:
+        raise ConfigError(f"{where} takes at least one value, got an empty list")
     out = [one(v) for v in items]
     return out if many else out[0]
 

@@ -10,6 +10,7 @@ import pytest
 from ofdpath import cli
 from ofdpath.commands.plan import config_from_args
 from ofdpath.config import PlanConfig, ToolConfig
+from ofdpath.errors import ConfigError
 from ofdpath.surface.intake import INTAKE_OPTIONS, load_mesh
 
 #: `plan` option (argparse dest) -> (config, field); a ``no_`` flag is the negated field.
@@ -195,3 +196,21 @@ def test_bad_tools_are_one_line_exit_2(tmp_path, argv, words):
     rc, out, err = run_cli(["plan", str(part), "--out", str(tmp_path / "o"), *argv])
     assert rc == 2 and words in err and len(err.strip().splitlines()) == 1, err
     assert not (tmp_path / "o").exists()
+
+
+def test_compare_takes_several_tools_from_the_line_or_a_config_the_line_replacing_it(tmp_path):
+    args = cli.build_parser().parse_args(["compare", "part.stl", "--tool", "ball:2",
+                                          "--tool", "bullnose:5:1"])
+    assert args.tool == ["ball:2", "bullnose:5:1"]
+    args = _from_config(tmp_path, 'tool = ["ball:2", "flat:3"]\n', ("compare", "part.stl"))
+    assert args.tool == ["ball:2", "flat:3"]
+    args = _from_config(tmp_path, 'tool = "flat:3"\n', ("compare", "part.stl"))
+    assert args.tool == ["flat:3"]
+    args = _from_config(tmp_path, 'tool = ["ball:2", "flat:3"]\n',
+                        ("compare", "part.stl", "--tool", "bullnose:5:1"))
+    assert args.tool == ["bullnose:5:1"]
+    # plan takes one cutter.
+    path = tmp_path / "c.toml"
+    path.write_text('tool = ["ball:2", "flat:3"]\n')
+    with pytest.raises(ConfigError, match="takes one value"):
+        cli.apply_config_file(cli.build_parser(), ["plan", "part.stl"], str(path))

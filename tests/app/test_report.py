@@ -266,7 +266,7 @@ def fake_plan():
     mesh = SimpleNamespace(V=V, F=F, path="fake.stl", boundary_loops=[])
     summary = dict(SUMMARY)
     analysis = SimpleNamespace(
-        mesh=mesh, config=SimpleNamespace(tool=SimpleNamespace(feed_mm_s=35.0)),
+        mesh=mesh, config=SimpleNamespace(tool=SimpleNamespace(feed_mm_s=35.0, is_ball=True)),
         machine=SimpleNamespace(axis_names=("X", "Y", "Z", "A", "C")),
         smap=SimpleNamespace(boundary_uv=[]), feed=None, field=None, detection=None,
         flattening=SimpleNamespace(uv=None))

@@ -188,3 +188,23 @@ def test_sphere_scallop_follows_the_convex_width():
     assert h == pytest.approx(BULL.scallop_mm, rel=0.15)
     # Convex: narrower than on the plane at the same lead.
     assert float(w[0]) < float(S.plane_width(BULL, 0.1, lam_cut))
+
+
+def test_lead_tilt_recovers_the_angles_an_axis_was_built_from_whichever_way_it_travels():
+    rng = np.random.default_rng(3)
+    normal = rng.normal(size=(50, 3))
+    normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+    feed = np.cross(normal, rng.normal(size=(50, 3)))
+    feed /= np.linalg.norm(feed, axis=1, keepdims=True)
+    lam = rng.uniform(0.0, np.radians(40.0), 50)
+    theta = rng.uniform(-np.radians(20.0), np.radians(20.0), 50)
+    side = np.cross(normal, feed)
+    u = (np.cos(theta)[:, None] * S.lead_axes(normal, feed, lam) + np.sin(theta)[:, None] * side)
+    for f in (feed, -feed, 3.0 * feed + 0.5 * normal):   # either sense; off the tangent plane
+        lead, tilt = S.lead_tilt(normal, u, f)
+        np.testing.assert_allclose(lead, lam, atol=1e-9)
+        np.testing.assert_allclose(tilt, theta, atol=1e-9)
+    # The normal itself: no lead, no tilt; no feed direction: undefined.
+    lead, tilt = S.lead_tilt(normal[:2], normal[:2], np.vstack([feed[0], np.zeros(3)]))
+    assert lead[0] == pytest.approx(0.0, abs=1e-12) and tilt[0] == pytest.approx(0.0, abs=1e-12)
+    assert np.isnan(lead[1]) and np.isnan(tilt[1])

@@ -130,3 +130,99 @@ def test_missing_mesh_exits_2(tmp_path, capsys):
     rc = main(["compare", str(tmp_path / "nope.stl"), "--out", str(out), "--quiet"])
     assert rc == 2 and not out.exists()
     assert "nope.stl" in capsys.readouterr().err
+
+
+# --------------------------------------------------------------------------- several --tool
+
+
+@pytest.fixture(scope="module")
+def compared_tools(small_stl, tmp_path_factory):
+    out = tmp_path_factory.mktemp("cmp-tools") / "out"
+    rc = main(["compare", str(small_stl), "--out", str(out), "--verify-samples", "2000",
+               "--quiet", "--tool", "ball:2", "--tool", "bullnose:4:1"])
+    return rc, out
+
+
+@pytest.mark.slow
+def test_compare_of_cutters_gives_each_cutter_the_program_plan_gives_it(compared_tools,
+                                                                         small_stl):
+    from ofdpath.config import PlanConfig, ToolConfig
+    from ofdpath.plan.planner import plan
+    from ofdpath.surface.intake import load_mesh
+
+    rc, out = compared_tools
+    assert rc == 0
+    names = {p.name for p in out.iterdir()}
+    assert {"ball-2.nc", "bullnose-4-1.nc", "surface.stl", "compare.json", "compare.md",
+            "compare.png", "report.html", "lead_tilt_bullnose-4-1.png"} <= names
+    assert "lead_tilt.png" not in names       # the page's own plan is the ball's
+    assert not any(n.startswith(("auto", "iso-")) for n in names)   # no baselines
+    rows = json.loads((out / "compare.json").read_text())
+    assert [r["tool"] for r in rows] == ["ball:2", "bullnose:4:1"]
+    ball, bull = rows
+    assert ball["axis_mode"] == "min-rotation" and bull["axis_mode"] == "inclined"
+    for r in rows:
+        assert set(ROW_KEYS) <= set(r)
+        assert r["ok"] and r["scallop_ok_fraction"] >= 0.995 and r["max_gouge_mm"] <= 0.01
+    assert ball["time_ratio"] == 1.0 and ball["improvement_pct"] == 0.0
+    assert bull["time_ratio"] == pytest.approx(bull["time_s"] / ball["time_s"], abs=1e-4)
+    assert bull["time_eq29_ratio"] == pytest.approx(bull["time_eq29_s"] / ball["time_eq29_s"],
+                                                    abs=1e-4)
+    assert bull["improvement_pct"] == pytest.approx(
+        100.0 * (bull["time_s"] - ball["time_s"]) / bull["time_s"], abs=0.0051)
+    # A ball's row has no lead; the bull-nose leans at least --tool-lead's least on most
+    # of its path, and never past its most.
+    assert ball["lead_min_deg"] is None and ball["lead_max_deg"] is None
+    assert 0.0 <= bull["lead_min_deg"] <= bull["lead_median_deg"] <= bull["lead_max_deg"] <= 30.0
+    assert bull["lead_median_deg"] >= 3.0
+    # Each row's program is plan's for that cutter, as `plan --tool` makes it.
+    tool = ToolConfig(radius_mm=4.0, corner_radius_mm=1.0, shape="bullnose")
+    alone = plan(load_mesh(small_stl), PlanConfig(tool=tool, verify_samples=2000))
+    assert (out / "bullnose-4-1.nc").read_text() == alone.program.gcode
+    assert bull["strategy"] == alone.program.strategy
+    assert bull["time_s"] == round(alone.program.time_s, 2)
+    assert "ball r 2 mm" in (out / "ball-2.nc").read_text().splitlines()[2]
+    md = (out / "compare.md").read_text()
+    assert len([ln for ln in md.splitlines() if ln.startswith("|")]) == 2 + 2
+    assert f"| bullnose:4:1 | {bull['strategy']}" in md and "| ball:2 |" in md
+    assert f"bullnose:4:1 {bull['time_ratio']:.3f} (LinuxCNC model)" in md
+    page = (out / "report.html").read_text()
+    assert "Cutters compared" in page and "bullnose:4:1: lead and tilt along its path" in page
+
+
+def test_tools_markdown_dashes_a_balls_lead_and_names_a_missed_bar():
+    from ofdpath.commands.compare import tools_markdown
+
+    def row(tool, t, ok, frac, lead=None):
+        return {"tool": tool, "strategy": "zigzag", "angle_deg": 30.0, "axis_mode": "x",
+                "time_s": t, "time_eq29_s": t / 2, "scallop_ok_fraction": frac,
+                "max_gouge_mm": 0.002, "lead_min_deg": lead and lead[0],
+                "lead_max_deg": lead and lead[1], "ok": ok, "time_ratio": t / 10.0,
+                "time_eq29_ratio": t / 10.0, "time_floor_s": 1.0}
+
+    md = tools_markdown([row("ball:2", 10.0, True, 0.997),
+                         row("flat:3", 4.0, False, 0.98, (3.5, 12.25))])
+    assert "| ball:2 | zigzag 30° | x | 10.0 | 5.0 | 99.70 | 0.0020 | – |" in md
+    assert "| flat:3 | zigzag 30° | x | 4.0 | 2.0 | 98.00 | 0.0020 | 3.5–12.2 |" in md
+    assert "flat:3 0.400 (LinuxCNC model), 0.400 (eq 2.9)" in md
+    assert "Missing a bar after the repairs (the planner's notes say where): flat:3 (98.00 %" in md
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["--tool", "ball:2", "--tool", "ball:2.0"], "given twice"),
+    (["--tool", "ball:2", "--tool", "bullnose:5:1", "--tool-radius", "2"], "--tool-radius 2 with"),
+    (["--tool", "ball:2", "--tool", "flat:3", "--strategies", "iso-u"], "--strategies with"),
+    (["--tool", "ball:2", "--tool", "flat:3", "--axis-modes"], "--axis-modes with"),
+    (["--tool", "ball:2", "--tool", "cone:3"], "unknown shape"),
+    (["--tool", "ball:2", "--tool", "flat:0.05"], "--tool flat:0.05: --scallop"),
+    (["--tool", "ball:2", "--tool", "bullnose:5:1", "--tool-lead", "20:5"], "--tool-lead"),
+])
+def test_bad_cutter_comparisons_exit_2_in_one_line_and_write_nothing(small_stl, tmp_path, argv,
+                                                                     words):
+    from helpers import run_cli
+
+    out = tmp_path / "out"
+    rc, _, err = run_cli(["compare", str(small_stl), "--out", str(out), "--quiet", *argv])
+    assert rc == 2 and not out.exists()
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("ofdpath: error:") and words in lines[0], err

@@ -45,3 +45,14 @@ def test_bullnose_and_flat_programs_meet_the_bars_and_the_bullnose_beats_the_bal
     assert bull.program.axes.mode == "inclined"
     assert bull.program.timing.time_s < 0.8 * ball.program.timing.time_s
     assert bull.program.toolpath.n_tracks < 0.5 * ball.program.toolpath.n_tracks
+    # plan.json says how far the inclined cutters leaned along their paths (the lead of the
+    # axis to the surface in the feed direction); the ball's tool axis summary is as before.
+    assert set(ball.summary()["tool_axis"]) == set(ball.program.axes.summary())
+    for res in (bull, flat):
+        ax = res.summary()["tool_axis"]
+        lead, tilt = ax["lead_deg"], ax["tilt_deg"]
+        assert 0.0 <= lead["min"] <= lead["median"] <= lead["max"] <= 30.0 + 1.0
+        assert lead["median"] >= 3.0                      # --tool-lead's least, 3 deg
+        assert tilt["min"] <= tilt["median"] <= tilt["max"]
+        lead_deg, _ = res.program.lead_tilt_deg()
+        assert lead["max"] == pytest.approx(np.nanmax(lead_deg), abs=1e-3)

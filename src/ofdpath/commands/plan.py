@@ -23,11 +23,12 @@ from ofdpath.surface.intake import INTAKE_OPTIONS
 from ofdpath.surface.read import write_stl
 
 
-def add_plan_options(p: argparse.ArgumentParser) -> None:
-    """The options of `plan` (and `demo`, `batch`); every default is :class:`PlanConfig`'s."""
+def add_plan_options(p: argparse.ArgumentParser, *, several_tools: bool = False) -> None:
+    """The options of `plan` (and `demo`, `batch`, `compare`); every default is
+    :class:`PlanConfig`'s. ``several_tools``: ``--tool`` may be repeated (`compare`)."""
     c = PlanConfig
     add_mesh_options(p)
-    add_tool_options(p)
+    add_tool_options(p, several=several_tools)
     add_machine_options(p)
     g = p.add_argument_group("strategy")
     g.add_argument("--strategy", choices=STRATEGIES, default=c.strategy,

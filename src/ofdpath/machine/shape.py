@@ -224,6 +224,29 @@ def lead_axes(normal: FloatArray, feed: FloatArray, lead_rad: FloatArray) -> Flo
     return u / np.linalg.norm(u, axis=1, keepdims=True)
 
 
+def lead_tilt(normal: FloatArray, axis: FloatArray, feed: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """The inclination of tool axes to the surface (rad): the *lead* ``λ >= 0`` in the feed
+    plane (spanned by the normal ``n`` and the feed ``f``, projected into the tangent plane)
+    and the *tilt* ``θ`` across it, so that ``u = cos θ (cos λ n + sin λ f') + sin θ s`` with
+    ``f' = ±f`` the sense the axis leans to and ``s = n × f'``. ``u = cos λ n + sin λ f``
+    (:func:`lead_axes`) has lead ``λ`` and tilt 0, whichever sense it travels. NaN where the
+    feed is not defined (zero)."""
+    n = np.asarray(normal, float)
+    u = np.asarray(axis, float)
+    f = np.asarray(feed, float)
+    f = f - np.sum(f * n, axis=1, keepdims=True) * n
+    ln = np.linalg.norm(f, axis=1)
+    ok = ln > 1e-9
+    f = f / np.where(ok, ln, 1.0)[:, None]
+    uf = np.sum(u * f, axis=1)
+    f = np.where((uf < 0)[:, None], -f, f)
+    un = np.sum(u * n, axis=1)
+    us = np.sum(u * np.cross(n, f), axis=1)
+    lead = np.arctan2(np.abs(uf), un)
+    tilt = np.arcsin(np.clip(us, -1.0, 1.0))
+    return np.where(ok, lead, np.nan), np.where(ok, tilt, np.nan)
+
+
 def tip_from_contact(tool: ToolConfig, cc: FloatArray, normal: FloatArray,
                      axis: FloatArray) -> FloatArray:
     """Tool tips (N, 3) that put the cutter's surface on ``cc`` with the normal ``normal``

@@ -27,9 +27,10 @@ from ofdpath.field.moments import Detection
 from ofdpath.field.ofd import FeedField
 from ofdpath.field.raster import OrientationField
 from ofdpath.field.regions import Region
-from ofdpath.machine.axis import AxisResult
+from ofdpath.machine.axis import AxisResult, feed_directions
 from ofdpath.machine.controller_model import ModelTime
 from ofdpath.machine.machines import Machine
+from ofdpath.machine.shape import lead_tilt
 from ofdpath.machine.timing import Timing
 from ofdpath.paths.toolpath import Toolpath
 from ofdpath.surface.curvature import Curvature
@@ -189,6 +190,30 @@ class Program:
             "axis_capped_s": rounded(float(t.capped_s.sum()), 3),
         }
 
+    def lead_tilt_deg(self) -> tuple[np.ndarray, np.ndarray]:
+        """The lead and tilt of the program's tool axes to the surface at each point, degrees
+        (:func:`ofdpath.machine.shape.lead_tilt`; the feed direction from the path's central
+        differences inside each cut piece); NaN where a point has no feed direction (a piece
+        of one point)."""
+        piece = np.cumsum(self.link != 0)
+        lead, tilt = lead_tilt(self.normal, self.axis, feed_directions(self.cc, self.normal, piece))
+        return np.degrees(lead), np.degrees(tilt)
+
+    def lead_tilt_summary(self) -> dict:
+        """``{"lead_deg": {min, median, max}, "tilt_deg": {min, median, max}}`` over the
+        points that have a feed direction (plan.json's ``tool_axis`` for an inclined cutter)."""
+        lead, tilt = self.lead_tilt_deg()
+        ok = np.isfinite(lead)
+
+        def stats(v: np.ndarray) -> dict:
+            v = v[ok]
+            if not len(v):
+                return {"min": None, "median": None, "max": None}
+            return {"min": rounded(v.min(), 3), "median": rounded(np.median(v), 3),
+                    "max": rounded(v.max(), 3)}
+
+        return {"lead_deg": stats(lead), "tilt_deg": stats(tilt)}
+
     def row(self) -> dict:
         """The compare.json / plan.json candidate row of this program (without the
         improvement)."""
@@ -281,7 +306,10 @@ class Plan:
                 "isotropic_fraction": rounded(float(np.mean(a.feed.isotropic)), 4),
                 "strip_width_mm_p50": rounded(float(np.nanmedian(a.feed.w_mm)), 4),
             },
-            "tool_axis": p.axes.summary(),
+            # An inclined cutter's strip width follows its lead: plan.json says how far it
+            # leaned (a ball's summary is as it always was).
+            "tool_axis": (p.axes.summary() if a.config.tool.is_ball
+                          else {**p.axes.summary(), **p.lead_tilt_summary()}),
             "cutter_location": {
                 "lifted_points": int(np.sum(p.lift_mm > 0)),
                 "max_lift_mm": rounded(float(p.lift_mm.max()) if len(p.lift_mm) else 0.0),

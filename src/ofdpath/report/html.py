@@ -369,12 +369,24 @@ def flatten_params(d: Mapping, prefix: str = "") -> list[dict]:
     return rows
 
 
-COMPARE_COLUMNS = ("strategy", "n_cc", "length_mm", "time_s", "time_eq29_s", "max_scallop_mm",
-                   "scallop_ok_fraction", "max_gouge_mm", "improvement_pct")
+COMPARE_COLUMNS = ("tool", "strategy", "axis_mode", "n_cc", "length_mm", "time_s", "time_eq29_s",
+                   "time_ratio", "max_scallop_mm", "scallop_ok_fraction", "max_gouge_mm",
+                   "lead_min_deg", "lead_median_deg", "lead_max_deg", "improvement_pct")
+#: The columns of :data:`COMPARE_COLUMNS` only a comparison of cutters has (rows with ``tool``).
+TOOL_COLUMNS = ("tool", "axis_mode", "time_ratio", "lead_min_deg", "lead_median_deg",
+                "lead_max_deg")
+
+
+def _stats_text(st: Mapping | None) -> str | None:
+    """``{"min", "median", "max"}`` as ``"min / median / max"`` (None without them)."""
+    if not st or st.get("min") is None:
+        return None
+    return f"{st['min']:g} / {st['median']:g} / {st['max']:g}"
 
 
 def _summary_rows(summary: Mapping) -> list[dict]:
     tp = summary.get("toolpath") or {}
+    ax = summary.get("tool_axis") or {}
     pat = summary.get("pattern") or {}
     mesh = summary.get("mesh") or {}
     rows = [("mesh", mesh.get("path")),
@@ -393,6 +405,8 @@ def _summary_rows(summary: Mapping) -> list[dict]:
              "{} / {} / {}".format(tp.get("cut_time_s"), tp.get("link_time_s"), tp.get("rapid_time_s"))
              if "cut_time_s" in tp else None),
             ("mean feed mm/s", tp.get("feed_mean_mm_s")),
+            ("lead deg min / median / max (inclined cutter)", _stats_text(ax.get("lead_deg"))),
+            ("tilt deg min / median / max (inclined cutter)", _stats_text(ax.get("tilt_deg"))),
             ("lower bound of the cutting time s (floor / time)",
              f"{tp['time_floor_s']} ({tp.get('floor_ratio')})" if tp.get("time_floor_s") else None)]
     return [{"item": k, "value": v} for k, v in rows if v is not None]
@@ -536,12 +550,16 @@ def build_report(summary: Mapping, *, V: FloatArray | None = None, F: IntArray |
         parts += by_section.pop("Cut simulation", [])
     compare_js = ""
     if compare:
-        cols = [c for c in COMPARE_COLUMNS if any(c in r for r in compare)]
+        tools = all(r.get("tool") for r in compare)
+        cols = [c for c in COMPARE_COLUMNS if any(c in r for r in compare)
+                and (tools or c not in TOOL_COLUMNS)]
         cols += sorted({k for r in compare for k in r} - set(cols))
-        parts.append("<h2>Strategies compared</h2>" + table(list(compare), cols, "compare"))
+        parts.append(f"<h2>{'Cutters' if tools else 'Strategies'} compared</h2>"
+                     + table(list(compare), cols, "compare"))
         parts.append('<div id="compare-chart" class="plot2d"></div>')
         parts += by_section.pop("Strategies compared", [])
-        names = [str(r.get("strategy")) for r in compare]
+        names = [f"{r['tool']} ({r.get('strategy')})" if tools else str(r.get("strategy"))
+                 for r in compare]
         bars = [{"type": "bar", "name": "time s (LinuxCNC 2.9 planner, model)", "x": names,
                  "y": [r.get("time_s") for r in compare]}]
         if any("time_eq29_s" in r for r in compare):
@@ -549,7 +567,7 @@ def build_report(summary: Mapping, *, V: FloatArray | None = None, F: IntArray |
                          "y": [r.get("time_eq29_s") for r in compare]})
         clay = {"barmode": "group", "height": 380, "margin": {"t": 30},
                 "yaxis": {"title": {"text": "machining time (s)"}},
-                "xaxis": {"title": {"text": "strategy"}}}
+                "xaxis": {"title": {"text": "cutter (strategy)" if tools else "strategy"}}}
         compare_js = ("Plotly.newPlot('compare-chart'," + _js(bars) + "," + _js(clay) +
                       ",{displaylogo:false}).catch(function(e){console.error(e);});")
     for sec in SECTIONS:

@@ -19,7 +19,8 @@ from ofdpath.report.html import write_report
 from ofdpath.report.plot_detect import plot_detection
 from ofdpath.report.plot_field import plot_all
 from ofdpath.report.plot_mesh import plot_mesh
-from ofdpath.report.plot_path import plot_compare, plot_feed_along, plot_toolpath_feed
+from ofdpath.report.plot_path import (plot_compare, plot_feed_along, plot_lead_tilt,
+                                      plot_toolpath_feed)
 from ofdpath.report.plot_tracks import plot_tracks
 from ofdpath.report.plot_verify import plot_verify
 
@@ -28,6 +29,7 @@ CAPTIONS: dict[str, tuple[str, str]] = {
     "toolpath_feed.png": ("Toolpath", "toolpath coloured by feed (UV and 3D)"),
     "tracks.png": ("Toolpath", "planned tracks in cut order (UV and 3D), before cutter location"),
     "feed.png": ("Toolpath", "feed along the path (eq 2.8)"),
+    "lead_tilt.png": ("Toolpath", "lead and tilt of the inclined cutter along the path"),
     "field_uv.png": ("Orientation field and pattern detection", "orientation field in UV"),
     "detection.png": ("Orientation field and pattern detection", "pattern detection map"),
     "ofd_3d.png": ("Orientation field and pattern detection", "optimal feed directions on the surface"),
@@ -89,6 +91,9 @@ def _plot_jobs(result, where) -> list[tuple[str, Callable[[], Any]]]:
                         limiting_axis=prog.timing.limiting_axis, capped_s=prog.timing.capped_s,
                         axis_names=tuple(a.machine.axis_names))
 
+    def lead_tilt():
+        lead_plot(result, where("lead_tilt.png"))
+
     def tracks():
         plot_tracks(prog.toolpath, a.smap, where("tracks.png"),
                     title="planned tracks, before cutter location and kinematic refinement")
@@ -108,11 +113,23 @@ def _plot_jobs(result, where) -> list[tuple[str, Callable[[], Any]]]:
 
     if len(prog.cc):
         jobs += [("toolpath_feed.png", feed_path), ("feed.png", feed_along)]
+        if not a.config.tool.is_ball:
+            jobs.append(("lead_tilt.png", lead_tilt))
     jobs += [("tracks.png", tracks), ("field_uv.png", field), ("detection.png", detection)]
     if prog.verify is not None and len(prog.verify.points):
         jobs.append(("scallop.png", scallop))
     jobs.append(("mesh.png", mesh_plot))
     return jobs
+
+
+def lead_plot(result, path: Path) -> Path:
+    """The lead and tilt along the kept program of a plan with an inclined cutter
+    (:func:`ofdpath.report.plot_path.plot_lead_tilt`)."""
+    prog, tool = result.program, result.analysis.config.tool
+    lead, tilt = prog.lead_tilt_deg()
+    return plot_lead_tilt(prog.cc, prog.link, lead, tilt, path,
+                          lead_range_deg=(tool.lead_min_deg, tool.lead_max_deg),
+                          title=f"{tool.label()}, {prog.strategy}: the tool axis along the path")
 
 
 class _Named:
@@ -141,20 +158,22 @@ def _run_plots(jobs, progress: Callable[[str], None] | None) -> tuple[list[str],
     return warnings, times
 
 
-def _figures(where, names: Sequence[str]) -> list[tuple[str, str, Path]]:
+def _figures(where, names: Sequence[str],
+             extra: Mapping[str, tuple[str, str]] | None = None) -> list[tuple[str, str, Path]]:
     figs = []
-    for name in CAPTIONS:
+    captions = {**CAPTIONS, **(extra or {})}
+    for name in captions:
         p = where(name)
         if name in names or p.exists():
             if p.exists():
-                sec, cap = CAPTIONS[name]
+                sec, cap = captions[name]
                 figs.append((sec, cap, p))
     return figs
 
 
 def write_report_files(result, out: Any, *, compare: Sequence[Mapping] | None = None,
                        progress: Callable[[str], None] | None = None,
-                       title: str | None = None) -> Path:
+                       title: str | None = None, others: Sequence[tuple[str, Any]] = ()) -> Path:
     """Render every PNG of a plan and ``report.html`` into ``out``.
 
     Parameters
@@ -167,6 +186,9 @@ def write_report_files(result, out: Any, *, compare: Sequence[Mapping] | None = 
         Called before each plot (e.g. :func:`ofdpath.progress.stage_progress`).
     title : str, optional
         Page title (default ``ofdpath plan: <mesh file name>``).
+    others : ``(label, Plan)`` pairs, optional
+        The other plans of a comparison of cutters: each inclined cutter's lead and tilt
+        along its path (``lead_tilt_<label>.png``) joins the comparison.
 
     Returns
     -------
@@ -182,6 +204,13 @@ def write_report_files(result, out: Any, *, compare: Sequence[Mapping] | None = 
     jobs = _plot_jobs(result, where)
     if compare:
         jobs.append(("compare.png", lambda: plot_compare(compare, where("compare.png"))))
+    extra: dict[str, tuple[str, str]] = {}
+    for label, other in others:
+        if other.analysis.config.tool.is_ball:
+            continue
+        name = f"lead_tilt_{file_label(label)}.png"
+        extra[name] = ("Strategies compared", f"{label}: lead and tilt along its path")
+        jobs.append((name, lambda other=other, name=name: lead_plot(other, where(name))))
     t0 = time.perf_counter()
     warnings, _ = _run_plots(jobs, progress)
     summary = dict(result.summary())
@@ -196,13 +225,19 @@ def write_report_files(result, out: Any, *, compare: Sequence[Mapping] | None = 
         where("report.html"), summary, V=mesh.V, F=mesh.F, cc=prog.cc,
         link=prog.link, feed_mm_s=_feed_per_point(result), axis=prog.axis,
         verify=prog.verify,
-        figures=_figures(where, [n for n, _ in jobs]), compare=compare, warnings=warnings,
+        figures=_figures(where, [n for n, _ in jobs], extra), compare=compare, warnings=warnings,
         title=title or f"ofdpath plan: {Path(str(name)).name or name}")
+
+
+def file_label(label: str) -> str:
+    """A cutter's ``--tool`` spelling as a file name part: ``bullnose:5:1`` -> ``bullnose-5-1``."""
+    return label.replace(":", "-")
 
 
 def write_compare_report(rows: Sequence[Mapping], out: Any, *, plan=None,
                          summary: Mapping | None = None, title: str = "ofdpath compare",
-                         progress: Callable[[str], None] | None = None) -> Path:
+                         progress: Callable[[str], None] | None = None,
+                         others: Sequence[tuple[str, Any]] = ()) -> Path:
     """``compare.png`` and a ``report.html`` with the compare table and chart.
 
     Parameters
@@ -216,6 +251,8 @@ def write_compare_report(rows: Sequence[Mapping], out: Any, *, plan=None,
         Shown without a plan (e.g. ``{"mesh": ..., "params": ..., "timings_s": ...}``).
     title : str
     progress : callable(stage_name), optional
+    others : ``(label, Plan)`` pairs of a comparison of cutters (``plan`` is the first's): the
+        lead and tilt of each inclined one.
 
     Returns
     -------
@@ -225,7 +262,8 @@ def write_compare_report(rows: Sequence[Mapping], out: Any, *, plan=None,
 
     rows = list(rows)
     if plan is not None:
-        return write_report_files(plan, out, compare=rows, progress=progress, title=title)
+        return write_report_files(plan, out, compare=rows, progress=progress, title=title,
+                                  others=others)
     where = _where(out)
     warnings, _ = _run_plots([("compare.png", lambda: plot_compare(rows, where("compare.png")))],
                              progress)

@@ -1,5 +1,5 @@
 """Plots of the finished path: the toolpath coloured by feed (UV and 3D), the feed along the
-path, and the compare bar chart."""
+path, the lead and tilt of an inclined cutter along it, and the compare bar chart."""
 
 from __future__ import annotations
 
@@ -210,12 +210,13 @@ def plot_feed_along(cc: FloatArray, link: np.ndarray, feed_mm_s: FloatArray, pat
 
 def plot_compare(rows: Sequence[Mapping], path: str | Path, *, title: str = "") -> Path:
     """Bar chart of machining time per strategy (eq 2.9 and, when present, with accelerations),
-    labelled with the improvement of auto over each row (%).
+    labelled with the improvement of auto over each row (%); for rows of cutters (each with a
+    ``tool``) per cutter, labelled with the time against the first cutter's.
 
     Parameters
     ----------
     rows : compare.json rows (``strategy``, ``time_s``, optional ``time_accel_s``,
-        ``improvement_pct``).
+        ``improvement_pct``; ``tool`` and ``time_ratio`` for a comparison of cutters).
     path : PNG file to write.
     title : str
 
@@ -223,28 +224,122 @@ def plot_compare(rows: Sequence[Mapping], path: str | Path, *, title: str = "") 
     -------
     Path
     """
-    names = [str(r.get("strategy")) for r in rows]
+    tools = bool(rows) and all(r.get("tool") for r in rows)
+    names = [f"{r['tool']}\n{r.get('strategy')}" if tools else str(r.get("strategy"))
+             for r in rows]
     t = np.array([np.nan if r.get("time_s") is None else float(r["time_s"]) for r in rows])
     has_acc = any(r.get("time_accel_s") is not None for r in rows)
     fig, ax = new_figure(max(6.0, 0.9 * len(rows) + 2.5), 4.5)
     x = np.arange(len(rows))
     wdt = 0.4 if has_acc else 0.6
-    colours = ["tab:green" if n == "auto" else "tab:blue" for n in names]
+    colours = ["tab:green" if (i == 0 if tools else n == "auto") else "tab:blue"
+               for i, n in enumerate(names)]
     bars = ax.bar(x - (wdt / 2 if has_acc else 0), t, wdt, color=colours, label="eq 2.9")
     if has_acc:
         ta = np.array([np.nan if r.get("time_accel_s") is None else float(r["time_accel_s"])
                        for r in rows])
         ax.bar(x + wdt / 2, ta, wdt, color="0.6", label="with accelerations")
         ax.legend(fontsize=8)
-    for b, r in zip(bars, rows):
+    for i, (b, r) in enumerate(zip(bars, rows)):
         imp = r.get("improvement_pct")
-        if imp is not None and r.get("strategy") != "auto" and np.isfinite(b.get_height()):
+        if tools:
+            if i and r.get("time_ratio") is not None and np.isfinite(b.get_height()):
+                ax.annotate(f"{float(r['time_ratio']):.2f} ×",
+                            (b.get_x() + b.get_width() / 2, b.get_height()),
+                            ha="center", va="bottom", fontsize=8)
+        elif imp is not None and r.get("strategy") != "auto" and np.isfinite(b.get_height()):
             ax.annotate(f"{float(imp):+.0f} %", (b.get_x() + b.get_width() / 2, b.get_height()),
                         ha="center", va="bottom", fontsize=8)
     ax.set_xticks(x)
-    ax.set_xticklabels(names, rotation=30, ha="right")
-    ax.set_xlabel("strategy")
+    ax.set_xticklabels(names, rotation=0 if tools else 30, ha="center" if tools else "right")
+    ax.set_xlabel("cutter, strategy" if tools else "strategy")
     ax.set_ylabel("machining time (s)")
-    ax.set_title(title or "machining time per strategy (labels: auto's improvement over the row)",
+    ax.set_title(title or ("machining time per cutter (labels: the time against the first "
+                           f"cutter's, {rows[0]['tool']})" if tools else
+                           "machining time per strategy (labels: auto's improvement over the row)"),
                  fontsize=9)
     return save_figure(fig, path)
+
+
+def plot_lead_tilt(cc: FloatArray, link: np.ndarray, lead_deg: FloatArray, tilt_deg: FloatArray,
+                   path: str | Path, *, lead_range_deg: tuple[float, float] | None = None,
+                   title: str = "", max_points: int = 200_000,
+                   max_segments: int = MAX_SEGMENTS) -> Path:
+    """The inclination of an inclined cutter along its path: lead and tilt (degrees) against
+    the distance along the path (retracts break the lines), and the path seen from above
+    coloured by the lead.
+
+    Parameters
+    ----------
+    cc : (N, 3) float, mm
+    link : (N,) int
+    lead_deg, tilt_deg : (N,) float
+        Lead (in the feed plane, >= 0) and tilt (across it) of the tool axis per point
+        (:meth:`ofdpath.plan.products.Program.lead_tilt_deg`), NaN where undefined.
+    path : PNG file to write.
+    lead_range_deg : (min, max), optional
+        The cutter's admissible lead (``--tool-lead``), shaded.
+    title : str
+    max_points : points drawn at most in the left panel (a stride).
+    max_segments : segments drawn at most in the right panel.
+
+    Returns
+    -------
+    Path
+    """
+    cc = np.asarray(cc, dtype=float)
+    link = np.asarray(link)
+    lead = np.asarray(lead_deg, dtype=float)
+    tilt = np.asarray(tilt_deg, dtype=float)
+    seg = np.linalg.norm(np.diff(cc, axis=0), axis=1) if len(cc) > 1 else np.zeros(0)
+    seg = np.where(link[1:] == 2, 0.0, seg)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    gap = link == 2
+    fig, ax0 = new_figure(13.0, 4.5)
+    ax0.remove()
+    ax = fig.add_subplot(1, 2, 1)
+    stride = max(1, int(np.ceil(len(s) / max_points)))
+    sel = np.unique(np.concatenate([np.arange(0, len(s), stride), np.flatnonzero(gap)]))
+    for v, name, colour in ((lead, "lead", "tab:blue"), (tilt, "tilt", "tab:orange")):
+        y = np.where(gap, np.nan, v)[sel]
+        ax.plot(s[sel], y, lw=0.7, color=colour, label=name)
+    if lead_range_deg is not None:
+        lo, hi = lead_range_deg
+        ax.axhspan(lo, hi, color="tab:blue", alpha=0.08, label=f"--tool-lead {lo:g}:{hi:g}")
+    ax.axhline(0.0, color="k", lw=0.5)
+    ax.set_xlabel("distance along the path (mm, rapids excluded)")
+    ax.set_ylabel("degrees")
+    ok = np.isfinite(lead)
+    if ok.any():
+        top = float(np.nanmax(np.abs(np.concatenate([lead[ok], tilt[ok]]))))
+        ax.set_ylim(min(-1.0, float(np.nanmin(tilt[ok])) - 1.0), max(top, 1.0) * 1.15 + 1.0)
+    ax.legend(loc="upper right", fontsize=8)
+    head = "lead and tilt of the tool axis to the surface"
+    if ok.any():
+        head += (f"\nlead {np.nanmin(lead):.1f}–{np.nanmax(lead):.1f}° (median "
+                 f"{np.nanmedian(lead):.1f}°), tilt {np.nanmin(tilt):.1f}–{np.nanmax(tilt):.1f}°")
+    ax.set_title(head, fontsize=9)
+    ax2 = fig.add_subplot(1, 2, 2)
+    pieces, end = _pieces(cc[:, :2], link, max_segments)
+    lv = lead[end] if len(end) else np.zeros(0)
+    fin = np.isfinite(lv)
+    vmin, vmax = (float(lv[fin].min()), float(lv[fin].max())) if fin.any() else (0.0, 1.0)
+    if vmax - vmin < 0.1:
+        vmin, vmax = vmin - 0.5, vmax + 0.5
+    norm = mpl.colors.Normalize(vmin=vmin, vmax=vmax)
+    cmap = mpl.colormaps["viridis"]
+    ax2.add_collection(LineCollection(pieces[fin], colors=cmap(norm(lv[fin])), linewidths=0.7))
+    r = _links(cc[:, :2], link, 2)
+    if len(r):
+        ax2.add_collection(LineCollection(r, colors="tab:red", linewidths=0.6,
+                                          linestyles="dashed"))
+    ax2.autoscale_view()
+    ax2.set_aspect("equal")
+    ax2.set_xlabel("x (mm)")
+    ax2.set_ylabel("y (mm)")
+    ax2.set_title("the path from above, coloured by the lead (retracts dashed red)", fontsize=9)
+    fig.colorbar(mpl.cm.ScalarMappable(norm=norm, cmap=cmap), ax=ax2, shrink=0.8,
+                 label="lead (deg)")
+    if title:
+        fig.suptitle(title, fontsize=10)
+    return _save_no_tight(fig, path)
