@@ -59,111 +59,143 @@ def _lift_py(T, U, E1, E2, V, F, cen, rad, order, ukeys, starts, origin, cs, a, 
         px = np.empty(3)
         py = np.empty(3)
         pz = np.empty(3)
-        i0 = int(math.floor((cx - qc - origin[0]) / cs))
-        i1 = int(math.floor((cx + qc - origin[0]) / cs))
-        j0 = int(math.floor((cy - qc - origin[1]) / cs))
-        j1 = int(math.floor((cy + qc - origin[1]) / cs))
-        k0 = int(math.floor((cz - qc - origin[2]) / cs))
-        k1 = int(math.floor((cz + qc - origin[2]) / cs))
-        for ci in range(i0, i1 + 1):
-            for cj in range(j0, j1 + 1):
-                for ck in range(k0, k1 + 1):
-                    a0, a1 = _cell_run_jit(ukeys, starts, ci, cj, ck)
-                    for s in range(a0, a1):
-                        f = order[s]
-                        dx = cen[f, 0] - cx
-                        dy = cen[f, 1] - cy
-                        dz = cen[f, 2] - cz
-                        if dx * dx + dy * dy + dz * dz > (qr + rad[f]) ** 2:
+        # The centre of a triangle the tests below keep lies within R + radmax of the axis,
+        # between zlo and zhi along it (the floor and the query sphere bound it): only the
+        # cells within half a cell's diagonal of that capsule are visited.
+        zlo = max(-(floor + radmax), 0.5 * reach - qr - radmax)
+        zhi = 0.5 * reach + qr + radmax
+        sx, sy, sz = tx + zlo * ux, ty + zlo * uy, tz + zlo * uz
+        ln = zhi - zlo
+        ex, ey, ez = sx + ln * ux, sy + ln * uy, sz + ln * uz
+        cr = R + radmax + 0.8660254037844386 * cs
+        i0 = int(math.floor((max(cx - qc, min(sx, ex) - cr) - origin[0]) / cs))
+        i1 = int(math.floor((min(cx + qc, max(sx, ex) + cr) - origin[0]) / cs))
+        j0 = int(math.floor((max(cy - qc, min(sy, ey) - cr) - origin[1]) / cs))
+        j1 = int(math.floor((min(cy + qc, max(sy, ey) + cr) - origin[1]) / cs))
+        k0 = int(math.floor((max(cz - qc, min(sz, ez) - cr) - origin[2]) / cs))
+        k1 = int(math.floor((min(cz + qc, max(sz, ez) + cr) - origin[2]) / cs))
+        # Two passes over the same triangles: the vertices first (cheap, and they bring the
+        # lift near its value), then the facets and edges of the triangles that can exceed it.
+        for pss in range(2):
+            for ci in range(i0, i1 + 1):
+                for cj in range(j0, j1 + 1):
+                    for ck in range(k0, k1 + 1):
+                        wx = origin[0] + (ci + 0.5) * cs - sx
+                        wy = origin[1] + (cj + 0.5) * cs - sy
+                        wz = origin[2] + (ck + 0.5) * cs - sz
+                        zt = min(max(wx * ux + wy * uy + wz * uz, 0.0), ln)
+                        wx, wy, wz = wx - zt * ux, wy - zt * uy, wz - zt * uz
+                        if wx * wx + wy * wy + wz * wz > cr * cr:
                             continue
-                        # Only triangles over the cutter's disc, above the floor.
-                        wx, wy, wz = cen[f, 0] - tx, cen[f, 1] - ty, cen[f, 2] - tz
-                        zc = wx * ux + wy * uy + wz * uz
-                        if zc + rad[f] < -floor:
-                            continue
-                        rx, ry, rz = wx - zc * ux, wy - zc * uy, wz - zc * uz
-                        if rx * rx + ry * ry + rz * rz > (R + rad[f]) ** 2:
-                            continue
-                        # The triangle in the cutter frame.
-                        for k in range(3):
-                            v = F[f, k]
-                            wx, wy, wz = V[v, 0] - tx, V[v, 1] - ty, V[v, 2] - tz
-                            px[k] = wx * ax_ + wy * ay_ + wz * az_
-                            py[k] = wx * bx_ + wy * by_ + wz * bz_
-                            pz[k] = wx * ux + wy * uy + wz * uz
-                        # Vertices.
-                        for k in range(3):
-                            rho = math.sqrt(px[k] * px[k] + py[k] * py[k])
-                            if rho <= R:
-                                val = pz[k] - _prof_jit(rho, a, rc)
-                                if val > best:
-                                    best = val
-                        # Facet.
-                        e1x, e1y, e1z = px[1] - px[0], py[1] - py[0], pz[1] - pz[0]
-                        e2x, e2y, e2z = px[2] - px[0], py[2] - py[0], pz[2] - pz[0]
-                        mx = e1y * e2z - e1z * e2y
-                        my = e1z * e2x - e1x * e2z
-                        mz = e1x * e2y - e1y * e2x
-                        lm = math.sqrt(mx * mx + my * my + mz * mz)
-                        if lm > 1e-300:
-                            mx, my, mz = mx / lm, my / lm, mz / lm
-                            if mz < 0:
-                                mx, my, mz = -mx, -my, -mz
-                            if mz > 1e-9:
-                                sh = math.sqrt(mx * mx + my * my)
-                                if sh > 1e-12:
-                                    qx = -a * mx / sh - rc * mx
-                                    qy = -a * my / sh - rc * my
-                                else:
-                                    qx = 0.0
-                                    qy = 0.0
-                                qz0 = rc - rc * mz
-                                t = (mx * (px[0] - qx) + my * (py[0] - qy) + mz * (pz[0] - qz0)) / mz
-                                # Inside test in the xy projection (mz > 0: not degenerate).
-                                d0 = (px[1] - px[0]) * (qy - py[0]) - (py[1] - py[0]) * (qx - px[0])
-                                d1 = (px[2] - px[1]) * (qy - py[1]) - (py[2] - py[1]) * (qx - px[1])
-                                d2 = (px[0] - px[2]) * (qy - py[2]) - (py[0] - py[2]) * (qx - px[2])
-                                if (d0 >= 0 and d1 >= 0 and d2 >= 0) or (d0 <= 0 and d1 <= 0 and d2 <= 0):
-                                    if t > best:
-                                        best = t
-                        # Edges.
-                        for k in range(3):
-                            k2 = (k + 1) % 3
-                            x0, y0, z0 = px[k], py[k], pz[k]
-                            dxe, dye, dze = px[k2] - x0, py[k2] - y0, pz[k2] - z0
-                            aa = dxe * dxe + dye * dye
-                            if aa < 1e-24:
+                        a0, a1 = _cell_run_jit(ukeys, starts, ci, cj, ck)
+                        for s in range(a0, a1):
+                            f = order[s]
+                            dx = cen[f, 0] - cx
+                            dy = cen[f, 1] - cy
+                            dz = cen[f, 2] - cz
+                            if dx * dx + dy * dy + dz * dz > (qr + rad[f]) ** 2:
                                 continue
-                            bb = 2.0 * (x0 * dxe + y0 * dye)
-                            c0 = x0 * x0 + y0 * y0
-                            # Over the flat bottom: |p(s)|² <= a².
-                            if a > 0:
-                                disc = bb * bb - 4 * aa * (c0 - a * a)
-                                if disc >= 0:
+                            # Only triangles over the cutter's disc, above the floor.
+                            wx, wy, wz = cen[f, 0] - tx, cen[f, 1] - ty, cen[f, 2] - tz
+                            zc = wx * ux + wy * uy + wz * uz
+                            if zc + rad[f] < -floor:
+                                continue
+                            rx, ry, rz = wx - zc * ux, wy - zc * uy, wz - zc * uz
+                            if rx * rx + ry * ry + rz * rz > (R + rad[f]) ** 2:
+                                continue
+                            # No point of the triangle lies higher than zc + rad, nor than
+                            # its highest vertex, and the profile is never below 0: a
+                            # triangle that cannot raise the lift is skipped.
+                            if pss == 1 and zc + rad[f] <= best:
+                                continue
+                            # The triangle in the cutter frame.
+                            for k in range(3):
+                                v = F[f, k]
+                                wx, wy, wz = V[v, 0] - tx, V[v, 1] - ty, V[v, 2] - tz
+                                px[k] = wx * ax_ + wy * ay_ + wz * az_
+                                py[k] = wx * bx_ + wy * by_ + wz * bz_
+                                pz[k] = wx * ux + wy * uy + wz * uz
+                            if pss == 0:
+                                # Vertices.
+                                for k in range(3):
+                                    rho = math.sqrt(px[k] * px[k] + py[k] * py[k])
+                                    if rho <= R:
+                                        val = pz[k] - _prof_jit(rho, a, rc)
+                                        if val > best:
+                                            best = val
+                                continue
+                            if max(pz[0], pz[1], pz[2]) <= best:
+                                continue
+                            # Facet.
+                            e1x, e1y, e1z = px[1] - px[0], py[1] - py[0], pz[1] - pz[0]
+                            e2x, e2y, e2z = px[2] - px[0], py[2] - py[0], pz[2] - pz[0]
+                            mx = e1y * e2z - e1z * e2y
+                            my = e1z * e2x - e1x * e2z
+                            mz = e1x * e2y - e1y * e2x
+                            lm = math.sqrt(mx * mx + my * my + mz * mz)
+                            if lm > 1e-300:
+                                mx, my, mz = mx / lm, my / lm, mz / lm
+                                if mz < 0:
+                                    mx, my, mz = -mx, -my, -mz
+                                if mz > 1e-9:
+                                    sh = math.sqrt(mx * mx + my * my)
+                                    if sh > 1e-12:
+                                        qx = -a * mx / sh - rc * mx
+                                        qy = -a * my / sh - rc * my
+                                    else:
+                                        qx = 0.0
+                                        qy = 0.0
+                                    qz0 = rc - rc * mz
+                                    t = (mx * (px[0] - qx) + my * (py[0] - qy) + mz * (pz[0] - qz0)) / mz
+                                    # Inside test in the xy projection (mz > 0: not degenerate).
+                                    d0 = (px[1] - px[0]) * (qy - py[0]) - (py[1] - py[0]) * (qx - px[0])
+                                    d1 = (px[2] - px[1]) * (qy - py[1]) - (py[2] - py[1]) * (qx - px[1])
+                                    d2 = (px[0] - px[2]) * (qy - py[2]) - (py[0] - py[2]) * (qx - px[2])
+                                    if (d0 >= 0 and d1 >= 0 and d2 >= 0) or (d0 <= 0 and d1 <= 0 and d2 <= 0):
+                                        if t > best:
+                                            best = t
+                            # Edges.
+                            for k in range(3):
+                                k2 = (k + 1) % 3
+                                x0, y0, z0 = px[k], py[k], pz[k]
+                                dxe, dye, dze = px[k2] - x0, py[k2] - y0, pz[k2] - z0
+                                aa = dxe * dxe + dye * dye
+                                if aa < 1e-24:
+                                    continue
+                                bb = 2.0 * (x0 * dxe + y0 * dye)
+                                c0 = x0 * x0 + y0 * y0
+                                # Over the flat bottom: |p(s)|² <= a².
+                                sa0, sa1 = 1.0, 0.0
+                                if a > 0:
+                                    disc = bb * bb - 4 * aa * (c0 - a * a)
+                                    if disc >= 0:
+                                        sq = math.sqrt(disc)
+                                        sa0 = max(0.0, (-bb - sq) / (2 * aa))
+                                        sa1 = min(1.0, (-bb + sq) / (2 * aa))
+                                        if sa0 <= sa1:
+                                            zz = max(z0 + sa0 * dze, z0 + sa1 * dze)
+                                            if zz > best:
+                                                best = zz
+                                # Over the corner: |p(s)| in (a, R], sampled.
+                                disc = bb * bb - 4 * aa * (c0 - R * R)
+                                if disc > 0 and rc > 0:
                                     sq = math.sqrt(disc)
                                     s0 = max(0.0, (-bb - sq) / (2 * aa))
                                     s1 = min(1.0, (-bb + sq) / (2 * aa))
-                                    if s0 <= s1:
-                                        zz = max(z0 + s0 * dze, z0 + s1 * dze)
-                                        if zz > best:
-                                            best = zz
-                            # Over the corner: |p(s)| in (a, R], sampled.
-                            disc = bb * bb - 4 * aa * (c0 - R * R)
-                            if disc > 0 and rc > 0:
-                                sq = math.sqrt(disc)
-                                s0 = max(0.0, (-bb - sq) / (2 * aa))
-                                s1 = min(1.0, (-bb + sq) / (2 * aa))
-                                if s0 < s1:
-                                    ln = (s1 - s0) * math.sqrt(aa)
-                                    m = int(ln / step) + 2
-                                    for j in range(m + 1):
-                                        s = s0 + (s1 - s0) * j / m
-                                        xx, yy = x0 + s * dxe, y0 + s * dye
-                                        rho = math.sqrt(xx * xx + yy * yy)
-                                        if rho > a and rho <= R:
-                                            val = z0 + s * dze - _prof_jit(rho, a, rc)
-                                            if val > best:
-                                                best = val
+                                    # A stretch wholly over the flat bottom has no sample over the
+                                    # corner (the disc is convex).
+                                    if s0 < s1 and not (sa0 <= s0 and s1 <= sa1):
+                                        ln_e = (s1 - s0) * math.sqrt(aa)
+                                        m = int(ln_e / step) + 2
+                                        a2, R2 = a * a, R * R
+                                        for j in range(m + 1):
+                                            s = s0 + (s1 - s0) * j / m
+                                            xx, yy = x0 + s * dxe, y0 + s * dye
+                                            r2 = xx * xx + yy * yy
+                                            if r2 > a2 and r2 <= R2:
+                                                val = z0 + s * dze - _prof_jit(math.sqrt(r2), a, rc)
+                                                if val > best:
+                                                    best = val
         out[i] = best
 
 
