@@ -57,18 +57,21 @@ def test_lifted_cutter_touches_without_cutting(tool):
     assert np.median(touch) < 0.02       # and it rests on the mesh
 
 
-def test_plane_lifts_are_closed_form():
+@pytest.mark.parametrize("depth", [0.3, 20.0])
+def test_plane_lifts_are_closed_form(depth):
+    # 20 mm deep: the plane meets the axis far up the reach (only the cells round the axis
+    # up there are searched).
     V, F = plane(60.0, 31)
     for tool in TOOLS:
         lam = math.radians(10.0)
         u = np.array([[math.sin(lam), 0.0, math.cos(lam)]])
-        tip = np.array([[0.0, 0.0, -0.3]])
+        tip = np.array([[0.0, 0.0, -depth]])
         # The lowest point of the tilted cutter sits at the tip's height minus the drop of its
         # rim/corner: the lift that puts it on z = 0.
         a, rc = tool.core_radius_mm, tool.corner_radius_mm
         low = -a * math.sin(lam) - rc * (1 - math.cos(lam))
-        lift = axial_lift(tool, V, F, tip, u)[0]
-        assert lift * math.cos(lam) == pytest.approx(0.3 - low, abs=2e-3)
+        lift = axial_lift(tool, V, F, tip, u, reach_mm=35.0)[0]
+        assert lift * math.cos(lam) == pytest.approx(depth - low, abs=2e-3)
 
 
 def test_chords_over_a_dome_are_refined():

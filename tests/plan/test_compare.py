@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from ofdpath.cli import main
-from ofdpath.commands.compare import ROW_KEYS, table_markdown
+from ofdpath.commands.compare import ROW_KEYS, TOOL_ROW_KEYS, table_markdown
 from ofdpath.plan.compare import improvement_pct
 from ofdpath.surface.intake import from_arrays
 from ofdpath.surface.read import write_stl
@@ -162,7 +162,7 @@ def test_compare_of_cutters_gives_each_cutter_the_program_plan_gives_it(compared
     ball, bull = rows
     assert ball["axis_mode"] == "min-rotation" and bull["axis_mode"] == "inclined"
     for r in rows:
-        assert set(ROW_KEYS) <= set(r)
+        assert set(ROW_KEYS) <= set(r) and set(TOOL_ROW_KEYS) <= set(r)
         assert r["ok"] and r["scallop_ok_fraction"] >= 0.995 and r["max_gouge_mm"] <= 0.01
     assert ball["time_ratio"] == 1.0 and ball["improvement_pct"] == 0.0
     assert bull["time_ratio"] == pytest.approx(bull["time_s"] / ball["time_s"], abs=1e-4)

@@ -67,6 +67,7 @@ def table_markdown(rows: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
+#: The keys of a row of a comparison of cutters the table shows (beside ROW_KEYS).
 TOOL_ROW_KEYS = ("tool", "strategy", "axis_mode", "time_s", "time_eq29_s", "scallop_ok_fraction",
                  "max_gouge_mm", "lead_min_deg", "lead_max_deg", "time_ratio")
 
