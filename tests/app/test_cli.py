@@ -10,6 +10,7 @@ import pytest
 from ofdpath import cli
 from ofdpath.commands.plan import config_from_args
 from ofdpath.config import PlanConfig, ToolConfig
+from ofdpath.errors import ConfigError
 from ofdpath.surface.intake import INTAKE_OPTIONS, load_mesh
 
 #: `plan` option (argparse dest) -> (config, field); a ``no_`` flag is the negated field.
@@ -216,3 +217,21 @@ def test_exit_codes_agree_in_help_and_readme(capsys):
     assert {int(k): v.replace("`", "") for k, v in rows.items()} == cli.EXIT_CODES
     from ofdpath.commands import verify
     assert verify.EXIT_FAIL == 3
+
+
+def test_compare_takes_several_tools_from_the_line_or_a_config_the_line_replacing_it(tmp_path):
+    args = cli.build_parser().parse_args(["compare", "part.stl", "--tool", "ball:2",
+                                          "--tool", "bullnose:5:1"])
+    assert args.tool == ["ball:2", "bullnose:5:1"]
+    args = _from_config(tmp_path, 'tool = ["ball:2", "flat:3"]\n', ("compare", "part.stl"))
+    assert args.tool == ["ball:2", "flat:3"]
+    args = _from_config(tmp_path, 'tool = "flat:3"\n', ("compare", "part.stl"))
+    assert args.tool == ["flat:3"]
+    args = _from_config(tmp_path, 'tool = ["ball:2", "flat:3"]\n',
+                        ("compare", "part.stl", "--tool", "bullnose:5:1"))
+    assert args.tool == ["bullnose:5:1"]
+    # plan takes one cutter.
+    path = tmp_path / "c.toml"
+    path.write_text('tool = ["ball:2", "flat:3"]\n')
+    with pytest.raises(ConfigError, match="takes one value"):
+        cli.apply_config_file(cli.build_parser(), ["plan", "part.stl"], str(path))
