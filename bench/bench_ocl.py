@@ -1,7 +1,7 @@
 """Tool axis vs a 3-axis OpenCAMLib finish, verified against the same scallop bar.
 
-Machine time of every tool-axis mode on auto's tracks, auto's own pick, and a drop-cutter
-zigzag made with OpenCAMLib held to the same bar.
+Machine time (the LinuxCNC 2.9 model, eq 2.9 beside it) of every tool-axis mode on auto's
+tracks, auto's own pick, and a drop-cutter zigzag made with OpenCAMLib held to the same bar.
 
 Per surface (demo, the crown 19.stl, nefertiti.off fitted to 80 mm, a height field), all with
 the defaults r 2 mm, h 0.1 mm, F0 35 mm/s:
@@ -19,7 +19,8 @@ the defaults r 2 mm, h 0.1 mm, F0 35 mm/s:
   2 flat strip widths and the link path within twice that, else retract-rapid-plunge. The
   cutter-location points (tool tip, axis +Z, A = C = 0) go through our kinematics
   (``ik``, ``refine_path``), time (``timing.machining_time``, eq 2.8 and accelerations), G-code
-  (``gcode.write_program``) and verifier (``verify.verify_program``, the same sample count and
+  (``gcode.write_program``, as the pipeline writes it), the machine's time (the LinuxCNC 2.9
+  model, ``controller_model.predict_time`` of the program text) and verifier (``verify.verify_program``, the same sample count and
   seed as the pipeline's). The stepover (number of lines) is bisected until the verifier
   reports the pipeline's bar (``pipeline.SCALLOP_OK_BAR`` of the reachable samples within h).
   Where no stepover meets it (samples a vertical tool never finishes: steep walls,
@@ -305,11 +306,13 @@ def _vertex_normal_at(mesh, face, point):
 def realise_cl(res, tip, link, *, samples: int, verify: bool = True) -> dict:
     """A 3-axis program from tool tips (axis +Z) through our kinematics, time, G-code and
     verifier, as ``pipeline.realise`` does after the cutter-location stage."""
-    from ofdpath.machine.gcode import write_program
-    from ofdpath.machine.ik import ik
+    from ofdpath.machine.controller_model import predict_time
+    from ofdpath.machine.gcode import retract_heights, write_program
+    from ofdpath.machine.ik import ik, top_z
     from ofdpath.machine.refine import refine_path
     from ofdpath.machine.timing import machining_time
     from ofdpath.check.verify import verify_program
+    from ofdpath.plan.realise import RETRACT_CLEARANCE_MM, program_feeds
 
     config, machine, mesh = res.config, res.machine, res.mesh
     tool = config.tool
@@ -327,6 +330,13 @@ def realise_cl(res, tip, link, *, samples: int, verify: bool = True) -> dict:
     cc, centre, lift_mm, link = ref.take(cc), ref.take(centre), ref.take(lift_mm), ref.take_link(link)
     pivot = np.asarray(machine.pivot_offset_mm, float)
     safe_z = float(np.linalg.norm(mesh.V - pivot, axis=1).max() + pivot[2]) + 2 * r + 2.0 + 10.0
+    # Retracts as the pipeline's where the table does not turn: up until the tip clears the
+    # part's top by r + the clearance.
+    clear_z = np.full(len(joints), safe_z)
+    rets = np.flatnonzero(link == 2)
+    if len(rets):
+        clear_z[rets] = top_z(machine, mesh.V, joints[rets]) + r + RETRACT_CLEARANCE_MM
+    retract_z = retract_heights(joints, link, safe_z, clear_z)
     # l_k as pipeline.realise: CC path, or the ball-centre step where the ball rides off
     # its contact (groove rims, edges).
     l_cc = np.linalg.norm(np.diff(cc, axis=0), axis=1)
@@ -334,12 +344,16 @@ def realise_cl(res, tip, link, *, samples: int, verify: bool = True) -> dict:
     big = lift_mm > 0.05 * r
     length = np.where(big[1:] | big[:-1] | (l_cc <= 0.05 * l_c), l_c, l_cc)
     timing = machining_time(machine, cc, joints, tool.feed_mm_s, link, safe_z_mm=safe_z,
-                            length_mm=length)
-    feed_in = np.concatenate([[tool.feed_mm_s], timing.feed_mm_s])
+                            length_mm=length, retract_z_mm=retract_z)
+    # The program as the pipeline writes it (feed words, G64 P from --kin-tol, retract
+    # heights), timed on the LinuxCNC 2.9 model like every program of the pipeline.
+    feed_in, duration = program_feeds(timing, tool.feed_mm_s)
     text = write_program(joints, feed_in, link, machine=machine, safe_z_mm=safe_z,
-                         inverse_time=config.inverse_time,
+                         feed_mode=config.feed_mode, duration_s=duration,
+                         blend_tol_mm=config.kin_tol_mm, clear_z_mm=clear_z,
                          comments=["ofdpath bench_ocl: OpenCAMLib drop-cutter zigzag, 3-axis"])
-    out = {"n_cc": int(len(joints)), "length_mm": timing.length_mm, "time_s": timing.time_s,
+    out = {"n_cc": int(len(joints)), "length_mm": timing.length_mm,
+           "time_s": float(predict_time(text, machine).time_s), "time_eq29_s": timing.time_s,
            "time_accel_s": timing.time_accel_s, "retracts": int(np.sum(link == 2)),
            "max_abs_a_deg": float(np.abs(joints[:, 3]).max()),
            "max_abs_c_deg": float(np.abs(joints[:, 4]).max()), "centre": centre}
@@ -486,8 +500,8 @@ def holder_collisions(res, centre) -> int:
 
 # --------------------------------------------------------------------------- table
 
-COLS = ("row", "axis", "stepover mm", "n points", "length mm", "time s (eq 2.9)",
-        "time s (accel)", "max scallop mm", "scallop ok %", "max gouge mm", "reachable %",
+COLS = ("row", "axis", "stepover mm", "n points", "length mm", "time s (LinuxCNC model)",
+        "time s (eq 2.9)", "time s (accel)", "max scallop mm", "scallop ok %", "max gouge mm", "reachable %",
         "uncut %")
 
 
@@ -514,6 +528,7 @@ def bench_surface(name: str, mesh, *, samples: int, sampling: float | None) -> d
     from ofdpath.config import PlanConfig, ToolConfig
     from ofdpath.machine.axis import AXIS_MODES
     from ofdpath.check.verify import GOUGE_BAR_MM, SCALLOP_OK_BAR
+    from ofdpath.machine.controller_model import predict_time
     from ofdpath.plan import plan
     t_start = time.perf_counter()
     tool = ToolConfig()  # r 2 mm, h 0.1 mm, F0 35 mm/s
@@ -521,21 +536,26 @@ def bench_surface(name: str, mesh, *, samples: int, sampling: float | None) -> d
     auto = plan(mesh, PlanConfig(tool=tool, verify_samples=samples))
     t_auto = time.perf_counter() - t_start
     rows = [{"row": f"auto ({auto.program.strategy})", "axis": auto.program.axes.mode, "n points": len(auto.program.cc),
-             "length mm": auto.program.timing.length_mm, "time s (eq 2.9)": auto.program.timing.time_s,
+             "length mm": auto.program.timing.length_mm,
+             "time s (LinuxCNC model)": auto.program.controller.time_s,
+             "time s (eq 2.9)": auto.program.timing.time_s,
              "time s (accel)": auto.program.timing.time_accel_s,
              **_named(_figures(auto.program.verify))}]
-    _log(f"  {name}: auto = {auto.program.strategy} / {auto.program.axes.mode}, {auto.program.timing.time_s:.1f} s "
+    _log(f"  {name}: auto = {auto.program.strategy} / {auto.program.axes.mode}, "
+         f"{auto.program.controller.time_s:.1f} s (model), {auto.program.timing.time_s:.1f} s (eq 2.9) "
          f"({t_auto:.1f} s wall)")
     for mode in AXIS_MODES:
         t0 = time.perf_counter()
         fig = stages_after_tracks(auto, mode, samples=samples)
         rows.append({"row": f"auto's tracks ({auto.program.strategy})", "axis": mode,
                      "n points": fig["n_cc"], "length mm": fig["length_mm"],
+                     "time s (LinuxCNC model)": predict_time(fig["program"], auto.analysis.machine).time_s,
                      "time s (eq 2.9)": fig["time_s"], "time s (accel)": fig["time_accel_s"],
                      **_named({k: fig[k] for k in ("max_scallop_mm", "scallop_ok", "max_gouge_mm",
                                                    "reachable")}),
                      "uncut %": fig["uncut"]})
-        _log(f"  {name}: {mode} {fig['time_s']:.1f} s ({time.perf_counter() - t0:.1f} s wall)")
+        _log(f"  {name}: {mode} {rows[-1]['time s (LinuxCNC model)']:.1f} s (model), "
+             f"{fig['time_s']:.1f} s (eq 2.9) ({time.perf_counter() - t0:.1f} s wall)")
     t_modes = time.perf_counter() - t_start - t_auto
 
     # OpenCAMLib on the placed mesh the plans were made and are verified on.
@@ -553,7 +573,8 @@ def bench_surface(name: str, mesh, *, samples: int, sampling: float | None) -> d
         label = f"OCL-{along}" + (" (3-axis bar)" if o["bar_on_3axis"] else "")
         rows.append({"row": label, "axis": "3-axis (A=C=0)", "stepover mm": o["stepover_mm"],
                      "n points": o["n_cc"], "length mm": o["length_mm"],
-                     "time s (eq 2.9)": o["time_s"], "time s (accel)": o["time_accel_s"],
+                     "time s (LinuxCNC model)": o["time_s"],
+                     "time s (eq 2.9)": o["time_eq29_s"], "time s (accel)": o["time_accel_s"],
                      **_named(_figures(vv))})
         # Sanity: drop-cutter never gouges; the program has points and never tilts.
         assert o["n_cc"] > 0, f"{name} OCL-{along}: empty program"
@@ -593,7 +614,9 @@ def bench_surface(name: str, mesh, *, samples: int, sampling: float | None) -> d
     for n in notes:
         print(f"- {n}")
     t_best = ocl_rows[best]["time_s"]
-    print(f"- auto / best OCL (OCL-{best}): {auto.program.timing.time_s / t_best:.3f} (eq 2.9), "
+    print(f"- auto / best OCL (OCL-{best}, by the machine's time): "
+          f"{auto.program.controller.time_s / t_best:.3f} (LinuxCNC model), "
+          f"{auto.program.timing.time_s / ocl_rows[best]['time_eq29_s']:.3f} (eq 2.9), "
           f"{auto.program.timing.time_accel_s / ocl_rows[best]['time_accel_s']:.3f} (accel)")
     print(f"- wall: auto {t_auto:.1f} s, axis modes {t_modes:.1f} s, OCL {t_ocl:.1f} s "
           f"(drop-cutter {dropper.seconds:.1f} s for {dropper.points} points, tile "
