@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 import time
 from pathlib import Path
@@ -46,7 +47,9 @@ from ofdpath.field.ofd import flat_strip_width
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_axis import stages_after_tracks  # noqa: E402
 
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data"   # beside the repository
+# The shared meshes: $OFDPATH_DATA, else shared/data beside the repository.
+DATA = Path(os.environ.get("OFDPATH_DATA",
+                          Path(__file__).resolve().parents[2] / "shared" / "data"))
 FINE_STRIP_FACTOR = 0.25  # the finest stepover tried, in flat strip widths sqrt(8 h r)
 
 
@@ -67,10 +70,12 @@ def surfaces(only: str | None):
     if only in (None, "demo"):
         V, F = demo_surface()
         yield "demo", from_arrays(V, F, name="demo")
-    if only in (None, "19") and (DATA / "19.stl").exists():
-        yield "19", load_mesh(DATA / "19.stl")
-    if only in (None, "nefertiti") and (DATA / "nefertiti.off").exists():
-        yield "nefertiti", load_mesh(DATA / "nefertiti.off", fit_mm=80.0)
+    for key, fname, kw in (("19", "19.stl", {}), ("nefertiti", "nefertiti.off", {"fit_mm": 80.0})):
+        if only in (None, key):
+            if (DATA / fname).exists():
+                yield key, load_mesh(DATA / fname, **kw)
+            else:
+                _log(f"skipped {fname}: not in {DATA} (set OFDPATH_DATA)")
     if only in (None, "hf"):
         V, F = height_field(height_field_fn, (0.0, 100.0), (0.0, 100.0), 201, 201)
         yield "hf", from_arrays(V, F, name="height-field")
