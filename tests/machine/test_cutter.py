@@ -10,6 +10,20 @@ from ofdpath.surface.builtin import cylinder_patch, plane, height_field, sphere_
 import ofdpath.machine.cutter as cutter
 
 
+def _then_straight_up(machine, centre, axis, r):
+    """Joints and rapid flags of fed moves through the ball centres ``centre`` (a rapid onto
+    the first), then a G0 20 mm straight up in machine Z."""
+    from ofdpath.machine.ik import ik
+
+    joints = ik(machine, centre - r * axis, axis, tool_radius_mm=r)
+    up = joints[-1].copy()
+    up[2] += 20.0
+    J = np.vstack([joints, up])
+    rapid = np.zeros(len(J), bool)
+    rapid[0] = rapid[-1] = True
+    return J, rapid
+
+
 def test_plane_centres_are_left_alone():
     V, F = plane(40.0, 21)
     d = MeshDistance(V, F)
@@ -206,7 +220,6 @@ def test_a_shank_wider_than_the_ball_is_swept_up_the_retract_line():
     from ofdpath.check.verify import verify_moves
     from ofdpath.config import ToolConfig
     from ofdpath.machine.axis import Clearance
-    from ofdpath.machine.ik import ik
     from ofdpath.machine.machines import load_machine
 
     V, F = _floor_and_wall()
@@ -222,12 +235,7 @@ def test_a_shank_wider_than_the_ball_is_swept_up_the_retract_line():
 
     def rapid_contacts(c, ax):
         """The verifier's rapid contacts of: fed moves through ``c``, then G0 straight up."""
-        joints = ik(machine, c - r * ax, ax, tool_radius_mm=r)
-        up = joints[-1].copy()
-        up[2] += 20.0
-        J = np.vstack([joints, up])
-        rapid = np.zeros(len(J), bool)
-        rapid[0] = rapid[-1] = True
+        J, rapid = _then_straight_up(machine, c, ax, r)
         v = verify_moves(V, F, np.tile(z, (len(V), 1)), J, rapid, tool=tool, machine=machine,
                          samples=500)
         return v.rapid_contacts
@@ -260,7 +268,6 @@ def test_retract_lines_keep_the_rapid_clearance_from_a_wall_beside_them():
     from ofdpath.check.verify import rapid_clearance
     from ofdpath.config import ToolConfig
     from ofdpath.machine.cutter import APPROACH_MM, RAPID_CLEARANCE_MM
-    from ofdpath.machine.ik import ik
     from ofdpath.machine.machines import load_machine
 
     V, F = _floor_and_wall()
@@ -275,12 +282,7 @@ def test_retract_lines_keep_the_rapid_clearance_from_a_wall_beside_them():
 
     def least_rapid_clearance(c, ax):
         """The verifier's least clearance of the G0 straight up from the last point."""
-        joints = ik(machine, c - r * ax, ax, tool_radius_mm=r)
-        up = joints[-1].copy()
-        up[2] += 20.0
-        J = np.vstack([joints, up])
-        rapid = np.zeros(len(J), bool)
-        rapid[0] = rapid[-1] = True
+        J, rapid = _then_straight_up(machine, c, ax, r)
         clear = rapid_clearance(SimpleNamespace(V=V, F=F), SimpleNamespace(joints=J, rapid=rapid),
                                 tool=tool, machine=machine, lift_off_mm=APPROACH_MM)
         return clear[-1]
