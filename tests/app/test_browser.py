@@ -302,29 +302,9 @@ def test_synthetic_report_renders(browser, tmp_path):
 
 
 @pytest.mark.slow
-def test_demo_report_renders(browser, tmp_path):
-    """The report of the real pipeline on the built-in surface."""
-    from ofdpath.surface.intake import from_arrays
-    from ofdpath.plan.planner import plan
-    from ofdpath.config import PlanConfig
-    from ofdpath.report.outputs import write_report_files
-    from ofdpath.surface.builtin import demo_surface
-
-    V, F = demo_surface()
-    result = plan(from_arrays(V, F, name="<demo>"), PlanConfig(verify_samples=20_000))
-    path = write_report_files(result, tmp_path)
-    _check_page(browser, path)
-    text = browser.evaluate("document.body.innerText")
-    for word in ("Cut simulation", "Parameters", "Stage timings", "max_scallop_mm"):
-        assert word in text
-    n_img = browser.evaluate("Array.from(document.images).filter(function(i){"
-                             "return i.complete && i.naturalWidth > 0;}).length")
-    assert n_img >= 6
-
-
-@pytest.mark.slow
 def test_cli_demo_report_renders(browser, tmp_path):
-    """``ofdpath demo --out DIR`` writes a report.html that renders (the shipped command)."""
+    """``ofdpath demo --out DIR`` writes a report.html that renders (the shipped command): the
+    real pipeline's report on the built-in surface, every section and image there."""
     import sys
 
     out = tmp_path / "demo"
@@ -335,3 +315,9 @@ def test_cli_demo_report_renders(browser, tmp_path):
     assert (out / "report.html").exists()
     assert proc.stderr == ""  # --quiet: no progress output
     _check_page(browser, out / "report.html")
+    text = browser.evaluate("document.body.innerText")
+    for word in ("Cut simulation", "Parameters", "Stage timings", "max_scallop_mm"):
+        assert word in text
+    n_img = browser.evaluate("Array.from(document.images).filter(function(i){"
+                             "return i.complete && i.naturalWidth > 0;}).length")
+    assert n_img >= 6
