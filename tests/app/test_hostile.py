@@ -133,17 +133,9 @@ def test_a_ball_wider_than_the_part_is_refused(tmp_path):
 
 
 @pytest.mark.parametrize("extra,words", [
+    # A strip too narrow for the part: too many CC points.
     (["--scallop", "1e-5"], ["--scallop 1e-05", "CC points", "2e+06"]),
     (["--max-step", "1e-4"], ["--max-step 0.0001", "CC points"]),
-])
-def test_a_strip_too_narrow_for_the_part_is_refused(tmp_path, extra, words):
-    V, F = wave()
-    stl = write_mesh(tmp_path / "w.stl", V, F)
-    out = tmp_path / "out"
-    refused(["plan", str(stl), "--out", str(out), "--quiet", *extra], *words, out=out)
-
-
-@pytest.mark.parametrize("extra,words", [
     (["--verify-samples", "2000000000"], ["--verify-samples", "5000000"]),
     (["--field-size", "4096"], ["--field-size", "1024"]),
     (["--tool-radius", "1e9"], ["--tool-radius", "50 mm"]),
@@ -151,7 +143,7 @@ def test_a_strip_too_narrow_for_the_part_is_refused(tmp_path, extra, words):
     (["--feed", "1e300"], ["--feed", "100000"]),
     (["--feed", "1e-9"], ["--feed", "0.01"]),
 ])
-def test_huge_and_tiny_options_are_refused(tmp_path, extra, words):
+def test_huge_and_tiny_options_and_too_narrow_strips_are_refused(tmp_path, extra, words):
     V, F = wave()
     stl = write_mesh(tmp_path / "w.stl", V, F)
     out = tmp_path / "out"

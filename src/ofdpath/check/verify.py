@@ -563,6 +563,19 @@ def _thin_walls(V, F, P, Nrm, A, B, residual, *, radius_mm, t_low, t_mid, hmax, 
 MAX_SIM_POSITIONS = 10_000_000
 
 
+def _feed_positions(machine, joints: np.ndarray, rapid: np.ndarray, tool,
+                    tol_mm: float) -> tuple[np.ndarray, np.ndarray]:
+    """The simulated positions of the program's feed moves: ``(move (k,), joints (k, 5))``,
+    each feed move subdivided as :func:`subdivide_moves` does for the cutter's size (none:
+    empty arrays)."""
+    feed = np.flatnonzero(~rapid[1:]) + 1
+    if not len(feed):
+        return np.zeros(0, np.int64), np.zeros((0, 5))
+    return subdivide_moves(machine, joints[feed - 1], joints[feed],
+                           radius_mm=float(tool.radius_mm), tol_mm=tol_mm,
+                           max_piece_mm=_feed_piece_mm(tool))
+
+
 def _feed_piece_mm(tool) -> float:
     """Longest step between the simulated positions of a feed move (mm)."""
     if not getattr(tool, "is_ball", True):
@@ -689,22 +702,17 @@ def verify_moves(V: FloatArray, F: IntArray, N: FloatArray, joints: FloatArray,
     r = float(tool.radius_mm)
     h = float(tool.scallop_mm)
     hmax = r if max_height_mm is None else float(max_height_mm)
-    piece = _feed_piece_mm(tool)
 
     t0 = time.perf_counter()
     VO, FO, tree, (P, Nrm, counted, reachable) = _judged(V, F, N, obstacle, samples, seed, r, h)
     t0 = lap("samples", t0)
 
     # Feed moves -> chains of ball centres -> capsules.
-    idx = np.arange(1, len(joints))
-    feed = idx[~rapid[1:]]
     A = np.zeros((0, 3))
     B = np.zeros((0, 3))
-    centres = np.zeros((0, 3))
-    if len(feed):
-        move, J = subdivide_moves(machine, joints[feed - 1], joints[feed], radius_mm=r,
-                                  tol_mm=tol_mm, max_piece_mm=piece)
-        centres, _ = ball_centres(machine, J, r)
+    move, J = _feed_positions(machine, joints, rapid, tool, tol_mm)
+    centres, _ = ball_centres(machine, J, r)
+    if len(centres):
         same = move[1:] == move[:-1]
         A, B = centres[:-1][same], centres[1:][same]
     t0 = lap("motion", t0)
@@ -766,14 +774,8 @@ def _verify_inclined(V, F, N, joints, rapid, *, tool, machine, samples, seed, to
     t0 = time.perf_counter()
     VO, FO, tree, (P, Nrm, counted, reachable) = _judged(V, F, N, obstacle, samples, seed, R, h)
     t0 = lap("samples", t0)
-    idx = np.arange(1, len(joints))
-    feed = idx[~rapid[1:]]
-    tips = np.zeros((0, 3))
-    axes = np.zeros((0, 3))
-    if len(feed):
-        _, J = subdivide_moves(machine, joints[feed - 1], joints[feed], radius_mm=R,
-                               tol_mm=tol_mm, max_piece_mm=_feed_piece_mm(tool))
-        tips, axes = ball_centres(machine, J, 0.0)
+    _, J = _feed_positions(machine, joints, rapid, tool, tol_mm)
+    tips, axes = ball_centres(machine, J, 0.0)
     t0 = lap("motion", t0)
     max_gouge = 0.0
     gouge_centres = np.zeros((0, 3))
