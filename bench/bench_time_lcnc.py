@@ -6,7 +6,7 @@ Prints per program: eq 2.9 time and time_accel (plan.json / compare.json), the m
 (:func:`ofdpath.check.controller.controller_time`, skipped with --no-lcnc or when LinuxCNC is
 missing), the model / LinuxCNC ratio and the model's wall time.
 
-Run: .venv/bin/python bench/bench_time_lcnc.py --runs DIR [--compare] [--cutters] [--no-lcnc]
+Run: .venv/bin/python bench/bench_time_lcnc.py --runs DIR [--compare] [--cutters] [--hold] [--no-lcnc]
 DIR holds the outputs of (generated there when missing, a few minutes each)
     ofdpath demo --out DIR/d
     ofdpath plan ../shared/data/19.stl --feed 10 --tool-radius 1 --scallop 0.05 --out DIR/c
@@ -65,6 +65,17 @@ CUTTER_RUNS = {
     "nefertiti bullnose:5:1": ("nb", ["plan", str(DATA / "nefertiti.off"), "--fit", "80",
                                       "--tool", "bullnose:5:1"]),
 }
+#: With --hold: min-rotation programs with the rotary axes turned at every point and held in
+#: steps (--hold-tol, docs/experiments.md "Rotary axes held in steps").
+_CROWN_MR = ["plan", str(DATA / "19.stl"), "--feed", "10", "--tool-radius", "1", "--scallop", "0.05",
+             "--strategy", "iso-scallop", "--axis", "min-rotation", "--verify-samples", "50000"]
+HOLD_RUNS = {
+    "crown min-rotation hold 0": ("ch0", [*_CROWN_MR, "--hold-tol", "0"]),
+    "crown min-rotation hold 1.5": ("ch15", [*_CROWN_MR, "--hold-tol", "1.5"]),
+    "camelhead hold 0": ("mh0", ["plan", str(DATA / "camelhead.off"), "--fit", "60",
+                                 "--hold-tol", "0"]),
+    "camelhead hold 1.5": ("mh15", ["plan", str(DATA / "camelhead.off"), "--fit", "60"]),
+}
 COMPARE = ("cmp", ["compare", str(DATA / "19.stl"), "--feed", "10", "--tool-radius", "1",
                    "--scallop", "0.05"])
 
@@ -78,10 +89,10 @@ def _ensure(root: Path, sub: str, args: list[str], marker: str) -> Path:
     return out
 
 
-def _programs(root: Path, with_compare: bool,
-              cutters: bool = False) -> list[tuple[str, Path, float, float]]:
+def _programs(root: Path, with_compare: bool, cutters: bool = False,
+              hold: bool = False) -> list[tuple[str, Path, float, float]]:
     rows = []
-    runs = {**RUNS, **(CUTTER_RUNS if cutters else {})}
+    runs = {**RUNS, **(CUTTER_RUNS if cutters else {}), **(HOLD_RUNS if hold else {})}
     for name, (sub, args) in runs.items():
         out = _ensure(root, sub, args, "plan.json")
         tp = json.loads((out / "plan.json").read_text())["toolpath"]
@@ -104,6 +115,8 @@ def main() -> None:
     ap.add_argument("--no-lcnc", action="store_true", help="skip LinuxCNC")
     ap.add_argument("--cutters", action="store_true",
                     help="also the bull-nose programs (demo, crown, nefertiti)")
+    ap.add_argument("--hold", action="store_true",
+                    help="also min-rotation programs with and without --hold-tol (crown, camelhead)")
     a = ap.parse_args()
     from ofdpath.check.controller import controller_time, linuxcnc_missing, program_start
     from ofdpath.machine.controller_model import predict_time
@@ -112,7 +125,7 @@ def main() -> None:
     predict_time("G1 X1 F600\nM2\n")  # compile the kernels outside the timings
     print(f"{'program':28s} {'eq2.9':>8s} {'accel':>8s} {'model':>8s} {'lcnc':>8s} "
           f"{'ratio':>7s} {'wall':>6s}   model breakdown (rapid / rotary / xyz s)", flush=True)
-    for name, nc, t29, tacc in _programs(a.runs, a.compare, a.cutters):
+    for name, nc, t29, tacc in _programs(a.runs, a.compare, a.cutters, a.hold):
         text = nc.read_text()
         t0 = time.perf_counter()
         m = predict_time(text)
