@@ -118,3 +118,14 @@ def test_hold_tolerance_is_checked(bad):
     from ofdpath.errors import ConfigError
     with pytest.raises(ConfigError, match="--hold-tol"):
         PlanConfig(hold_tol_deg=bad)
+
+
+def test_compiled_stretches_equal_the_plain_kernel():
+    rng = np.random.default_rng(7)
+    n = 30000
+    rot = np.cumsum(rng.normal(0, 0.6, (n, 2)), axis=0)
+    band = rng.uniform(0.2, 1.5, (n, 2))
+    boundary = rng.random(n) < 0.01
+    la, ha = stretches(rot, band, boundary)
+    lb, hb = stretches(rot, band, boundary, compiled=False)
+    assert np.array_equal(la, lb) and np.array_equal(ha, hb)

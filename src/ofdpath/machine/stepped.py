@@ -26,6 +26,7 @@ from typing import Callable
 
 import numpy as np
 
+from ofdpath import _jit
 from ofdpath._types import BoolArray, FloatArray, IntArray
 from ofdpath.machine.ik import machine_coords, tool_axis
 from ofdpath.machine.machines import Machine
@@ -38,7 +39,45 @@ HOLD_TOL_DEG = 1.5
 _FREE_TILT_DEG = 2.0
 
 
-def stretches(rot: FloatArray, band: FloatArray, boundary: BoolArray) -> tuple[IntArray, FloatArray]:
+def _stab_py(lo, hi, boundary, label, held_lo, held_hi):  # pragma: no cover - compiled
+    """Greedy stabbing of the bands ``[lo, hi] (N, k)`` (see :func:`stretches`): fills
+    ``label`` and the rows of ``held_lo``/``held_hi`` (the intersection of each stretch's
+    bands) and returns the number of stretches."""
+    n, k = lo.shape
+    s = -1
+    cur_lo = np.empty(k)
+    cur_hi = np.empty(k)
+    for i in range(n):
+        ok = s >= 0 and not boundary[i]
+        if ok:
+            for j in range(k):
+                if max(cur_lo[j], lo[i, j]) > min(cur_hi[j], hi[i, j]):
+                    ok = False
+                    break
+        if ok:
+            for j in range(k):
+                cur_lo[j] = max(cur_lo[j], lo[i, j])
+                cur_hi[j] = min(cur_hi[j], hi[i, j])
+            label[i] = s
+            continue
+        if s >= 0:
+            for j in range(k):
+                held_lo[s, j] = cur_lo[j]
+                held_hi[s, j] = cur_hi[j]
+        s += 1
+        for j in range(k):
+            cur_lo[j] = lo[i, j]
+            cur_hi[j] = hi[i, j]
+        label[i] = s
+    if s >= 0:
+        for j in range(k):
+            held_lo[s, j] = cur_lo[j]
+            held_hi[s, j] = cur_hi[j]
+    return s + 1
+
+
+def stretches(rot: FloatArray, band: FloatArray, boundary: BoolArray, *,
+              compiled: bool = True) -> tuple[IntArray, FloatArray]:
     """The fewest stretches of consecutive points with a common value within each point's band.
 
     Parameters
@@ -49,6 +88,8 @@ def stretches(rot: FloatArray, band: FloatArray, boundary: BoolArray) -> tuple[I
         Half-width of each point's band (deg).
     boundary : (N,) bool
         Points that start a stretch of their own (a new run, a point kept exact).
+    compiled : bool
+        Use the compiled kernel (from ``_jit.NUMBA_MIN`` points); False runs the plain Python one.
 
     Returns
     -------
@@ -60,28 +101,18 @@ def stretches(rot: FloatArray, band: FloatArray, boundary: BoolArray) -> tuple[I
     rot = np.asarray(rot, np.float64)
     band = np.asarray(band, np.float64)
     n, k = rot.shape
+    lo = np.ascontiguousarray(rot - band)
+    hi = np.ascontiguousarray(rot + band)
     label = np.zeros(n, np.int64)
-    held: list[np.ndarray] = []
-    lo = rot - band
-    hi = rot + band
-    cur_lo = cur_hi = None
-    s = -1
-    for i in range(n):
-        if cur_lo is not None and not boundary[i]:
-            nlo = np.maximum(cur_lo, lo[i])
-            nhi = np.minimum(cur_hi, hi[i])
-            if np.all(nlo <= nhi):
-                cur_lo, cur_hi = nlo, nhi
-                label[i] = s
-                continue
-        if cur_lo is not None:
-            held.append(0.5 * (cur_lo + cur_hi))
-        s += 1
-        cur_lo, cur_hi = lo[i].copy(), hi[i].copy()
-        label[i] = s
-    if cur_lo is not None:
-        held.append(0.5 * (cur_lo + cur_hi))
-    return label, np.asarray(held, np.float64).reshape(-1, k)
+    held_lo = np.empty((n, k))
+    held_hi = np.empty((n, k))
+    kern = None
+    if compiled and n >= _jit.NUMBA_MIN:
+        got = _jit.compiled(globals(), ("_stab_py",))
+        kern = got[0] if got is not None else None
+    m = (kern or _stab_py)(lo, hi, np.ascontiguousarray(boundary, np.bool_), label,
+                           held_lo, held_hi)
+    return label, 0.5 * (held_lo[:m] + held_hi[:m])
 
 
 def hold_rotaries(machine: Machine, joints: FloatArray, link: IntArray, centre: FloatArray, *,
