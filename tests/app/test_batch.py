@@ -25,6 +25,9 @@ from ofdpath.errors import ConfigError
 from helpers import run_cli, write_mesh
 
 FAST = ["--verify-samples", "5000", "--quiet"]
+#: For the tests where the good parts only have to be planned (a bad part beside them, an
+#: interrupted batch): one strategy and no simulation.
+PLAN_ONLY = ["--strategy", "zigzag", "--no-verify", "--quiet"]
 
 
 @pytest.fixture(scope="module")
@@ -125,7 +128,7 @@ def test_bad_part_does_not_stop_the_batch(parts, tmp_path):
     closed.write_text(f"solid closed\n{facets}endsolid closed\n")
     out = tmp_path / "run"
     rc, stdout, stderr = run_cli(["batch", str(closed), str(parts["cap"]), "--out", str(out),
-                                "--jobs", "2", *FAST])
+                                "--jobs", "2", *PLAN_ONLY])
     assert rc == 2
     assert stderr == ""                                       # --quiet: no progress lines
     rows = {r["part"]: r for r in json.loads((out / "batch.json").read_text())["parts"]}
@@ -149,7 +152,8 @@ def _broken_write(result, out_dir):
 @pytest.mark.slow
 def test_internal_error_leaves_no_directory(parts, tmp_path):
     out = tmp_path / "run"
-    res = run_batch([parts["cap"]], out, PlanConfig(verify=False), write=_broken_write, jobs=1)
+    res = run_batch([parts["cap"]], out, PlanConfig(verify=False, strategy="zigzag"),
+                    write=_broken_write, jobs=1)
     (row,) = res.rows
     assert row["status"] == STATUS_INTERNAL
     assert "RuntimeError" in row["message"] and "cap.stl" in row["message"]
@@ -234,7 +238,7 @@ def test_sigint_stops_the_batch_at_once_and_lists_what_finished(parts, tmp_path)
     env["PYTHONPATH"] = str(Path(__file__).resolve().parents[2] / "src") + os.pathsep + \
         env.get("PYTHONPATH", "")
     p = subprocess.Popen([sys.executable, "-m", "ofdpath", "batch", *map(str, parts.values()),
-                          "--out", str(out), "--jobs", "1", "--verify-samples", "5000"],
+                          "--out", str(out), "--jobs", "1", "--strategy", "zigzag", "--no-verify"],
                          env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         line = p.stderr.readline()
