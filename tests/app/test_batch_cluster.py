@@ -34,12 +34,11 @@ def parts(tmp_path_factory) -> list[Path]:
 
 @pytest.fixture(scope="module")
 def cluster():
-    """A running two-worker cluster, as `dask scheduler` + `dask worker` would give."""
-    from dask.distributed import LocalCluster
-
-    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                      dashboard_address=":0") as c:
-        yield c
+    """A client of a running cluster of two single-threaded worker processes, started as
+    `--scheduler local:2` starts its own; the tests reach it by its scheduler's address, as
+    `dask scheduler` + `dask worker` would be reached (one cluster start for the module)."""
+    with batch.cluster_client("local:2") as client:
+        yield client
 
 
 def _toolpath_write(result, out_dir):
@@ -56,13 +55,20 @@ def _rows(out: Path) -> list[dict]:
 
 
 @pytest.mark.slow
-def test_cluster_batch_equals_local_pool(parts, tmp_path, monkeypatch):
+def test_cluster_batch_equals_local_pool(parts, cluster, tmp_path, monkeypatch):
     monkeypatch.chdir(parts[0].parent)            # relative mesh paths, as typed by hand
     names = [p.name for p in parts]
-    common = ["batch", *names, "--no-verify", "--quiet"]
+    # One strategy, no simulation: what is compared is the transport (pool or cluster), the
+    # parts are only something to plan.
+    common = ["batch", *names, "--no-verify", "--strategy", "zigzag", "--quiet"]
     rc, _, err = run_cli([*common, "--out", str(tmp_path / "pool"), "--jobs", "2"])
     assert rc == 0, err
-    rc, stdout, err = run_cli([*common, "--out", str(tmp_path / "dask"), "--scheduler", "local:2"])
+    # local:2 gave two single-threaded workers, and the batch says it used both.
+    assert sorted(cluster.nthreads().values()) == [1, 1]
+    assert cluster.run(lambda: [os.getenv(k) for k in WORKER_THREAD_ENV]) == \
+        dict.fromkeys(cluster.nthreads(), ["1"] * len(WORKER_THREAD_ENV))
+    rc, stdout, err = run_cli([*common, "--out", str(tmp_path / "dask"),
+                               "--scheduler", cluster.scheduler.address])
     assert rc == 0, err
     assert "with 2 jobs" in stdout
     pool, dask_rows = _rows(tmp_path / "pool"), _rows(tmp_path / "dask")
@@ -113,17 +119,15 @@ class _KillOnce(distributed.WorkerPlugin):
 @pytest.mark.slow
 def test_worker_killed_mid_part_is_retried(parts, cluster, tmp_path):
     import cloudpickle
-    from dask.distributed import Client
 
     cloudpickle.register_pickle_by_value(sys.modules[__name__])   # the plugin runs remotely
     marker = tmp_path / "killed"
-    with Client(cluster) as client:
-        client.register_plugin(_KillOnce(str(marker)))
-        try:
-            res = run_batch(parts, tmp_path / "out", PlanConfig(verify=False),
-                            write=_toolpath_write, scheduler=cluster.scheduler_address)
-        finally:
-            client.unregister_worker_plugin(_KillOnce.name)
+    cluster.register_plugin(_KillOnce(str(marker)))
+    try:
+        res = run_batch(parts, tmp_path / "out", PlanConfig(verify=False),
+                        write=_toolpath_write, scheduler=cluster.scheduler.address)
+    finally:
+        cluster.unregister_worker_plugin(_KillOnce.name)
     assert marker.exists()                                   # a worker did die mid-part
     assert [r["status"] for r in res.rows] == [STATUS_OK] * len(parts), res.rows
     for p in parts:
