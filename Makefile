@@ -31,7 +31,7 @@ demo: $(STAMP)
 	$(BIN)/ofdpath demo --out out/demo
 
 test: $(TSTAMP)
-	$(BIN)/python -m pytest -n 2 tests
+	$(BIN)/python -m pytest -n 2 --dist loadfile --no-loadscope-reorder tests
 
 bench: $(STAMP)
 	$(PIP) -e '.[bench]'
