@@ -90,3 +90,83 @@ def test_chords_over_a_dome_are_refined():
     assert np.all(axial_lift(tool, V, F, t2, a2) <= 2e-3)
     mids = 0.5 * (t2[1:] + t2[:-1])
     assert np.all(axial_lift(tool, V, F, mids, a2[1:]) <= 0.01)
+
+
+def _positions(V, F, tool, m, *, seed, lead_deg=4.0, size=40.0):
+    """Cutters touching the wave surface with the axis leaned by the lead along x, in track
+    order, a third of them pushed into it by up to 0.5 mm and some lifted clear."""
+    rng = np.random.default_rng(seed)
+    x = np.tile(np.linspace(6, size - 6, m // 6), 6)[:m]
+    y = np.repeat(np.linspace(8, size - 8, 6), m // 6)[:m]
+    m = len(x)
+    gx = 2 / 7 * np.cos(x / 7) * np.cos(y / 9)
+    gy = -2 / 9 * np.sin(x / 7) * np.sin(y / 9)
+    n = np.c_[-gx, -gy, np.ones(m)]
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    feed = np.c_[np.ones(m), np.zeros(m), gx]
+    feed -= np.sum(feed * n, axis=1, keepdims=True) * n
+    feed /= np.linalg.norm(feed, axis=1, keepdims=True)
+    lam = math.radians(lead_deg)
+    u = math.cos(lam) * n + math.sin(lam) * feed
+    T = S.tip_from_contact(tool, np.c_[x, y, _wave(x, y)], n, u)
+    T += np.where(np.arange(m) % 3 == 0, -rng.uniform(0, 0.5, m), 0.0)[:, None] * u
+    T[1::7] += 3.0 * u[1::7]
+    return T, u
+
+
+@pytest.mark.parametrize("tool", TOOLS, ids=lambda t: t.shape)
+def test_tree_descent_gives_the_lifts_of_the_grid_search(tool):
+    V, F = _grid(161)
+    T, U = _positions(V, F, tool, 3000, seed=1)
+    # Random axes too (the unit test of the first test), and no triangle in reach.
+    rng = np.random.default_rng(2)
+    T2 = np.c_[rng.uniform(2, 38, 600), rng.uniform(2, 38, 600), rng.uniform(-3, 3, 600)]
+    U2 = np.c_[rng.normal(0, 0.4, 600), rng.normal(0, 0.4, 600), np.ones(600)]
+    T = np.concatenate([T, T2, [[20.0, 20.0, 30.0]]])
+    U = np.concatenate([U, U2, [[0.0, 0.0, 1.0]]])
+    for kw in ({}, {"reach_mm": 35.0}, {"reach_mm": tool.radius_mm, "floor_mm": 0.0}):
+        ref = axial_lift(tool, V, F, T, U, search="grid", **kw)
+        got = axial_lift(tool, V, F, T, U, **kw)
+        assert np.max(np.abs(got - ref)) <= 1e-9
+        assert np.mean(got == ref) > 0.99
+        assert got[-1] == -1e300 and (ref > 0.1).sum() > 500 and (ref < 0).sum() > 300
+
+
+def test_tree_nodes_hold_their_faces():
+    from ofdpath.machine.dropcutter import drop_tree
+
+    V, F = _grid(41)
+    t = drop_tree(V, F)
+    tp = drop_tree(V, F, compiled=False)
+    for a, b in ((t.centre, tp.centre), (t.radius, tp.radius), (t.normal, tp.normal),
+                 (t.lo, tp.lo), (t.hi, tp.hi)):
+        assert np.allclose(a, b, rtol=0, atol=1e-12)
+    m = len(F)
+    width = t.first_leaf + 1
+    for k in range(len(t.radius)):
+        d = int(math.floor(math.log2(k + 1)))
+        span = width >> d
+        l0 = (k - (2 ** d - 1)) * span
+        faces = t.order[l0 * t.leaf:min((l0 + span) * t.leaf, m)]
+        if not len(faces):
+            assert t.radius[k] < 0
+            continue
+        P = V[F[faces]].reshape(-1, 3) - t.centre[k]
+        assert np.linalg.norm(P, axis=1).max() <= t.radius[k]
+        h = P @ t.normal[k]
+        assert h.min() >= t.lo[k] and h.max() <= t.hi[k]
+        assert abs(np.linalg.norm(t.normal[k]) - 1) < 1e-12
+    # The leaves' slabs are thin on a smooth surface: the bound they give is tight.
+    leaves = slice(t.first_leaf, t.first_leaf + -(-m // t.leaf))
+    assert np.median(t.hi[leaves] - t.lo[leaves]) < 0.05
+
+
+def test_plain_python_tree_kernel_equals_the_compiled_one():
+    V, F = _grid(61)
+    tool = TOOLS[0]
+    T, U = _positions(V, F, tool, 120, seed=3)
+    got = axial_lift(tool, V, F, T, U, compiled=False)
+    ref = axial_lift(tool, V, F, T, U)
+    assert np.max(np.abs(got - ref)) <= 1e-12
+    with pytest.raises(ValueError, match="search"):
+        axial_lift(tool, V, F, T, U, search="all")

@@ -32,9 +32,10 @@ BVH_MIN_FACES = _jit.NUMBA_MIN
 BVH_LEAF = 4
 
 _CACHE: "OrderedDict[tuple, tuple]" = OrderedDict()
-# The AABB tree, the Embree scene, the verification samples and the edge distance to the
-# boundary (offset tracks) of the last two meshes.
-_CACHE_SIZE = 8
+# The AABB tree (or face hierarchy), the Embree scene, the verification samples, the edge
+# distance to the boundary (offset tracks), the drop-cutter's face hierarchy and triangle
+# spheres of the last two meshes.
+_CACHE_SIZE = 12
 
 
 def _fingerprint(A: np.ndarray) -> tuple:
