@@ -76,10 +76,12 @@ def _clear_motion(tool, mesh, machine, ref: Refined, link: np.ndarray, *, reach_
         lift = axial_lift(tool, mesh.V, mesh.F, tip, ax, reach_mm=reach_mm)
         up = np.isfinite(lift) & (lift > 0.001)
         J[idx[up], :3] = machine_coords(machine, tip[up] + lift[up, None] * ax[up], J[idx[up]])
+    # Only the moves a round made are probed in the next (the others have the same ends).
+    fresh = np.ones(len(J), bool)
     for _ in range(rounds):
         lk = np.asarray(link)[index].copy()
         lk[frac < 1.0] = 0
-        seg = np.flatnonzero(lk[1:] != 2)           # move seg -> seg + 1 is fed
+        seg = np.flatnonzero((lk[1:] != 2) & fresh[1:])   # move seg -> seg + 1 is fed
         if not len(seg):
             break
         move, Js = subdivide_moves(machine, J[seg], J[seg + 1], radius_mm=R, tol_mm=0.002,
@@ -117,6 +119,10 @@ def _clear_motion(tool, mesh, machine, ref: Refined, link: np.ndarray, *, reach_
         J = np.concatenate([J, newJ])[order]
         index = np.concatenate([index, new_index])[order]
         frac = np.concatenate([frac, new_frac])[order]
+        new = np.flatnonzero(order >= len(key) - len(k))
+        fresh = np.zeros(len(J), bool)
+        fresh[new] = True
+        fresh[np.minimum(new + 1, len(J) - 1)] = True
     return Refined(joints=J, index=index, frac=frac, max_dev_mm=ref.max_dev_mm, rounds=ref.rounds)
 
 
