@@ -193,10 +193,12 @@ def choose(analysis: Analysis, stage: StageTimer) -> tuple[Program, list[dict], 
             candidates.append(row)
 
     others: list[_Lazy] = []
-    if config.strategy == "auto" and config.axis == "min-rotation":
+    if config.strategy == "auto" and config.axis == "min-rotation" and config.tool.is_ball:
         # auto also weighs the other multi-axis modes on the chosen tracks (3-axis "fixed"
         # is left to an explicit --axis: it leaves steep walls unreachable): each estimated
         # first, planned in full where its bound does not exceed the chosen program's time.
+        # A flat or bull-nose cutter has one axis mode (its axis follows the lead): the
+        # others would be the chosen program again.
         others = [_Lazy(analysis, stage, realise(analysis, best.toolpath, best.strategy,
                                                  best.alpha_deg, stage, verify=False,
                                                  quick=True, axis_mode=m), best.toolpath,
