@@ -236,31 +236,32 @@ def _lift_py(T, U, E1, E2, V, F, cen, rad, order, ukeys, starts, origin, cs, a, 
         out[i] = best
 
 
-def _node_bound(NC, NR, NN, NLO, NHI, k, tx, ty, tz, ux, uy, uz, cx, cy, cz, qc, a, rc, R):
+def _node_bound(ND, k, tx, ty, tz, ux, uy, uz, cx, cy, cz, qc, a, rc, R):
     """The most any triangle of hierarchy node ``k`` can lift the cutter, or ``-inf`` where
     no triangle of it can be tested: an empty node, one beyond the query sphere grown by the
     largest bounding radius (``qc``), or one with no point within R of the axis.
 
-    The node's points lie in the sphere ``(NC, NR)`` and in the slab ``NLO <= (p - NC) . NN
-    <= NHI``; along the axis ``u`` that puts them below ``zc + max(un NLO, un NHI) + NR
-    sqrt(1 - un²)`` (``un = u . NN``); no point is nearer the axis than ``ρc - NR``, and the
-    profile rises with ρ: a lift ``z - z(ρ)`` is at most the top less the profile there."""
-    r = NR[k]
+    A node's row of ``ND`` is ``(centre c (3), radius r, unit normal n (3), lo, hi)``: its
+    points lie in the sphere ``(c, r)`` and in the slab ``lo <= (p - c) . n <= hi``; along the
+    axis ``u`` that puts them below ``zc + max(un lo, un hi) + r sqrt(1 - un²)`` (``un = u .
+    n``); no point is nearer the axis than ``ρc - r``, and the profile rises with ρ: a lift
+    ``z - z(ρ)`` is at most the top less the profile there."""
+    r = ND[k, 3]
     if r < 0.0:
         return -np.inf
-    dx, dy, dz = NC[k, 0] - cx, NC[k, 1] - cy, NC[k, 2] - cz
+    dx, dy, dz = ND[k, 0] - cx, ND[k, 1] - cy, ND[k, 2] - cz
     qq = qc + r
     if dx * dx + dy * dy + dz * dz > qq * qq:
         return -np.inf
-    wx, wy, wz = NC[k, 0] - tx, NC[k, 1] - ty, NC[k, 2] - tz
+    wx, wy, wz = ND[k, 0] - tx, ND[k, 1] - ty, ND[k, 2] - tz
     zc = wx * ux + wy * uy + wz * uz
     rx, ry, rz = wx - zc * ux, wy - zc * uy, wz - zc * uz
     rho = math.sqrt(rx * rx + ry * ry + rz * rz) - r
     if rho > R + 1e-9 * (1.0 + r + R):
         return -np.inf
-    un = ux * NN[k, 0] + uy * NN[k, 1] + uz * NN[k, 2]
+    un = ux * ND[k, 4] + uy * ND[k, 5] + uz * ND[k, 6]
     up = math.sqrt(max(0.0, 1.0 - un * un))
-    top = zc + min(r, max(un * NLO[k], un * NHI[k]) + r * up)
+    top = zc + min(r, max(un * ND[k, 7], un * ND[k, 8]) + r * up)
     low = 0.0 if rho <= a else _prof_jit(rho, a, rc)
     return top - low + 1e-9 * (1.0 + abs(zc) + r)
 
@@ -293,7 +294,7 @@ def _tri_bound(px, py, pz, a, rc):
     return top - _prof_jit(rho, a, rc) + 1e-12 * (1.0 + abs(top))
 
 
-def _lift_bvh_py(T, U, E1, E2, V, F, cen, rad, order, NC, NR, NN, NLO, NHI, first_leaf, leaf,
+def _lift_bvh_py(T, U, E1, E2, V, F, cen, rad, order, ND, first_leaf, leaf,
                  a, rc, R, reach, step, floor, radmax, out):
     """:func:`_lift_py` through the face hierarchy (:func:`drop_tree`): a depth-first descent,
     the most promising node first, that skips every node whose triangles cannot lift the
@@ -333,8 +334,7 @@ def _lift_bvh_py(T, U, E1, E2, V, F, cen, rad, order, NC, NR, NN, NLO, NHI, firs
                     best = _tri_facet_edges_jit(px, py, pz, a, rc, R, step, best)
                     bf = prev
             stack[0] = 0
-            sb[0] = _node_bound_jit(NC, NR, NN, NLO, NHI, 0, tx, ty, tz, ux, uy, uz, cx, cy, cz,
-                                    qc, a, rc, R)
+            sb[0] = _node_bound_jit(ND, 0, tx, ty, tz, ux, uy, uz, cx, cy, cz, qc, a, rc, R)
             sp = 1
             while sp > 0:
                 sp -= 1
@@ -360,10 +360,8 @@ def _lift_bvh_py(T, U, E1, E2, V, F, cen, rad, order, NC, NR, NN, NLO, NHI, firs
                             bf = f
                 else:
                     l, r = 2 * k + 1, 2 * k + 2
-                    zl = _node_bound_jit(NC, NR, NN, NLO, NHI, l, tx, ty, tz, ux, uy, uz,
-                                         cx, cy, cz, qc, a, rc, R)
-                    zr = _node_bound_jit(NC, NR, NN, NLO, NHI, r, tx, ty, tz, ux, uy, uz,
-                                         cx, cy, cz, qc, a, rc, R)
+                    zl = _node_bound_jit(ND, l, tx, ty, tz, ux, uy, uz, cx, cy, cz, qc, a, rc, R)
+                    zr = _node_bound_jit(ND, r, tx, ty, tz, ux, uy, uz, cx, cy, cz, qc, a, rc, R)
                     if zl > zr:
                         l, r, zl, zr = r, l, zr, zl
                     # The more promising node on top of the stack: searched first.
@@ -379,12 +377,12 @@ def _lift_bvh_py(T, U, E1, E2, V, F, cen, rad, order, NC, NR, NN, NLO, NHI, firs
             prev = bf
 
 
-def _tree_nodes_py(V, F, order, lo, hi, first_leaf, leaf, NC, NR, NN, NLO, NHI):
+def _tree_nodes_py(V, F, order, lo, hi, first_leaf, leaf, ND):
     """Every node's sphere (its box's centre, the farthest vertex of its faces), the mean
-    of its faces' normals (area-weighted) and the slab of its vertices along it; ``NR = -1``
+    of its faces' normals (area-weighted) and the slab of its vertices along it; radius -1
     for an empty node."""
     m = F.shape[0]
-    nodes = NC.shape[0]
+    nodes = ND.shape[0]
     for k in prange(nodes):
         d = 0
         while (1 << (d + 1)) - 1 <= k:
@@ -394,7 +392,7 @@ def _tree_nodes_py(V, F, order, lo, hi, first_leaf, leaf, NC, NR, NN, NLO, NHI):
         f0 = l0 * leaf
         f1 = min((l0 + span) * leaf, m)
         if f0 >= m:
-            NR[k] = -1.0
+            ND[k, 3] = -1.0
             continue
         cx = 0.5 * (lo[k, 0] + hi[k, 0])
         cy = 0.5 * (lo[k, 1] + hi[k, 1])
@@ -426,11 +424,11 @@ def _tree_nodes_py(V, F, order, lo, hi, first_leaf, leaf, NC, NR, NN, NLO, NHI):
                 t = (V[v, 0] - cx) * sx + (V[v, 1] - cy) * sy + (V[v, 2] - cz) * sz
                 dlo = min(dlo, t)
                 dhi = max(dhi, t)
-        NC[k, 0], NC[k, 1], NC[k, 2] = cx, cy, cz
-        NR[k] = math.sqrt(r2) * (1.0 + 1e-12) + 1e-12
-        NN[k, 0], NN[k, 1], NN[k, 2] = sx, sy, sz
-        NLO[k] = dlo - 1e-12 * (1.0 + abs(dlo))
-        NHI[k] = dhi + 1e-12 * (1.0 + abs(dhi))
+        ND[k, 0], ND[k, 1], ND[k, 2] = cx, cy, cz
+        ND[k, 3] = math.sqrt(r2) * (1.0 + 1e-12) + 1e-12
+        ND[k, 4], ND[k, 5], ND[k, 6] = sx, sy, sz
+        ND[k, 7] = dlo - 1e-12 * (1.0 + abs(dlo))
+        ND[k, 8] = dhi + 1e-12 * (1.0 + abs(dhi))
 
 
 @dataclass(frozen=True)
@@ -438,16 +436,33 @@ class DropTree:
     """The drop-cutter's face hierarchy: the topology and face order of
     :class:`ofdpath.surface.proximity.FaceBVH`, and per node a sphere ``(centre, radius)``
     (radius -1: empty), the unit mean normal and the slab ``[lo, hi]`` of its vertices along
-    it, relative to the centre."""
+    it, relative to the centre (the rows of ``nodes``)."""
 
     order: IntArray
     first_leaf: int
     leaf: int
-    centre: FloatArray
-    radius: FloatArray
-    normal: FloatArray
-    lo: FloatArray
-    hi: FloatArray
+    #: (nodes, 9): centre (3), radius, normal (3), lo, hi; one row per node, read together.
+    nodes: FloatArray
+
+    @property
+    def centre(self) -> FloatArray:
+        return self.nodes[:, 0:3]
+
+    @property
+    def radius(self) -> FloatArray:
+        return self.nodes[:, 3]
+
+    @property
+    def normal(self) -> FloatArray:
+        return self.nodes[:, 4:7]
+
+    @property
+    def lo(self) -> FloatArray:
+        return self.nodes[:, 7]
+
+    @property
+    def hi(self) -> FloatArray:
+        return self.nodes[:, 8]
 
 
 def drop_tree(V: FloatArray, F: IntArray, *, compiled: bool = True) -> DropTree:
@@ -458,14 +473,11 @@ def drop_tree(V: FloatArray, F: IntArray, *, compiled: bool = True) -> DropTree:
 
     def build():
         bvh = mesh_cached("bvh", V, F, lambda: face_bvh(V, F))
-        k = len(bvh.lo)
-        NC, NN = np.zeros((k, 3)), np.zeros((k, 3))
-        NR, NLO, NHI = np.zeros(k), np.zeros(k), np.zeros(k)
+        ND = np.zeros((len(bvh.lo), 9))
         kern = _jit.compiled(globals(), ("_tree_nodes_py",), parallel=("_tree_nodes_py",))
         kern = kern[0] if (kern is not None and compiled) else _tree_nodes_py
-        kern(V, F, bvh.order, bvh.lo, bvh.hi, bvh.first_leaf, bvh.leaf, NC, NR, NN, NLO, NHI)
-        return DropTree(order=bvh.order, first_leaf=bvh.first_leaf, leaf=bvh.leaf, centre=NC,
-                        radius=NR, normal=NN, lo=NLO, hi=NHI)
+        kern(V, F, bvh.order, bvh.lo, bvh.hi, bvh.first_leaf, bvh.leaf, ND)
+        return DropTree(order=bvh.order, first_leaf=bvh.first_leaf, leaf=bvh.leaf, nodes=ND)
 
     return mesh_cached("drop-tree", V, F, build) if compiled else build()
 
@@ -547,8 +559,8 @@ def axial_lift(tool: ToolConfig, V: FloatArray, F: IntArray, tip: FloatArray, ax
     if search == "tree":
         t = drop_tree(V, F, compiled=compiled)
         kern = _bvh_kernel() if compiled else None
-        (kern or _lift_bvh_py)(T, U, E1, E2, V, F, cen, rad, t.order, t.centre, t.radius,
-                               t.normal, t.lo, t.hi, t.first_leaf, t.leaf, *tail)
+        (kern or _lift_bvh_py)(T, U, E1, E2, V, F, cen, rad, t.order, t.nodes, t.first_leaf,
+                               t.leaf, *tail)
         return out
     cs = max(R, float(np.median(rad)) * 4.0)
     origin = cen.min(axis=0) - 4 * cs
