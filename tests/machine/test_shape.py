@@ -123,12 +123,12 @@ def _cylinder(rho, concave):
     return surf
 
 
-def _max_between(tool, surface, tips, axes, s):
+def _max_between(tool, surface, tips, axes, s, gouge_mm=1e-6):
     v = np.linspace(0.0, s, 61)
     cc, n, _ = surface(np.zeros(61), v)
     r = sweep_residuals(cc, n, tips, axes, radius_mm=tool.radius_mm,
                         corner_mm=tool.corner_radius_mm, t_min_mm=-1.0, t_max_mm=2.0)
-    assert np.isfinite(r).all() and r.min() > -1e-6      # no gouge on an exact surface
+    assert np.isfinite(r).all() and r.min() > -gouge_mm      # no gouge on an exact surface
     return float(r.max())
 
 
@@ -156,18 +156,100 @@ def test_bullnose_with_a_vertical_axis_leaves_nothing_within_2a_and_the_corner_c
         rc - math.sqrt(rc * rc - (d / 2) ** 2), abs=2e-3)
 
 
+def _held_passes(tool, surface, incl, beta, s, n_pass=5, length=16.0, step=0.05):
+    """Like :func:`_passes` with the axis inclined by ``incl`` to the normal, leaning at
+    ``beta`` from the feed (a held axis)."""
+    tips, axes = [], []
+    x = np.arange(-length / 2, length / 2 + 1e-9, step)
+    for k in range(-(n_pass // 2), n_pass // 2 + 1):
+        cc, n, f = surface(x, np.full(len(x), k * s))
+        side = np.cross(n, f)
+        u = math.cos(incl) * n + math.sin(incl) * (math.cos(beta) * f + math.sin(beta) * side)
+        tips.append(S.tip_from_contact(tool, cc, n, u))
+        axes.append(u)
+    return np.vstack(tips), np.vstack(axes)
+
+
 @pytest.mark.parametrize("surface, k_across", [
     (_plane, 0.0),
     (_cylinder(40.0, concave=False), -1 / 40.0),
     (_cylinder(60.0, concave=True), 1 / 60.0),
 ])
-def test_strip_width_keeps_the_simulated_scallop_at_h(surface, k_across):
+def test_strip_width_keeps_the_simulated_scallop_at_h_for_every_axis_of_the_band(surface, k_across):
     w, lam = S.strip_width(BULL, np.array([k_across]), np.array([0.0]))
-    lam_cut = float(lam[0]) + 2 * math.radians(S.AXIS_HOLD_DEG)   # as the width assumes
-    tips, axes = _passes(BULL, surface, lam_cut, float(w[0]))
-    h = _max_between(BULL, surface, tips, axes, float(w[0]))
-    # Second-order model against the simulation: within 15 % of h, never far above.
-    assert h == pytest.approx(BULL.scallop_mm, rel=0.15)
+    d = math.radians(S.AXIS_HOLD_DEG)
+    incl, beta = S.band_axes(float(lam[0]) + d, math.sqrt(2.0) * d, n=8)
+    hs = []
+    for i, b in zip(incl, beta):
+        tips, axes = _held_passes(BULL, surface, float(i), float(b), float(w[0]))
+        # Placed on the contact without the drop-cutter, an axis leaning aside on the
+        # concave section touches a micrometre deep (the program's drop-cutter lifts it).
+        hs.append(_max_between(BULL, surface, tips, axes, float(w[0]), gouge_mm=1e-3))
+    # The width is the narrowest axis's: there the simulation meets h (second-order model,
+    # within 15 %), elsewhere on the band it leaves less.
+    assert max(hs) == pytest.approx(BULL.scallop_mm, rel=0.15)
+    assert min(hs) < 0.9 * max(hs)
+
+
+@pytest.mark.parametrize("incl_deg, beta_deg", [(0, 0), (3, 0), (8, 35), (15, 90), (30, 60)])
+@pytest.mark.parametrize("tool, surface, k_across", [
+    (BULL, _plane, 0.0),
+    (BULL, _cylinder(40.0, concave=False), -1 / 40.0),
+    (ToolConfig(radius_mm=3.0, shape="flat", scallop_mm=0.05), _plane, 0.0),
+])
+def test_fixed_axis_width_matches_the_simulated_scallop(tool, incl_deg, beta_deg, surface, k_across):
+    i, b = math.radians(incl_deg), math.radians(beta_deg)
+    w = float(S.fixed_width(tool, i, b, k_across))
+    tips, axes = _held_passes(tool, surface, i, b, w)
+    h = _max_between(tool, surface, tips, axes, w)
+    if w >= S.MAX_WIDTH_SHARE * 2.0 * tool.radius_mm - 1e-9:
+        assert h <= tool.scallop_mm            # the widest strip any cutter is given
+    else:
+        # The exact shadow against the second-order section: within 6 % of h above (the
+        # table's interpolation, the sampled sweep); a flat's sharp edge leaning across the
+        # feed leaves up to 10 % less than modelled (its side wall is left out).
+        assert 0.9 * tool.scallop_mm <= h <= 1.06 * tool.scallop_mm
+
+
+def test_fixed_profile_is_the_lead_profile_along_the_feed_and_mirrors_across_it():
+    t = np.linspace(0.0, 0.5 * np.pi, 40)
+    for lam in (3.0, 10.0, 25.0):
+        X, Z = S.profile(BULL, math.radians(lam), t)
+        Zf, x0 = S.fixed_profile(BULL, math.radians(lam), 0.0, X)
+        assert x0 == pytest.approx(0.0, abs=1e-9)
+        np.testing.assert_allclose(Zf, Z, atol=1e-3)
+    X = np.linspace(-6.0, 6.0, 241)
+    Zp, xp = S.fixed_profile(BULL, math.radians(12.0), math.radians(40.0), X)
+    Zm, xm = S.fixed_profile(BULL, math.radians(12.0), math.radians(-40.0), -X)
+    np.testing.assert_allclose(Zp, Zm, atol=1e-6)
+    assert xp == pytest.approx(-xm, abs=1e-9)
+    # Leaning across the feed the corner circle (radius rc) cuts beside the contact.
+    Z, _ = S.fixed_profile(BULL, math.radians(20.0), math.radians(90.0), np.array([-0.3]))
+    assert Z[0] == pytest.approx(1.0 - math.sqrt(1.0 - 0.09), abs=2e-3)
+    # The width folds: a lean of beta, -beta and 180 - beta leaves the same shadow.
+    w = S.fixed_width(BULL, 0.2, np.radians([25.0, -25.0, 155.0, 205.0]), 0.0)
+    np.testing.assert_allclose(w, w[0], rtol=1e-12)
+
+
+def test_incl_beta_recovers_the_axis_it_was_built_from():
+    rng = np.random.default_rng(5)
+    n = rng.normal(size=(40, 3))
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    f = np.cross(n, rng.normal(size=(40, 3)))
+    f /= np.linalg.norm(f, axis=1, keepdims=True)
+    incl = rng.uniform(0.0, 1.2, 40)
+    beta = rng.uniform(-np.pi, np.pi, 40)
+    u = (np.cos(incl)[:, None] * n + np.sin(incl)[:, None]
+         * (np.cos(beta)[:, None] * f + np.sin(beta)[:, None] * np.cross(n, f)))
+    i2, b2 = S.incl_beta(n, f + 0.3 * n, u)          # the feed off the tangent plane is projected
+    np.testing.assert_allclose(i2, incl, atol=1e-9)
+    np.testing.assert_allclose(b2, beta, atol=1e-9)
+    # band_axes: every axis lies the band's angle from the ideal one.
+    lam, d = math.radians(7.0), math.radians(4.0)
+    ib, bb = S.band_axes(lam, d, n=12)
+    u0 = np.array([math.sin(lam), 0.0, math.cos(lam)])
+    ub = np.stack([np.sin(ib) * np.cos(bb), np.sin(ib) * np.sin(bb), np.cos(ib)], axis=1)
+    np.testing.assert_allclose(np.degrees(np.arccos(ub @ u0)), 4.0, atol=1e-9)
 
 
 def test_sphere_scallop_follows_the_convex_width():
@@ -182,12 +264,15 @@ def test_sphere_scallop_follows_the_convex_width():
         return cc - [0, 0, rho], n, f
 
     w, lam = S.strip_width(BULL, np.array([-1 / rho]), np.array([-1 / rho]))
-    lam_cut = float(lam[0]) + 2 * math.radians(S.AXIS_HOLD_DEG)
-    tips, axes = _passes(BULL, sphere, lam_cut, float(w[0]), length=8.0)
-    h = _max_between(BULL, sphere, tips, axes, float(w[0]))
-    assert h == pytest.approx(BULL.scallop_mm, rel=0.15)
-    # Convex: narrower than on the plane at the same lead.
-    assert float(w[0]) < float(S.plane_width(BULL, 0.1, lam_cut))
+    d = math.radians(S.AXIS_HOLD_DEG)
+    incl, beta = S.band_axes(float(lam[0]) + d, math.sqrt(2.0) * d, n=8)
+    hs = []
+    for i, b in zip(incl, beta):
+        tips, axes = _held_passes(BULL, sphere, float(i), float(b), float(w[0]), length=8.0)
+        hs.append(_max_between(BULL, sphere, tips, axes, float(w[0])))
+    assert max(hs) == pytest.approx(BULL.scallop_mm, rel=0.15)
+    # Convex: narrower than on the plane with the same axes.
+    assert float(w[0]) < float(S.strip_width(BULL, np.zeros(1), np.zeros(1), lam)[0][0])
 
 
 def test_lead_tilt_recovers_the_angles_an_axis_was_built_from_whichever_way_it_travels():

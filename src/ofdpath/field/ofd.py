@@ -181,6 +181,7 @@ def optimal_feed(
     n_dirs: int = 36,
     step_mm: float = 0.5,
     isotropic_below: float = 1e-3,
+    axis: FloatArray | None = None,
 ) -> FeedField:
     """Feed direction of maximal material removal rate at every vertex.
 
@@ -205,6 +206,12 @@ def optimal_feed(
         Length of the probe step of the kinematic mode (mm).
     isotropic_below : float
         Confidence below which a vertex is flagged isotropic.
+    axis : (3,) float, optional
+        A flat or bull-nose cutter held on this fixed axis (part coordinates): the width of
+        each direction is then the fixed axis's (:func:`ofdpath.machine.shape.fixed_width`,
+        from the axis's inclination to the normal and its lean's azimuth from the feed)
+        instead of the width at the lead the curvature asks for with the axis following the
+        normal.
 
     Returns
     -------
@@ -234,6 +241,9 @@ def optimal_feed(
         if not (np.isfinite(step_mm) and step_mm > 0):
             raise ConfigError(f"step_mm: must be positive, got {step_mm!r}")
 
+    fixed = None
+    if axis is not None and not tool.is_ball:
+        fixed = _FixedAxis(np.asarray(axis, float), nrm, d1, d2)
     r = tool.radius_mm
     # A ball fits where r κ1 < 1; another cutter where some direction has a lead (below).
     no_fit = r * k1 >= 1.0 if tool.is_ball else np.zeros(n, bool)
@@ -256,6 +266,9 @@ def optimal_feed(
         kap = k1[a:b, None] * (s * s)[None, :] + k2[a:b, None] * (c * c)[None, :]
         if tool.is_ball:
             mrr = strip_width(kap, tool=tool)
+        elif fixed is not None:
+            kal = k1[a:b, None] * (c * c)[None, :] + k2[a:b, None] * (s * s)[None, :]
+            mrr = fixed.widths(tool, a, b, phis[None, :], kap, kal)
         else:
             # Along the feed: κ_n(f) = k1 cos² φ + k2 sin² φ (the lead depends on it).
             kal = k1[a:b, None] * (c * c)[None, :] + k2[a:b, None] * (s * s)[None, :]
@@ -269,7 +282,7 @@ def optimal_feed(
             no_fit[a:b] = np.isnan(mrr).all(axis=1)
 
     # Evaluate exactly at the refined direction; keep the sample where the parabola overshot.
-    args = (tool, d1, d2, k1, k2, kin)
+    args = (tool, d1, d2, k1, k2, kin, fixed)
     f, w, feed, mrr_star, lead = _evaluate(phi_ref, *args)
     worse = ~(mrr_star >= hi)
     if worse.any():
@@ -323,7 +336,7 @@ def _refine(mrr: FloatArray, phis: FloatArray, dphi: float):
     return phi, phi_s, hi, lo
 
 
-def _evaluate(phi, tool, d1, d2, k1, k2, kin):
+def _evaluate(phi, tool, d1, d2, k1, k2, kin, fixed=None):
     """Direction f (n, 3), width w (n,), feed F (n,), MRR (n,) and lead (n,) at one φ per
     vertex."""
     n = phi.shape[0]
@@ -336,7 +349,11 @@ def _evaluate(phi, tool, d1, d2, k1, k2, kin):
         ph = phi[a:b]
         c, s = np.cos(ph), np.sin(ph)
         kap = k1[a:b] * s * s + k2[a:b] * c * c
-        wb, lead[a:b] = widths(kap, k1[a:b] * c * c + k2[a:b] * s * s, tool=tool)
+        if fixed is None:
+            wb, lead[a:b] = widths(kap, k1[a:b] * c * c + k2[a:b] * s * s, tool=tool)
+        else:
+            wb = fixed.widths(tool, a, b, ph, kap, k1[a:b] * c * c + k2[a:b] * s * s)
+            lead[a:b] = fixed.lead(a, b, ph)
         fb = d1[a:b] * c[:, None] + d2[a:b] * s[:, None]
         if kin is None:
             fd = np.full(b - a, tool.feed_mm_s)
@@ -344,6 +361,31 @@ def _evaluate(phi, tool, d1, d2, k1, k2, kin):
             fd = kin.feed(a, b, c[:, None], s[:, None])[:, 0]
         f[a:b], w[a:b], feed[a:b] = fb, wb, fd
     return f, w, feed, feed * w, lead
+
+
+class _FixedAxis:
+    """A fixed tool axis against the vertices' frames: its inclination ``ι`` to each normal
+    and its lean's angle ``φ_m`` in the principal frame (``d1 cos φ + d2 sin φ``)."""
+
+    def __init__(self, axis: FloatArray, nrm: FloatArray, d1: FloatArray, d2: FloatArray):
+        u = axis / np.linalg.norm(axis)
+        un = nrm @ u
+        ut = u[None, :] - un[:, None] * nrm
+        self.incl = np.arctan2(np.linalg.norm(ut, axis=1), un)
+        self.phi_m = np.arctan2(np.sum(ut * d2, axis=1), np.sum(ut * d1, axis=1))
+
+    def widths(self, tool: ToolConfig, a: int, b: int, phi: FloatArray, kap: FloatArray,
+               kal: FloatArray) -> FloatArray:
+        """Widths of vertices ``a:b`` for feeds at ``phi`` (broadcast against the curvatures
+        across and along, ``kap`` and ``kal``)."""
+        beta = phi - self.phi_m[a:b].reshape((-1,) + (1,) * (np.ndim(kap) - 1))
+        incl = self.incl[a:b].reshape(beta.shape[:1] + (1,) * (np.ndim(kap) - 1))
+        return cutter_shape.fixed_width(tool, incl, beta, kap, kal)
+
+    def lead(self, a: int, b: int, phi: FloatArray) -> FloatArray:
+        """The axis's inclination in the feed's plane (rad) for feeds at ``phi``."""
+        i = self.incl[a:b]
+        return np.arctan2(np.abs(np.sin(i) * np.cos(phi - self.phi_m[a:b])), np.cos(i))
 
 
 class KinematicModel:

@@ -40,7 +40,8 @@ from ofdpath.geom import unit
 from scipy.ndimage import maximum_filter1d
 
 from ofdpath.machine.cutter import fibonacci_sphere, nearest_passing, shank_clear
-from ofdpath.machine.shape import lead_axes, tip_from_contact
+from ofdpath.machine.shape import FIXED_MAX_INCL_DEG, lead_axes, tip_from_contact
+from ofdpath.machine.stepped import stretches
 from ofdpath.machine.taut import taut_string
 from ofdpath.surface.proximity import MeshDistance, ray_mesh
 
@@ -731,39 +732,35 @@ def orient_pieces(tangent: FloatArray, piece: IntArray) -> FloatArray:
     return t * sign[inv][:, None]
 
 
-def taut_axes(cc: FloatArray, ideal: FloatArray, run: IntArray, tol_deg: float) -> FloatArray:
-    """Axes within ``tol_deg`` of ``ideal`` that turn the machine as evenly as possible.
-
-    A controller blends segments that turn a rotary axis far worse than X Y Z moves, and what
-    costs is the rotary axes' acceleration: an axis that follows the surface point by point
-    (or jumps between held stretches) changes the rotary speeds at every segment. The tilt
-    from +Z (A) and the azimuth (C) of the ideal axes are each drawn as a taut string
-    (:func:`ofdpath.machine.taut.taut_string`: the path of least rotary time of eq 2.8 and the
-    least steepest slope) through a tube of ``tol/√2`` about them (the azimuth's widened by
-    1/sin of the tilt), so every axis stays within ``tol`` of its ideal one.
-    """
+def held_axes(ideal: FloatArray, run: IntArray, tol_deg: float) -> FloatArray:
+    """Axes held constant over stretches of each ``run``, each within ``√2 tol_deg`` of its
+    point's ``ideal`` axis: the fewest stretches (greedy stabbing,
+    :func:`ofdpath.machine.stepped.stretches`) of a common value within ``tan tol_deg`` of
+    every point's own in both coordinates of the axes' gnomonic projection ``(u_x, u_y) /
+    u_z`` (free of the azimuth's pole at +Z; its distances exceed the angles they stand
+    for), so that the program turns the rotary axes in few blocks and moves X Y Z only in
+    between (LinuxCNC 2.9 plans every block that turns a rotary axis to stop at its end).
+    Axes within 60 deg of +Z only (others keep their own)."""
     ideal = unit(np.asarray(ideal, float))
     run = np.asarray(run)
     n = len(ideal)
-    if n < 3 or tol_deg <= 0:
+    if n < 2 or tol_deg <= 0:
         return ideal.copy()
-    d = math.radians(tol_deg) / math.sqrt(2.0)
-    tau = np.arccos(np.clip(ideal[:, 2], -1.0, 1.0))
-    psi = np.arctan2(ideal[:, 1], ideal[:, 0])
-    # Azimuth continuous along the path (unwrapped; a new run starts anew).
-    step = np.concatenate([[0.0], (np.diff(psi) + np.pi) % (2 * np.pi) - np.pi])
-    new_run = np.concatenate([[True], run[1:] != run[:-1]])
-    step[new_run] = 0.0
-    base = np.maximum.accumulate(np.where(new_run, np.arange(n), 0))
-    cum = np.cumsum(step)
-    psi_u = psi[base] + cum - cum[base]
-    s = _arc_length(cc, run)
-    t_new = taut_string(s, run, tau - d, tau + d, tau, tau)
-    sin_t = np.sin(np.maximum(tau, 1e-6))
-    w = np.where(tau > math.radians(0.5), np.minimum(d / sin_t, math.pi), math.pi)
-    p_new = taut_string(s, run, psi_u - w, psi_u + w, psi_u, psi_u)
-    st = np.sin(t_new)
-    return np.stack([st * np.cos(p_new), st * np.sin(p_new), np.cos(t_new)], axis=1)
+    steep = ideal[:, 2] < 0.5
+    g = ideal[:, :2] / np.maximum(ideal[:, 2], 0.5)[:, None]
+    band = np.full((n, 2), math.tan(math.radians(tol_deg)))
+    new_run = np.concatenate([[True], run[1:] != run[:-1]]) | steep | np.roll(steep, 1)
+    label, held, (lo, hi) = stretches(g, band, new_run, bounds=True)
+    # Within what each stretch allows, the value nearest the previous stretch's: the axis
+    # turns as little as it can between stretches (in the same run).
+    first = np.flatnonzero(np.concatenate([[True], label[1:] != label[:-1]]))
+    starts_run = new_run[first]
+    for s_ in range(1, len(held)):
+        if not starts_run[s_]:
+            held[s_] = np.clip(held[s_ - 1], lo[s_], hi[s_])
+    out = unit(np.column_stack([held[label], np.ones(n)]))
+    out[steep] = ideal[steep]
+    return out
 
 
 def inclined_axes(cc: FloatArray, normal: FloatArray, piece: IntArray, lead_rad: FloatArray, *,
@@ -774,9 +771,10 @@ def inclined_axes(cc: FloatArray, normal: FloatArray, piece: IntArray, lead_rad:
     direction (:func:`ofdpath.machine.shape.lead_axes`), the lead kept at least as large as
     each point needs over a window of ``config.smooth_mm`` (a moving maximum, then a moving
     mean over half the window), the axis smoothed along the path like the ``normal`` mode and
-    drawn within ``hold_deg`` of that along each ``run`` as evenly as the machine can turn
-    (:func:`taut_axes`); the caller asks for ``hold_deg`` more lead than the surface needs
-    and plans the strips for ``2 hold_deg`` more.
+    held over stretches of each ``run`` within ``hold_deg`` of that (:func:`held_axes`); the
+    caller asks for ``hold_deg`` more lead than the surface needs and plans the strips for
+    every axis within ``√2 hold_deg`` of the ideal one
+    (:func:`ofdpath.machine.shape.strip_width`).
 
     The cutter's own sweep is checked by the drop-cutter in cutter location; here a point
     whose axis leaves the machine's tilt range or whose shank or holder meets the part is
@@ -799,7 +797,7 @@ def inclined_axes(cc: FloatArray, normal: FloatArray, piece: IntArray, lead_rad:
     if n and config.smooth_mm > 0:
         axis = unit(smooth_along(axis, s, piece, config.smooth_mm))
     if n and hold_deg > 0:
-        axis = taut_axes(cc, axis, piece if run is None else run, hold_deg)
+        axis = held_axes(axis, piece if run is None else run, hold_deg)
     zmax = np.radians(max(abs(tilt_limits_deg[0]), abs(tilt_limits_deg[1])))
     reachable = np.arccos(np.clip(axis[:, 2], -1, 1)) <= zmax + 1e-9
     if config.collision_check and n:
@@ -812,3 +810,31 @@ def inclined_axes(cc: FloatArray, normal: FloatArray, piece: IntArray, lead_rad:
                       n_unreachable=int((~reachable).sum()),
                       max_tilt_deg=float(tilt[reachable].max()) if reachable.any() else 0.0,
                       mode="inclined")
+
+
+def fixed_cutter_axes(cc: FloatArray, normal: FloatArray, axis: FloatArray, *, V: FloatArray,
+                      F: IntArray, tool: ToolConfig, config: AxisConfig = AxisConfig(),
+                      tilt_limits_deg: tuple[float, float] = (-120.0, 120.0)) -> AxisResult:
+    """A flat or bull-nose cutter held on one ``axis (3,)`` for the whole path, or on
+    ``axis (n, 3)`` given per point (one per track), as its strips were planned: a point is
+    unreachable where the axis is inclined to the normal more
+    than :data:`ofdpath.machine.shape.FIXED_MAX_INCL_DEG` (the cutter's side would face the
+    surface), outside the machine's tilt range, or where the shank or holder meets the part.
+    The cutter's own sweep is checked by the drop-cutter in cutter location."""
+    cc = np.asarray(cc, float)
+    normal = unit(np.asarray(normal, float))
+    n = len(cc)
+    axes = unit(np.broadcast_to(np.asarray(axis, float), (n, 3)).copy())
+    incl = np.degrees(_angle(axes, normal)) if n else np.zeros(0)
+    zmax = max(abs(tilt_limits_deg[0]), abs(tilt_limits_deg[1]))
+    reachable = ((incl <= FIXED_MAX_INCL_DEG + 1e-9)
+                 & (np.degrees(np.arccos(np.clip(axes[:, 2], -1, 1))) <= zmax + 1e-9))
+    if config.collision_check and n:
+        clear = Clearance(V, F, tool)
+        tip = tip_from_contact(tool, cc, normal, axes)
+        k = np.flatnonzero(reachable)
+        reachable[k] &= ~clear.collides(tip[k] + tool.radius_mm * axes[k], axes[k])
+    return AxisResult(axis=axes, reachable=reachable, n_tilted=0,
+                      n_unreachable=int((~reachable).sum()),
+                      max_tilt_deg=float(incl[reachable].max()) if reachable.any() else 0.0,
+                      mode="fixed")

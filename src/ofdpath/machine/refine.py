@@ -97,7 +97,8 @@ def _segment_deviation(machine: Machine, joints: np.ndarray, target: np.ndarray,
 
 def refine_path(machine: Machine, joints: FloatArray, link: IntArray, *, tool_radius_mm: float,
                 centres: FloatArray | None = None, tol_mm: float = 0.005, samples: int = 16,
-                max_rounds: int = 6, max_split: int = 64) -> Refined:
+                max_rounds: int = 6, max_split: int = 64,
+                unsplit: BoolArray | None = None) -> Refined:
     """Insert points where joint-linear motion would move the ball centre off the path.
 
     The controller interpolates every joint linearly between two program points; seen from
@@ -126,6 +127,9 @@ def refine_path(machine: Machine, joints: FloatArray, link: IntArray, *, tool_ra
         Sub-samples per segment in each round.
     max_rounds, max_split : int
         Rounds of refinement and the most parts a segment is split into per round.
+    unsplit : (N,) bool, optional
+        Segments (by their end point) left as they are: moves clear of the part whose path
+        does not matter (a cutter turned in place, lifted).
 
     Returns
     -------
@@ -151,6 +155,8 @@ def refine_path(machine: Machine, joints: FloatArray, link: IntArray, *, tool_ra
     u = np.arange(n, dtype=np.float64)  # position: original index, fractions in between
     fed = np.zeros(n, bool)
     fed[1:] = lk[1:] != 2  # segment k-1 -> k is fed (joint-linear)
+    if unsplit is not None:
+        fed &= ~np.asarray(unsplit, bool).reshape(-1)
     aim = 0.8 * tol_mm  # measure against a margin: the sampled maximum may miss the peak
     rounds = 0
     dev = np.zeros(0)

@@ -55,11 +55,13 @@ from ofdpath.config import ToolConfig
 GOUGE_MARGIN = 0.8
 #: A strip never spans more than this share of the cutter's diameter.
 MAX_WIDTH_SHARE = 0.95
-#: The tool axis of a flat or bull-nose cutter is drawn within this angle of its ideal axis,
-#: turning the machine as evenly as it can (:func:`ofdpath.machine.axis.taut_axes`): the
-#: ideal axis leans this much more than the surface needs, and the strips are planned for
-#: twice this much more.
-AXIS_HOLD_DEG = 1.0
+#: The tool axis of a flat or bull-nose cutter is held over stretches within this angle (in
+#: both coordinates of its gnomonic projection) of its ideal axis, which leans this much more
+#: than the surface needs (:func:`ofdpath.machine.axis.held_axes`); the strips are planned
+#: for every axis within ``√2`` times this of the ideal one (:func:`strip_width`). On the
+#: demo surface (bullnose:5:1, zigzag) 2, 2.5, 3 and 4 deg gave 108.3, 102.4, 98.7 and
+#: 102.6 s on the LinuxCNC model.
+AXIS_HOLD_DEG = 3.0
 
 
 def effective_radius(tool: ToolConfig, lead_rad: float | FloatArray) -> FloatArray:
@@ -137,30 +139,34 @@ def lead_for(tool: ToolConfig, k_across: FloatArray, k_along: FloatArray) -> Flo
     return np.where(lam <= hi + 1e-12, lam, np.nan)
 
 
+def band_axes(lead_rad: float, band_rad: float, n: int = 16) -> tuple[FloatArray, FloatArray]:
+    """Inclinations ``ι`` and lean azimuths ``β`` (rad) of the axes ``band_rad`` away from
+    the axis leaned by ``lead_rad`` in the feed direction, all round (``n`` of them): the
+    circle a held axis keeps within."""
+    psi = np.linspace(0.0, 2.0 * np.pi, n, endpoint=False)
+    lam = np.asarray(lead_rad, float)[..., None]
+    c, s = math.cos(band_rad), math.sin(band_rad)
+    # Frame (f, s, n): the ideal axis, its derivative in lead, and the side.
+    uf = c * np.sin(lam) + s * np.cos(psi) * np.cos(lam)
+    un = c * np.cos(lam) - s * np.cos(psi) * np.sin(lam)
+    us = s * np.sin(psi) * np.ones_like(lam)
+    return np.arctan2(np.hypot(uf, us), un), np.arctan2(us, uf)
+
+
 @lru_cache(maxsize=16)
-def _width_table(R: float, rc: float, h: float, lam_lo: float, lam_hi: float):
-    """Strip widths of the exact profile against a surface circle: for leads ``lam`` and
-    ``q = R_eff κ`` (concave positive) the half-width ``X`` where the profile's height above
-    the surface's second-order section, ``Z - κ X² / 2``, first reaches ``h``."""
+def _band_table(R: float, rc: float, h: float, lam_lo: float, lam_hi: float, band_deg: float):
+    """Strip widths over the needed lead ``λ`` and ``q = R_eff(λ + d) κ`` (eq 1, concave
+    positive) of the narrowest shadow of the axes a held axis may take: within
+    ``√2 d`` of the axis leaned by ``λ + d`` (:func:`band_axes`, ``d = band_deg``)."""
     tool = ToolConfig(radius_mm=R, corner_radius_mm=rc if 0 < rc < R else None,
                       shape="bullnose" if 0 < rc < R else "flat", scallop_mm=h)
     lam = np.linspace(lam_lo, lam_hi, 48)
     q = np.concatenate([-np.geomspace(200.0, 0.01, 60), np.linspace(0.0, 0.95, 40)])
-    t = np.linspace(0.0, 0.5 * np.pi, 801)
-    X, Z = profile(tool, lam[:, None, None], t[None, None, :])
-    kap = q[None, :, None] / effective_radius(tool, lam)[:, None, None]
-    g = Z - 0.5 * kap * X * X
-    above = g >= h
-    first = np.argmax(above, axis=2)
-    hit = above.any(axis=2)
-    k1 = np.clip(first, 1, len(t) - 1)
-    li, qi = np.meshgrid(np.arange(len(lam)), np.arange(len(q)), indexing="ij")
-    g0, g1 = g[li, qi, k1 - 1], g[li, qi, k1]
-    x0, x1 = np.broadcast_to(X, g.shape)[li, qi, k1 - 1], np.broadcast_to(X, g.shape)[li, qi, k1]
-    fr = np.clip((h - g0) / np.where(g1 > g0, g1 - g0, 1.0), 0.0, 1.0)
-    w = 2.0 * (x0 + fr * (x1 - x0))
-    w = np.where(hit, w, 2.0 * R)
-    return lam, q, np.minimum(w, MAX_WIDTH_SHARE * 2.0 * R)
+    d = math.radians(band_deg)
+    incl, beta = band_axes(lam + d, math.sqrt(2.0) * d)
+    kap = q[None, :] / effective_radius(tool, lam + d)[:, None]
+    w = fixed_width(tool, incl[:, None, :], beta[:, None, :], kap[:, :, None])
+    return lam, q, np.nanmin(np.where(np.isfinite(w), w, -np.inf), axis=2)
 
 
 def strip_width(tool: ToolConfig, k_across: FloatArray, k_along: FloatArray,
@@ -168,12 +174,14 @@ def strip_width(tool: ToolConfig, k_across: FloatArray, k_along: FloatArray,
     """Strip width (mm) and lead (rad) of a flat or bull-nose cutter for a feed whose normal
     curvatures across and along are ``k_across``, ``k_along`` (concave positive).
 
-    The lead is :func:`lead_for`'s unless given. The width is where the exact profile
-    (:func:`profile`) at that lead plus ``2 AXIS_HOLD_DEG`` (the most the held axis leans),
-    over the surface's section across the feed (a parabola of curvature ``κ_across``), first
-    rises ``h``: from a table over lead and ``R_eff κ`` (interpolated). On a plane it is
-    :func:`plane_width`; to second order eq 2.1 with ``R_eff`` for ``r``. NaN where the cutter
-    does not fit.
+    The lead is :func:`lead_for`'s unless given. The tool axis stage leans the axis by that
+    lead plus ``AXIS_HOLD_DEG`` and holds it in stretches within ``√2 AXIS_HOLD_DEG`` of each
+    point's own (:func:`ofdpath.machine.axis.held_axes`); the width is the narrowest of the
+    shadows of the axes on that circle (:func:`fixed_width` over :func:`band_axes`), over
+    the surface's section across the feed (a parabola of curvature ``κ_across``): from a
+    table over lead and ``R_eff κ`` (interpolated). On a plane at ``AXIS_HOLD_DEG = 0`` it
+    is :func:`plane_width`; to second order eq 2.1 with ``R_eff`` for ``r``. NaN where the
+    cutter does not fit.
     """
     ka = np.asarray(k_across, float)
     lam = lead_for(tool, ka, k_along) if lead_rad is None else np.asarray(lead_rad, float)
@@ -182,12 +190,12 @@ def strip_width(tool: ToolConfig, k_across: FloatArray, k_along: FloatArray,
     w = np.full(lam.shape, np.nan)
     ok = np.isfinite(lam)
     if ok.any():
-        hold = 2.0 * math.radians(AXIS_HOLD_DEG)
-        lam_w = lam[ok] + hold
-        lam_g, q_g, table = _width_table(tool.radius_mm, tool.corner_radius_mm, tool.scallop_mm,
-                                         math.radians(tool.lead_min_deg) + hold,
-                                         math.radians(tool.lead_max_deg) + hold)
-        q = effective_radius(tool, lam_w) * ka[ok]
+        d = math.radians(AXIS_HOLD_DEG)
+        lam_g, q_g, table = _band_table(tool.radius_mm, tool.corner_radius_mm, tool.scallop_mm,
+                                        math.radians(tool.lead_min_deg),
+                                        math.radians(tool.lead_max_deg), float(AXIS_HOLD_DEG))
+        lam_w = lam[ok]
+        q = effective_radius(tool, lam_w + d) * ka[ok]
         fits = q < 0.95
         qc = np.clip(q, q_g[0], q_g[-1])
         fl = np.clip((lam_w - lam_g[0]) / (lam_g[1] - lam_g[0]), 0, len(lam_g) - 1.000001)
@@ -199,7 +207,7 @@ def strip_width(tool: ToolConfig, k_across: FloatArray, k_along: FloatArray,
               + (1 - a) * b * table[i0, j0 + 1] + a * b * table[i0 + 1, j0 + 1])
         # Beyond the table's most convex q the width shrinks like eq 2.1's sqrt(1 - q).
         wq = np.where(q < q_g[0], wq * np.sqrt((1 - q_g[0]) / (1 - np.minimum(q, q_g[0]))), wq)
-        w[ok] = np.where(fits, wq, np.nan)
+        w[ok] = np.where(fits & (wq > 0), wq, np.nan)
     return w, lam
 
 
@@ -208,8 +216,8 @@ def flat_width(tool: ToolConfig) -> float:
     ball's ``sqrt(8 h r)``)."""
     if tool.is_ball:
         return float(np.sqrt(8.0 * tool.scallop_mm * tool.radius_mm))
-    return float(plane_width(tool, tool.scallop_mm,
-                             math.radians(tool.lead_min_deg + 2.0 * AXIS_HOLD_DEG)))
+    return float(strip_width(tool, np.zeros(1), np.zeros(1),
+                             np.full(1, math.radians(tool.lead_min_deg)))[0][0])
 
 
 def lead_axes(normal: FloatArray, feed: FloatArray, lead_rad: FloatArray) -> FloatArray:
@@ -299,3 +307,180 @@ def sdf(tool: ToolConfig, Q: FloatArray, tip: FloatArray, axis: FloatArray,
     out = np.hypot(np.maximum(er, 0), np.maximum(ez, 0))
     return np.where(inside, np.maximum(er, ez), out) - rc
 
+
+
+
+# --------------------------------------------------------------------------- fixed axis
+
+#: Inclinations (deg) of the fixed-axis width table: dense where the width changes fastest.
+_FIXED_INCL_DEG = (0.0, 0.25, 0.5, 0.75, 1.0, 1.5, 2.0, 2.5, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 10.0,
+                   12.0, 14.0, 17.0, 20.0, 24.0, 28.0, 33.0, 38.0, 45.0, 52.0, 60.0, 70.0, 80.0)
+#: Lean azimuths (deg from the feed) of the table: the shadow along the feed is the same for
+#: ``β``, ``-β`` (mirrored) and ``180° - β``, so ``[0, 90]`` covers every lean.
+_FIXED_BETA_DEG = tuple(float(b) for b in range(0, 91, 5))
+#: Most inclination of a fixed axis to the normal the width table covers (deg): beyond it
+#: the cutter's side, not its bottom, would face the surface.
+FIXED_MAX_INCL_DEG = 80.0
+#: ``R_eff κ`` range of the table across the feed (concave positive): a flat bottom bridges a
+#: concave section (its middle stands ``a² κ / 2`` off it) far beyond ``R_eff κ = 1``.
+_FIXED_Q = np.concatenate([-np.geomspace(200.0, 0.01, 50), np.linspace(0.0, 1.0, 21)[:-1],
+                           np.geomspace(1.0, 20.0, 25)])
+
+
+def fixed_profile(tool: ToolConfig, incl_rad: float, beta_rad: float,
+                  X: FloatArray) -> tuple[FloatArray, float]:
+    """Lower edge ``Z(X)`` (mm; +inf beyond the cutter) of the cutter's shadow along the feed,
+    for an axis inclined by ``ι`` to the normal and leaning at ``β`` from the feed, and the
+    ``X`` of its lowest point (the contact; ``Z = 0`` there). ``X`` runs across the feed
+    (along ``n × f``), ``Z`` along the normal.
+
+    A straight move sweeps the cutter along the feed, so what it leaves across the feed is the
+    cutter projected along it (a convex set): the core's bottom circle (radius ``a``, normal
+    to ``u``) projects to an ellipse ``E``, the corner ball to ``E`` grown by ``rc`` (the
+    projection of a Minkowski sum is the sum of the projections). Its lower edge is traced by
+    support points: for the outward normal ``d`` (pointing down, within 90° of ``-n``) the
+    point ``E``'s support in ``d`` plus ``rc d``; a bottom seen edge-on (a segment) is
+    spanned by the two supports either side of ``d = -n``. The lowest point touches the
+    surface, whose tangent plane's trace is ``Z = const``. With ``β = 0`` this is
+    :func:`profile` at lead ``ι``.
+    """
+    u = np.array([math.sin(incl_rad) * math.sin(beta_rad), math.sin(incl_rad) * math.cos(beta_rad),
+                  math.cos(incl_rad)])
+    f = np.array([0.0, 1.0, 0.0])
+    p = np.cross(u, f)
+    p = p / np.linalg.norm(p) if np.linalg.norm(p) > 1e-12 else np.array([1.0, 0.0, 0.0])
+    q = np.cross(u, p)
+    a, rc = tool.core_radius_mm, tool.corner_radius_mm
+    P, Q = np.array([p[0], p[2]]), np.array([q[0], q[2]])      # the ellipse's conjugate axes
+    psi = np.concatenate([-np.geomspace(0.5 * np.pi, 1e-7, 1500)[:-1], [0.0],
+                          np.geomspace(1e-7, 0.5 * np.pi, 1500)[1:]])
+    d = np.stack([np.sin(psi), -np.cos(psi)], axis=1)          # outward normals, downward
+    dp, dq = d @ P, d @ Q
+    ln = np.hypot(dp, dq)
+    ln = np.where(ln > 1e-15, ln, 1.0)
+    B = a * (dp[:, None] * P + dq[:, None] * Q) / ln[:, None] + rc * d
+    bx, bz = B[:, 0], B[:, 1]
+    # ψ = 0 is ill-posed where the bottom is seen edge-on: keep the supports either side.
+    keep = np.ones(len(psi), bool)
+    keep[len(psi) // 2] = False
+    bx, bz = bx[keep], bz[keep]
+    bx = np.maximum.accumulate(bx)      # monotone in ψ for a convex set (rounding aside)
+    lowest = np.flatnonzero(bz <= bz.min() + 1e-12)
+    x0 = 0.5 * (bx[lowest[0]] + bx[lowest[-1]])
+    Xf = np.asarray(X, float)
+    Z = np.full(Xf.shape, np.inf)
+    inside = (Xf + x0 >= bx[0]) & (Xf + x0 <= bx[-1])
+    Z[inside] = np.interp(Xf[inside] + x0, bx, bz) - bz.min()
+    return Z, float(x0)
+
+
+def apparent_radius(tool: ToolConfig, incl_rad: FloatArray, beta_rad: FloatArray) -> FloatArray:
+    """Radius of curvature (mm) of :func:`fixed_profile` at its lowest point: the torus's
+    contour seen along the feed has the curvature ``K / κ_f`` (Gauss curvature over the
+    normal curvature along the line of sight; Koenderink, "What does the occluding contour
+    tell us about solid shape?", Perception 13, 1984), here ``cos² β (a + rc sin ι) / sin ι +
+    rc sin² β``; capped at ι = 0.25° (a flat bottom has none)."""
+    a, rc = tool.core_radius_mm, tool.corner_radius_mm
+    s = np.sin(np.maximum(np.asarray(incl_rad, float), math.radians(0.25)))
+    cb2 = np.cos(np.asarray(beta_rad, float)) ** 2
+    return cb2 * (a + rc * s) / s + rc * (1.0 - cb2)
+
+
+@lru_cache(maxsize=8)
+def _fixed_table(R: float, rc: float, h: float):
+    """Strip widths of :func:`fixed_profile` over inclination, lean azimuth and ``q = ρ κ``
+    (:func:`apparent_radius` ``ρ``, concave positive): the extent of the stretch around the
+    contact where the shadow stands at most ``h`` above the surface's section (a parabola of
+    curvature ``κ`` through the contact). A flat bottom over a concave section touches at its
+    ends and stands off in the middle: the stretch is then the one around the end it touches."""
+    tool = ToolConfig(radius_mm=R, corner_radius_mm=rc if 0 < rc < R else None,
+                      shape="bullnose" if 0 < rc < R else "flat", scallop_mm=h)
+    incl = np.radians(_FIXED_INCL_DEG)
+    beta = np.radians(_FIXED_BETA_DEG)
+    X = np.linspace(-2.0 * R, 2.0 * R, 1601)
+    cols = np.arange(len(X))
+    nb, nq = len(beta), len(_FIXED_Q)
+    rows = np.arange(nb * nq)
+    table = np.empty((len(incl), nb, nq))
+    for i, ia in enumerate(incl):
+        Z = np.stack([fixed_profile(tool, ia, bb, X)[0] for bb in beta])
+        kap = _FIXED_Q[None, :] / apparent_radius(tool, ia, beta)[:, None]
+        g = (Z[:, None, :] - 0.5 * kap[:, :, None] * (X * X)[None, None, :]).reshape(nb * nq, -1)
+        i0 = np.argmin(g, axis=1)
+        g -= g[rows, i0][:, None]
+        over = g > h
+        # The stretch around the contact: from the last point above h before it to the first
+        # after it (a concave section may dip below h again beyond a raised middle).
+        left = np.where(over & (cols[None, :] < i0[:, None]), cols, -1).max(axis=1)
+        right = np.where(over & (cols[None, :] > i0[:, None]), cols, len(X)).min(axis=1)
+        lc = np.clip(left, 0, len(X) - 2)
+        rr = np.clip(right, 1, len(X) - 1)
+        gl0, gl1 = g[rows, lc], g[rows, lc + 1]
+        gr0, gr1 = g[rows, rr - 1], g[rows, rr]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            fl = np.clip((gl0 - h) / (gl0 - gl1), 0.0, 1.0)
+            fr = np.clip((h - gr0) / (gr1 - gr0), 0.0, 1.0)
+        # Beyond the cutter's edge (g = inf) the stretch ends at the edge.
+        fl = np.where(np.isfinite(gl0), np.nan_to_num(fl, nan=1.0), 1.0)
+        fr = np.where(np.isfinite(gr1), np.nan_to_num(fr, nan=0.0), 0.0)
+        xl = np.where(left < 0, X[0], X[lc] + fl * (X[lc + 1] - X[lc]))
+        xr = np.where(right >= len(X), X[-1], X[rr - 1] + fr * (X[rr] - X[rr - 1]))
+        table[i] = (xr - xl).reshape(nb, nq)
+    return incl, beta, np.minimum(table, MAX_WIDTH_SHARE * 2.0 * R)
+
+
+def fixed_width(tool: ToolConfig, incl_rad: FloatArray, beta_rad: FloatArray,
+                k_across: FloatArray, k_along: FloatArray | float = 0.0) -> FloatArray:
+    """Strip width (mm) of a flat or bull-nose cutter on a fixed axis inclined by ``ι`` to the
+    normal, leaning at ``β`` from the feed, across a section of normal curvature ``k_across``
+    (concave positive): :func:`_fixed_table` interpolated. NaN where the axis is inclined more
+    than :data:`FIXED_MAX_INCL_DEG` or the section is too concave for the cutter.
+
+    Along a concave feed (``k_along > 0``) a bottom inclined less than ``asin(a κ_along)``
+    bridges: its heel meets the surface, the drop-cutter lifts it, and what it leaves across
+    the feed is as round as the section along it (a flat bottom over a cylinder of curvature
+    ``κ`` leaves ``κ X² / 2`` at ``X`` beside the track): the width is then taken at that
+    inclination, no less (the width narrows as the inclination grows)."""
+    ia = np.asarray(incl_rad, float)
+    bb = np.asarray(beta_rad, float)
+    ka = np.asarray(k_across, float)
+    kf = np.asarray(k_along, float)
+    ia, bb, ka, kf = np.broadcast_arrays(ia, bb, ka, kf)
+    ia = np.maximum(ia, np.arcsin(np.clip(tool.core_radius_mm * np.nan_to_num(kf), 0.0, 1.0)))
+    # Fold the azimuth into [0, 90] deg (the shadow along ±f of a lean at ±β is the same).
+    bb = np.abs(np.mod(bb + 0.5 * np.pi, np.pi) - 0.5 * np.pi)
+    bb = np.minimum(bb, np.pi - bb)
+    g_i, g_b, table = _fixed_table(tool.radius_mm, tool.corner_radius_mm, tool.scallop_mm)
+    q = apparent_radius(tool, ia, bb) * ka
+    qc = np.clip(q, _FIXED_Q[0], _FIXED_Q[-1])
+    i0 = np.clip(np.searchsorted(g_i, ia, side="right") - 1, 0, len(g_i) - 2)
+    ta = np.clip((ia - g_i[i0]) / (g_i[i0 + 1] - g_i[i0]), 0.0, 1.0)
+    j0 = np.clip(np.searchsorted(g_b, bb, side="right") - 1, 0, len(g_b) - 2)
+    tb = np.clip((bb - g_b[j0]) / (g_b[j0 + 1] - g_b[j0]), 0.0, 1.0)
+    k0 = np.clip(np.searchsorted(_FIXED_Q, qc, side="right") - 1, 0, len(_FIXED_Q) - 2)
+    tq = np.clip((qc - _FIXED_Q[k0]) / (_FIXED_Q[k0 + 1] - _FIXED_Q[k0]), 0.0, 1.0)
+    w = np.zeros(ia.shape)
+    for di, wi in ((0, 1 - ta), (1, ta)):
+        for dj, wj in ((0, 1 - tb), (1, tb)):
+            for dk, wk in ((0, 1 - tq), (1, tq)):
+                w += wi * wj * wk * table[i0 + di, j0 + dj, k0 + dk]
+    q0 = _FIXED_Q[0]
+    w = np.where(q < q0, w * np.sqrt((1 - q0) / (1 - np.minimum(q, q0))), w)
+    bad = (ia > math.radians(FIXED_MAX_INCL_DEG) + 1e-9) | (q > _FIXED_Q[-1]) | ~np.isfinite(q)
+    return np.where(bad, np.nan, w)
+
+
+def incl_beta(normal: FloatArray, feed: FloatArray, axis: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Inclination ``ι`` of ``axis`` to the unit ``normal`` and its lean's azimuth ``β`` from
+    the ``feed`` (rad; ``β = 0`` where the axis leans along the feed or not at all)."""
+    n = np.asarray(normal, float)
+    u = np.broadcast_to(np.asarray(axis, float), n.shape)
+    f = np.asarray(feed, float)
+    un = np.sum(u * n, axis=-1)
+    ut = u - un[..., None] * n
+    st = np.linalg.norm(ut, axis=-1)
+    incl = np.arctan2(st, un)
+    f = f - np.sum(f * n, axis=-1)[..., None] * n
+    s = np.cross(n, f)
+    beta = np.arctan2(np.sum(ut * s, axis=-1), np.sum(ut * f, axis=-1))
+    return incl, np.where(st > 1e-12, beta, 0.0)

@@ -77,7 +77,7 @@ def _stab_py(lo, hi, boundary, label, held_lo, held_hi):  # pragma: no cover - c
 
 
 def stretches(rot: FloatArray, band: FloatArray, boundary: BoolArray, *,
-              compiled: bool = True) -> tuple[IntArray, FloatArray]:
+              compiled: bool = True, bounds: bool = False):
     """The fewest stretches of consecutive points with a common value within each point's band.
 
     Parameters
@@ -90,6 +90,8 @@ def stretches(rot: FloatArray, band: FloatArray, boundary: BoolArray, *,
         Points that start a stretch of their own (a new run, a point kept exact).
     compiled : bool
         Use the compiled kernel (from ``_jit.NUMBA_MIN`` points); False runs the plain Python one.
+    bounds : bool
+        Also return the intersection ``(lo, hi)`` of each stretch's bands, ``(S, k)`` each.
 
     Returns
     -------
@@ -112,6 +114,8 @@ def stretches(rot: FloatArray, band: FloatArray, boundary: BoolArray, *,
         kern = got[0] if got is not None else None
     m = (kern or _stab_py)(lo, hi, np.ascontiguousarray(boundary, np.bool_), label,
                            held_lo, held_hi)
+    if bounds:
+        return label, 0.5 * (held_lo[:m] + held_hi[:m]), (held_lo[:m], held_hi[:m])
     return label, 0.5 * (held_lo[:m] + held_hi[:m])
 
 

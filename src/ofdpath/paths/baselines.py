@@ -87,7 +87,8 @@ def baseline_tracks(analysis, strategy: str, *, angle_deg: float | None = None,
     if strategy not in BASELINES:
         raise ConfigError(f"--strategy: expected one of {', '.join(BASELINES)}, got {strategy!r}")
     cfg = analysis.config
-    width = WidthModel(cfg.tool, analysis.curvature, analysis.mesh.F, width_fn=width_fn)
+    width = WidthModel(cfg.tool, analysis.curvature, analysis.mesh.F, width_fn=width_fn,
+                       axis=analysis.tool_axis)
     kw = dict(chord_tol_mm=cfg.chord_tol_mm, max_step_mm=cfg.max_step_mm)
     if strategy in ("iso-u", "iso-v"):
         if analysis.square_smap is None:

@@ -250,10 +250,15 @@ def narrowest_widths(smap, width, fid, centre, nrm) -> FloatArray:
     directions give it exactly; the strip width grows with the curvature across the feed
     (eq 2.1, concave > 0), so its narrowest is at the form's smaller eigenvalue.
     """
-    if width.curv is None:
-        return _floor(width, width.of_curvature(np.zeros(len(fid))))
     u, v = tangent_frame(nrm.T)
     t0, t1 = u.T, v.T
+    if width.axis is not None:
+        # On a fixed axis the width also turns with the lean's azimuth: sample directions.
+        ang = np.radians(np.arange(0.0, 180.0, 7.5))
+        return _floor(width, np.min([width.across(fid, centre, nrm, np.cos(a) * t0 + np.sin(a) * t1)
+                                     for a in ang], axis=0))
+    if width.curv is None:
+        return _floor(width, width.of_curvature(np.zeros(len(fid))))
     k = [interpolate(width.curv, width.F, fid, centre, t)
          for t in (t0, t1, (t0 + t1) / np.sqrt(2.0))]
     mean, half = 0.5 * (k[0] + k[1]), 0.5 * (k[0] - k[1])

@@ -153,7 +153,7 @@ def plan_regions(analysis, regions: list[Region], *, width_fn=None, band_mm: flo
                          curv=_sub_curvature(analysis.curvature, used),
                          centre_uv=reg.centre_uv, alpha_deg=alpha,
                          chord_tol_mm=config.chord_tol_mm, max_step_mm=config.max_step_mm,
-                         width_fn=width_fn)
+                         width_fn=width_fn, axis=analysis.tool_axis)
         a = _arrays(tp)
         a["face"] = faces[tp.face]
         parts.append(a)

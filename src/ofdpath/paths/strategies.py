@@ -42,6 +42,7 @@ def plan_tracks(smap, *, strategy: str, tool: ToolConfig, curv=None,
                 centre_uv=None, alpha_deg: float = 0.0, chord_tol_mm: float = 0.005,
                 max_step_mm: float | None = None, spiral: bool = False,
                 width_fn: Callable[[FloatArray], FloatArray] | None = None,
+                axis: FloatArray | None = None,
                 link_max_mm: float | None = None, refine: bool = True,
                 trim: bool = False) -> Toolpath:
     """Plan the tracks of one strategy on a surface map.
@@ -60,6 +61,7 @@ def plan_tracks(smap, *, strategy: str, tool: ToolConfig, curv=None,
         step (default ``min(2, 2 sqrt(8 h r))`` mm).
     spiral : with ``strategy="contour"``, cut the rings as one spiral instead.
     width_fn : ``kappa -> w`` override of :func:`ofdpath.field.ofd.strip_width`.
+    axis : a flat or bull-nose cutter's fixed axis (:class:`~ofdpath.paths.width.WidthModel`).
     link_max_mm : longest fed link between pieces (default 2 strip widths, flat).
     refine : run the paper's bisection check after the predicted spacing.
     trim : EXPERIMENTAL, off by default: drop the stretches of contour/zigzag tracks that their
@@ -77,7 +79,7 @@ def plan_tracks(smap, *, strategy: str, tool: ToolConfig, curv=None,
             raise ConfigError(f"{name}: must be a positive number of mm, got {v!r}")
     if not np.isfinite(alpha_deg):
         raise ConfigError(f"--angle: must be finite, got {alpha_deg!r}")
-    width = WidthModel(tool, curv, smap.F, width_fn=width_fn)
+    width = WidthModel(tool, curv, smap.F, width_fn=width_fn, axis=axis)
     wflat = width.flat
     max_step = float(max_step_mm) if max_step_mm is not None else min(2.0, 2.0 * wflat)
     dense = min(max_step, wflat) / 4.0

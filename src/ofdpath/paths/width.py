@@ -11,6 +11,7 @@ import numpy as np
 from ofdpath._types import FloatArray, IntArray
 from ofdpath.config import ToolConfig
 from ofdpath.field.ofd import flat_strip_width, strip_width, widths
+from ofdpath.machine.shape import fixed_width, incl_beta
 from ofdpath.surface.curvature import interpolate
 
 __all__ = ["WidthModel", "track_widths"]
@@ -28,6 +29,10 @@ class WidthModel:
     width_fn : callable ``kappa (k,) -> w (k,)`` in mm; default :func:`ofdpath.field.ofd.strip_width`;
         for a flat or bull-nose cutter ``(kappa_across, kappa_along) -> w`` (default
         :func:`ofdpath.field.ofd.widths`: the width at the lead the curvatures ask for).
+    axis : (3,) float, optional: a flat or bull-nose cutter held on this fixed axis; the width
+        then follows the axis's inclination to the normal and its lean's azimuth from the
+        feed (:func:`ofdpath.machine.shape.fixed_width`), and ``width_fn`` is
+        ``(kappa_across, incl, beta, kappa_along) -> w``.
     min_factor, max_factor : the width is clipped to ``[min, max] * sqrt(8 h r)`` (guards
         ``r κ → 1`` where eq 2.1 grows without bound and very sharp convex edges); for another
         cutter to ``[min, 1] * `` its largest strip (0.95 of its diameter).
@@ -35,13 +40,18 @@ class WidthModel:
 
     def __init__(self, tool: ToolConfig, curv=None, F: IntArray | None = None, *,
                  width_fn: Callable[[FloatArray], FloatArray] | None = None,
-                 min_factor: float = 0.1, max_factor: float = 3.0) -> None:
+                 min_factor: float = 0.1, max_factor: float = 3.0,
+                 axis: FloatArray | None = None) -> None:
         self.tool = tool
         self.curv = curv
         self.F = F
+        self.axis = None if axis is None or tool.is_ball else np.asarray(axis, float)
         self.flat = flat_strip_width(tool)
         if width_fn is None:
-            if tool.is_ball:
+            if self.axis is not None:
+                def width_fn(kappa, incl, beta, k_along):
+                    return fixed_width(tool, incl, beta, kappa, k_along)
+            elif tool.is_ball:
                 def width_fn(kappa):
                     return strip_width(kappa, tool=tool)
             else:
@@ -71,6 +81,11 @@ class WidthModel:
                tangent: FloatArray) -> FloatArray:
         """Widths ``(k,)`` mm at points ``(face, bary)`` for feeds along ``tangent (k, 3)``."""
         kappa, along = self.curvatures(face, bary, normal, tangent)
+        if self.axis is not None:
+            incl, beta = incl_beta(normal, tangent, self.axis)
+            w = np.asarray(self.width_fn(np.nan_to_num(kappa, nan=0.0), incl, beta,
+                                         np.nan_to_num(along, nan=0.0)), float)
+            return np.clip(np.where(np.isfinite(w), w, self.lo), self.lo, self.hi)
         return self.of_curvature(kappa, along)
 
     def of_curvature(self, kappa: FloatArray, k_along: FloatArray | None = None) -> FloatArray:

@@ -61,8 +61,11 @@ def analyse(mesh: Mesh, config: PlanConfig, machine: Machine, *, square: bool = 
         elif square:
             sq = harmonic(V, F, mesh.boundary_loops[0], boundary="square")
             square_smap = SurfaceMap(V, F, sq.uv, N, loops=mesh.boundary_loops)
+    # A flat or bull-nose cutter on a fixed axis: the widths are the axis's (+Z, the table's).
+    tool_axis = (0.0, 0.0, 1.0) if not config.tool.is_ball and config.axis == "fixed" else None
     with stage("feed_directions"):
-        feed = optimal_feed(curvature, tool=config.tool, mode=config.ofd, points=V, machine=machine)
+        feed = optimal_feed(curvature, tool=config.tool, mode=config.ofd, points=V, machine=machine,
+                            axis=tool_axis)
     with stage("field"):
         field = rasterise(smap, feed, size=config.field_size)
     with stage("detect"):
@@ -76,4 +79,4 @@ def analyse(mesh: Mesh, config: PlanConfig, machine: Machine, *, square: bool = 
                     flattening=flattening, smap=smap, square_smap=square_smap, feed=feed,
                     field=field, detection=detection, regions=regions, distance=distance,
                     time_floor_s=time_floor(V, F, feed.mrr), part=part,
-                    part_distance=part_distance)
+                    part_distance=part_distance, tool_axis=tool_axis)

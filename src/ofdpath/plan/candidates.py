@@ -13,6 +13,7 @@ import numpy as np
 
 from ofdpath.field.ofd import widths
 from ofdpath.field.regions import dominant_angle_deg, segment
+from ofdpath.machine.shape import fixed_width
 from ofdpath.paths.baselines import BASELINES, PLANAR_ANGLES_DEG, baseline_tracks
 from ofdpath.paths.isoscallop import isoscallop_tracks
 from ofdpath.paths.regions import plan_regions
@@ -58,8 +59,15 @@ def make_tracks(analysis: Analysis, strategy: str, alpha_deg: float | None, *,
     local_factor : (m,) per-face factor on the strip width (iso-scallop only).
     """
     config = analysis.config
-    width_fn = None if width_factor == 1.0 else (
-        lambda kappa, k_along=0.0: width_factor * widths(kappa, k_along, tool=config.tool)[0])
+    axis = analysis.tool_axis
+    if width_factor == 1.0:
+        width_fn = None
+    elif axis is not None:
+        def width_fn(kappa, incl, beta, k_along):
+            return width_factor * fixed_width(config.tool, incl, beta, kappa, k_along)
+    else:
+        def width_fn(kappa, k_along=0.0):
+            return width_factor * widths(kappa, k_along, tool=config.tool)[0]
 
     if strategy == "regions":
         regions = list(analysis.regions) or segment(analysis.field, analysis.detection)
@@ -68,9 +76,10 @@ def make_tracks(analysis: Analysis, strategy: str, alpha_deg: float | None, *,
         return plan_tracks(analysis.smap, strategy=strategy, tool=config.tool,
                            curv=analysis.curvature, centre_uv=_centre_uv(analysis),
                            alpha_deg=float(alpha_deg or 0.0), chord_tol_mm=config.chord_tol_mm,
-                           max_step_mm=config.max_step_mm, width_fn=width_fn)
+                           max_step_mm=config.max_step_mm, width_fn=width_fn, axis=axis)
     if strategy == "iso-scallop":
-        width = WidthModel(config.tool, analysis.curvature, analysis.mesh.F, width_fn=width_fn)
+        width = WidthModel(config.tool, analysis.curvature, analysis.mesh.F, width_fn=width_fn,
+                           axis=axis)
         return isoscallop_tracks(analysis.smap, width, chord_tol_mm=config.chord_tol_mm,
                                  max_step_mm=config.max_step_mm, local_factor=local_factor)
     return baseline_tracks(analysis, strategy, angle_deg=alpha_deg, width_fn=width_fn)

@@ -67,6 +67,10 @@ class Analysis:
         None; the faces it holds beyond ``mesh`` are never finished but stay in every
         collision and gouge check.
     part_distance : closest-point queries on ``part`` (None without a part).
+    tool_axis : the fixed axis (unit, part coordinates) a flat or bull-nose cutter is held on
+        (``--axis fixed``): the feed directions, strip widths and tracks are planned for it.
+        None where the axis follows the surface (a ball's every mode, an inclined cutter's
+        lead).
     """
 
     mesh: Mesh
@@ -84,6 +88,7 @@ class Analysis:
     time_floor_s: float
     part: Mesh | None = None
     part_distance: MeshDistance | None = None
+    tool_axis: tuple[float, float, float] | None = None
 
     @property
     def obstacle(self) -> Mesh:

@@ -13,7 +13,8 @@ import numpy as np
 from ofdpath.check.verify import subdivide_moves, verify_program
 from ofdpath.errors import ConfigError, MachineError
 from ofdpath.geom import barycentric, unit
-from ofdpath.machine.axis import AxisConfig, Clearance, feed_directions, inclined_axes, tool_axes
+from ofdpath.machine.axis import (AxisConfig, Clearance, feed_directions, fixed_cutter_axes,
+                                  inclined_axes, tool_axes)
 from ofdpath.machine.cutter import (RAPID_CLEARANCE_MM, clear_retracts, lift_clear, ray_clear,
                                     refine_segments, retract_ends)
 from ofdpath.machine.controller_model import predict_time
@@ -153,6 +154,92 @@ def _hold(analysis: Analysis, joints: np.ndarray, link: np.ndarray, centre: np.n
     return held
 
 
+#: Least lift (mm) of a flat or bull-nose cutter turned in place between held axes.
+TURN_LIFT_MM = 0.02
+#: Most lift (mm) of a turn in place; a turn that would need more (the table swinging far
+#: with the part far from its axis) is made through a retract instead.
+TURN_LIFT_MAX_MM = 5.0
+
+
+def _turns_in_place(tool, solid, cc, normal, axis, centre, lift_mm, track, link, *, drop: bool):
+    """Where a fed move changes a flat or bull-nose cutter's axis (its axis is held over
+    stretches, tracks or the whole path, and turns between them), the move is cut with the
+    old axis to the next contact, the cutter lifts along that axis, turns, and comes down on
+    the same contact with the new one (:func:`_lift_turns` sizes the lift); after a retract
+    it comes down with the old axis and turns the same way: LinuxCNC 2.9 plans
+    a block that turns a rotary axis to stop at its end, and a turn the kinematic tolerance
+    would split into several such blocks (its path off the chord is ~ρΔθ²/8) is then one
+    block, clear of the part. Returns the arrays with three points before each turned one
+    (the contact on the old axis, it lifted, the new axis lifted) and those points' indices
+    ``(k, 3)``."""
+    n = len(cc)
+    if n < 2:
+        return cc, normal, axis, centre, lift_mm, track, link, np.zeros((0, 3), np.int64)
+    cosang = np.sum(axis[1:] * axis[:-1], axis=1)
+    # Turns on fed moves, and on retracts too: the tool comes down on the next point with the
+    # axis it left on (a retract that does not turn the table need only clear the part's
+    # top, not every pose of the table) and turns there.
+    k = 1 + np.flatnonzero(cosang < math.cos(math.radians(1e-4)))
+    if not len(k):
+        return cc, normal, axis, centre, lift_mm, track, link, np.zeros((0, 3), np.int64)
+    rc = tool.corner_radius_mm
+    u_old = axis[k - 1]
+    tip0 = tip_from_contact(tool, cc[k], normal[k], u_old)
+    lift_old = np.zeros(len(k))
+    if drop:
+        tip0, lift_old, ok = drop_clear(tool, solid.V, solid.F, tip0, u_old,
+                                        reach_mm=tool.shank_length_mm + tool.radius_mm)
+        lift_old = np.where(ok, lift_old, 0.0)
+    c_old = tip0 + rc * u_old
+    # Rows: for every turned point k, [k on the old axis, it lifted, k lifted, k].
+    rep = np.ones(n, np.int64)
+    rep[k] = 4
+    src = np.repeat(np.arange(n), rep)
+    start = np.cumsum(rep) - rep
+    out_axis, out_centre = axis[src].copy(), centre[src].copy()
+    out_lift, out_link = lift_mm[src].astype(float).copy(), link[src].copy()
+    base = start[k]
+    out_axis[base] = u_old
+    out_axis[base + 1] = u_old
+    out_centre[base] = c_old
+    out_centre[base + 1] = c_old
+    out_lift[base] = lift_old
+    out_link[base] = link[k]
+    out_link[base + 1] = out_link[base + 2] = out_link[base + 3] = 1
+    turns = np.stack([base, base + 1, base + 2], axis=1)
+    return (cc[src], normal[src], out_axis, out_centre, out_lift, track[src], out_link, turns)
+
+
+def _lift_turns(machine, joints, centre, axis, lift_mm, turns, r):
+    """Lift the cutter of each turn in place (rows ``turns[:, 1:]``, see
+    :func:`_turns_in_place`) along its axis by twice the most its core's centre can stray
+    during the turn, ``ρ (1 - cos(Δθ/2))`` for a rotary joint turning ``Δθ`` at ``ρ`` from the
+    pivot, plus :data:`TURN_LIFT_MM`; the turning move (to ``turns[:, 2]``) is marked to be
+    left unsplit by the kinematic refinement. A turn that would need more than
+    :data:`TURN_LIFT_MAX_MM` drops its two lifted rows (``keep`` False; the caller makes the
+    move a retract, whose height lets the table turn). Returns ``joints, centre, lift_mm,
+    unsplit, keep``."""
+    J = joints.copy()
+    C = centre.copy()
+    lift = lift_mm.copy()
+    pivot = np.asarray(machine.pivot_offset_mm, float)
+    a, b = turns[:, 1], turns[:, 2]
+    rho = np.maximum(np.linalg.norm(C[a] - pivot, axis=1), np.linalg.norm(C[b] - pivot, axis=1))
+    dth = np.radians(np.abs(J[b, 3:5] - J[a, 3:5]).max(axis=1))
+    L = 2.0 * rho * (1.0 - np.cos(0.5 * dth)) + TURN_LIFT_MM
+    keep = np.ones(len(J), bool)
+    far = L > TURN_LIFT_MAX_MM
+    keep[a[far]] = keep[b[far]] = False
+    a, b, L = a[~far], b[~far], L[~far]
+    for rows in (a, b):
+        C[rows] = C[rows] + L[:, None] * axis[rows]
+        J[rows, :3] = machine_coords(machine, C[rows] - r * axis[rows], J[rows])
+        lift[rows] = lift[rows] + L
+    unsplit = np.zeros(len(J), bool)
+    unsplit[b] = True
+    return J, C, lift, unsplit, keep
+
+
 def cc_leads(analysis: Analysis, tp: Toolpath, piece: np.ndarray) -> np.ndarray:
     """The lead (rad) a flat or bull-nose cutter needs at every CC point of ``tp``: the
     smallest that avoids a local gouge for the surface's curvatures across and along the
@@ -216,7 +303,11 @@ def _realise(analysis: Analysis, toolpath: Toolpath, strategy: str, alpha_deg: f
                               axis_tol_deg=config.axis_tol_deg if ball else 0.0,
                               spread_c=spread_c)
         piece = np.cumsum(tp.link != 0)
-        if ball:
+        if not ball and analysis.tool_axis is not None:
+            axes = fixed_cutter_axes(tp.cc, tp.normal, np.asarray(analysis.tool_axis, float),
+                                     V=solid.V, F=solid.F, tool=tool, config=axis_cfg,
+                                     tilt_limits_deg=tuple(machine.tilt_limits_deg))
+        elif ball:
             axes = tool_axes(tp.cc, tp.normal, piece, V=solid.V, F=solid.F, tool=tool,
                              config=axis_cfg, tilt_limits_deg=tuple(machine.tilt_limits_deg),
                              run=np.cumsum(tp.link == 2))
@@ -316,6 +407,12 @@ def _realise(analysis: Analysis, toolpath: Toolpath, strategy: str, alpha_deg: f
             axis, link = axis2, link2
             cc, normal, centre = cc[src], normal[src], centre[src]
             lift_mm, track = lift_mm[src], track[src]
+    unsplit = None
+    if not ball:
+        with stage("kinematics"):
+            cc, normal, axis, centre, lift_mm, track, link, turns = _turns_in_place(
+                tool, solid, cc, normal, axis, centre, lift_mm, track, link, drop=not quick)
+            turned = np.zeros(len(cc), bool)      # retracts are turned for a ball only
     with stage("kinematics"):
         tip = centre - r * axis
         # The axis tolerance of the IK bends axes by up to axis_tol_deg; where the tool leaves
@@ -350,8 +447,17 @@ def _realise(analysis: Analysis, toolpath: Toolpath, strategy: str, alpha_deg: f
             joints = _hold(analysis, joints, link, centre, normal, exact, axis_cfg,
                            clear_check=not quick,
                            ends=None if quick else ends)
+        if not ball and len(turns):
+            joints, centre, lift_mm, unsplit, keep = _lift_turns(machine, joints, centre, axis,
+                                                                 lift_mm, turns, r)
+            link = link.copy()
+            link[turns[~keep[turns[:, 1]], 2] + 1] = 2
+            joints, centre, lift_mm, unsplit = joints[keep], centre[keep], lift_mm[keep], unsplit[keep]
+            cc, normal, axis, track, link = cc[keep], normal[keep], axis[keep], track[keep], link[keep]
+            tip = tip[keep]
         # Kinematic error: insert points where the joint-linear motion leaves the path.
-        ref = refine_path(machine, joints, link, tool_radius_mm=r, centres=centre, tol_mm=config.kin_tol_mm)
+        ref = refine_path(machine, joints, link, tool_radius_mm=r, centres=centre,
+                          tol_mm=config.kin_tol_mm, unsplit=unsplit)
         joints = ref.joints
         if not ball and not quick:
             ref = _clear_motion(tool, solid, machine, ref, link, reach_mm=tool.shank_length_mm + R)
