@@ -227,3 +227,31 @@ def test_spread_c_leaves_vertical_axes_and_other_modes_alone():
     res = tool_axes(cc, nrm, np.zeros(len(cc), int), V=V, F=F, tool=TOOL,
                     config=AxisConfig(mode="normal", smooth_mm=0.0, collision_check=False))
     assert res.n_spread == 0 and np.allclose(res.axis, nrm)
+
+
+def test_held_axes_are_piecewise_constant_within_the_band_and_turn_little_between_stretches():
+    from ofdpath.machine.axis import held_axes
+    from ofdpath.machine.stepped import stretches
+    rng = np.random.default_rng(11)
+    n = 600
+    # Ideal axes wandering up to ~25 deg from +Z, through the pole, in two runs.
+    t = np.linspace(0.0, 6.0, n)
+    ideal = np.column_stack([0.3 * np.sin(t), 0.2 * np.cos(1.7 * t) + 0.01 * rng.normal(size=n),
+                             np.ones(n)])
+    ideal /= np.linalg.norm(ideal, axis=1, keepdims=True)
+    run = (np.arange(n) >= 400).astype(np.int64)
+    tol = 3.0
+    held = held_axes(ideal, run, tol)
+    ang = np.degrees(np.arccos(np.clip(np.sum(held * ideal, axis=1), -1, 1)))
+    assert ang.max() <= np.degrees(np.sqrt(2.0) * np.tan(np.radians(tol))) + 1e-9
+    change = np.flatnonzero(np.any(np.abs(np.diff(held, axis=0)) > 1e-12, axis=1)) + 1
+    assert 399 + 1 in change or 400 in change          # a new run starts a new stretch
+    assert 3 < len(change) < n // 20                   # few stretches, not one per point
+    # Each stretch takes, of what it allows, the value nearest the previous one: the axis
+    # travels less between stretches than with every stretch at its middle.
+    g = ideal[:, :2] / ideal[:, 2:3]
+    label, mid = stretches(g, np.full((n, 2), np.tan(np.radians(tol))),
+                           np.concatenate([[True], run[1:] != run[:-1]]))
+    gh = held[:, :2] / held[:, 2:3]
+    travel = lambda x: np.abs(np.diff(x, axis=0)).sum()
+    assert travel(gh) < travel(mid[label])

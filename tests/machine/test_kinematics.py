@@ -463,6 +463,12 @@ def test_refine_path_bounds_joint_linear_deviation(seed, tol, kind):
     assert (l2[ref.inserted] == 0).all() and (l2[orig] == link).all()
     assert (np.diff(ref.index) >= 0).all() and ((ref.frac > 0) & (ref.frac <= 1)).all()
     assert not np.isin(ref.index[ref.inserted], [0, n // 2]).any()
+    # Moves marked unsplit (a cutter turned in place, clear of the part) are left whole.
+    keep = np.zeros(n, bool)
+    keep[1::3] = True
+    ref_u = refine_path(m, j, link, tool_radius_mm=r, centres=centres, tol_mm=tol, unsplit=keep)
+    assert not np.isin(ref_u.index[ref_u.inserted], np.flatnonzero(keep)).any()
+    assert ref_u.n_inserted <= ref.n_inserted
     # Ball centres of all points on the intended chords.
     tip, ax = fk(m, ref.joints)
     np.testing.assert_allclose(tip + r * ax, c2, atol=1e-9)
