@@ -111,40 +111,6 @@ def tools_markdown(rows: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def plot_times(rows: list[dict], path: Path) -> None:
-    """Bar chart of the machining times (LinuxCNC's planner, and eq 2.9)."""
-    import numpy as np
-
-    from ofdpath.report import new_figure, save_figure
-
-    fig, ax = new_figure(7.0, 4.0)
-    x = np.arange(len(rows))
-    t = [r["time_s"] for r in rows]
-    te = [r.get("time_eq29_s") or 0.0 for r in rows]
-    tools = all(r.get("tool") for r in rows)
-    ax.bar(x - 0.2, t, 0.4, label="LinuxCNC 2.9 planner (model)", color="#3b75af")
-    ax.bar(x + 0.2, te, 0.4, label="eq 2.9", color="#ef8636")
-    if tools:
-        ax.set_xticks(x, [f"{r['tool']}\n{r['strategy']}" for r in rows])
-    else:
-        ax.set_xticks(x, [r["strategy"] for r in rows])
-    ax.set_ylabel("machining time, s")
-    for i, (xi, r) in enumerate(zip(x, rows)):
-        if tools:
-            if i:
-                ax.annotate(f"{r['time_ratio']:.2f} ×", (xi - 0.2, r["time_s"]), ha="center",
-                            va="bottom", fontsize=8)
-        elif r["strategy"] != "auto":
-            ax.annotate(f"{r['improvement_pct']:.0f} %", (xi - 0.2, r["time_s"]), ha="center",
-                        va="bottom", fontsize=8)
-    ax.legend()
-    if tools:
-        ax.set_title(f"cutters compared (label: time against {rows[0]['tool']}'s, LinuxCNC model)")
-    else:
-        ax.set_title("auto vs baselines (label: improvement of auto)")
-    save_figure(fig, path)
-
-
 def write_compare_outputs(result, progs, rows, out_dir) -> Path:
     """``<strategy>.nc`` per row, surface.stl, compare.json, compare.md, compare.png."""
     from ofdpath.report.outputs import write_compare_report
@@ -158,7 +124,6 @@ def write_compare_outputs(result, progs, rows, out_dir) -> Path:
         out.path("compare.json").write_text(json.dumps(rows, indent=2) + "\n")
         out.path("compare.md").write_text(table_markdown(rows))
         write_compare_report(rows, out, plan=result, title=f"ofdpath compare: {result.analysis.mesh.path}")
-        plot_times(rows, out.path("compare.png"))
     return out_dir
 
 
@@ -179,7 +144,6 @@ def write_tools_outputs(plans, rows, out_dir) -> Path:
         write_compare_report(rows, out, plan=first,
                              others=[(r["tool"], p) for p, r in zip(plans[1:], rows[1:])],
                              title=f"ofdpath compare (cutters): {first.analysis.mesh.path}")
-        plot_times(rows, out.path("compare.png"))
     return out_dir
 
 

@@ -209,14 +209,17 @@ def plot_feed_along(cc: FloatArray, link: np.ndarray, feed_mm_s: FloatArray, pat
 
 
 def plot_compare(rows: Sequence[Mapping], path: str | Path, *, title: str = "") -> Path:
-    """Bar chart of machining time per strategy (eq 2.9 and, when present, with accelerations),
-    labelled with the improvement of auto over each row (%); for rows of cutters (each with a
-    ``tool``) per cutter, labelled with the time against the first cutter's.
+    """Bar chart of machining time per strategy (LinuxCNC 2.9's planner, the model's
+    ``time_s``, beside eq 2.9's ``time_eq29_s`` when the rows have it, else the eq 2.8 time
+    with accelerations), labelled with the improvement of auto over each row (%); for rows
+    of cutters (each with a ``tool``) per cutter, labelled with the time against the first
+    cutter's.
 
     Parameters
     ----------
-    rows : compare.json rows (``strategy``, ``time_s``, optional ``time_accel_s``,
-        ``improvement_pct``; ``tool`` and ``time_ratio`` for a comparison of cutters).
+    rows : compare.json rows (``strategy``, ``time_s``, optional ``time_eq29_s`` or
+        ``time_accel_s``, ``improvement_pct``; ``tool`` and ``time_ratio`` for a comparison
+        of cutters).
     path : PNG file to write.
     title : str
 
@@ -228,17 +231,19 @@ def plot_compare(rows: Sequence[Mapping], path: str | Path, *, title: str = "") 
     names = [f"{r['tool']}\n{r.get('strategy')}" if tools else str(r.get("strategy"))
              for r in rows]
     t = np.array([np.nan if r.get("time_s") is None else float(r["time_s"]) for r in rows])
-    has_acc = any(r.get("time_accel_s") is not None for r in rows)
+    second = "time_eq29_s" if any(r.get("time_eq29_s") is not None for r in rows) else "time_accel_s"
+    has_acc = any(r.get(second) is not None for r in rows)
     fig, ax = new_figure(max(6.0, 0.9 * len(rows) + 2.5), 4.5)
     x = np.arange(len(rows))
     wdt = 0.4 if has_acc else 0.6
     colours = ["tab:green" if (i == 0 if tools else n == "auto") else "tab:blue"
                for i, n in enumerate(names)]
-    bars = ax.bar(x - (wdt / 2 if has_acc else 0), t, wdt, color=colours, label="eq 2.9")
+    bars = ax.bar(x - (wdt / 2 if has_acc else 0), t, wdt, color=colours,
+                  label="LinuxCNC 2.9 planner (model)")
     if has_acc:
-        ta = np.array([np.nan if r.get("time_accel_s") is None else float(r["time_accel_s"])
-                       for r in rows])
-        ax.bar(x + wdt / 2, ta, wdt, color="0.6", label="with accelerations")
+        ta = np.array([np.nan if r.get(second) is None else float(r[second]) for r in rows])
+        ax.bar(x + wdt / 2, ta, wdt, color="0.6",
+               label="eq 2.9" if second == "time_eq29_s" else "eq 2.8 with accelerations")
         ax.legend(fontsize=8)
     for i, (b, r) in enumerate(zip(bars, rows)):
         imp = r.get("improvement_pct")
