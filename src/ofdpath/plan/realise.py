@@ -165,8 +165,7 @@ def _turns_in_place(tool, solid, cc, normal, axis, centre, lift_mm, track, link,
     """Where a fed move changes a flat or bull-nose cutter's axis (its axis is held over
     stretches, tracks or the whole path, and turns between them), the move is cut with the
     old axis to the next contact, the cutter lifts along that axis, turns, and comes down on
-    the same contact with the new one (:func:`_lift_turns` sizes the lift); after a retract
-    it comes down with the old axis and turns the same way: LinuxCNC 2.9 plans
+    the same contact with the new one (:func:`_lift_turns` sizes the lift): LinuxCNC 2.9 plans
     a block that turns a rotary axis to stop at its end, and a turn the kinematic tolerance
     would split into several such blocks (its path off the chord is ~ρΔθ²/8) is then one
     block, clear of the part. Returns the arrays with three points before each turned one
@@ -176,10 +175,9 @@ def _turns_in_place(tool, solid, cc, normal, axis, centre, lift_mm, track, link,
     if n < 2:
         return cc, normal, axis, centre, lift_mm, track, link, np.zeros((0, 3), np.int64)
     cosang = np.sum(axis[1:] * axis[:-1], axis=1)
-    # Turns on fed moves, and on retracts too: the tool comes down on the next point with the
-    # axis it left on (a retract that does not turn the table need only clear the part's
-    # top, not every pose of the table) and turns there.
-    k = 1 + np.flatnonzero(cosang < math.cos(math.radians(1e-4)))
+    # Fed moves only: landing after a retract on the old axis and turning there was tried
+    # (3.1 s less on the demo) but cut 0.1 mm into the crown 19.stl with a bullnose:1:0.5.
+    k = 1 + np.flatnonzero((link[1:] != 2) & (cosang < math.cos(math.radians(1e-4))))
     if not len(k):
         return cc, normal, axis, centre, lift_mm, track, link, np.zeros((0, 3), np.int64)
     rc = tool.corner_radius_mm
@@ -407,99 +405,121 @@ def _realise(analysis: Analysis, toolpath: Toolpath, strategy: str, alpha_deg: f
             axis, link = axis2, link2
             cc, normal, centre = cc[src], normal[src], centre[src]
             lift_mm, track = lift_mm[src], track[src]
-    unsplit = None
-    if not ball:
+
+    def machine_stages(in_place, cc, normal, axis, centre, lift_mm, track, link, turned):
+        """Kinematics -> time -> G-code -> the controller's time, with the turns of a held
+        axis made in place (:func:`_turns_in_place`) or not."""
+        unsplit = None
+        turns = np.zeros((0, 3), np.int64)
+        if in_place:
+            with stage("kinematics"):
+                cc, normal, axis, centre, lift_mm, track, link, turns = _turns_in_place(
+                    tool, solid, cc, normal, axis, centre, lift_mm, track, link, drop=not quick)
+                turned = np.zeros(len(cc), bool)      # retracts are turned for a ball only
         with stage("kinematics"):
-            cc, normal, axis, centre, lift_mm, track, link, turns = _turns_in_place(
-                tool, solid, cc, normal, axis, centre, lift_mm, track, link, drop=not quick)
-            turned = np.zeros(len(cc), bool)      # retracts are turned for a ball only
-    with stage("kinematics"):
-        tip = centre - r * axis
-        # The axis tolerance of the IK bends axes by up to axis_tol_deg; where the tool leaves
-        # or reaches the part along its axis, a bent line may meet the part although the
-        # planned one is clear. Such ends (and the turned ones) keep their exact axis.
-        exact = np.zeros(len(link), bool) if quick else turned.copy()
-        if not ball:
-            exact[:] = True     # the axis decides the cut: never bent
-        if not quick:
-            ends = np.unique(np.concatenate(retract_ends(link)))
-        for _ in range(3):
-            try:
-                joints = ik(machine, tip, axis, tool_radius_mm=r,
-                            axis_tol_deg=axis_cfg.axis_tol_deg, link=link, exact=exact)
-            except MachineError as exc:
-                # A surface that wraps past the table's tilt range: say which part and what
-                # to try.
-                raise MachineError(f"{mesh.name}: {strategy} toolpath: {exc} (the surface wraps "
-                                   "past the tilt range; try another --tool-side)") from None
-            if quick or not ball:
-                break
-            a_end = tool_axis(machine, joints[ends])
-            bent = ends[~exact[ends] & ~ray_clear(centre[ends], a_end, clear, r,
-                                                  box=box, shank_radius_mm=rs,
-                                                  clearance_mm=RAPID_CLEARANCE_MM)]
-            if not len(bent):
-                break
-            exact[bent] = True
-        if ball and config.hold_tol_deg > 0 and axis_cfg.mode in ("min-rotation", "normal"):
-            # LinuxCNC 2.9 blends every block that turns a rotary axis as if to stop at its
-            # end: hold the rotaries over stretches and turn them in few, larger steps.
-            joints = _hold(analysis, joints, link, centre, normal, exact, axis_cfg,
-                           clear_check=not quick,
-                           ends=None if quick else ends)
-        if not ball and len(turns):
-            joints, centre, lift_mm, unsplit, keep = _lift_turns(machine, joints, centre, axis,
-                                                                 lift_mm, turns, r)
-            link = link.copy()
-            link[turns[~keep[turns[:, 1]], 2] + 1] = 2
-            joints, centre, lift_mm, unsplit = joints[keep], centre[keep], lift_mm[keep], unsplit[keep]
-            cc, normal, axis, track, link = cc[keep], normal[keep], axis[keep], track[keep], link[keep]
-            tip = tip[keep]
-        # Kinematic error: insert points where the joint-linear motion leaves the path.
-        ref = refine_path(machine, joints, link, tool_radius_mm=r, centres=centre,
-                          tol_mm=config.kin_tol_mm, unsplit=unsplit)
-        joints = ref.joints
-        if not ball and not quick:
-            ref = _clear_motion(tool, solid, machine, ref, link, reach_mm=tool.shank_length_mm + R)
+            tip = centre - r * axis
+            # The axis tolerance of the IK bends axes by up to axis_tol_deg; where the tool leaves
+            # or reaches the part along its axis, a bent line may meet the part although the
+            # planned one is clear. Such ends (and the turned ones) keep their exact axis.
+            exact = np.zeros(len(link), bool) if quick else turned.copy()
+            if not ball:
+                exact[:] = True     # the axis decides the cut: never bent
+            if not quick:
+                ends = np.unique(np.concatenate(retract_ends(link)))
+            for _ in range(3):
+                try:
+                    joints = ik(machine, tip, axis, tool_radius_mm=r,
+                                axis_tol_deg=axis_cfg.axis_tol_deg, link=link, exact=exact)
+                except MachineError as exc:
+                    # A surface that wraps past the table's tilt range: say which part and what
+                    # to try.
+                    raise MachineError(f"{mesh.name}: {strategy} toolpath: {exc} (the surface wraps "
+                                       "past the tilt range; try another --tool-side)") from None
+                if quick or not ball:
+                    break
+                a_end = tool_axis(machine, joints[ends])
+                bent = ends[~exact[ends] & ~ray_clear(centre[ends], a_end, clear, r,
+                                                      box=box, shank_radius_mm=rs,
+                                                      clearance_mm=RAPID_CLEARANCE_MM)]
+                if not len(bent):
+                    break
+                exact[bent] = True
+            if ball and config.hold_tol_deg > 0 and axis_cfg.mode in ("min-rotation", "normal"):
+                # LinuxCNC 2.9 blends every block that turns a rotary axis as if to stop at its
+                # end: hold the rotaries over stretches and turn them in few, larger steps.
+                joints = _hold(analysis, joints, link, centre, normal, exact, axis_cfg,
+                               clear_check=not quick,
+                               ends=None if quick else ends)
+            if len(turns):
+                joints, centre, lift_mm, unsplit, keep = _lift_turns(machine, joints, centre, axis,
+                                                                     lift_mm, turns, r)
+                link = link.copy()
+                link[turns[~keep[turns[:, 1]], 2] + 1] = 2
+                joints, centre, lift_mm, unsplit = joints[keep], centre[keep], lift_mm[keep], unsplit[keep]
+                cc, normal, axis, track, link = cc[keep], normal[keep], axis[keep], track[keep], link[keep]
+                tip = tip[keep]
+            # Kinematic error: insert points where the joint-linear motion leaves the path.
+            ref = refine_path(machine, joints, link, tool_radius_mm=r, centres=centre,
+                              tol_mm=config.kin_tol_mm, unsplit=unsplit)
             joints = ref.joints
-        cc, normal, centre = ref.take(cc), ref.take(normal, unit=True), ref.take(centre)
-        lift_mm, track, link = ref.take(lift_mm), ref.take_int(track), ref.take_link(link)
-        axis = tool_axis(machine, joints)
-        # Above this machine Z any table rotation is clear: the part's radius about the pivot,
-        # the ball, the approach distance and a clearance.
-        pivot = np.asarray(machine.pivot_offset_mm, float)
-        safe_z = float(np.linalg.norm(solid.V - pivot, axis=1).max() + pivot[2]) + 2 * R + 2.0 + 10.0
-        # Where the table does not turn, a retract need only lift the tool tip above the
-        # part's top in that pose (and the ball's height above the point it leaves).
-        clear_z = np.full(len(joints), safe_z)
-        rets = np.flatnonzero(link == 2)
-        if len(rets):
-            clear_z[rets] = top_z(machine, solid.V, joints[rets]) + R + RETRACT_CLEARANCE_MM
-        retract_z = retract_heights(joints, link, safe_z, clear_z)
-    with stage("time"):
-        # l_k between CC points (eq 2.8); where the ball is lifted out of a groove its contact
-        # jumps between the rims or stands still, and the ball-centre step is the path length.
-        l_cc = np.linalg.norm(np.diff(cc, axis=0), axis=1)
-        l_c = np.linalg.norm(np.diff(centre, axis=0), axis=1)
-        big = lift_mm > 0.05 * R
-        lifted_seg = big[1:] | big[:-1]
-        length = np.where(lifted_seg | (l_cc <= 0.05 * l_c), l_c, l_cc)
-        timing = machining_time(machine, cc, joints, config.tool.feed_mm_s, link, safe_z_mm=safe_z,
-                                length_mm=length, retract_z_mm=retract_z)
-    with stage("gcode"):
-        comments = [f"ofdpath plan: {mesh.path}",
-                    f"strategy {strategy}" + (f" at {alpha_deg:.2f} deg" if alpha_deg is not None else ""),
-                    (f"ball r {r:g} mm" if ball else f"tool {tool.label()}")
-                    + f", scallop {config.tool.scallop_mm:g} mm, "
-                    f"F0 {config.tool.feed_mm_s:g} mm/s, machine {machine.name}"]
-        feed_in, duration = program_feeds(timing, config.tool.feed_mm_s)
-        text = write_program(joints, feed_in, link, machine=machine, safe_z_mm=safe_z,
-                             feed_mode=config.feed_mode, duration_s=duration,
-                             blend_tol_mm=config.kin_tol_mm, clear_z_mm=clear_z,
-                             comments=comments)
-    with stage("controller"):
-        # The time the user reads and the planner minimises: LinuxCNC's planner on the text.
-        controller = predict_time(text, machine)
+            if not ball and not quick:
+                ref = _clear_motion(tool, solid, machine, ref, link, reach_mm=tool.shank_length_mm + R)
+                joints = ref.joints
+            cc, normal, centre = ref.take(cc), ref.take(normal, unit=True), ref.take(centre)
+            lift_mm, track, link = ref.take(lift_mm), ref.take_int(track), ref.take_link(link)
+            axis = tool_axis(machine, joints)
+            # Above this machine Z any table rotation is clear: the part's radius about the pivot,
+            # the ball, the approach distance and a clearance.
+            pivot = np.asarray(machine.pivot_offset_mm, float)
+            safe_z = float(np.linalg.norm(solid.V - pivot, axis=1).max() + pivot[2]) + 2 * R + 2.0 + 10.0
+            # Where the table does not turn, a retract need only lift the tool tip above the
+            # part's top in that pose (and the ball's height above the point it leaves).
+            clear_z = np.full(len(joints), safe_z)
+            rets = np.flatnonzero(link == 2)
+            if len(rets):
+                clear_z[rets] = top_z(machine, solid.V, joints[rets]) + R + RETRACT_CLEARANCE_MM
+            retract_z = retract_heights(joints, link, safe_z, clear_z)
+        with stage("time"):
+            # l_k between CC points (eq 2.8); where the ball is lifted out of a groove its contact
+            # jumps between the rims or stands still, and the ball-centre step is the path length.
+            l_cc = np.linalg.norm(np.diff(cc, axis=0), axis=1)
+            l_c = np.linalg.norm(np.diff(centre, axis=0), axis=1)
+            big = lift_mm > 0.05 * R
+            lifted_seg = big[1:] | big[:-1]
+            length = np.where(lifted_seg | (l_cc <= 0.05 * l_c), l_c, l_cc)
+            timing = machining_time(machine, cc, joints, config.tool.feed_mm_s, link, safe_z_mm=safe_z,
+                                    length_mm=length, retract_z_mm=retract_z)
+        with stage("gcode"):
+            comments = [f"ofdpath plan: {mesh.path}",
+                        f"strategy {strategy}" + (f" at {alpha_deg:.2f} deg" if alpha_deg is not None else ""),
+                        (f"ball r {r:g} mm" if ball else f"tool {tool.label()}")
+                        + f", scallop {config.tool.scallop_mm:g} mm, "
+                        f"F0 {config.tool.feed_mm_s:g} mm/s, machine {machine.name}"]
+            feed_in, duration = program_feeds(timing, config.tool.feed_mm_s)
+            text = write_program(joints, feed_in, link, machine=machine, safe_z_mm=safe_z,
+                                 feed_mode=config.feed_mode, duration_s=duration,
+                                 blend_tol_mm=config.kin_tol_mm, clear_z_mm=clear_z,
+                                 comments=comments)
+        with stage("controller"):
+            # The time the user reads and the planner minimises: LinuxCNC's planner on the text.
+            controller = predict_time(text, machine)
+        return dict(cc=cc, normal=normal, axis=axis, centre=centre, lift_mm=lift_mm, track=track,
+                    link=link, turned=turned, joints=joints, timing=timing, text=text,
+                    controller=controller, safe_z=safe_z)
+
+    # A flat or bull-nose cutter's held axis turns between stretches: in place, lifted (one
+    # block each), or along the move (split by the kinematic refinement); the program keeps
+    # whichever LinuxCNC's planner runs faster (in place on the demo surface, 93.5 s against
+    # 107.4 s; along the move on the crown, 406.8 s against 503.0 s).
+    best = None
+    for in_place in ((False, True) if not ball else (False,)):
+        got = machine_stages(in_place, cc, normal, axis, centre, lift_mm, track, link, turned)
+        if best is None or got["controller"].time_s < best["controller"].time_s:
+            best = got
+    cc, normal, axis, centre = best["cc"], best["normal"], best["axis"], best["centre"]
+    lift_mm, track, link, turned = best["lift_mm"], best["track"], best["link"], best["turned"]
+    joints, timing, text = best["joints"], best["timing"], best["text"]
+    controller, safe_z = best["controller"], best["safe_z"]
     if quick:
         return Program(strategy=strategy, alpha_deg=alpha_deg, toolpath=tp, axes=axes, cc=cc,
                        normal=normal, axis=axis, track=track, link=link, joints=joints,
