@@ -231,12 +231,17 @@ def test_fixed_profile_is_the_lead_profile_along_the_feed_and_mirrors_across_it(
     np.testing.assert_allclose(w, w[0], rtol=1e-12)
 
 
-def test_incl_beta_recovers_the_axis_it_was_built_from():
-    rng = np.random.default_rng(5)
-    n = rng.normal(size=(40, 3))
+def _frames(seed, k):
+    """``k`` random unit normals and unit tangent feeds."""
+    rng = np.random.default_rng(seed)
+    n = rng.normal(size=(k, 3))
     n /= np.linalg.norm(n, axis=1, keepdims=True)
-    f = np.cross(n, rng.normal(size=(40, 3)))
-    f /= np.linalg.norm(f, axis=1, keepdims=True)
+    f = np.cross(n, rng.normal(size=(k, 3)))
+    return rng, n, f / np.linalg.norm(f, axis=1, keepdims=True)
+
+
+def test_incl_beta_recovers_the_axis_it_was_built_from():
+    rng, n, f = _frames(5, 40)
     incl = rng.uniform(0.0, 1.2, 40)
     beta = rng.uniform(-np.pi, np.pi, 40)
     u = (np.cos(incl)[:, None] * n + np.sin(incl)[:, None]
@@ -276,11 +281,7 @@ def test_sphere_scallop_follows_the_convex_width():
 
 
 def test_lead_tilt_recovers_the_angles_an_axis_was_built_from_whichever_way_it_travels():
-    rng = np.random.default_rng(3)
-    normal = rng.normal(size=(50, 3))
-    normal /= np.linalg.norm(normal, axis=1, keepdims=True)
-    feed = np.cross(normal, rng.normal(size=(50, 3)))
-    feed /= np.linalg.norm(feed, axis=1, keepdims=True)
+    rng, normal, feed = _frames(3, 50)
     lam = rng.uniform(0.0, np.radians(40.0), 50)
     theta = rng.uniform(-np.radians(20.0), np.radians(20.0), 50)
     side = np.cross(normal, feed)
