@@ -249,6 +249,10 @@ class PlanConfig:
     def __post_init__(self) -> None:
         if self.strategy not in STRATEGIES:
             raise ConfigError(f"--strategy: unknown {self.strategy!r} (choose from {', '.join(STRATEGIES)})")
+        if not self.tool.is_ball and self.axis in ("normal", "indexed"):
+            raise ConfigError(f"--axis {self.axis}: a {self.tool.shape} cutter's axis leans by "
+                              "its lead, held over stretches (the default) or is fixed "
+                              "(--axis fixed)")
         if self.flatten not in FLATTEN_METHODS:
             raise ConfigError(f"--flatten: unknown {self.flatten!r} (choose from {', '.join(FLATTEN_METHODS)})")
         if self.ofd not in OFD_MODES:

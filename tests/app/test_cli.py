@@ -189,6 +189,8 @@ def test_tool_options_build_the_cutter(argv, want):
     (["--tool", "ball:2", "--tool-radius", "3"], "give one of them"),
     (["--tool", "flat:3", "--tool-lead", "x"], "--tool-lead"),
     (["--tool", "flat:3", "--tool-lead", "20:5"], "--tool-lead"),
+    (["--tool", "bullnose:5:1", "--axis", "indexed"], "--axis fixed"),
+    (["--tool", "flat:3", "--axis", "normal"], "--axis fixed"),
 ])
 def test_bad_tools_are_one_line_exit_2(tmp_path, argv, words):
     from helpers import flat_strip, run_cli, write_mesh
