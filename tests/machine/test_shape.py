@@ -177,8 +177,8 @@ def _held_passes(tool, surface, incl, beta, s, n_pass=5, length=16.0, step=0.05)
 ])
 def test_strip_width_keeps_the_simulated_scallop_at_h_for_every_axis_of_the_band(surface, k_across):
     w, lam = S.strip_width(BULL, np.array([k_across]), np.array([0.0]))
-    d = math.radians(S.AXIS_HOLD_DEG)
-    incl, beta = S.band_axes(float(lam[0]) + d, math.sqrt(2.0) * d, n=8)
+    m = S.held_lead_margin()
+    incl, beta = S.band_axes(float(lam[0]) + m, m, n=8)
     hs = []
     for i, b in zip(incl, beta):
         tips, axes = _held_passes(BULL, surface, float(i), float(b), float(w[0]))
@@ -269,8 +269,8 @@ def test_sphere_scallop_follows_the_convex_width():
         return cc - [0, 0, rho], n, f
 
     w, lam = S.strip_width(BULL, np.array([-1 / rho]), np.array([-1 / rho]))
-    d = math.radians(S.AXIS_HOLD_DEG)
-    incl, beta = S.band_axes(float(lam[0]) + d, math.sqrt(2.0) * d, n=8)
+    m = S.held_lead_margin()
+    incl, beta = S.band_axes(float(lam[0]) + m, m, n=8)
     hs = []
     for i, b in zip(incl, beta):
         tips, axes = _held_passes(BULL, sphere, float(i), float(b), float(w[0]), length=8.0)

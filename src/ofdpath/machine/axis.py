@@ -772,8 +772,9 @@ def inclined_axes(cc: FloatArray, normal: FloatArray, piece: IntArray, lead_rad:
     each point needs over a window of ``config.smooth_mm`` (a moving maximum, then a moving
     mean over half the window), the axis smoothed along the path like the ``normal`` mode and
     held over stretches of each ``run`` within ``hold_deg`` of that (:func:`held_axes`); the
-    caller asks for ``hold_deg`` more lead than the surface needs and plans the strips for
-    every axis within ``√2 hold_deg`` of the ideal one
+    caller asks for ``√2 hold_deg`` more lead than the surface needs (the held axis never
+    leans less than it needs) and plans the strips for every axis within ``√2 hold_deg`` of
+    the ideal one
     (:func:`ofdpath.machine.shape.strip_width`).
 
     The cutter's own sweep is checked by the drop-cutter in cutter location; here a point

@@ -56,11 +56,11 @@ GOUGE_MARGIN = 0.8
 #: A strip never spans more than this share of the cutter's diameter.
 MAX_WIDTH_SHARE = 0.95
 #: The tool axis of a flat or bull-nose cutter is held over stretches within this angle (in
-#: both coordinates of its gnomonic projection) of its ideal axis, which leans this much more
-#: than the surface needs (:func:`ofdpath.machine.axis.held_axes`); the strips are planned
+#: both coordinates of its gnomonic projection) of its ideal axis, which leans √2 times this
+#: more than the surface needs (:func:`ofdpath.machine.axis.held_axes`); the strips are planned
 #: for every axis within ``√2`` times this of the ideal one (:func:`strip_width`). On the
-#: demo surface (bullnose:5:1, zigzag) 2, 2.5, 3 and 4 deg gave 108.3, 102.4, 98.7 and
-#: 102.6 s on the LinuxCNC model.
+#: demo surface (``ofdpath demo --tool bullnose:5:1``) 2, 2.5 and 3 deg gave 104.3, 104.0
+#: and 104.2 s on the LinuxCNC model.
 AXIS_HOLD_DEG = 3.0
 
 
@@ -139,6 +139,13 @@ def lead_for(tool: ToolConfig, k_across: FloatArray, k_along: FloatArray) -> Flo
     return np.where(lam <= hi + 1e-12, lam, np.nan)
 
 
+def held_lead_margin() -> float:
+    """How much more than the surface needs (rad) the ideal axis of a flat or bull-nose cutter
+    leans: ``√2 AXIS_HOLD_DEG``, the most its held axis strays from it, so that the held axis
+    never leans less than the surface (and ``--tool-lead``'s least) asks."""
+    return math.sqrt(2.0) * math.radians(AXIS_HOLD_DEG)
+
+
 def band_axes(lead_rad: float, band_rad: float, n: int = 16) -> tuple[FloatArray, FloatArray]:
     """Inclinations ``ι`` and lean azimuths ``β`` (rad) of the axes ``band_rad`` away from
     the axis leaned by ``lead_rad`` in the feed direction, all round (``n`` of them): the
@@ -155,16 +162,17 @@ def band_axes(lead_rad: float, band_rad: float, n: int = 16) -> tuple[FloatArray
 
 @lru_cache(maxsize=16)
 def _band_table(R: float, rc: float, h: float, lam_lo: float, lam_hi: float, band_deg: float):
-    """Strip widths over the needed lead ``λ`` and ``q = R_eff(λ + d) κ`` (eq 1, concave
+    """Strip widths over the needed lead ``λ`` and ``q = R_eff(λ + √2 d) κ`` (eq 1, concave
     positive) of the narrowest shadow of the axes a held axis may take: within
-    ``√2 d`` of the axis leaned by ``λ + d`` (:func:`band_axes`, ``d = band_deg``)."""
+    ``√2 d`` of the axis leaned by ``λ + √2 d`` (:func:`band_axes`, ``d = band_deg``)."""
     tool = ToolConfig(radius_mm=R, corner_radius_mm=rc if 0 < rc < R else None,
                       shape="bullnose" if 0 < rc < R else "flat", scallop_mm=h)
     lam = np.linspace(lam_lo, lam_hi, 48)
     q = np.concatenate([-np.geomspace(200.0, 0.01, 60), np.linspace(0.0, 0.95, 40)])
     d = math.radians(band_deg)
-    incl, beta = band_axes(lam + d, math.sqrt(2.0) * d)
-    kap = q[None, :] / effective_radius(tool, lam + d)[:, None]
+    m = math.sqrt(2.0) * d
+    incl, beta = band_axes(lam + m, m)
+    kap = q[None, :] / effective_radius(tool, lam + m)[:, None]
     w = fixed_width(tool, incl[:, None, :], beta[:, None, :], kap[:, :, None])
     return lam, q, np.nanmin(np.where(np.isfinite(w), w, -np.inf), axis=2)
 
@@ -175,7 +183,7 @@ def strip_width(tool: ToolConfig, k_across: FloatArray, k_along: FloatArray,
     curvatures across and along are ``k_across``, ``k_along`` (concave positive).
 
     The lead is :func:`lead_for`'s unless given. The tool axis stage leans the axis by that
-    lead plus ``AXIS_HOLD_DEG`` and holds it in stretches within ``√2 AXIS_HOLD_DEG`` of each
+    lead plus :func:`held_lead_margin` and holds it in stretches within that of each
     point's own (:func:`ofdpath.machine.axis.held_axes`); the width is the narrowest of the
     shadows of the axes on that circle (:func:`fixed_width` over :func:`band_axes`), over
     the surface's section across the feed (a parabola of curvature ``κ_across``): from a
@@ -190,7 +198,7 @@ def strip_width(tool: ToolConfig, k_across: FloatArray, k_along: FloatArray,
     w = np.full(lam.shape, np.nan)
     ok = np.isfinite(lam)
     if ok.any():
-        d = math.radians(AXIS_HOLD_DEG)
+        d = held_lead_margin()
         lam_g, q_g, table = _band_table(tool.radius_mm, tool.corner_radius_mm, tool.scallop_mm,
                                         math.radians(tool.lead_min_deg),
                                         math.radians(tool.lead_max_deg), float(AXIS_HOLD_DEG))

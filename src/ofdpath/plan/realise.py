@@ -22,7 +22,7 @@ from ofdpath.machine.dropcutter import axial_lift, drop_clear, refine_drop
 from ofdpath.machine.gcode import retract_heights, write_program
 from ofdpath.machine.ik import fk, ik, machine_coords, tool_axis, top_z
 from ofdpath.machine.refine import Refined, refine_path
-from ofdpath.machine.shape import AXIS_HOLD_DEG, lead_for, tip_from_contact
+from ofdpath.machine.shape import AXIS_HOLD_DEG, held_lead_margin, lead_for, tip_from_contact
 from ofdpath.machine.stepped import hold_rotaries
 from ofdpath.machine.timing import Timing, machining_time
 from ofdpath.paths.toolpath import Toolpath
@@ -316,7 +316,7 @@ def _realise(analysis: Analysis, toolpath: Toolpath, strategy: str, alpha_deg: f
                              config=axis_cfg, tilt_limits_deg=tuple(machine.tilt_limits_deg),
                              run=np.cumsum(tp.link == 2))
         else:
-            hold = math.radians(AXIS_HOLD_DEG)
+            hold = held_lead_margin()
             axes = inclined_axes(tp.cc, tp.normal, piece, cc_leads(analysis, tp, piece) + hold,
                                  V=solid.V, F=solid.F, tool=tool, config=axis_cfg,
                                  tilt_limits_deg=tuple(machine.tilt_limits_deg),
