@@ -12,10 +12,12 @@ size the mesh is written as a binary STL, then two child processes run, one afte
   SciPy's SuperLU, the least any planner that flattens the surface must pay;
 * ``ofdpath plan FILE.stl`` with the default tool and options.
 
-Each child is waited for with ``os.wait4``, whose resource use is that child's alone: its peak
-resident set (ru_maxrss) and CPU time. Printed per size: the wall times, their ratio, the
-plan's CPU share, the peak memory of both, the stage timings of plan.json and the strategy
-kept; then the growth exponents ``log(t2/t1) / log(n2/n1)`` of plan and floor between
+Each child is waited for with ``os.wait4``, whose resource use is that child's (with the
+worker processes it forked and waited for): its CPU time and its own peak resident set
+(ru_maxrss); the memory of the plan and its workers together is their summed proportional set
+size (shared pages counted once), sampled every 0.2 s. Printed per size: the wall times, their
+ratio, the plan's CPU share, the peak memory of both, the stage timings of plan.json (summed
+over the workers, so they may add up to more than the wall time) and the strategy kept; then the growth exponents ``log(t2/t1) / log(n2/n1)`` of plan and floor between
 successive sizes and from the smallest size >= 200k to the largest.
 ``--profile DIR`` runs the plan children under cProfile (DIR/plan-<size>.prof).
 
@@ -99,19 +101,48 @@ def floor_child(path: str) -> None:
     print(json.dumps({"floor_s": time.perf_counter() - t0}))
 
 
-def run_child(cmd: list[str]) -> tuple[float, float, float, str]:
-    """(wall s, CPU s, peak RSS MB, stdout) of one child process."""
+def _tree_pss_mb(pid: int) -> float:
+    """The proportional set size (MB) of process ``pid`` and all its descendants: the memory
+    the plan and its forked workers hold together, pages they share counted once."""
+    total, todo = 0.0, [pid]
+    while todo:
+        p = todo.pop()
+        try:
+            with open(f"/proc/{p}/smaps_rollup") as fh:
+                for line in fh:
+                    if line.startswith("Pss:"):
+                        total += float(line.split()[1]) / 1024.0
+                        break
+            for task in os.listdir(f"/proc/{p}/task"):
+                with open(f"/proc/{p}/task/{task}/children") as fh:
+                    todo.extend(int(c) for c in fh.read().split())
+        except (FileNotFoundError, ProcessLookupError, PermissionError):
+            continue
+    return total
+
+
+def run_child(cmd: list[str]) -> tuple[float, float, float, float, str]:
+    """(wall s, CPU s, peak RSS MB of the child itself, peak PSS MB of the child and its
+    workers together (sampled every 0.2 s), stdout) of one child process. The CPU seconds
+    include the workers the child waited for."""
     t0 = time.perf_counter()
     with tempfile.TemporaryFile("w+") as out, tempfile.TemporaryFile("w+") as err:
         proc = subprocess.Popen(cmd, stdout=out, stderr=err, text=True)
-        _, status, ru = os.wait4(proc.pid, 0)
+        peak_tree = 0.0
+        while True:
+            pid, status, ru = os.wait4(proc.pid, os.WNOHANG)
+            if pid:
+                break
+            peak_tree = max(peak_tree, _tree_pss_mb(proc.pid))
+            time.sleep(0.2)
         proc.returncode = os.waitstatus_to_exitcode(status)
         wall = time.perf_counter() - t0
         out.seek(0)
         err.seek(0)
         if proc.returncode != 0:
             raise SystemExit(f"{' '.join(cmd)} failed ({proc.returncode}): {err.read()[-2000:]}")
-        return wall, ru.ru_utime + ru.ru_stime, ru.ru_maxrss / 1024.0, out.read()
+        peak = ru.ru_maxrss / 1024.0
+        return wall, ru.ru_utime + ru.ru_stime, peak, max(peak_tree, peak), out.read()
 
 
 def exponent(n1: float, t1: float, n2: float, t2: float) -> float:
@@ -143,7 +174,7 @@ def main() -> None:
             stl = work / f"{args.surface}-{len(F)}.stl"
             write_stl(V, F, stl)
             del V
-            fw, fcpu, fpeak, fout = run_child([sys.executable, __file__, "--floor-child", str(stl)])
+            fw, fcpu, fpeak, _, fout = run_child([sys.executable, __file__, "--floor-child", str(stl)])
             floor_s = json.loads(fout.strip().splitlines()[-1])["floor_s"]
             walls: list[tuple[str, float, float]] = []
             for tool in tools:
@@ -161,7 +192,7 @@ def main() -> None:
                 if args.no_verify:
                     cmd.append("--no-verify")
                 load0 = os.getloadavg()[0]
-                wall, cpu, peak, _ = run_child(cmd)
+                wall, cpu, peak, peak_all, _ = run_child(cmd)
                 load1 = os.getloadavg()[0]
                 walls.append((name, wall, cpu))
                 summary = json.loads((out / "plan.json").read_text())
@@ -175,7 +206,8 @@ def main() -> None:
                       f"floor {floor_s:6.2f} s (child "
                       f"{fw:.1f} s)  ratio {wall / floor_s:5.2f}  CPU {100 * cpu / wall:4.0f} %  "
                       f"CPU s plan {cpu:.1f} floor child {fcpu:.1f}  "
-                      f"peak {peak:6.0f} MB (floor {fpeak:.0f} MB)  {summary.get('strategy')} "
+                      f"peak {peak:6.0f} MB (with its workers {peak_all:.0f} MB; floor "
+                      f"{fpeak:.0f} MB)  {summary.get('strategy')} "
                       f"n_cc {tp.get('n_cc')}  machine time {tp.get('time_s')} s  "
                       f"load {load0:.2f} -> {load1:.2f}", flush=True)
                 print("           " + "  ".join(f"{k} {v:.2f}" for k, v in

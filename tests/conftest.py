@@ -12,10 +12,16 @@ The real meshes are found as ``helpers.DATA`` says (``<repo>/../shared/data`` or
 
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 
 import pytest
+
+# The planner plans in this process in the tests (two xdist workers already use both cores):
+# set before anything launches a compiled kernel, which fixes numba's threading layer. The
+# worker processes are tested in plan/test_workers.py, in interpreters of their own.
+os.environ.setdefault("OFDPATH_JOBS", "1")
 
 TESTS = Path(__file__).resolve().parent
 if str(TESTS) not in sys.path:

@@ -10,6 +10,7 @@ is rebound to numba's. Without numba it returns None and the callers keep their 
 
 from __future__ import annotations
 
+import os
 from typing import Any, Mapping, Sequence
 
 #: From this many elements (faces, vertices, points, keys) the modules use their compiled
@@ -38,6 +39,7 @@ def compiled(g: dict, names: Sequence[str], *, helpers: Mapping[str, str] | None
         except ImportError:  # pragma: no cover - numba is a dependency
             _DONE[key] = None
         else:
+            _threading_layer(numba)
             for alias, source in (helpers or {}).items():
                 if not hasattr(g[alias], "py_func"):
                     g[alias] = _njit(numba, g[source], inline="always")
@@ -45,6 +47,17 @@ def compiled(g: dict, names: Sequence[str], *, helpers: Mapping[str, str] | None
                 g[prange] = numba.prange
             _DONE[key] = tuple(_njit(numba, g[n], parallel=n in parallel) for n in names)
     return _DONE[key]
+
+
+def _threading_layer(numba) -> None:
+    """Numba's ``workqueue`` threads where the planner may fork worker processes
+    (:mod:`ofdpath.plan.workers`; ``OFDPATH_JOBS`` unset or above 1): a process that ran GNU
+    OpenMP threads cannot fork. ``OFDPATH_JOBS=1`` (every batch worker) keeps numba's default,
+    which also allows parallel kernels from several threads at once (a multi-threaded dask
+    worker); ``NUMBA_THREADING_LAYER`` is always obeyed. Set before the first parallel launch."""
+    if os.environ.get("NUMBA_THREADING_LAYER") or os.environ.get("OFDPATH_JOBS", "").strip() == "1":
+        return
+    numba.config.THREADING_LAYER = "workqueue"
 
 
 def _njit(numba, fn, **options):

@@ -42,6 +42,7 @@ from ofdpath.errors import ConfigError, OfdpathError
 from ofdpath.machine.machines import load_machine
 from ofdpath.outputs import atomic_write_text
 from ofdpath.plan.planner import plan
+from ofdpath.plan.workers import JOBS_ENV
 from ofdpath.surface.intake import INTAKE_OPTIONS, load_mesh
 
 #: File suffixes taken from a directory or a glob (case-insensitive).
@@ -57,9 +58,11 @@ ROW_KEYS = ("part", "mesh", "status", "message", "pattern", "strategy", "n_cc", 
             "time_s", "max_scallop_mm", "scallop_ok_fraction", "max_gouge_mm",
             "reachable_fraction", "wall_s")
 
-#: Thread-pool sizes pinned to 1 in every worker (read by the libraries at import time).
+#: Thread-pool sizes pinned to 1 in every worker (read by the libraries at import time), and
+#: the planner's own worker processes (:data:`ofdpath.plan.workers.JOBS_ENV`): a batch uses
+#: the cores by planning several parts at once, each in one process.
 WORKER_THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
-                     "NUMBA_NUM_THREADS")
+                     "NUMBA_NUM_THREADS", JOBS_ENV)
 
 WriteFn = Callable[[Any, Path], Any]
 DoneFn = Callable[[dict, int, int], None]
@@ -330,6 +333,9 @@ def compute_part(task: PartTask) -> tuple[dict, Any]:
         :func:`write_part` finishes the row where the outputs are written.
     """
     t0 = time.perf_counter()
+    # On a cluster worker that did not start with WORKER_THREAD_ENV: the part is planned in
+    # this process (and a multi-threaded worker keeps numba's thread-safe threading layer).
+    os.environ[JOBS_ENV] = "1"
     row = _new_row(task)
     result = None
     try:

@@ -970,6 +970,16 @@ def rapid_clearance(mesh, program, *, tool, machine, name: str = "program", part
     return out
 
 
+def prepare_samples(mesh, *, tool, samples: int = 200000, seed: int = 0, part=None) -> None:
+    """Compute the judged samples (:func:`judged_samples`) that :func:`verify_program` of this
+    surface, cutter, samples and seed will use, once per mesh: the planner calls it before it
+    forks the workers that verify its programs, so that they share them."""
+    obstacle = None if part is None else (part.V, part.F)
+    _judged(np.asarray(mesh.V, np.float64), np.asarray(mesh.F, np.int64),
+            np.asarray(mesh.vertex_normals, np.float64), obstacle, int(samples), seed,
+            float(tool.radius_mm), float(tool.scallop_mm))
+
+
 def verify_program(mesh, program, *, tool, machine, samples: int = 200000, seed: int = 0,
                    name: str = "program", part=None, **kwargs) -> VerifyResult:
     """Verify a G-code program (text, or moves already read) against a ``Mesh``.

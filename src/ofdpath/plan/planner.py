@@ -12,7 +12,7 @@ import dataclasses
 
 import numpy as np
 
-from ofdpath.check.verify import GOUGE_BAR_MM, verify_program
+from ofdpath.check.verify import GOUGE_BAR_MM, prepare_samples, verify_program
 from ofdpath.config import MAX_CC_POINTS, PlanConfig
 from ofdpath.errors import ConfigError, MeshError
 from ofdpath.field.ofd import flat_strip_width
@@ -24,11 +24,12 @@ from ofdpath.plan.products import Analysis, Plan, Program, rounded
 from ofdpath.plan.realise import realise
 from ofdpath.plan.settle import settle_spacing
 from ofdpath.plan.stages import ProgressFn, StageTimer
+from ofdpath.plan.workers import fork_map, jobs
 from ofdpath.surface.intake import Mesh, place_on_table
 from ofdpath.surface.select import translate
 
 __all__ = ["plan", "prepare", "check_fits", "choose", "tracks_for", "QUICK_MARGIN", "SETTLE_MARGIN",
-           "SETTLE_MAX", "QUICK_FLOOR"]
+           "SETTLE_MAX", "QUICK_FLOOR", "QUICK_COST"]
 
 # Candidates whose quick estimate is within this factor of the fastest are planned in full.
 # The quick program (no collision swing, no centre-segment refinement) runs short of the full
@@ -49,6 +50,11 @@ SETTLE_MAX = 3
 #: collision check and the refinement the quick estimate leaves out add time, almost never
 #: take any. The floors leave 5 % below the smallest.
 QUICK_FLOOR = {"min-rotation": 0.95, "normal": 0.95, "indexed": 0.95}
+#: What a candidate's tracks and quick program cost, against a zigzag's (CPU seconds on the
+#: 1M-triangle bench field, bench/bench_plan.py): the worker processes take the costliest
+#: first (iso-planar weighs every angle of PLANAR_ANGLES_DEG). Only the order of the work.
+QUICK_COST = {"iso-planar": 7.0, "regions": 7.0, "offset": 3.0, "iso-scallop": 2.5,
+              "radial": 2.0, "sfc": 2.0}
 
 
 def plan(mesh: Mesh, config: PlanConfig = PlanConfig(), *, progress: ProgressFn | None = None,
@@ -167,10 +173,13 @@ def choose(analysis: Analysis, stage: StageTimer) -> tuple[Program, list[dict], 
         alpha, tp = tracks_for(analysis, *cands[0], stage)
         best = realise(analysis, tp, cands[0][0], alpha, stage, verify=False)
     else:
-        quick = []
-        for strategy, alpha in cands:
-            alpha, tp = tracks_for(analysis, strategy, alpha, stage)
-            quick.append((realise(analysis, tp, strategy, alpha, stage, verify=False, quick=True), tp))
+        def quick_one(cand, st: StageTimer) -> Program:
+            alpha, tp = tracks_for(analysis, *cand, st)
+            return realise(analysis, tp, cand[0], alpha, st, verify=False, quick=True)
+
+        # The candidates' tracks and quick programs in worker processes, the costliest first.
+        quick = [(q, q.toolpath) for q in fork_map(quick_one, cands, stage,
+                                                   cost=lambda c: QUICK_COST.get(c[0], 1.0))]
         order = sorted(range(len(quick)), key=lambda i: quick[i][0].time_s)
         t_best = quick[order[0]][0].time_s
         finalists = [i for i in order if quick[i][0].time_s <= QUICK_MARGIN * t_best][:4]
@@ -199,11 +208,13 @@ def choose(analysis: Analysis, stage: StageTimer) -> tuple[Program, list[dict], 
         # first, planned in full where its bound does not exceed the chosen program's time.
         # A flat or bull-nose cutter has one axis mode (its axis follows the lead): the
         # others would be the chosen program again.
-        others = [_Lazy(analysis, stage, realise(analysis, best.toolpath, best.strategy,
-                                                 best.alpha_deg, stage, verify=False,
-                                                 quick=True, axis_mode=m), best.toolpath,
-                        axis_mode=m, row_at=len(candidates) + j)
-                  for j, m in enumerate(("normal", "indexed"))]
+        modes = ("normal", "indexed")
+        estimates = fork_map(lambda m, st: realise(analysis, best.toolpath, best.strategy,
+                                                   best.alpha_deg, st, verify=False, quick=True,
+                                                   axis_mode=m), modes, stage)
+        others = [_Lazy(analysis, stage, q, best.toolpath, axis_mode=m,
+                        row_at=len(candidates) + j)
+                  for j, (m, q) in enumerate(zip(modes, estimates))]
         for o in others:
             if o.bound <= best.time_s:
                 o.realise()
@@ -228,6 +239,38 @@ def choose(analysis: Analysis, stage: StageTimer) -> tuple[Program, list[dict], 
         pool = lazy + others if len(cands) > 1 else [_Lazy.of(best)] + others
     else:
         pool = [_Lazy.of(best)]
+
+    def settle_one(p: Program, st: StageTimer) -> tuple[Program, list[str]]:
+        with st("verify"):
+            p = dataclasses.replace(p, verify=verify_program(
+                analysis.mesh, p.gcode, tool=config.tool, machine=analysis.machine,
+                samples=config.verify_samples, seed=config.seed, part=analysis.part))
+        if p.verify.evidence_problem is not None:
+            # The judged samples depend on the surface, the ball and the samples, not on the
+            # program: no other candidate can do better, and a pass on no evidence is no pass.
+            raise MeshError(f"{analysis.mesh.name}: the simulated program cannot be verified: "
+                            f"{p.verify.evidence_problem}; nothing written")
+        return settle_spacing(analysis, p, st)
+
+    def plan_and_settle(e: _Lazy, st: StageTimer) -> tuple[Program, tuple[Program, list[str]]]:
+        e.stage = st
+        p = e.realise()
+        return p, settle_one(p, st)
+
+    # The programs the loop below is likely to settle are planned in full and settled side by
+    # side first, each in a worker process; the loop then takes their results where it
+    # reaches them (and drops the others), so that what it chooses, and the rows it reports
+    # as planned in full, are those of settling one after the other.
+    ahead: dict[int, tuple[Program, list[str]]] = {}
+    likely = _likely_settled(pool)
+    if len(likely) > 1 and jobs() > 1:
+        with stage("verify"):
+            prepare_samples(analysis.mesh, tool=config.tool, samples=config.verify_samples,
+                            seed=config.seed, part=analysis.part)
+        for e, (p, r) in zip(likely, fork_map(plan_and_settle, likely, stage)):
+            if e.full is None:
+                e.ahead = p
+            ahead[id(e.full or p)] = r
     settled: list[tuple[Program, list[str]]] = []
     seen: list[Program] = []
     while len(seen) < SETTLE_MAX:
@@ -244,16 +287,7 @@ def choose(analysis: Analysis, stage: StageTimer) -> tuple[Program, list[dict], 
         seen.append(p)
         if p.time_s > bar:
             break
-        with stage("verify"):
-            p = dataclasses.replace(p, verify=verify_program(
-                analysis.mesh, p.gcode, tool=config.tool, machine=analysis.machine,
-                samples=config.verify_samples, seed=config.seed, part=analysis.part))
-        if p.verify.evidence_problem is not None:
-            # The judged samples depend on the surface, the ball and the samples, not on the
-            # program: no other candidate can do better, and a pass on no evidence is no pass.
-            raise MeshError(f"{analysis.mesh.name}: the simulated program cannot be verified: "
-                            f"{p.verify.evidence_problem}; nothing written")
-        settled.append(settle_spacing(analysis, p, stage))
+        settled.append(ahead.pop(id(p)) if id(p) in ahead else settle_one(p, stage))
     if lazy or others:
         # The rows of the programs the settling planned in full.
         for e in lazy + others:
@@ -297,6 +331,8 @@ class _Lazy:
         self.analysis, self.stage, self.quick, self.tracks = analysis, stage, quick, tracks
         self.axis_mode, self.row_at, self.full = axis_mode, row_at, full
         self.taken = False
+        # The full program, when a worker planned it ahead (see choose): realise() takes it.
+        self.ahead: Program | None = None
 
     @classmethod
     def of(cls, prog: Program) -> "_Lazy":
@@ -309,7 +345,9 @@ class _Lazy:
         return QUICK_FLOOR.get(self.quick.axes.mode, 0.0) * self.quick.time_s
 
     def realise(self) -> Program:
-        if self.full is None:
+        if self.full is None and self.ahead is not None:
+            self.full, self.ahead = self.ahead, None
+        elif self.full is None:
             q = self.quick
             self.full = realise(self.analysis, self.tracks, q.strategy, q.alpha_deg, self.stage,
                                 verify=False, axis_mode=self.axis_mode)
@@ -336,6 +374,29 @@ def _fastest(entries: list[_Lazy]) -> _Lazy:
                 e.full.time_s == best.full.time_s and entries.index(e) < entries.index(best)):
             best = e
     return best
+
+
+def _likely_settled(pool: list[_Lazy]) -> list[_Lazy]:
+    """The entries of ``pool`` the settling loop of :func:`choose` is likely to take first,
+    in its order: by their bounds (:attr:`_Lazy.bound`), those within :data:`SETTLE_MARGIN`
+    of the first, one of programs planned with the same joints, at most :data:`SETTLE_MAX`.
+    Whether the loop takes the second and third depends on the first's settled time: this is
+    a guess, which changes what is computed ahead, never the choice."""
+    out: list[_Lazy] = []
+    for _, k in sorted((e.bound, k) for k, e in enumerate(pool) if not e.taken):
+        e = pool[k]
+        if out and e.bound > SETTLE_MARGIN * out[0].bound:
+            break
+        p = e.full
+        if p is not None and any(
+                q.full is not None and q.full.strategy == p.strategy
+                and q.full.joints.shape == p.joints.shape
+                and np.array_equal(q.full.joints, p.joints) for q in out):
+            continue
+        out.append(e)
+        if len(out) == SETTLE_MAX:
+            break
+    return out
 
 
 def _next_to_settle(pool: list[_Lazy], bar: float) -> Program | None:
