@@ -169,6 +169,10 @@ def choose(analysis: Analysis, stage: StageTimer) -> tuple[Program, list[dict], 
 
     full: dict[int, Program] = {}
     lazy: list[_Lazy] = []
+    # auto also weighs the other multi-axis modes on the fastest program's tracks (below).
+    weigh_modes = config.strategy == "auto" and config.axis == "min-rotation" and config.tool.is_ball
+    ahead_of: _Lazy | None = None
+    best_l: _Lazy | None = None
     if len(cands) == 1:
         alpha, tp = tracks_for(analysis, *cands[0], stage)
         best = realise(analysis, tp, cands[0][0], alpha, stage, verify=False)
@@ -188,6 +192,15 @@ def choose(analysis: Analysis, stage: StageTimer) -> tuple[Program, list[dict], 
         # cannot be chosen here, and are planned in full later only if the settling reaches
         # them (_next_to_settle).
         lazy = [_Lazy(analysis, stage, quick[i][0], quick[i][1], row_at=i) for i in finalists]
+        if weigh_modes and jobs() > 1:
+            # The finalist planned in full first (the smallest bound) is most often the
+            # fastest: its full program and the other axis modes' estimates on its tracks are
+            # made side by side ahead (used below where it is the fastest).
+            ahead_of = min(lazy, key=lambda e: e.bound)
+            got = fork_map(lambda job, st: _ahead(ahead_of, job, st), (None, *OTHER_MODES),
+                           stage, cost=lambda job: 3.0 if job is None else 1.0)
+            ahead_of.ahead = got[0]
+            mode_estimates = dict(zip(OTHER_MODES, got[1:]))
         best_l = _fastest(lazy)
         full = {i: e.full for i, e in zip(finalists, lazy) if e.full is not None}
         bi = finalists[lazy.index(best_l)]
@@ -202,16 +215,19 @@ def choose(analysis: Analysis, stage: StageTimer) -> tuple[Program, list[dict], 
             candidates.append(row)
 
     others: list[_Lazy] = []
-    if config.strategy == "auto" and config.axis == "min-rotation" and config.tool.is_ball:
+    if weigh_modes:
         # auto also weighs the other multi-axis modes on the chosen tracks (3-axis "fixed"
         # is left to an explicit --axis: it leaves steep walls unreachable): each estimated
         # first, planned in full where its bound does not exceed the chosen program's time.
         # A flat or bull-nose cutter has one axis mode (its axis follows the lead): the
         # others would be the chosen program again.
-        modes = ("normal", "indexed")
-        estimates = fork_map(lambda m, st: realise(analysis, best.toolpath, best.strategy,
-                                                   best.alpha_deg, st, verify=False, quick=True,
-                                                   axis_mode=m), modes, stage)
+        modes = OTHER_MODES
+        if ahead_of is not None and best_l is ahead_of:
+            estimates = [mode_estimates[m] for m in modes]
+        else:
+            estimates = fork_map(lambda m, st: realise(analysis, best.toolpath, best.strategy,
+                                                       best.alpha_deg, st, verify=False,
+                                                       quick=True, axis_mode=m), modes, stage)
         others = [_Lazy(analysis, stage, q, best.toolpath, axis_mode=m,
                         row_at=len(candidates) + j)
                   for j, (m, q) in enumerate(zip(modes, estimates))]
@@ -316,6 +332,21 @@ def choose(analysis: Analysis, stage: StageTimer) -> tuple[Program, list[dict], 
                         f"{' and '.join(what)}: nothing written (parts of the surface face "
                         "away from the tool; try another --tool-side)")
     return best, candidates, notes
+
+
+#: The axis modes auto weighs on the fastest program's tracks besides min-rotation.
+OTHER_MODES = ("normal", "indexed")
+
+
+def _ahead(e: "_Lazy", job: str | None, st: StageTimer) -> Program:
+    """In a worker: the entry's full program (``job`` None) or the quick program of axis mode
+    ``job`` on its tracks."""
+    if job is None:
+        e.stage = st
+        return e.realise()
+    q = e.quick
+    return realise(e.analysis, e.tracks, q.strategy, q.alpha_deg, st, verify=False, quick=True,
+                   axis_mode=job)
 
 
 class _Lazy:
