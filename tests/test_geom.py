@@ -96,3 +96,36 @@ def test_edge_loops_of_no_edges_and_of_shuffled_edges():
 
 def test_doctests():
     assert doctest.testmod(geom).failed == 0
+
+
+def test_face_gradients_from_the_cached_operator_are_the_direct_ones():
+    # The operator read from a SurfaceMap gives the same numbers, bit for bit, as the
+    # operator computed on the spot; a linear scalar's gradient is the tangential part of its
+    # direction, and a degenerate face's gradient is zero.
+    from ofdpath.surface.locate import SurfaceMap
+
+    V, F = sphere_cap(20.0, 40.0, 12)
+    V = V + np.random.default_rng(3).normal(scale=0.05, size=V.shape)
+    F = np.vstack([F, [[F[0, 0], F[0, 0], F[0, 1]]]])         # a degenerate face
+    smap = SurfaceMap(V, F, V[:, :2])
+    assert smap.gradient_operator is smap.gradient_operator   # computed once per map
+    rng = np.random.default_rng(4)
+    for phi in (rng.normal(size=len(V)), V @ np.array([0.6, 0.8, 0.0])):
+        direct = geom.face_gradients(V, F, phi)
+        cached = geom.face_gradients(V, F, phi, smap.gradient_operator)
+        assert np.array_equal(direct, cached)
+    n = geom.unit(face_cross(V, F[:-1]))
+    d = np.array([0.6, 0.8, 0.0])
+    tangential = d - (n @ d)[:, None] * n
+    assert np.allclose(cached[:-1], tangential, atol=1e-9)
+    assert np.array_equal(cached[-1], np.zeros(3))
+
+
+def test_vertex_faces_lists_every_face_of_every_vertex():
+    V, F = sphere_cap(20.0, 40.0, 8)
+    V = np.vstack([V, [[99.0, 99.0, 99.0]]])          # a vertex in no face
+    indptr, faces = geom.vertex_faces(F, len(V))
+    assert indptr[-1] == 3 * len(F) and indptr[-1] == indptr[-2]
+    for v in range(len(V)):
+        around = faces[indptr[v]:indptr[v + 1]]
+        assert around.tolist() == np.flatnonzero((F == v).any(axis=1)).tolist()

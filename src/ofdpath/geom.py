@@ -16,7 +16,7 @@ from ofdpath.errors import MeshError
 from ofdpath.surface.graph import components
 
 __all__ = ["unit", "dot3", "cross3", "unit3", "tangent_frame", "face_cross", "vertex_normals",
-           "vertex_normals3", "face_gradients", "sharp_corners", "boundary_edges", "edge_loops", "boundary_loops"]
+           "vertex_normals3", "vertex_faces", "gradient_operator", "face_gradients", "sharp_corners", "boundary_edges", "edge_loops", "boundary_loops"]
 
 #: Below this a length (or a squared length) counts as zero.
 TINY = 1e-300
@@ -39,7 +39,24 @@ def unit(v: FloatArray, axis: int = -1) -> FloatArray:
     return v / np.where(n > 0, n, 1.0)
 
 
-def face_gradients(V: FloatArray, F: IntArray, phi: FloatArray) -> FloatArray:
+def gradient_operator(V: FloatArray, F: IntArray) -> tuple[FloatArray, FloatArray]:
+    """The part of :func:`face_gradients` that depends only on the mesh: every face's edge
+    vectors ``E (m, 3, 2)`` (corner 0 to corners 1 and 2) and the inverse ``(m, 2, 2)`` of their
+    Gram matrix ``E^T E`` (zero on degenerate faces). Computed once per mesh
+    (:attr:`ofdpath.surface.locate.SurfaceMap.gradient_operator`) and read by every scalar's
+    gradient."""
+    P = V[F]
+    E = np.stack([P[:, 1] - P[:, 0], P[:, 2] - P[:, 0]], axis=2)          # (m, 3, 2)
+    G = np.einsum("mki,mkj->mij", E, E)
+    det = G[:, 0, 0] * G[:, 1, 1] - G[:, 0, 1] * G[:, 1, 0]
+    det = np.where(np.abs(det) > 1e-300, det, np.inf)
+    Ginv = np.stack([np.stack([G[:, 1, 1], -G[:, 0, 1]], -1),
+                     np.stack([-G[:, 1, 0], G[:, 0, 0]], -1)], 1) / det[:, None, None]
+    return E, Ginv
+
+
+def face_gradients(V: FloatArray, F: IntArray, phi: FloatArray,
+                   operator: tuple[FloatArray, FloatArray] | None = None) -> FloatArray:
     """Surface gradient of the piecewise-linear ``phi (n,)`` on each face.
 
     Parameters
@@ -47,19 +64,15 @@ def face_gradients(V: FloatArray, F: IntArray, phi: FloatArray) -> FloatArray:
     V : (n, 3) float, mm
     F : (m, 3) int
     phi : (n,) float, any unit
+    operator : :func:`gradient_operator` of ``(V, F)``, optional (computed here when omitted;
+        the same numbers either way).
 
     Returns
     -------
     (m, 3) float, units of phi per mm (zero on degenerate faces).
     """
-    P = V[F]
-    E = np.stack([P[:, 1] - P[:, 0], P[:, 2] - P[:, 0]], axis=2)          # (m, 3, 2)
+    E, Ginv = gradient_operator(V, F) if operator is None else operator
     df = np.stack([phi[F[:, 1]] - phi[F[:, 0]], phi[F[:, 2]] - phi[F[:, 0]]], axis=1)
-    G = np.einsum("mki,mkj->mij", E, E)
-    det = G[:, 0, 0] * G[:, 1, 1] - G[:, 0, 1] * G[:, 1, 0]
-    det = np.where(np.abs(det) > 1e-300, det, np.inf)
-    Ginv = np.stack([np.stack([G[:, 1, 1], -G[:, 0, 1]], -1),
-                     np.stack([-G[:, 1, 0], G[:, 0, 0]], -1)], 1) / det[:, None, None]
     return np.einsum("mki,mij,mj->mk", E, Ginv, df)
 
 
@@ -272,6 +285,23 @@ def boundary_loops(F: IntArray, n: int | None = None) -> list[IntArray]:
     """
     a, b, _ = boundary_edges(F, n)
     return edge_loops(a, b)
+
+
+def vertex_faces(F: IntArray, n: int) -> tuple[IntArray, IntArray]:
+    """CSR of the faces around each of ``n`` vertices: ``(indptr (n+1,), faces (3m,))`` int64,
+    the faces of vertex ``v`` being ``faces[indptr[v]:indptr[v + 1]]`` in increasing order.
+
+    Examples
+    --------
+    >>> indptr, faces = vertex_faces(np.array([[0, 1, 2], [2, 1, 3]]), 4)
+    >>> indptr.tolist(), faces.tolist()
+    ([0, 1, 3, 5, 6], [0, 0, 1, 0, 1, 1])
+    """
+    flat = np.asarray(F).reshape(-1)
+    order = np.argsort(flat, kind="stable")
+    indptr = np.zeros(n + 1, np.int64)
+    np.cumsum(np.bincount(flat, minlength=n), out=indptr[1:])
+    return indptr, (order // 3).astype(np.int64)
 
 
 def sharp_corners(P: np.ndarray, *, min_turn_deg: float = 50.0, scale: float = 0.02) -> np.ndarray:

@@ -258,3 +258,14 @@ def test_rings_round_a_hole_meet_the_bars():
     # Rings round the hole: some CC points lie within a strip of its edge.
     rad = np.hypot(r.program.cc[:, 0] - r.program.cc[:, 0].mean(), r.program.cc[:, 1] - r.program.cc[:, 1].mean())
     assert rad.min() < 5.0 + W_FLAT
+
+
+def test_weighted_distance_with_the_map_s_vertex_faces_is_the_same():
+    rng = np.random.default_rng(5)
+    xy = rng.uniform(-1.0, 1.0, (800, 2))
+    F = Delaunay(xy).simplices.astype(np.int64)
+    V = np.column_stack([xy, 0.1 * np.sin(3 * xy[:, 0])])
+    smap = SurfaceMap(V, F, xy)
+    cost = 1.0 + rng.random(len(F))
+    direct = S.weighted_distance(V, F, [0, 1], cost)
+    assert np.array_equal(direct, S.weighted_distance(V, F, [0, 1], cost, around=smap.vertex_faces))

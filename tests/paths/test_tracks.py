@@ -267,3 +267,26 @@ def test_plot_tracks_writes_a_png(tmp_path):
     tp = plan_tracks(sm, strategy="contour", tool=TOOL, centre_uv=(-12.0, -12.0))
     out = plot_tracks(tp, sm, tmp_path / "tracks.png")
     assert out.exists() and out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.mark.parametrize("tool", [TOOL, ToolConfig(radius_mm=2.0, scallop_mm=0.1, feed_mm_s=35.0,
+                                                   shape="bullnose", corner_radius_mm=1.0)])
+def test_widths_of_every_face_are_the_widths_of_each(tool):
+    # All faces valid (read through views) or some invalid (a masked copy): each valid
+    # face's width is the same number either way, and an invalid one is NaN.
+    from ofdpath.paths.width import every, track_widths
+
+    sm, curv = _cap(concave=True)
+    fid, centre, nrm = sm.face_centres
+    rng = np.random.default_rng(6)
+    t = np.cross(nrm, rng.normal(size=nrm.shape))
+    t /= np.linalg.norm(t, axis=1, keepdims=True)
+    width = WidthModel(tool, curv, sm.F)
+    assert every(fid >= 0) == slice(None)
+    w_all = track_widths(sm, width, fid, centre, nrm, t)
+    bad = rng.random(len(fid)) < 0.1
+    t_bad = t.copy()
+    t_bad[bad] = np.nan
+    w_some = track_widths(sm, width, fid, centre, nrm, t_bad)
+    assert np.isfinite(w_all).all() and np.isnan(w_some[bad]).all()
+    assert np.array_equal(w_all[~bad], w_some[~bad])

@@ -41,7 +41,7 @@ from ofdpath.paths.spacing import (
     TrackFamily, TrackSamples, cut_pieces, decimate, level_tracks, sample_tracks,
 )
 from ofdpath.paths.toolpath import Piece, Toolpath, build_toolpath
-from ofdpath.paths.width import WidthModel, track_widths
+from ofdpath.paths.width import WidthModel, every, track_widths
 from ofdpath.surface.proximity import mesh_cached
 
 __all__ = ["BASELINES", "PLANAR_ANGLES_DEG", "baseline_tracks", "iso_tracks",
@@ -415,14 +415,15 @@ def level_set_tracks(smap, width: WidthModel, phi: FloatArray, *, strategy: str,
     if levels is not None:
         return _level_pieces(smap, width, phi, np.asarray(levels, float), strategy=strategy,
                              chord_tol_mm=chord_tol_mm, max_step_mm=max_step_mm, **meta)
-    g = face_gradients(V, F, phi)
+    g = face_gradients(V, F, phi, smap.gradient_operator)
     gn = np.linalg.norm(g, axis=1)
     fid, centre, nrm = smap.face_centres
     tangent = unit(np.cross(nrm, g))                   # along the level set
     ok = gn > 1e-12
     wf = np.full(len(F), width.flat)
+    sel = every(ok)
     if ok.any():
-        wf[ok] = track_widths(smap, width, fid[ok], centre[ok], nrm[ok], tangent[ok])
+        wf[sel] = track_widths(smap, width, fid[sel], centre[sel], nrm[sel], tangent[sel])
     # Surface gap between levels c and c + dc: dc / |grad phi|; it must stay within w. Where
     # the gradient vanishes (a wall facing the planes, a ridge of the distance) the density is
     # capped at 1 / (_MIN_GRADIENT w).

@@ -40,9 +40,9 @@ from ofdpath._types import FloatArray, IntArray
 from ofdpath.config import ToolConfig
 from ofdpath.errors import ConfigError
 from ofdpath.field.ofd import flat_strip_width
-from ofdpath.geom import face_gradients, tangent_frame, unit
+from ofdpath.geom import face_gradients, tangent_frame, unit, vertex_faces
 from ofdpath.paths.baselines import level_set_tracks
-from ofdpath.paths.width import track_widths
+from ofdpath.paths.width import every, track_widths
 from ofdpath.surface.curvature import interpolate
 
 __all__ = ["weighted_distance", "isoscallop_phi", "isoscallop_tracks", "local_factors",
@@ -161,22 +161,16 @@ def _fmm_py(V, F, indptr, faces, cost, src, dist):  # pragma: no cover - compile
                     size = _push_jit(hk, hv, size, cand, c)
 
 
-def _vertex_faces(F: IntArray, n: int) -> tuple[IntArray, IntArray]:
-    """CSR of the faces around every vertex: ``(indptr (n+1,), faces (3m,))``."""
-    flat = F.reshape(-1)
-    order = np.argsort(flat, kind="stable")
-    indptr = np.zeros(n + 1, np.int64)
-    np.cumsum(np.bincount(flat, minlength=n), out=indptr[1:])
-    return indptr, (order // 3).astype(np.int64)
-
-
 def weighted_distance(V: FloatArray, F: IntArray, sources: IntArray,
-                      cost: FloatArray | None = None) -> FloatArray:
+                      cost: FloatArray | None = None, *,
+                      around: tuple[IntArray, IntArray] | None = None) -> FloatArray:
     """Distance along the surface from the vertices ``sources``, each face's length weighted by
     ``cost (m,)`` (1 = plain geodesic distance, mm). Vertices no path reaches get ``inf``.
 
     First-order accurate (fast marching on the triangles); on a plane it is exact for a straight
     source line, and within a few per cent of the Euclidean distance from a point source.
+    ``around``: :func:`ofdpath.geom.vertex_faces` of ``F`` when the caller has it (computed
+    here when omitted).
     """
     V = np.ascontiguousarray(V, np.float64)
     F = np.ascontiguousarray(F, np.int64)
@@ -187,7 +181,7 @@ def weighted_distance(V: FloatArray, F: IntArray, sources: IntArray,
     src = np.unique(np.asarray(sources, np.int64))
     if len(src) == 0:
         raise ConfigError("weighted_distance: no source vertex")
-    indptr, faces = _vertex_faces(F, len(V))
+    indptr, faces = vertex_faces(F, len(V)) if around is None else around
     k = _jit.compiled(globals(), ("_fmm_py",), helpers={"_push_jit": "_push", "_pop_jit": "_pop"})
     if k is None:  # pragma: no cover - numba is a dependency
         raise ImportError("fast marching needs numba")
@@ -231,15 +225,16 @@ def isoscallop_phi(smap, width, local_factor: FloatArray | None = None) -> Float
     # curvature, the sharper bend across any feed).
     lf = np.ones(len(F)) if local_factor is None else np.asarray(local_factor, float)
     wmin = narrowest_widths(smap, width, fid, centre, nrm)
-    phi = weighted_distance(V, F, src, width.flat / (wmin * lf))
+    phi = weighted_distance(V, F, src, width.flat / (wmin * lf), around=smap.vertex_faces)
     # Second solve: the width across the rings of the first.
-    g = face_gradients(V, F, phi)
+    g = face_gradients(V, F, phi, smap.gradient_operator)
     ok = np.linalg.norm(g, axis=1) > 1e-12
     w2 = wmin.copy()
+    sel = every(ok)
     if ok.any():
-        tan = unit(np.cross(nrm[ok], g[ok]))
-        w2[ok] = face_widths(smap, width, fid[ok], centre[ok], nrm[ok], tan)
-    return weighted_distance(V, F, src, width.flat / (w2 * lf))
+        tan = unit(np.cross(nrm[sel], g[sel]))
+        w2[sel] = face_widths(smap, width, fid[sel], centre[sel], nrm[sel], tan)
+    return weighted_distance(V, F, src, width.flat / (w2 * lf), around=smap.vertex_faces)
 
 
 def narrowest_widths(smap, width, fid, centre, nrm) -> FloatArray:

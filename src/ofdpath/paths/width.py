@@ -14,7 +14,7 @@ from ofdpath.field.ofd import flat_strip_width, strip_width, widths
 from ofdpath.machine.shape import fixed_width, incl_beta
 from ofdpath.surface.curvature import interpolate
 
-__all__ = ["WidthModel", "track_widths"]
+__all__ = ["WidthModel", "track_widths", "every"]
 
 
 class WidthModel:
@@ -69,8 +69,8 @@ class WidthModel:
         k = len(face)
         kappa = np.zeros(k)
         along = np.zeros(k)
-        ok = face >= 0
-        if self.curv is not None and ok.any():
+        ok = every(face >= 0)
+        if self.curv is not None and (isinstance(ok, slice) or ok.any()):
             perp = np.cross(normal[ok], tangent[ok])
             kappa[ok] = interpolate(self.curv, self.F, face[ok], bary[ok], perp)
             if not self.tool.is_ball:
@@ -111,7 +111,15 @@ def track_widths(smap, width: WidthModel, face, bary, normal, tangent) -> FloatA
     w = np.full(len(f), np.nan)
     ok = f >= 0
     ok &= np.isfinite(tangent.reshape(-1, 3)).all(1)
-    if ok.any():
+    ok = every(ok)
+    if isinstance(ok, slice) or ok.any():
         w[ok] = width.across(f[ok], bary.reshape(-1, 3)[ok], normal.reshape(-1, 3)[ok],
                              tangent.reshape(-1, 3)[ok])
     return w.reshape(shp)
+
+
+def every(mask: np.ndarray) -> np.ndarray | slice:
+    """``mask``, or ``slice(None)`` when it selects every element: indexing with it then takes
+    views instead of copies (the level-set widths select all the million faces of a mesh, on
+    every candidate), with the same values either way."""
+    return slice(None) if mask.all() else mask

@@ -16,7 +16,7 @@ import numpy as np
 from ofdpath import _jit
 from ofdpath._types import BoolArray, FloatArray, IntArray
 from ofdpath.errors import ConfigError, MeshError
-from ofdpath.geom import boundary_loops, vertex_normals
+from ofdpath.geom import boundary_loops, gradient_operator, vertex_faces, vertex_normals
 
 
 class SurfaceMap:
@@ -306,6 +306,19 @@ class SurfaceMap:
         key = np.minimum(a, b) * n + np.maximum(a, b)
         uniq, inv = np.unique(key.ravel(), return_inverse=True)
         return np.column_stack([uniq // n, uniq % n]), inv.reshape(F.shape)
+
+    @cached_property
+    def gradient_operator(self) -> tuple[FloatArray, FloatArray]:
+        """:func:`ofdpath.geom.gradient_operator` of the mesh: what the surface gradient of
+        every per-vertex scalar needs from the mesh (``face_gradients(V, F, phi,
+        smap.gradient_operator)``; each level-set candidate and iso-scallop solve reads it)."""
+        return gradient_operator(self.V, self.F)
+
+    @cached_property
+    def vertex_faces(self) -> tuple[IntArray, IntArray]:
+        """:func:`ofdpath.geom.vertex_faces` of the mesh (the iso-scallop's fast marching
+        walks it on every solve)."""
+        return vertex_faces(self.F, len(self.V))
 
     @cached_property
     def face_centres(self) -> tuple[IntArray, FloatArray, FloatArray]:
