@@ -31,7 +31,7 @@ SECTIONS = ("Toolpath", "Orientation field and pattern detection", "Cut simulati
 
 def decimate_mesh(V: FloatArray, F: IntArray, max_faces: int = MAX_DISPLAY_FACES
                   ) -> tuple[FloatArray, IntArray, bool]:
-    """Vertex-clustering decimation for display.
+    """Vertex-clustering decimation for display (:func:`ofdpath.report.display.reduce_mesh`).
 
     Vertices are snapped to a cubic grid whose cell is sized from the surface area so that
     about ``max_faces`` triangles survive; each cluster becomes its mean vertex and
@@ -51,38 +51,14 @@ def decimate_mesh(V: FloatArray, F: IntArray, max_faces: int = MAX_DISPLAY_FACES
     decimated : bool
         False when the mesh was small enough and returned as is.
     """
+    from ofdpath.report.display import reduce_mesh
+
     V = np.asarray(V, dtype=float)
     F = np.asarray(F, dtype=np.int64)
     if len(F) <= max_faces:
         return V, F, False
-    area = 0.5 * np.linalg.norm(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]),
-                                axis=1).sum()
-    lo = V.min(axis=0)
-    # An occupied cell holds ~one cluster vertex and a surface has ~2 faces per vertex.
-    h = max(float(np.sqrt(area / (max_faces / 2.0))), 1e-9)
-    for _ in range(30):
-        key = np.floor((V - lo) / h).astype(np.int64)
-        dims = key.max(axis=0) + 1
-        flat = key[:, 0] + dims[0] * (key[:, 1] + dims[1] * key[:, 2])
-        _, inv = np.unique(flat, return_inverse=True)
-        inv = inv.ravel()
-        Fc = inv[F]
-        good = (Fc[:, 0] != Fc[:, 1]) & (Fc[:, 1] != Fc[:, 2]) & (Fc[:, 0] != Fc[:, 2])
-        Fc = Fc[good]
-        _, first = np.unique(np.sort(Fc, axis=1), axis=0, return_index=True)
-        Fc = Fc[np.sort(first)]
-        if len(Fc) <= max_faces:
-            break
-        h *= 1.15
-    nv = int(inv.max()) + 1
-    Vc = np.zeros((nv, 3))
-    np.add.at(Vc, inv, V)
-    Vc /= np.bincount(inv, minlength=nv)[:, None]
-    # Drop clusters no kept face uses and renumber.
-    used = np.zeros(nv, bool)
-    used[Fc.ravel()] = True
-    remap = np.cumsum(used) - 1
-    return Vc[used], remap[Fc].astype(np.int64), True
+    Vd, Fd, _ = reduce_mesh(V, F, max_faces)
+    return Vd, Fd, True
 
 
 def display_indices(link: np.ndarray, max_points: int = MAX_DISPLAY_POINTS) -> tuple[IntArray, int]:

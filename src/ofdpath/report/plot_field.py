@@ -12,6 +12,11 @@ from mpl_toolkits.mplot3d.art3d import Line3DCollection, Poly3DCollection
 
 from ofdpath._types import FloatArray, IntArray
 from ofdpath.report import new_figure, save_figure
+from ofdpath.report.display import reduce_mesh
+
+#: Faces the strip-width map draws at most; larger meshes are drawn reduced (display only,
+#: :func:`ofdpath.report.display.reduce_mesh`: each cluster at its vertices' mean width).
+MAX_MAP_FACES = 100_000
 
 
 def _pick(n: int, max_n: int, seed: int = 0) -> np.ndarray:
@@ -23,7 +28,8 @@ def _pick(n: int, max_n: int, seed: int = 0) -> np.ndarray:
 
 def plot_ofd_3d(V: FloatArray, F: IntArray, feed: Any, path: str | Path, *,
                 max_segments: int = 2500, max_faces: int = 20000) -> Path:
-    """The feed directions f* as short segments on the 3D surface (decimated).
+    """The feed directions f* as short segments on the 3D surface (decimated; the surface
+    drawn reduced to ``max_faces`` triangles, display only).
 
     Parameters
     ----------
@@ -34,8 +40,8 @@ def plot_ofd_3d(V: FloatArray, F: IntArray, feed: Any, path: str | Path, *,
     path : PNG file to write.
     """
     fig, ax = new_figure(7.5, 6.5, projection="3d")
-    fi = _pick(len(F), max_faces)
-    tris = V[F[fi]]
+    Vr, Fr, _ = reduce_mesh(V, F, max_faces)        # display only: a closed surface
+    tris = Vr[Fr]
     ax.add_collection3d(Poly3DCollection(tris, facecolor=(0.82, 0.84, 0.88, 0.55),
                                          edgecolor="none"))
     idx = _pick(len(V), max_segments)
@@ -94,18 +100,22 @@ def plot_field_uv(field: Any, path: str | Path, *, max_arrows: int = 48) -> Path
 def plot_strip_width(V: FloatArray, F: IntArray, feed: Any, path: str | Path, *,
                      uv: FloatArray | None = None) -> Path:
     """Strip width w(f*) (mm) per vertex, seen from the tool (+Z) or in ``uv`` if given;
-    vertices where the tool does not fit are drawn in red."""
+    vertices where the tool does not fit are drawn in red. Above :data:`MAX_MAP_FACES`
+    triangles the map is drawn from a mesh reduced for display (the colour range and the red
+    vertices are the full mesh's)."""
     fig, ax = new_figure(7.0, 6.0)
     xy = V[:, :2] if uv is None else np.asarray(uv)
     w = np.asarray(feed.w_mm, dtype=np.float64)
-    tri = mtri.Triangulation(xy[:, 0], xy[:, 1], F)
     bad = ~np.isfinite(w)
     wf = np.where(bad, np.nanmin(w) if (~bad).any() else 0.0, w)
     # Eq 2.1 grows without bound as a concave radius nears the tool radius: clip the colours
     # to the bulk of the surface so that the map stays readable.
     hi = float(np.percentile(wf, 98)) if wf.size else 1.0
     lo = float(wf.min()) if wf.size else 0.0
-    tc = ax.tripcolor(tri, wf, shading="gouraud", cmap="viridis", vmin=lo,
+    # Clustered in 3D (or in UV for the UV map), drawn in the map's plane.
+    _, Fs, (xys, ws) = reduce_mesh(V if uv is None else xy, F, MAX_MAP_FACES, xy, wf)
+    tri = mtri.Triangulation(xys[:, 0], xys[:, 1], Fs)
+    tc = ax.tripcolor(tri, ws, shading="gouraud", cmap="viridis", vmin=lo,
                       vmax=max(hi, lo + 1e-9))
     fig.colorbar(tc, ax=ax, shrink=0.8, label="strip width w (mm)")
     if bad.any():

@@ -1,4 +1,9 @@
-"""Plot of intake: the surface in part coordinates beside its UV layout."""
+"""Plot of intake: the surface in part coordinates beside its UV layout.
+
+A mesh of more than :data:`MAX_FACES` triangles is drawn reduced for display only
+(:func:`ofdpath.report.display.reduce_mesh`, vertex clustering: the surface in 3D, the
+layout in UV), a closed surface at about the picture's resolution.
+"""
 
 from __future__ import annotations
 
@@ -9,15 +14,14 @@ from matplotlib.collections import LineCollection
 
 from ofdpath._types import FloatArray, IntArray
 from ofdpath.report import new_figure, save_figure
+from ofdpath.report.display import reduce_mesh
 
-#: Faces drawn at most per panel; larger meshes are drawn from an even subsample.
+#: Faces drawn as they are at most; a larger mesh is drawn reduced (display only) to
+#: :data:`DRAWN_FACES` in 3D (the same picture at this size) and :data:`WIRE_FACES` in UV.
 MAX_FACES = 80000
-
-
-def _subsample(m: int, k: int = MAX_FACES) -> IntArray:
-    if m <= k:
-        return np.arange(m)
-    return np.linspace(0, m - 1, k).astype(np.int64)
+DRAWN_FACES = 40000
+#: Faces of the UV wireframe of a reduced mesh: a denser one is a grey mass at this size.
+WIRE_FACES = 20000
 
 
 def plot_mesh(V: FloatArray, F: IntArray, path: str | Path, *, uv: FloatArray | None = None,
@@ -45,11 +49,11 @@ def plot_mesh(V: FloatArray, F: IntArray, path: str | Path, *, uv: FloatArray | 
     ax0.remove()
     ncol = 2 if uv is not None else 1
     ax = fig.add_subplot(1, ncol, 1, projection="3d")
-    sel = _subsample(len(F))
-    Fs = F[sel]
+    big = len(F) > MAX_FACES
     c = V[:, 2] if color is None else np.asarray(color, dtype=float)
-    fc = c[Fs].mean(axis=1)
-    surf = ax.plot_trisurf(V[:, 0], V[:, 1], V[:, 2], triangles=Fs, cmap="viridis",
+    Vs, Fs, (cs,) = reduce_mesh(V, F, DRAWN_FACES, c) if big else (V, F, (c,))
+    fc = cs[Fs].mean(axis=1)
+    surf = ax.plot_trisurf(Vs[:, 0], Vs[:, 1], Vs[:, 2], triangles=Fs, cmap="viridis",
                            linewidth=0.0, antialiased=False)
     surf.set_array(fc)
     # Robust colour range: a few spikes (boundary, slivers) must not wash out the rest.
@@ -70,8 +74,16 @@ def plot_mesh(V: FloatArray, F: IntArray, path: str | Path, *, uv: FloatArray | 
     ax.set_title("surface (part coordinates, tool from +Z)")
     if uv is not None:
         ax2 = fig.add_subplot(1, 2, 2)
-        seg = uv[np.stack([Fs[:, [0, 1]], Fs[:, [1, 2]], Fs[:, [2, 0]]], 1).reshape(-1, 2)]
-        ax2.add_collection(LineCollection(seg, colors="0.45", linewidths=0.2))
+        if big:
+            # Each edge once, as one path (a collection of segments costs a path each).
+            uvs, Fu, _ = reduce_mesh(uv, F, WIRE_FACES)
+            e = np.sort(np.concatenate([Fu[:, [0, 1]], Fu[:, [1, 2]], Fu[:, [2, 0]]]), axis=1)
+            e = np.unique(e, axis=0)
+            xy = np.concatenate([uvs[e], np.full((len(e), 1, 2), np.nan)], axis=1).reshape(-1, 2)
+            ax2.plot(xy[:, 0], xy[:, 1], color="0.45", lw=0.2)
+        else:
+            seg = uv[np.stack([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]], 1).reshape(-1, 2)]
+            ax2.add_collection(LineCollection(seg, colors="0.45", linewidths=0.2))
         for k, lp in enumerate(loops or []):
             cl = np.r_[lp, lp[:1]]
             ax2.plot(uv[cl, 0], uv[cl, 1], color="red" if k == 0 else "orange", lw=1.0)
