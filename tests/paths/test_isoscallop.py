@@ -10,8 +10,8 @@ from ofdpath.paths import isoscallop as S
 from ofdpath.config import PlanConfig, ToolConfig
 from ofdpath.errors import ConfigError
 from ofdpath.surface.intake import from_arrays
-from ofdpath.field.ofd import flat_strip_width, strip_width
-from ofdpath.plan.planner import plan
+from ofdpath.field.ofd import flat_strip_width, strip_width, widths
+from ofdpath.plan.planner import plan, prepare
 from ofdpath.plan import settle
 from ofdpath.plan.candidates import auto_candidates, make_tracks
 from ofdpath.surface.builtin import plane, sphere_cap, cylinder_patch
@@ -238,6 +238,9 @@ def test_narrowest_width_on_a_cylinder(concave):
     for a in np.linspace(0.0, np.pi, 16, endpoint=False):
         t = np.cos(a) * t0 + np.sin(a) * t1
         assert np.all(w <= S.face_widths(smap, width, fid, centre, nrm, t) * (1 + 1e-6))
+    # Given the smallest curvature (the analysis keeps it for every solve), the same widths.
+    kmin = S.smallest_curvature(curv, m.F, fid, centre, nrm)
+    assert np.array_equal(S.narrowest_widths(smap, width, fid, centre, nrm, kappa_min=kmin), w)
 
 
 @pytest.mark.slow
@@ -269,3 +272,18 @@ def test_weighted_distance_with_the_map_s_vertex_faces_is_the_same():
     cost = 1.0 + rng.random(len(F))
     direct = S.weighted_distance(V, F, [0, 1], cost)
     assert np.array_equal(direct, S.weighted_distance(V, F, [0, 1], cost, around=smap.vertex_faces))
+
+
+def test_rings_from_the_analysis_curvature_are_the_rings_from_scratch():
+    # make_tracks hands the analysis' face_kappa_min to the solves: the rings are those of a
+    # solve that computes it itself, number for number.
+    V, F = sphere_cap(radius=10.0, half_angle_deg=50.0, n_rings=30)
+    a = prepare(from_arrays(V, F, name="cap"), PlanConfig(tool=TOOL, strategy="iso-scallop"))
+    assert a.face_kappa_min is a.face_kappa_min and len(a.face_kappa_min) == len(a.mesh.F)
+    assert np.all(a.face_kappa_min < 0)                   # convex: -1/R in every direction
+    tp = make_tracks(a, "iso-scallop", None, width_factor=0.9)
+    width = WidthModel(TOOL, a.curvature, a.mesh.F,
+                       width_fn=lambda k, k_along=0.0: 0.9 * widths(k, k_along, tool=TOOL)[0])
+    ref = S.isoscallop_tracks(a.smap, width, chord_tol_mm=a.config.chord_tol_mm,
+                              max_step_mm=a.config.max_step_mm)
+    assert np.array_equal(tp.cc, ref.cc) and np.array_equal(tp.width_mm, ref.width_mm)

@@ -46,7 +46,8 @@ from ofdpath.paths.width import every, track_widths
 from ofdpath.surface.curvature import interpolate
 
 __all__ = ["weighted_distance", "isoscallop_phi", "isoscallop_tracks", "local_factors",
-           "narrowest_widths", "face_widths", "SAFETY", "MIN_WIDTH_FACTOR", "ADAPT_RANGE"]
+           "narrowest_widths", "smallest_curvature", "face_widths", "SAFETY", "MIN_WIDTH_FACTOR",
+           "ADAPT_RANGE"]
 
 #: Share of the flat strip width between neighbouring levels of φ (rounding of the solver).
 SAFETY = 0.95
@@ -209,11 +210,14 @@ def face_widths(smap, width, fid, centre, nrm, tangent) -> FloatArray:
     return _floor(width, track_widths(smap, width, fid, centre, nrm, tangent))
 
 
-def isoscallop_phi(smap, width, local_factor: FloatArray | None = None) -> FloatArray:
+def isoscallop_phi(smap, width, local_factor: FloatArray | None = None, *,
+                   kappa_min: FloatArray | None = None) -> FloatArray:
     """φ (n,) at the vertices of ``smap``'s mesh, mm of flat strip from the boundary.
 
     ``local_factor (m,)`` scales the strip width of every face (the simulation's own measure
-    of the spacing it allows there, :func:`local_factors`); default 1.
+    of the spacing it allows there, :func:`local_factors`); default 1. ``kappa_min (m,)``:
+    :func:`smallest_curvature` at the face centres when the caller has it (it depends only on
+    the surface; :attr:`ofdpath.plan.products.Analysis.face_kappa_min`).
     """
     V, F = smap.V, smap.F
     loops = smap.boundary_loops
@@ -224,7 +228,7 @@ def isoscallop_phi(smap, width, local_factor: FloatArray | None = None) -> Float
     # First solve: the narrowest strip over all directions (eq 2.1 at the larger normal
     # curvature, the sharper bend across any feed).
     lf = np.ones(len(F)) if local_factor is None else np.asarray(local_factor, float)
-    wmin = narrowest_widths(smap, width, fid, centre, nrm)
+    wmin = narrowest_widths(smap, width, fid, centre, nrm, kappa_min=kappa_min)
     phi = weighted_distance(V, F, src, width.flat / (wmin * lf), around=smap.vertex_faces)
     # Second solve: the width across the rings of the first.
     g = face_gradients(V, F, phi, smap.gradient_operator)
@@ -237,38 +241,54 @@ def isoscallop_phi(smap, width, local_factor: FloatArray | None = None) -> Float
     return weighted_distance(V, F, src, width.flat / (w2 * lf), around=smap.vertex_faces)
 
 
-def narrowest_widths(smap, width, fid, centre, nrm) -> FloatArray:
+def narrowest_widths(smap, width, fid, centre, nrm, *,
+                     kappa_min: FloatArray | None = None) -> FloatArray:
     """Strip width of every face at its narrowest over all feed directions.
 
     The normal curvature at a point is a quadratic form of the direction in the tangent plane
     (also as :func:`ofdpath.surface.curvature.interpolate` blends the corner tensors), so three
     directions give it exactly; the strip width grows with the curvature across the feed
-    (eq 2.1, concave > 0), so its narrowest is at the form's smaller eigenvalue.
+    (eq 2.1, concave > 0), so its narrowest is at the form's smaller eigenvalue
+    (:func:`smallest_curvature`; ``kappa_min`` when the caller has it, for a ball or a cutter
+    whose axis follows the surface).
     """
-    u, v = tangent_frame(nrm.T)
-    t0, t1 = u.T, v.T
     if width.axis is not None:
+        u, v = tangent_frame(nrm.T)
+        t0, t1 = u.T, v.T
         # On a fixed axis the width also turns with the lean's azimuth: sample directions.
         ang = np.radians(np.arange(0.0, 180.0, 7.5))
         return _floor(width, np.min([width.across(fid, centre, nrm, np.cos(a) * t0 + np.sin(a) * t1)
                                      for a in ang], axis=0))
     if width.curv is None:
         return _floor(width, width.of_curvature(np.zeros(len(fid))))
-    k = [interpolate(width.curv, width.F, fid, centre, t)
-         for t in (t0, t1, (t0 + t1) / np.sqrt(2.0))]
+    if kappa_min is None:
+        kappa_min = smallest_curvature(width.curv, width.F, fid, centre, nrm)
+    return _floor(width, width.of_curvature(kappa_min))
+
+
+def smallest_curvature(curv, F: IntArray, fid: IntArray, centre: FloatArray,
+                       nrm: FloatArray) -> FloatArray:
+    """The smaller eigenvalue ``(k,)`` 1/mm of the normal curvature's quadratic form at points
+    ``(fid, centre)`` with unit normals ``nrm (k, 3)``: the curvature across the narrowest
+    strip (:func:`narrowest_widths`), from the form in three directions."""
+    u, v = tangent_frame(nrm.T)
+    t0, t1 = u.T, v.T
+    k = [interpolate(curv, F, fid, centre, t) for t in (t0, t1, (t0 + t1) / np.sqrt(2.0))]
     mean, half = 0.5 * (k[0] + k[1]), 0.5 * (k[0] - k[1])
     off = k[2] - mean
-    return _floor(width, width.of_curvature(mean - np.sqrt(half * half + off * off)))
+    return mean - np.sqrt(half * half + off * off)
 
 
 def isoscallop_tracks(smap, width, *, chord_tol_mm: float = 0.005,
                       max_step_mm: float | None = None, safety: float | None = None,
-                      local_factor: FloatArray | None = None):
+                      local_factor: FloatArray | None = None,
+                      kappa_min: FloatArray | None = None):
     """Iso-scallop rings of ``smap``: level sets ``φ = (k + 1/2) · safety · w_ref``.
 
-    ``meta["local_factor"]`` keeps ``local_factor`` (None: eq 2.1 everywhere).
+    ``meta["local_factor"]`` keeps ``local_factor`` (None: eq 2.1 everywhere); ``kappa_min``
+    as :func:`isoscallop_phi`.
     """
-    phi = isoscallop_phi(smap, width, local_factor)
+    phi = isoscallop_phi(smap, width, local_factor, kappa_min=kappa_min)
     phi = np.where(np.isfinite(phi), phi, 0.0)
     step = (SAFETY if safety is None else safety) * width.flat
     top = float(phi.max())

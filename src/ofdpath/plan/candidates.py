@@ -81,7 +81,8 @@ def make_tracks(analysis: Analysis, strategy: str, alpha_deg: float | None, *,
         width = WidthModel(config.tool, analysis.curvature, analysis.mesh.F, width_fn=width_fn,
                            axis=axis)
         return isoscallop_tracks(analysis.smap, width, chord_tol_mm=config.chord_tol_mm,
-                                 max_step_mm=config.max_step_mm, local_factor=local_factor)
+                                 max_step_mm=config.max_step_mm, local_factor=local_factor,
+                                 kappa_min=None if axis is not None else analysis.face_kappa_min)
     return baseline_tracks(analysis, strategy, angle_deg=alpha_deg, width_fn=width_fn)
 
 

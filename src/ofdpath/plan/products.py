@@ -18,6 +18,7 @@ from __future__ import annotations
 import hashlib
 import json
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -32,6 +33,7 @@ from ofdpath.machine.controller_model import ModelTime
 from ofdpath.machine.machines import Machine
 from ofdpath.machine.shape import lead_tilt
 from ofdpath.machine.timing import Timing
+from ofdpath.paths.isoscallop import smallest_curvature
 from ofdpath.paths.toolpath import Toolpath
 from ofdpath.surface.curvature import Curvature
 from ofdpath.surface.harmonic import Flattening
@@ -89,6 +91,14 @@ class Analysis:
     part: Mesh | None = None
     part_distance: MeshDistance | None = None
     tool_axis: tuple[float, float, float] | None = None
+
+    @cached_property
+    def face_kappa_min(self) -> np.ndarray:
+        """(m,) float, 1/mm: the smaller normal curvature of every face at its centre
+        (:func:`ofdpath.paths.isoscallop.smallest_curvature`), the same for every iso-scallop
+        solve of the plan (each candidate and settling step)."""
+        fid, centre, nrm = self.smap.face_centres
+        return smallest_curvature(self.curvature, self.mesh.F, fid, centre, nrm)
 
     @property
     def obstacle(self) -> Mesh:
