@@ -114,6 +114,14 @@ def test_face_gradients_from_the_cached_operator_are_the_direct_ones():
         direct = geom.face_gradients(V, F, phi)
         cached = geom.face_gradients(V, F, phi, smap.gradient_operator)
         assert np.array_equal(direct, cached)
+    # The formula of the einsum the plans were made with, term order included.
+    P = V[F]
+    E = np.stack([P[:, 1] - P[:, 0], P[:, 2] - P[:, 0]], axis=2)
+    G = np.einsum("mki,mkj->mij", E, E)
+    Ginv = np.zeros_like(G)
+    Ginv[:-1] = np.linalg.inv(G[:-1])
+    df = np.stack([phi[F[:, 1]] - phi[F[:, 0]], phi[F[:, 2]] - phi[F[:, 0]]], axis=1)
+    assert np.allclose(cached, np.einsum("mki,mij,mj->mk", E, Ginv, df), rtol=1e-9, atol=1e-12)
     n = geom.unit(face_cross(V, F[:-1]))
     d = np.array([0.6, 0.8, 0.0])
     tangential = d - (n @ d)[:, None] * n

@@ -39,10 +39,11 @@ def unit(v: FloatArray, axis: int = -1) -> FloatArray:
     return v / np.where(n > 0, n, 1.0)
 
 
-def gradient_operator(V: FloatArray, F: IntArray) -> tuple[FloatArray, FloatArray]:
-    """The part of :func:`face_gradients` that depends only on the mesh: every face's edge
-    vectors ``E (m, 3, 2)`` (corner 0 to corners 1 and 2) and the inverse ``(m, 2, 2)`` of their
-    Gram matrix ``E^T E`` (zero on degenerate faces). Computed once per mesh
+def gradient_operator(V: FloatArray, F: IntArray) -> FloatArray:
+    """The part of :func:`face_gradients` that depends only on the mesh, ``(2, 2, 3, m)``
+    float: ``[i, j]`` is every face's edge vector ``E_i`` (corner 0 to corner ``i + 1``) times
+    entry ``(i, j)`` of the inverse of the edges' Gram matrix ``E^T E`` (zero on degenerate
+    faces), component-major. Computed once per mesh
     (:attr:`ofdpath.surface.locate.SurfaceMap.gradient_operator`) and read by every scalar's
     gradient."""
     P = V[F]
@@ -52,12 +53,17 @@ def gradient_operator(V: FloatArray, F: IntArray) -> tuple[FloatArray, FloatArra
     det = np.where(np.abs(det) > 1e-300, det, np.inf)
     Ginv = np.stack([np.stack([G[:, 1, 1], -G[:, 0, 1]], -1),
                      np.stack([-G[:, 1, 0], G[:, 0, 0]], -1)], 1) / det[:, None, None]
-    return E, Ginv
+    A = np.empty((2, 2, 3, len(F)))
+    for i in range(2):
+        for j in range(2):
+            A[i, j] = (E[:, :, i] * Ginv[:, i, j][:, None]).T
+    return A
 
 
 def face_gradients(V: FloatArray, F: IntArray, phi: FloatArray,
-                   operator: tuple[FloatArray, FloatArray] | None = None) -> FloatArray:
-    """Surface gradient of the piecewise-linear ``phi (n,)`` on each face.
+                   operator: FloatArray | None = None) -> FloatArray:
+    """Surface gradient of the piecewise-linear ``phi (n,)`` on each face:
+    ``E (E^T E)^-1 (phi_1 - phi_0, phi_2 - phi_0)`` with ``E`` the face's two edge vectors.
 
     Parameters
     ----------
@@ -71,9 +77,16 @@ def face_gradients(V: FloatArray, F: IntArray, phi: FloatArray,
     -------
     (m, 3) float, units of phi per mm (zero on degenerate faces).
     """
-    E, Ginv = gradient_operator(V, F) if operator is None else operator
-    df = np.stack([phi[F[:, 1]] - phi[F[:, 0]], phi[F[:, 2]] - phi[F[:, 0]]], axis=1)
-    return np.einsum("mki,mij,mj->mk", E, Ginv, df)
+    A = gradient_operator(V, F) if operator is None else operator
+    d0 = phi[F[:, 1]] - phi[F[:, 0]]
+    d1 = phi[F[:, 2]] - phi[F[:, 0]]
+    # The four terms summed in this order (the order of the einsum this replaced, whose
+    # numbers the plans keep).
+    g = A[0, 0] * d0
+    g += A[0, 1] * d1
+    g += A[1, 0] * d0
+    g += A[1, 1] * d1
+    return np.ascontiguousarray(g.T)
 
 
 # ----------------------------------------------------------------------------- component-major

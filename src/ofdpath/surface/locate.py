@@ -308,7 +308,7 @@ class SurfaceMap:
         return np.column_stack([uniq // n, uniq % n]), inv.reshape(F.shape)
 
     @cached_property
-    def gradient_operator(self) -> tuple[FloatArray, FloatArray]:
+    def gradient_operator(self) -> FloatArray:
         """:func:`ofdpath.geom.gradient_operator` of the mesh: what the surface gradient of
         every per-vertex scalar needs from the mesh (``face_gradients(V, F, phi,
         smap.gradient_operator)``; each level-set candidate and iso-scallop solve reads it)."""
