@@ -203,6 +203,13 @@ def boundary_distance(V: FloatArray, F: IntArray, loops: list[IntArray]) -> Floa
     return np.where(np.isfinite(d), d, 0.0)
 
 
+def _face_range(pf: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Least and greatest of each row of ``pf (m, 3)``: the same as ``min(axis=1)`` and
+    ``max(axis=1)``, several times faster (a reduction along a 3-wide axis is slow)."""
+    a, b, c = pf[:, 0], pf[:, 1], pf[:, 2]
+    return np.minimum(np.minimum(a, b), c), np.maximum(np.maximum(a, b), c)
+
+
 def _levels_from_density(phi_v: FloatArray, F: IntArray, q_f: FloatArray, *, bin_width: float,
                          safety: float, margin: float) -> FloatArray:
     """Levels of ``phi`` so that ``∫ q dφ`` between neighbours is ``safety``.
@@ -215,7 +222,7 @@ def _levels_from_density(phi_v: FloatArray, F: IntArray, q_f: FloatArray, *, bin
     lo, hi = float(np.min(phi_v)), float(np.max(phi_v))
     if hi - lo <= 0:
         return np.array([lo])
-    fmin, fmax = phi_v[F].min(axis=1), phi_v[F].max(axis=1)
+    fmin, fmax = _face_range(phi_v[F])
     bin_width = max(bin_width, (hi - lo) / 1_000_000)
     while True:
         nb = int(np.ceil((hi - lo) / bin_width))
@@ -296,8 +303,9 @@ def level_contours(smap, phi: FloatArray, levels: FloatArray) -> list[list[Float
     lev = levels[srt]
     E, fe = smap.edges
     pf = phi[F]
-    k0 = np.searchsorted(lev, pf.min(axis=1), side="right")
-    k1 = np.searchsorted(lev, pf.max(axis=1), side="right")
+    lo, hi = _face_range(pf)
+    k0 = np.searchsorted(lev, lo, side="right")
+    k1 = np.searchsorted(lev, hi, side="right")
     cnt = np.maximum(k1 - k0, 0)
     if not cnt.any():
         return out

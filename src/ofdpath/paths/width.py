@@ -110,7 +110,8 @@ def track_widths(smap, width: WidthModel, face, bary, normal, tangent) -> FloatA
     f = face.reshape(-1)
     w = np.full(len(f), np.nan)
     ok = f >= 0
-    ok &= np.isfinite(tangent.reshape(-1, 3)).all(1)
+    t = tangent.reshape(-1, 3)
+    ok &= np.isfinite(t[:, 0]) & np.isfinite(t[:, 1]) & np.isfinite(t[:, 2])
     ok = every(ok)
     if isinstance(ok, slice) or ok.any():
         w[ok] = width.across(f[ok], bary.reshape(-1, 3)[ok], normal.reshape(-1, 3)[ok],
