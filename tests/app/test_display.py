@@ -82,7 +82,31 @@ def test_large_mesh_plots_draw_the_whole_surface(tmp_path):
     w = 0.5 + 0.01 * V[:, 2]
     w[:3] = np.inf                                          # where the tool does not fit
     feed = type("Feed", (), {"w_mm": w, "mode": "test"})()
-    plot_strip_width(V, F, feed, tmp_path / "strip.png")
+    plot_strip_width(V, F, feed, tmp_path / "strip.png", loops=[np.arange(260)])
     for name in ("mesh.png", "strip.png"):
         img = mpimg.imread(tmp_path / name)
         assert img.shape[0] > 200 and img[..., :3].std() > 0.05
+
+
+def test_pinned_outline_stays_on_the_outline():
+    # Pinning the boundary vertices: the clusters on the outline sit on it, so the layout's
+    # box is the mesh's and its area the full square's (an unpinned outline lies inside).
+    V, F, uv = wavy()
+    n = 300
+    ij = np.arange(n * n).reshape(n, n)
+    rim = np.unique(np.concatenate([ij[0], ij[-1], ij[:, 0], ij[:, -1]]))
+
+    def area(P, Fr):
+        e1, e2 = P[Fr[:, 1]] - P[Fr[:, 0]], P[Fr[:, 2]] - P[Fr[:, 0]]
+        return 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]).sum()
+
+    free, Ff, _ = display.reduce_mesh(uv, F, 5000)
+    held, Fh, (zh,) = display.reduce_mesh(uv, F, 5000, V[:, 2], pin=rim)
+    assert np.array_equal(Fh, Ff)                       # the same clusters and triangles
+    assert np.allclose(held.min(axis=0), 0.0, atol=1e-12)
+    assert np.allclose(held.max(axis=0), 1.0, atol=1e-12)
+    assert abs(area(held, Fh) - 1.0) < 0.5 * abs(area(free, Ff) - 1.0)
+    on = (np.isclose(held, 0.0) | np.isclose(held, 1.0)).any(axis=1)
+    assert on.sum() > 4 * 30                            # the outline's clusters, all on it
+    assert np.abs(zh - 6 * np.sin((held[:, 0] * 100 - 50) / 9)
+                  * np.cos((held[:, 1] * 100 - 50) / 13)).max() < 0.5

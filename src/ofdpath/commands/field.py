@@ -64,7 +64,7 @@ def run(args: argparse.Namespace) -> int:
     # Plots first: the field file appears only when everything succeeded.
     if args.out:
         with Outputs(args.out) as out:
-            plot_all(V, F, feed, of, out)
+            plot_all(V, F, feed, of, out, loops=list(analysis.mesh.boundary_loops))
     save(of, args.output)
     if not args.quiet:
         H, W = of.vx.shape

@@ -85,12 +85,13 @@ def cluster_mesh(P: FloatArray, F: IntArray, max_faces: int) -> tuple[IntArray, 
     return label, Fc
 
 
-def reduce_mesh(P: FloatArray, F: IntArray, max_faces: int, *values: FloatArray
-                ) -> tuple[FloatArray, IntArray, list[FloatArray]]:
+def reduce_mesh(P: FloatArray, F: IntArray, max_faces: int, *values: FloatArray,
+                pin: IntArray | None = None) -> tuple[FloatArray, IntArray, list[FloatArray]]:
     """``P, F`` reduced by :func:`cluster_mesh` to at most ``max_faces`` triangles (as they are
     when they have no more): every cluster becomes the mean of its vertices, and so do the
     per-vertex ``values`` (each ``(n,)`` or ``(n, k)``); clusters no kept triangle uses are
-    dropped.
+    dropped. ``pin`` (vertex indices, e.g. the boundary loops'): a cluster holding some of
+    them is their mean instead, so that the outline stays on the mesh's outline.
 
     Returns
     -------
@@ -102,12 +103,19 @@ def reduce_mesh(P: FloatArray, F: IntArray, max_faces: int, *values: FloatArray
         return P, F, [np.asarray(v, dtype=float) for v in values]
     label, Fc = cluster_mesh(P, F, max_faces)
     nc = int(label.max()) + 1
-    count = np.bincount(label, minlength=nc).astype(float)
+    weight = np.ones(len(P))
+    if pin is not None and len(pin):
+        pinned = np.zeros(len(P), bool)
+        pinned[np.asarray(pin, np.int64)] = True
+        held = np.zeros(nc, bool)
+        held[label[pinned]] = True
+        weight = np.where(held[label] & ~pinned, 0.0, 1.0)
+    count = np.bincount(label, weights=weight, minlength=nc)
 
     def mean(x: FloatArray) -> FloatArray:
         x = np.asarray(x, dtype=float)
         cols = x.reshape(len(x), -1)
-        out = np.column_stack([np.bincount(label, weights=cols[:, j], minlength=nc)
+        out = np.column_stack([np.bincount(label, weights=weight * cols[:, j], minlength=nc)
                                for j in range(cols.shape[1])]) / count[:, None]
         return out.reshape((nc,) + x.shape[1:])
 

@@ -99,7 +99,7 @@ def _plot_jobs(result, where) -> list[tuple[str, Callable[[], Any]]]:
                     title="planned tracks, before cutter location and kinematic refinement")
 
     def field():
-        plot_all(V, F, a.feed, a.field, _Named(where))
+        plot_all(V, F, a.feed, a.field, _Named(where), loops=list(mesh.boundary_loops))
 
     def detection():
         fld = a.field

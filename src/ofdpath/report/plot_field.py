@@ -16,7 +16,7 @@ from ofdpath.report.display import reduce_mesh
 
 #: Faces the strip-width map draws at most; larger meshes are drawn reduced (display only,
 #: :func:`ofdpath.report.display.reduce_mesh`: each cluster at its vertices' mean width).
-MAX_MAP_FACES = 100_000
+MAX_MAP_FACES = 40_000
 
 
 def _pick(n: int, max_n: int, seed: int = 0) -> np.ndarray:
@@ -98,11 +98,11 @@ def plot_field_uv(field: Any, path: str | Path, *, max_arrows: int = 48) -> Path
 
 
 def plot_strip_width(V: FloatArray, F: IntArray, feed: Any, path: str | Path, *,
-                     uv: FloatArray | None = None) -> Path:
+                     uv: FloatArray | None = None, loops: list[IntArray] | None = None) -> Path:
     """Strip width w(f*) (mm) per vertex, seen from the tool (+Z) or in ``uv`` if given;
     vertices where the tool does not fit are drawn in red. Above :data:`MAX_MAP_FACES`
     triangles the map is drawn from a mesh reduced for display (the colour range and the red
-    vertices are the full mesh's)."""
+    vertices are the full mesh's; the boundary ``loops``, when given, keep the outline)."""
     fig, ax = new_figure(7.0, 6.0)
     xy = V[:, :2] if uv is None else np.asarray(uv)
     w = np.asarray(feed.w_mm, dtype=np.float64)
@@ -113,7 +113,8 @@ def plot_strip_width(V: FloatArray, F: IntArray, feed: Any, path: str | Path, *,
     hi = float(np.percentile(wf, 98)) if wf.size else 1.0
     lo = float(wf.min()) if wf.size else 0.0
     # Clustered in 3D (or in UV for the UV map), drawn in the map's plane.
-    _, Fs, (xys, ws) = reduce_mesh(V if uv is None else xy, F, MAX_MAP_FACES, xy, wf)
+    rim = np.concatenate([np.asarray(lp, np.int64) for lp in loops]) if loops else None
+    _, Fs, (xys, ws) = reduce_mesh(V if uv is None else xy, F, MAX_MAP_FACES, xy, wf, pin=rim)
     tri = mtri.Triangulation(xys[:, 0], xys[:, 1], Fs)
     tc = ax.tripcolor(tri, ws, shading="gouraud", cmap="viridis", vmin=lo,
                       vmax=max(hi, lo + 1e-9))
@@ -128,12 +129,14 @@ def plot_strip_width(V: FloatArray, F: IntArray, feed: Any, path: str | Path, *,
     return save_figure(fig, path)
 
 
-def plot_all(V: FloatArray, F: IntArray, feed: Any, field: Any, out: Any) -> list[Path]:
+def plot_all(V: FloatArray, F: IntArray, feed: Any, field: Any, out: Any, *,
+             loops: list[IntArray] | None = None) -> list[Path]:
     """The three plots of the stage into ``out`` (an :class:`~ofdpath.outputs.Outputs` or a
-    directory): ``ofd_3d.png``, ``field_uv.png``, ``strip_width.png``."""
+    directory): ``ofd_3d.png``, ``field_uv.png``, ``strip_width.png`` (``loops``: the
+    boundary loops, as :func:`plot_strip_width`)."""
     where = out.path if hasattr(out, "path") else (lambda name: Path(out) / name)
     return [
         plot_ofd_3d(V, F, feed, where("ofd_3d.png")),
         plot_field_uv(field, where("field_uv.png")),
-        plot_strip_width(V, F, feed, where("strip_width.png")),
+        plot_strip_width(V, F, feed, where("strip_width.png"), loops=loops),
     ]

@@ -76,7 +76,9 @@ def plot_mesh(V: FloatArray, F: IntArray, path: str | Path, *, uv: FloatArray | 
         ax2 = fig.add_subplot(1, 2, 2)
         if big:
             # Each edge once, as one path (a collection of segments costs a path each).
-            uvs, Fu, _ = reduce_mesh(uv, F, WIRE_FACES)
+            # The outline pinned (in 3D the loops are drawn over a surface just inside them).
+            rim = np.concatenate([np.asarray(lp, np.int64) for lp in loops]) if loops else None
+            uvs, Fu, _ = reduce_mesh(uv, F, WIRE_FACES, pin=rim)
             e = np.sort(np.concatenate([Fu[:, [0, 1]], Fu[:, [1, 2]], Fu[:, [2, 0]]]), axis=1)
             e = np.unique(e, axis=0)
             xy = np.concatenate([uvs[e], np.full((len(e), 1, 2), np.nan)], axis=1).reshape(-1, 2)
