@@ -287,3 +287,23 @@ def test_rings_from_the_analysis_curvature_are_the_rings_from_scratch():
     ref = S.isoscallop_tracks(a.smap, width, chord_tol_mm=a.config.chord_tol_mm,
                               max_step_mm=a.config.max_step_mm)
     assert np.array_equal(tp.cc, ref.cc) and np.array_equal(tp.width_mm, ref.width_mm)
+
+
+def test_local_factors_read_the_vertex_graph_built_once_per_mesh():
+    from ofdpath.surface.proximity import mesh_cached
+
+    V, F = _flat(41, 20.0)
+    rng = np.random.default_rng(8)
+    pts = np.column_stack([rng.uniform(-10, 10, (5000, 2)), np.zeros(5000)])
+    sim = _Sim(pts, np.where(pts[:, 0] < 0.0, 0.04, 0.4))
+    f = S.local_factors(V, F, sim, scallop_mm=0.1, radius_mm=2.0)
+    graph = mesh_cached("vertex-graph", V, F, lambda: None)
+    assert graph is not None                          # kept from the first call
+    tree, A, edge = graph
+    assert edge == pytest.approx(0.5) and A.shape == (len(V), len(V))
+    e = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1)
+    assert A.nnz == 2 * len(np.unique(e, axis=0)) and (A != A.T).nnz == 0
+    assert np.allclose(tree.data, V)
+    assert np.array_equal(S.local_factors(V, F, sim, scallop_mm=0.1, radius_mm=2.0), f)
+    # Another mesh (the same numbers in new arrays) gets its own graph and the same factors.
+    assert np.array_equal(S.local_factors(V.copy(), F.copy(), sim, scallop_mm=0.1, radius_mm=2.0), f)

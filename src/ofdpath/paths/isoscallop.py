@@ -44,6 +44,7 @@ from ofdpath.geom import face_gradients, tangent_frame, unit, vertex_faces
 from ofdpath.paths.baselines import level_set_tracks
 from ofdpath.paths.width import every, track_widths
 from ofdpath.surface.curvature import interpolate
+from ofdpath.surface.proximity import mesh_cached
 
 __all__ = ["weighted_distance", "isoscallop_phi", "isoscallop_tracks", "local_factors",
            "narrowest_widths", "smallest_curvature", "face_widths", "SAFETY", "MIN_WIDTH_FACTOR",
@@ -315,6 +316,19 @@ ADAPT_MARGIN = 1.0
 DILATE = 1.0
 
 
+def _vertex_graph(V: FloatArray, F: IntArray) -> tuple[cKDTree, sp.csr_matrix, float]:
+    """What :func:`local_factors` needs of the mesh alone, built once per mesh
+    (``proximity.mesh_cached``; each adaptation round reads it): a KD-tree of the vertices,
+    their adjacency (CSR, both directions) and the median edge length, mm."""
+    n = len(V)
+    e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    e = np.vstack([e, e[:, ::-1]])
+    A = sp.csr_matrix((np.ones(len(e), bool), (e[:, 0], e[:, 1])), shape=(n, n))
+    A.sum_duplicates()
+    edge = float(np.median(np.linalg.norm(V[e[:, 0]] - V[e[:, 1]], axis=1)))
+    return cKDTree(V), A, edge
+
+
 def local_factors(V: FloatArray, F: IntArray, verify, *, scallop_mm: float, radius_mm: float,
                   previous: FloatArray | None = None) -> FloatArray:
     """Per-face factor on the strip width from a simulated program's residual heights.
@@ -338,16 +352,11 @@ def local_factors(V: FloatArray, F: IntArray, verify, *, scallop_mm: float, radi
     res = np.asarray(verify.residual, float)[use]
     # Uncut samples: no evidence of slack; treat as the lowest factor.
     res = np.where(np.isfinite(res), res, 4.0 * scallop_mm)
-    tree = cKDTree(V)
+    tree, A, edge = mesh_cached("vertex-graph", V, F, lambda: _vertex_graph(V, F))
     _, near = tree.query(verify.points[use])
     top = np.full(n, -np.inf)
     np.maximum.at(top, near, res)
     # Spread the maximum over the vertex graph, about one flat strip width.
-    e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
-    e = np.vstack([e, e[:, ::-1]])
-    A = sp.csr_matrix((np.ones(len(e), bool), (e[:, 0], e[:, 1])), shape=(n, n))
-    A.sum_duplicates()
-    edge = float(np.median(np.linalg.norm(V[e[:, 0]] - V[e[:, 1]], axis=1)))
     w = flat_strip_width(ToolConfig(radius_mm=radius_mm, scallop_mm=scallop_mm))
     rounds = int(np.clip(np.ceil(DILATE * w / max(edge, 1e-9)), 1, 64))
     indptr, indices = A.indptr, A.indices

@@ -33,9 +33,9 @@ BVH_LEAF = 4
 
 _CACHE: "OrderedDict[tuple, tuple]" = OrderedDict()
 # The AABB tree (or face hierarchy), the Embree scene, the verification samples, the edge
-# distance to the boundary (offset tracks), the drop-cutter's face hierarchy and triangle
-# spheres of the last two meshes.
-_CACHE_SIZE = 12
+# distance to the boundary (offset tracks), the vertex graph of the iso-scallop's local
+# factors, the drop-cutter's face hierarchy and triangle spheres of the last two meshes.
+_CACHE_SIZE = 16
 
 
 def _fingerprint(A: np.ndarray) -> tuple:
