@@ -143,8 +143,11 @@ def plan_regions(analysis, regions: list[Region], *, width_fn=None, band_mm: flo
         own = lab == k
         if not own.any():
             continue
-        d, _ = cKDTree(cen[own]).query(cen, distance_upper_bound=band_mm)
-        sel = _tidy_faces(F, own | np.isfinite(d))
+        # The other regions' faces within the band (the region's own are in it already).
+        near = own.copy()
+        d, _ = cKDTree(cen[own]).query(cen[~own], distance_upper_bound=band_mm)
+        near[~own] = np.isfinite(d)
+        sel = _tidy_faces(F, near)
         faces = np.flatnonzero(sel)
         sub, used = submesh_map(smap, faces)
         strategy = reg.strategy
