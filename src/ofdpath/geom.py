@@ -46,17 +46,21 @@ def gradient_operator(V: FloatArray, F: IntArray) -> FloatArray:
     faces), component-major. Computed once per mesh
     (:attr:`ofdpath.surface.locate.SurfaceMap.gradient_operator`) and read by every scalar's
     gradient."""
-    P = V[F]
-    E = np.stack([P[:, 1] - P[:, 0], P[:, 2] - P[:, 0]], axis=2)          # (m, 3, 2)
-    G = np.einsum("mki,mkj->mij", E, E)
-    det = G[:, 0, 0] * G[:, 1, 1] - G[:, 0, 1] * G[:, 1, 0]
+    V = np.asarray(V, dtype=float)
+    c0 = V[F[:, 0]].T
+    e = (V[F[:, 1]].T - c0, V[F[:, 2]].T - c0)                          # 2 x (3, m)
+
+    def gram(a, b):
+        return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+    g00, g01, g10, g11 = gram(e[0], e[0]), gram(e[0], e[1]), gram(e[1], e[0]), gram(e[1], e[1])
+    det = g00 * g11 - g01 * g10
     det = np.where(np.abs(det) > 1e-300, det, np.inf)
-    Ginv = np.stack([np.stack([G[:, 1, 1], -G[:, 0, 1]], -1),
-                     np.stack([-G[:, 1, 0], G[:, 0, 0]], -1)], 1) / det[:, None, None]
+    inv = ((g11 / det, -g01 / det), (-g10 / det, g00 / det))
     A = np.empty((2, 2, 3, len(F)))
     for i in range(2):
         for j in range(2):
-            A[i, j] = (E[:, :, i] * Ginv[:, i, j][:, None]).T
+            np.multiply(e[i], inv[i][j], out=A[i, j])
     return A
 
 

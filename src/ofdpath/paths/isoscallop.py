@@ -321,11 +321,12 @@ def _vertex_graph(V: FloatArray, F: IntArray) -> tuple[cKDTree, sp.csr_matrix, f
     (``proximity.mesh_cached``; each adaptation round reads it): a KD-tree of the vertices,
     their adjacency (CSR, both directions) and the median edge length, mm."""
     n = len(V)
-    e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
-    e = np.vstack([e, e[:, ::-1]])
+    half = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    e = np.vstack([half, half[:, ::-1]])
     A = sp.csr_matrix((np.ones(len(e), bool), (e[:, 0], e[:, 1])), shape=(n, n))
     A.sum_duplicates()
-    edge = float(np.median(np.linalg.norm(V[e[:, 0]] - V[e[:, 1]], axis=1)))
+    # Every length twice over both directions: the median of one direction's is the same.
+    edge = float(np.median(np.linalg.norm(V[half[:, 0]] - V[half[:, 1]], axis=1)))
     return cKDTree(V), A, edge
 
 
