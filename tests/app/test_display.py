@@ -110,3 +110,19 @@ def test_pinned_outline_stays_on_the_outline():
     assert on.sum() > 4 * 30                            # the outline's clusters, all on it
     assert np.abs(zh - 6 * np.sin((held[:, 0] * 100 - 50) / 9)
                   * np.cos((held[:, 1] * 100 - 50) / 13)).max() < 0.5
+
+
+def test_track_runs_cover_every_cutting_move_once():
+    # tracks.png draws one polyline per run of cutting moves along a track: together the
+    # runs hold every cutting move (point i - 1 to i with link[i] == 0) and nothing else.
+    from ofdpath.report.plot_tracks import _runs
+
+    link = np.array([2, 0, 0, 1, 0, 0, 0, 2, 0, 0, 0, 0], np.int8)
+    track = np.array([0, 0, 0, 1, 1, 1, 1, 2, 2, 2, 3, 3])      # 3 starts within a run of cuts
+    cut = np.flatnonzero(link[1:] == 0) + 1
+    runs = _runs(cut, track)
+    moves = {(int(r[j]), int(r[j + 1])) for r in runs for j in range(len(r) - 1)}
+    assert moves == {(int(i) - 1, int(i)) for i in cut}
+    # Each run one track's colour: the track of the points its moves arrive at.
+    assert all(len(set(track[r[1:]].tolist())) == 1 for r in runs)
+    assert [r.tolist() for r in runs] == [[0, 1, 2], [3, 4, 5, 6], [7, 8, 9], [9, 10, 11]]

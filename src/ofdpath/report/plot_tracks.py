@@ -18,6 +18,15 @@ def _segments(X: np.ndarray, link: np.ndarray, kind: int) -> np.ndarray:
     return np.stack([X[i - 1], X[i]], axis=1)
 
 
+def _runs(cut: np.ndarray, track: np.ndarray) -> list[np.ndarray]:
+    """The cutting moves ``cut`` (indices of the points they arrive at, increasing) as runs
+    of consecutive moves along one track: each run's point indices, from the point before its
+    first move. One polyline per run draws what one segment per move drew, as a path per
+    track instead of one per move (tens of thousands)."""
+    brk = np.flatnonzero((np.diff(cut) != 1) | (track[cut[1:]] != track[cut[:-1]])) + 1
+    return [np.arange(r[0] - 1, r[-1] + 1) for r in np.split(cut, brk) if len(r)]
+
+
 def plot_tracks(toolpath, smap, path: str | Path, *, title: str | None = None,
                 max_points_3d: int = 60000) -> Path:
     """Write a PNG with the UV view (tracks over the domain outline) and a 3D view.
@@ -38,9 +47,10 @@ def plot_tracks(toolpath, smap, path: str | Path, *, title: str | None = None,
         lp = np.vstack([loop, loop[:1]])
         ax_uv.plot(lp[:, 0], lp[:, 1], color="k", lw=1.2 if k == 0 else 0.9)
     cut = np.flatnonzero(tp.link[1:] == 0) + 1
-    seg = np.stack([tp.uv[cut - 1], tp.uv[cut]], axis=1)
-    colours = cmap(tp.track[cut] / max(ntr - 1, 1))
-    ax_uv.add_collection(LineCollection(seg, colors=colours, linewidths=0.6))
+    runs = _runs(cut, tp.track) if len(cut) else []
+    colours = cmap(np.array([tp.track[r[-1]] for r in runs]) / max(ntr - 1, 1))
+    ax_uv.add_collection(LineCollection([tp.uv[r] for r in runs], colors=colours,
+                                        linewidths=0.6))
     fed = _segments(tp.uv, tp.link, 1)
     if len(fed):
         ax_uv.add_collection(LineCollection(fed, colors="0.55", linewidths=0.6))
@@ -59,10 +69,14 @@ def plot_tracks(toolpath, smap, path: str | Path, *, title: str | None = None,
 
     # 3D view (cutting moves only; thinned for very long paths).
     step = max(1, len(cut) // max_points_3d)
-    c3 = cut[::step]
-    seg3 = np.stack([tp.cc[c3 - 1], tp.cc[c3]], axis=1)
-    ax_3d.add_collection3d(Line3DCollection(seg3, colors=cmap(tp.track[c3] / max(ntr - 1, 1)),
-                                            linewidths=0.5))
+    if step == 1:
+        ax_3d.add_collection3d(Line3DCollection([tp.cc[r] for r in runs], colors=colours,
+                                                linewidths=0.5))
+    else:
+        c3 = cut[::step]
+        seg3 = np.stack([tp.cc[c3 - 1], tp.cc[c3]], axis=1)
+        ax_3d.add_collection3d(Line3DCollection(seg3, colors=cmap(tp.track[c3] / max(ntr - 1, 1)),
+                                                linewidths=0.5))
     lo, hi = tp.cc.min(axis=0), tp.cc.max(axis=0)
     mid, half = (lo + hi) / 2, max(float((hi - lo).max()) / 2, 1e-9)
     ax_3d.set_xlim(mid[0] - half, mid[0] + half)
