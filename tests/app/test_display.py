@@ -63,7 +63,7 @@ def test_dense_cluster_numbers_are_the_sorted_cells():
     # The bincount numbering and np.unique's agree (the display of report.html depends on it).
     rng = np.random.default_rng(7)
     P = rng.uniform(0, 10, (5000, 3))
-    lab = display._cell_labels(P, P.min(axis=0), 0.7)
+    lab = display.cell_labels(P, P.min(axis=0), 0.7)
     key = np.floor((P - P.min(axis=0)) / 0.7).astype(np.int64)
     dims = key.max(axis=0) + 1
     flat = key[:, 0] + dims[0] * (key[:, 1] + dims[1] * key[:, 2])
@@ -115,12 +115,12 @@ def test_pinned_outline_stays_on_the_outline():
 def test_track_runs_cover_every_cutting_move_once():
     # tracks.png draws one polyline per run of cutting moves along a track: together the
     # runs hold every cutting move (point i - 1 to i with link[i] == 0) and nothing else.
-    from ofdpath.report.plot_tracks import _runs
+    from ofdpath.report.plot_tracks import track_runs
 
     link = np.array([2, 0, 0, 1, 0, 0, 0, 2, 0, 0, 0, 0], np.int8)
     track = np.array([0, 0, 0, 1, 1, 1, 1, 2, 2, 2, 3, 3])      # 3 starts within a run of cuts
     cut = np.flatnonzero(link[1:] == 0) + 1
-    runs = _runs(cut, track)
+    runs = track_runs(cut, track)
     moves = {(int(r[j]), int(r[j + 1])) for r in runs for j in range(len(r) - 1)}
     assert moves == {(int(i) - 1, int(i)) for i in cut}
     # Each run one track's colour: the track of the points its moves arrive at.

@@ -13,13 +13,13 @@ import numpy as np
 
 from ofdpath._types import FloatArray, IntArray
 
-__all__ = ["cluster_mesh", "reduce_mesh"]
+__all__ = ["cell_labels", "cluster_mesh", "reduce_mesh"]
 
 #: Grid cells at most for the dense cluster numbering (a bincount); beyond, a sort.
 _DENSE_CELLS = 64_000_000
 
 
-def _cell_labels(P: FloatArray, lo: FloatArray, h: float) -> IntArray:
+def cell_labels(P: FloatArray, lo: FloatArray, h: float) -> IntArray:
     """Cluster of every point ``P (n, d)`` on a grid of cell ``h`` from ``lo``: the occupied
     cells numbered ``0, 1, ...`` in the order of their linear index (as ``np.unique``)."""
     key = np.floor((P - lo) / h).astype(np.int64)
@@ -67,7 +67,7 @@ def cluster_mesh(P: FloatArray, F: IntArray, max_faces: int) -> tuple[IntArray, 
     # An occupied cell holds ~one cluster vertex and a surface has ~2 faces per vertex.
     h = max(float(np.sqrt(area / (max_faces / 2.0))), 1e-9)
     for _ in range(30):
-        label = _cell_labels(P, lo, h)
+        label = cell_labels(P, lo, h)
         nc = int(label.max()) + 1
         Fc = label[F]
         good = (Fc[:, 0] != Fc[:, 1]) & (Fc[:, 1] != Fc[:, 2]) & (Fc[:, 0] != Fc[:, 2])

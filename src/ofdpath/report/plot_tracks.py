@@ -18,7 +18,7 @@ def _segments(X: np.ndarray, link: np.ndarray, kind: int) -> np.ndarray:
     return np.stack([X[i - 1], X[i]], axis=1)
 
 
-def _runs(cut: np.ndarray, track: np.ndarray) -> list[np.ndarray]:
+def track_runs(cut: np.ndarray, track: np.ndarray) -> list[np.ndarray]:
     """The cutting moves ``cut`` (indices of the points they arrive at, increasing) as runs
     of consecutive moves along one track: each run's point indices, from the point before its
     first move. One polyline per run draws what one segment per move drew, as a path per
@@ -47,7 +47,7 @@ def plot_tracks(toolpath, smap, path: str | Path, *, title: str | None = None,
         lp = np.vstack([loop, loop[:1]])
         ax_uv.plot(lp[:, 0], lp[:, 1], color="k", lw=1.2 if k == 0 else 0.9)
     cut = np.flatnonzero(tp.link[1:] == 0) + 1
-    runs = _runs(cut, tp.track) if len(cut) else []
+    runs = track_runs(cut, tp.track) if len(cut) else []
     colours = cmap(np.array([tp.track[r[-1]] for r in runs]) / max(ntr - 1, 1))
     ax_uv.add_collection(LineCollection([tp.uv[r] for r in runs], colors=colours,
                                         linewidths=0.6))
