@@ -159,3 +159,28 @@ def test_an_entry_planned_ahead_is_taken_as_its_full_program():
     ahead = SimpleNamespace(time_s=101.0)
     e.ahead = ahead
     assert planner._Lazy.realise(e) is ahead and e.full is ahead and e.bound == 101.0
+
+
+def test_plots_drawn_in_workers_write_their_files_and_report_a_failing_one(tmp_path):
+    code = """
+        import sys
+        from pathlib import Path
+        from ofdpath.report.outputs import _run_plots
+        out = Path(sys.argv[1])
+
+        def good(k):
+            return lambda: (out / f"p{k}.txt").write_text(str(k))
+
+        def bad():
+            raise RuntimeError("no such figure")
+
+        jobs = [("p0.png", good(0)), ("bad.png", bad), ("p1.png", good(1)), ("p2.png", good(2))]
+        warnings, times = _run_plots(jobs, None)
+        print(repr((warnings, sorted(times))))
+    """
+    run = _python(code, "2", str(tmp_path))
+    assert run.returncode == 0, run.stderr[-3000:]
+    warnings, names = eval(run.stdout.strip().splitlines()[-1])
+    assert warnings == ["plot bad.png failed: RuntimeError: no such figure"]
+    assert names == ["bad.png", "p0.png", "p1.png", "p2.png"]
+    assert [(tmp_path / f"p{k}.txt").read_text() for k in range(3)] == ["0", "1", "2"]

@@ -139,22 +139,35 @@ class _Named:
         self.path = where
 
 
+#: What each plot costs against a simple one (the field's three figures, the mesh): the
+#: worker processes draw the costliest first.
+PLOT_COST = {"field_uv.png": 3.0, "mesh.png": 2.0, "toolpath_feed.png": 1.5, "scallop.png": 1.5}
+
+
 def _run_plots(jobs, progress: Callable[[str], None] | None) -> tuple[list[str], dict[str, float]]:
-    """Run each plot; a failing plot is reported (stderr and the page), never fatal: the
-    program and plan.json of a run are worth more than one of its pictures."""
-    warnings: list[str] = []
-    times: dict[str, float] = {}
-    for name, job in jobs:
+    """Run each plot, side by side in the planner's worker processes
+    (:func:`ofdpath.plan.workers.fork_map`; each writes its own file); a failing plot is
+    reported (stderr and the page), never fatal: the program and plan.json of a run are worth
+    more than one of its pictures."""
+    from ofdpath.plan.stages import StageTimer
+    from ofdpath.plan.workers import fork_map
+
+    def one(named, _timer) -> tuple[str | None, float]:
+        name, job = named
         if progress is not None:
             progress(f"plot {name}")
         t0 = time.perf_counter()
+        msg = None
         try:
             job()
         except Exception as exc:  # noqa: BLE001 - reported, see docstring
             msg = f"plot {name} failed: {type(exc).__name__}: {exc}".splitlines()[0]
-            warnings.append(msg)
             print(f"warning: {msg}", file=sys.stderr)
-        times[name] = time.perf_counter() - t0
+        return msg, time.perf_counter() - t0
+
+    got = fork_map(one, list(jobs), StageTimer(), cost=lambda named: PLOT_COST.get(named[0], 1.0))
+    warnings = [msg for msg, _ in got if msg is not None]
+    times = {name: t for (name, _), (_, t) in zip(jobs, got)}
     return warnings, times
 
 
