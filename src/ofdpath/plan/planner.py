@@ -26,6 +26,7 @@ from ofdpath.plan.settle import settle_spacing
 from ofdpath.plan.stages import ProgressFn, StageTimer
 from ofdpath.plan.workers import fork_map, jobs
 from ofdpath.surface.intake import Mesh, place_on_table
+from ofdpath.surface.proximity import ray_mesh
 from ofdpath.surface.select import translate
 
 __all__ = ["plan", "prepare", "check_fits", "choose", "tracks_for", "QUICK_MARGIN", "SETTLE_MARGIN",
@@ -167,6 +168,8 @@ def choose(analysis: Analysis, stage: StageTimer) -> tuple[Program, list[dict], 
             a = det.alpha_deg if det.alpha_deg is not None else dominant_angle_deg(analysis.field)
         cands = [(config.strategy, a)]
 
+    if len(cands) > 1 and jobs() > 1:
+        _warm(analysis)
     full: dict[int, Program] = {}
     lazy: list[_Lazy] = []
     # auto also weighs the other multi-axis modes on the fastest program's tracks (below).
@@ -332,6 +335,22 @@ def choose(analysis: Analysis, stage: StageTimer) -> tuple[Program, list[dict], 
                         f"{' and '.join(what)}: nothing written (parts of the surface face "
                         "away from the tool; try another --tool-side)")
     return best, candidates, notes
+
+
+def _warm(analysis: Analysis) -> None:
+    """Build, before the planner forks its workers, what most of them would otherwise each
+    build again for themselves (each is built once and then read): the parameter map's face
+    gradient operator and vertex-face table (the level-set and iso-scallop generators), the
+    faces' smallest normal curvature (iso-scallop widths) and the part's ray scene (the
+    collision check of every full program and the verification)."""
+    smap = analysis.smap
+    smap.gradient_operator
+    smap.vertex_faces
+    if analysis.tool_axis is None:
+        analysis.face_kappa_min
+    config = analysis.config
+    if config.collision_check or config.verify:
+        ray_mesh(analysis.obstacle.V, analysis.obstacle.F)
 
 
 #: The axis modes auto weighs on the fastest program's tracks besides min-rotation.
