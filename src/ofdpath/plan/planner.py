@@ -184,9 +184,12 @@ def choose(analysis: Analysis, stage: StageTimer) -> tuple[Program, list[dict], 
             alpha, tp = tracks_for(analysis, *cand, st)
             return realise(analysis, tp, cand[0], alpha, st, verify=False, quick=True)
 
-        # The candidates' tracks and quick programs in worker processes, the costliest first.
+        # The candidates' tracks and quick programs in worker processes, the costliest first;
+        # meanwhile the ray scene and the verification's samples, which the full programs
+        # and the settling read, are made here for the later workers to inherit.
         quick = [(q, q.toolpath) for q in fork_map(quick_one, cands, stage,
-                                                   cost=lambda c: QUICK_COST.get(c[0], 1.0))]
+                                                   cost=lambda c: QUICK_COST.get(c[0], 1.0),
+                                                   meanwhile=lambda: _warm_full(analysis))]
         order = sorted(range(len(quick)), key=lambda i: quick[i][0].time_s)
         t_best = quick[order[0]][0].time_s
         finalists = [i for i in order if quick[i][0].time_s <= QUICK_MARGIN * t_best][:4]
@@ -283,9 +286,7 @@ def choose(analysis: Analysis, stage: StageTimer) -> tuple[Program, list[dict], 
     ahead: dict[int, tuple[Program, list[str]]] = {}
     likely = _likely_settled(pool)
     if len(likely) > 1 and jobs() > 1:
-        with stage("verify"):
-            prepare_samples(analysis.mesh, tool=config.tool, samples=config.verify_samples,
-                            seed=config.seed, part=analysis.part)
+        _warm_full(analysis)    # (made during the candidates' weighing: found, not made)
         for e, (p, r) in zip(likely, fork_map(plan_and_settle, likely, stage)):
             if e.full is None:
                 e.ahead = p
@@ -340,17 +341,25 @@ def choose(analysis: Analysis, stage: StageTimer) -> tuple[Program, list[dict], 
 def _warm(analysis: Analysis) -> None:
     """Build, before the planner forks its workers, what most of them would otherwise each
     build again for themselves (each is built once and then read): the parameter map's face
-    gradient operator and vertex-face table (the level-set and iso-scallop generators), the
-    faces' smallest normal curvature (iso-scallop widths) and the part's ray scene (the
-    collision check of every full program and the verification)."""
+    gradient operator and vertex-face table (the level-set and iso-scallop generators) and
+    the faces' smallest normal curvature (iso-scallop widths)."""
     smap = analysis.smap
     smap.gradient_operator
     smap.vertex_faces
     if analysis.tool_axis is None:
         analysis.face_kappa_min
+
+
+def _warm_full(analysis: Analysis) -> None:
+    """What the full programs and their verification read, built once for the workers that
+    plan and settle them: the part's ray scene (the collision check, the wall thickness) and
+    the verification's judged samples."""
     config = analysis.config
     if config.collision_check or config.verify:
         ray_mesh(analysis.obstacle.V, analysis.obstacle.F)
+    if config.verify:
+        prepare_samples(analysis.mesh, tool=config.tool, samples=config.verify_samples,
+                        seed=config.seed, part=analysis.part)
 
 
 #: The axis modes auto weighs on the fastest program's tracks besides min-rotation.

@@ -88,7 +88,8 @@ def _run(i: int):
 
 
 def fork_map(fn: Callable[[T, StageTimer], R], items: Sequence[T], stage: StageTimer, *,
-             cost: Callable[[T], float] | None = None, workers: int | None = None) -> list[R]:
+             cost: Callable[[T], float] | None = None, workers: int | None = None,
+             meanwhile: Callable[[], Any] | None = None) -> list[R]:
     """``[fn(item, timer) for item in items]``, the items shared among worker processes.
 
     ``fn`` gets a :class:`StageTimer` for its stages: ``stage`` itself when the items run in
@@ -96,14 +97,17 @@ def fork_map(fn: Callable[[T, StageTimer], R], items: Sequence[T], stage: StageT
     stage timings then sum the workers' seconds). The items are handed out one at a time, the
     costliest first by ``cost`` (an estimate; default their order), which keeps the workers
     busy to the end; the results come back in the order of ``items``. An exception in any of
-    them is raised here. ``workers``: at most this many (default :func:`jobs`).
+    them is raised here. ``workers``: at most this many (default :func:`jobs`). ``meanwhile``:
+    work of this process's own that the items do not need (e.g. what later workers will
+    inherit), run here while the workers run them (before them when there are none).
     """
     global _TASK
     items = list(items)
     n = min(jobs() if workers is None else workers, len(items))
-    if n <= 1 or not _can_fork():
-        return [fn(x, stage) for x in items]
-    if _TASK is not None:  # pragma: no cover - a worker never forks again (it runs one thread)
+    if n <= 1 or not _can_fork() or _TASK is not None:
+        # (A worker never forks again: it runs one thread.)
+        if meanwhile is not None:
+            meanwhile()
         return [fn(x, stage) for x in items]
     order = list(range(len(items)))
     if cost is not None:
@@ -111,7 +115,10 @@ def fork_map(fn: Callable[[T, StageTimer], R], items: Sequence[T], stage: StageT
     _TASK = (fn, items)
     try:
         with mp.get_context("fork").Pool(n, initializer=_child_init) as pool:
-            got = dict(zip(order, pool.map(_run, order, chunksize=1)))
+            pending = pool.map_async(_run, order, chunksize=1)
+            if meanwhile is not None:
+                meanwhile()
+            got = dict(zip(order, pending.get()))
     finally:
         _TASK = None
     out: list[Any] = []
