@@ -19,7 +19,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from helpers import write_mesh
+from helpers import run_cli, write_mesh
 from ofdpath.errors import ConfigError
 from ofdpath.plan import planner
 from ofdpath.plan import workers
@@ -184,3 +184,13 @@ def test_plots_drawn_in_workers_write_their_files_and_report_a_failing_one(tmp_p
     assert warnings == ["plot bad.png failed: RuntimeError: no such figure"]
     assert names == ["bad.png", "p0.png", "p1.png", "p2.png"]
     assert [(tmp_path / f"p{k}.txt").read_text() for k in range(3)] == ["0", "1", "2"]
+
+
+def test_plan_refuses_a_bad_jobs_value_up_front(tmp_path, monkeypatch):
+    V, F = height_field(lambda x, y: 0.0 * x, (0.0, 20.0), (0.0, 20.0), 11, 11)
+    mesh = write_mesh(tmp_path / "flat.stl", V, F)
+    monkeypatch.setenv(workers.JOBS_ENV, "lots")
+    rc, out, err = run_cli(["plan", str(mesh), "--out", str(tmp_path / "out"), "--quiet"])
+    assert rc == 2
+    assert "OFDPATH_JOBS='lots'" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "out").exists()

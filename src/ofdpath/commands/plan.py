@@ -100,7 +100,11 @@ def add_plan_options(p: argparse.ArgumentParser, *, several_tools: bool = False)
 
 
 def config_from_args(args: argparse.Namespace) -> PlanConfig:
-    """The checked :class:`PlanConfig` of the parsed `plan` options."""
+    """The checked :class:`PlanConfig` of the parsed `plan` options (and ``OFDPATH_JOBS``,
+    checked here so that a bad value is refused before any work)."""
+    from ofdpath.plan.workers import jobs
+
+    jobs()
     return PlanConfig(
         tool=tool_config(args), machine=args.machine, strategy=args.strategy,
         angle_deg=args.angle, flatten=args.flatten, ofd=args.ofd, field_size=args.field_size,

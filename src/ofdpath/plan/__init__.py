@@ -13,6 +13,7 @@ Modules, in pipeline order::
     planner.py     plan(mesh, config) -> Plan; prepare(mesh, config) -> Analysis
     compare.py     compare(mesh, config, strategies) -> (Plan, programs, rows)
     stages.py      the stage timer
+    workers.py     fork_map: independent work in forked worker processes (OFDPATH_JOBS)
 """
 
 from ofdpath.plan.analyse import choose_flatten
