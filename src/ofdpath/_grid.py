@@ -5,6 +5,7 @@ sorted by key, and the run of each occupied cell found by binary search in a ker
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -41,6 +42,19 @@ def hash_grid(points: FloatArray, cs: float, origin: FloatArray, span: float) ->
     starts = np.append(first, len(keys)).astype(np.int64)
     return HashGrid(origin=np.asarray(origin, float), cs=float(cs), order=order,
                     ukeys=ukeys.astype(np.int64), starts=starts)
+
+
+def cell_box(cx, cy, cz, reach, origin, cs):
+    """``(i0, i1, j0, j1, k0, k1)``: the cells (inclusive ranges) of a grid of cell size ``cs``
+    from ``origin`` that a box of half-width ``reach`` round ``(cx, cy, cz)`` touches. Plain
+    scalar Python, compiled into the kernels that call it."""
+    i0 = int(math.floor((cx - reach - origin[0]) / cs))
+    i1 = int(math.floor((cx + reach - origin[0]) / cs))
+    j0 = int(math.floor((cy - reach - origin[1]) / cs))
+    j1 = int(math.floor((cy + reach - origin[1]) / cs))
+    k0 = int(math.floor((cz - reach - origin[2]) / cs))
+    k1 = int(math.floor((cz + reach - origin[2]) / cs))
+    return i0, i1, j0, j1, k0, k1
 
 
 def cell_run(ukeys, starts, ci, cj, ck):

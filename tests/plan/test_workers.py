@@ -165,7 +165,7 @@ def test_plots_drawn_in_workers_write_their_files_and_report_a_failing_one(tmp_p
     code = """
         import sys
         from pathlib import Path
-        from ofdpath.report.outputs import _run_plots
+        from ofdpath.report.outputs import run_plots
         out = Path(sys.argv[1])
 
         def good(k):
@@ -175,7 +175,7 @@ def test_plots_drawn_in_workers_write_their_files_and_report_a_failing_one(tmp_p
             raise RuntimeError("no such figure")
 
         jobs = [("p0.png", good(0)), ("bad.png", bad), ("p1.png", good(1)), ("p2.png", good(2))]
-        warnings, times = _run_plots(jobs, None)
+        warnings, times = run_plots(jobs, None)
         print(repr((warnings, sorted(times))))
     """
     run = _python(code, "2", str(tmp_path))

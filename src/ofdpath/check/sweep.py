@@ -23,7 +23,7 @@ import math
 import numpy as np
 
 from ofdpath import _jit
-from ofdpath._grid import cell_run, hash_grid
+from ofdpath._grid import cell_box, cell_run, hash_grid
 from ofdpath._types import FloatArray
 from ofdpath.machine.shape import sdf_point
 
@@ -95,12 +95,7 @@ def _sweep_py(P, Nn, T, U, M, order, ukeys, starts, origin, cs, reach, a, rc, to
         tm = 0.5 * (t0 + tmax)
         cx, cy, cz = px + tm * nx, py + tm * ny, pz + tm * nz
         best = np.inf
-        i0 = int(math.floor((cx - reach - origin[0]) / cs))
-        i1 = int(math.floor((cx + reach - origin[0]) / cs))
-        j0 = int(math.floor((cy - reach - origin[1]) / cs))
-        j1 = int(math.floor((cy + reach - origin[1]) / cs))
-        k0 = int(math.floor((cz - reach - origin[2]) / cs))
-        k1 = int(math.floor((cz + reach - origin[2]) / cs))
+        i0, i1, j0, j1, k0, k1 = _cell_box_jit(cx, cy, cz, reach, origin, cs)
         for ci in range(i0, i1 + 1):
             for cj in range(j0, j1 + 1):
                 for ck in range(k0, k1 + 1):
@@ -199,12 +194,7 @@ def _sweep_chunks_py(P, Nn, T, U, M, C, CR, CU, CD, first, order, ukeys, starts,
                                      top, R, eps, best)
                 if best < np.inf:
                     bk = prev
-            i0 = int(math.floor((cx - reach - origin[0]) / cs))
-            i1 = int(math.floor((cx + reach - origin[0]) / cs))
-            j0 = int(math.floor((cy - reach - origin[1]) / cs))
-            j1 = int(math.floor((cy + reach - origin[1]) / cs))
-            k0 = int(math.floor((cz - reach - origin[2]) / cs))
-            k1 = int(math.floor((cz + reach - origin[2]) / cs))
+            i0, i1, j0, j1, k0, k1 = _cell_box_jit(cx, cy, cz, reach, origin, cs)
             for ci in range(i0, i1 + 1):
                 dx = max(origin[0] + ci * cs - cx, 0.0, cx - origin[0] - (ci + 1) * cs)
                 for cj in range(j0, j1 + 1):
@@ -291,9 +281,11 @@ def chunks(T: FloatArray, U: FloatArray, M: FloatArray, *, rb: float, a: float, 
 _sdf_jit = sdf_point
 _seg_dist_jit = _seg_dist_py
 _cell_run_jit = cell_run
+_cell_box_jit = cell_box
 _trace_jit = _trace_py
 _position_jit = _position_py
 _HELPERS = {"_sdf_jit": "sdf_point", "_seg_dist_jit": "_seg_dist_py", "_cell_run_jit": "cell_run",
+            "_cell_box_jit": "cell_box",
             "_trace_jit": "_trace_py", "_position_jit": "_position_py"}
 
 

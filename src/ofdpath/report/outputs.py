@@ -144,7 +144,7 @@ class _Named:
 PLOT_COST = {"field_uv.png": 3.0, "mesh.png": 2.0, "toolpath_feed.png": 1.5, "scallop.png": 1.5}
 
 
-def _run_plots(jobs, progress: Callable[[str], None] | None) -> tuple[list[str], dict[str, float]]:
+def run_plots(jobs, progress: Callable[[str], None] | None) -> tuple[list[str], dict[str, float]]:
     """Run each plot, side by side in the planner's worker processes
     (:func:`ofdpath.plan.workers.fork_map`; each writes its own file); a failing plot is
     reported (stderr and the page), never fatal: the program and plan.json of a run are worth
@@ -225,7 +225,7 @@ def write_report_files(result, out: Any, *, compare: Sequence[Mapping] | None = 
         extra[name] = ("Strategies compared", f"{label}: lead and tilt along its path")
         jobs.append((name, lambda other=other, name=name: lead_plot(other, where(name))))
     t0 = time.perf_counter()
-    warnings, _ = _run_plots(jobs, progress)
+    warnings, _ = run_plots(jobs, progress)
     summary = dict(result.summary())
     timings = dict(summary.get("timings_s") or {})
     timings["plots"] = round(time.perf_counter() - t0, 3)
@@ -278,7 +278,7 @@ def write_compare_report(rows: Sequence[Mapping], out: Any, *, plan=None,
         return write_report_files(plan, out, compare=rows, progress=progress, title=title,
                                   others=others)
     where = _where(out)
-    warnings, _ = _run_plots([("compare.png", lambda: plot_compare(rows, where("compare.png")))],
+    warnings, _ = run_plots([("compare.png", lambda: plot_compare(rows, where("compare.png")))],
                              progress)
     return write_report(where("report.html"), dict(summary or {}), compare=rows,
                         figures=_figures(where, ["compare.png"]), warnings=warnings, title=title)
