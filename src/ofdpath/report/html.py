@@ -579,7 +579,9 @@ def build_report(summary: Mapping, *, V: FloatArray | None = None, F: IntArray |
     if timings:
         trows = [{"stage": k, "s": v} for k, v in timings.items()]
         trows.append({"stage": "total", "s": round(float(sum(timings.values())), 3)})
-        parts.append("<h2>Stage timings</h2>" + table(trows, ["stage", "s"], "timings"))
+        parts.append("<h2>Stage timings</h2><p class=\"note\">Seconds spent in each stage, summed "
+                     "over the planner's worker processes (which run side by side): the total can "
+                     "exceed the wall time.</p>" + table(trows, ["stage", "s"], "timings"))
 
     body = _with_nav("\n".join(parts))
     script = ""
