@@ -87,3 +87,38 @@ def test_mesh_distance_uses_the_hierarchy_from_the_threshold(monkeypatch):
     assert big.bvh is not None and big.tree is None
     assert np.array_equal(big.distance(Q), small.distance(Q))
     assert big.closest(np.zeros((0, 3)))[0].shape == (0,)
+
+
+def test_oriented_boxes_hold_their_faces_and_change_no_answer(monkeypatch):
+    """Every oriented box bounds the corners of its node's faces (a level's node i holds the
+    faces [i run, (i + 1) run) of leaf order), its rotation is orthonormal with the last row
+    along the faces' mean normal; and the queries answer to the bit what the axis-aligned
+    boxes alone answer (OBB_LEVELS 0), on points above, on, under and far from the mesh."""
+    V, F = _mesh(41)
+    bvh = px.face_bvh(V, F)
+    width = bvh.first_leaf + 1
+    m = len(F)
+    corners = bvh.tri.reshape(m, 3, 3)
+    assert np.array_equal(corners, V[F[bvh.order]])
+    checked = 0
+    for level in range(px.OBB_LEVELS):
+        run = bvh.leaf << level
+        for i in range(-(-m // run)):
+            row = (width >> level) - 1 + i - bvh.frame_from
+            R = bvh.frame[row, :9].reshape(3, 3)
+            assert np.abs(R @ R.T - np.eye(3)).max() < 1e-12
+            pts = corners[i * run:(i + 1) * run].reshape(-1, 3)
+            n = np.cross(pts[1::3] - pts[0::3], pts[2::3] - pts[0::3]).sum(axis=0)
+            if np.linalg.norm(n) > 0:
+                assert np.dot(R[2], n / np.linalg.norm(n)) > 1 - 1e-12
+            proj = pts @ R.T
+            assert (proj >= bvh.frame[row, 9:12]).all() and (proj <= bvh.frame[row, 12:15]).all()
+            checked += 1
+    assert checked > m // bvh.leaf
+    Q = np.concatenate(list(_queries(V, F, np.random.default_rng(3), k=300).values()))
+    with_frames = px.bvh_closest(bvh, V, F, Q)
+    monkeypatch.setattr(px, "OBB_LEVELS", 0)
+    plain = px.face_bvh(V, F)
+    assert plain.frame_from == len(plain.lo) and len(plain.frame) == 0
+    for x, y in zip(with_frames, px.bvh_closest(plain, V, F, Q)):
+        assert np.array_equal(x, y)

@@ -89,18 +89,35 @@ def ray_mesh(V: FloatArray, F: IntArray):
     return mesh_cached("embree", V, F, build)
 
 
+#: Levels of the hierarchy, from the leaves up, whose nodes also carry an oriented box
+#: (:func:`face_bvh`); above them a node spans several millimetres of a typical part and its
+#: axis-aligned box is nearly as tight.
+OBB_LEVELS = 8
+
+
 @dataclass(frozen=True)
 class FaceBVH:
     """A complete binary tree over the faces in Morton order of their box centres, stored as a
     heap: node ``k``'s children are ``2k + 1`` and ``2k + 2``, the leaves start at node
     ``first_leaf`` and leaf ``j`` holds the faces ``order[j * leaf:(j + 1) * leaf]``. ``lo``,
-    ``hi`` (nodes, 3) are the nodes' boxes (empty leaves: ``+inf`` / ``-inf``)."""
+    ``hi`` (nodes, 3) are the nodes' boxes (empty leaves: ``+inf`` / ``-inf``).
+
+    ``tri`` (m, 9): the faces' corners in leaf order (``tri[j]`` is face ``order[j]``), read
+    contiguously by the queries. The nodes from ``frame_from`` on (the lowest
+    :data:`OBB_LEVELS` levels) also have an oriented box, ``frame[k - frame_from]`` = the rows
+    of a rotation (9) whose last row is the node's mean face normal, then the box's low (3)
+    and high (3) corners in that frame: on a sloping or curved surface the axis-aligned box of
+    a patch is as thick as the patch is wide, the oriented one only as its sag.
+    """
 
     order: IntArray
     lo: FloatArray
     hi: FloatArray
     first_leaf: int
     leaf: int
+    tri: FloatArray
+    frame: FloatArray
+    frame_from: int
 
 
 def _spread_bits(x: np.ndarray) -> np.ndarray:
@@ -140,7 +157,79 @@ def face_bvh(V: FloatArray, F: IntArray, leaf: int = BVH_LEAF) -> FaceBVH:
         lo[k0:k0 + level // 2] = np.minimum(lo[kids[0::2]], lo[kids[1::2]])
         hi[k0:k0 + level // 2] = np.maximum(hi[kids[0::2]], hi[kids[1::2]])
         level //= 2
-    return FaceBVH(order=order, lo=lo, hi=hi, first_leaf=first, leaf=leaf)
+    tri = np.ascontiguousarray(V[F[order]].reshape(m, 9), dtype=np.float64)
+    frame, frame_from = _oriented_boxes(tri, first, leaf, compiled=len(F) >= BVH_MIN_FACES)
+    return FaceBVH(order=order, lo=lo, hi=hi, first_leaf=first, leaf=leaf, tri=tri,
+                   frame=frame, frame_from=frame_from)
+
+
+def _oriented_boxes(tri: FloatArray, first: int, leaf: int, *,
+                    compiled: bool = True) -> tuple[FloatArray, int]:
+    """``(frame, frame_from)`` of :class:`FaceBVH`: the oriented boxes of the lowest
+    :data:`OBB_LEVELS` levels. Nodes of no face (past the last) keep an unbounded box: they
+    are never entered (their axis-aligned box is empty)."""
+    width = first + 1
+    levels = min(OBB_LEVELS, width.bit_length())
+    frame_from = width // (1 << (levels - 1)) - 1 if levels else first + width
+    frame = np.zeros((first + width - frame_from, 15))
+    frame[:, 0] = frame[:, 4] = frame[:, 8] = 1.0
+    frame[:, 9:12], frame[:, 12:15] = -np.inf, np.inf
+    margin = 1e-9 * max(1.0, float(np.abs(tri).max()))
+    kern = _jit.compiled(globals(), ("_frames_py",), parallel=("_frames_py",)) if compiled else None
+    (kern[0] if kern is not None else _frames_py)(tri, frame, frame_from, width, leaf, levels,
+                                                  margin)
+    return frame, frame_from
+
+
+def _frames_py(tri, frame, frame_from, width, leaf, levels, margin):
+    """Fill ``frame`` (see :class:`FaceBVH`) for the nodes of ``levels`` levels from the leaves:
+    a level's node ``i`` holds the faces ``[i run, (i + 1) run)`` of leaf order, ``run = leaf
+    2**level``; its rotation's last row is the sum of its faces' (area-weighted) normals made
+    unit, the first two a tangent pair from it; its box the corners' extent in that frame,
+    widened by ``margin`` (rounding: the box bounds the points the triangle test computes)."""
+    m = tri.shape[0]
+    for level in range(levels):
+        run = leaf << level
+        first_node = (width >> level) - 1
+        used = (m + run - 1) // run
+        for i in prange(used):
+            j0, j1 = i * run, min(m, (i + 1) * run)
+            nx, ny, nz = 0.0, 0.0, 0.0
+            for j in range(j0, j1):
+                ux, uy, uz = tri[j, 3] - tri[j, 0], tri[j, 4] - tri[j, 1], tri[j, 5] - tri[j, 2]
+                vx, vy, vz = tri[j, 6] - tri[j, 0], tri[j, 7] - tri[j, 1], tri[j, 8] - tri[j, 2]
+                nx += uy * vz - uz * vy
+                ny += uz * vx - ux * vz
+                nz += ux * vy - uy * vx
+            ln = np.sqrt(nx * nx + ny * ny + nz * nz)
+            if ln <= 0.0:
+                continue        # no normal (zero-area faces): the axis-aligned box only
+            nx, ny, nz = nx / ln, ny / ln, nz / ln
+            # A tangent pair: (x or y) x n, made unit, then n x that.
+            if abs(nx) < 0.9:
+                ax, ay, az = 0.0, nz, -ny
+            else:
+                ax, ay, az = -nz, 0.0, nx
+            la = np.sqrt(ax * ax + ay * ay + az * az)
+            ax, ay, az = ax / la, ay / la, az / la
+            bx, by, bz = ny * az - nz * ay, nz * ax - nx * az, nx * ay - ny * ax
+            row = first_node + i - frame_from
+            frame[row, 0], frame[row, 1], frame[row, 2] = ax, ay, az
+            frame[row, 3], frame[row, 4], frame[row, 5] = bx, by, bz
+            frame[row, 6], frame[row, 7], frame[row, 8] = nx, ny, nz
+            lo0, lo1, lo2 = np.inf, np.inf, np.inf
+            hi0, hi1, hi2 = -np.inf, -np.inf, -np.inf
+            for j in range(j0, j1):
+                for c in range(3):
+                    px, py, pz = tri[j, 3 * c], tri[j, 3 * c + 1], tri[j, 3 * c + 2]
+                    u = ax * px + ay * py + az * pz
+                    v = bx * px + by * py + bz * pz
+                    w = nx * px + ny * py + nz * pz
+                    lo0, hi0 = min(lo0, u), max(hi0, u)
+                    lo1, hi1 = min(lo1, v), max(hi1, v)
+                    lo2, hi2 = min(lo2, w), max(hi2, w)
+            frame[row, 9], frame[row, 10], frame[row, 11] = lo0 - margin, lo1 - margin, lo2 - margin
+            frame[row, 12], frame[row, 13], frame[row, 14] = hi0 + margin, hi1 + margin, hi2 + margin
 
 
 def _box_d2(lo, hi, k, px, py, pz):
@@ -149,6 +238,17 @@ def _box_d2(lo, hi, k, px, py, pz):
     dy = max(lo[k, 1] - py, 0.0, py - hi[k, 1])
     dz = max(lo[k, 2] - pz, 0.0, pz - hi[k, 2])
     return dx * dx + dy * dy + dz * dz
+
+
+def _frame_d2(frame, k, px, py, pz):
+    """Squared distance from ``(px, py, pz)`` to the oriented box ``frame[k]``."""
+    u = frame[k, 0] * px + frame[k, 1] * py + frame[k, 2] * pz
+    v = frame[k, 3] * px + frame[k, 4] * py + frame[k, 5] * pz
+    w = frame[k, 6] * px + frame[k, 7] * py + frame[k, 8] * pz
+    du = max(frame[k, 9] - u, 0.0, u - frame[k, 12])
+    dv = max(frame[k, 10] - v, 0.0, v - frame[k, 13])
+    dw = max(frame[k, 11] - w, 0.0, w - frame[k, 14])
+    return du * du + dv * dv + dw * dw
 
 
 def _tri_closest(px, py, pz, ax, ay, az, bx, by, bz, cx, cy, cz):
@@ -189,13 +289,19 @@ def _tri_closest(px, py, pz, ax, ay, az, bx, by, bz, cx, cy, cz):
     return ax + abx * v + acx * w, ay + aby * v + acy * w, az + abz * v + acz * w
 
 
-def _closest_py(Q, V, F, order, lo, hi, first_leaf, leaf, d2_out, face_out, c_out):
+def _closest_py(Q, tri, order, lo, hi, frame, frame_from, first_leaf, leaf, d2_out, face_out,
+                c_out):
     """For every query point the smallest squared distance, its face and closest point: a
     depth-first descent, nearer child first, that skips every box no nearer than the best
-    face so far (a face replaces the best only when strictly nearer). The points go in blocks
-    of consecutive ones (one block per task), and each starts from the face the point before
-    it found: along a track that is near, and most boxes are skipped at once."""
-    m = F.shape[0]
+    face so far (a face replaces the best only when strictly nearer). A child whose
+    axis-aligned box is near enough is also measured against its oriented box where it has
+    one (the larger of two lower bounds is one): a ball centre above a slope is near the
+    axis-aligned boxes of a wide patch round its contact but the oriented boxes of only a few.
+    Pruning by a tighter bound skips only faces that could not replace the best, so the
+    result is the one the axis-aligned boxes alone would give, to the bit. The points go in
+    blocks of consecutive ones (one block per task), and each starts from the face the point
+    before it found: along a track that is near, and most boxes are skipped at once."""
+    m = tri.shape[0]
     n = Q.shape[0]
     block = 64
     for b in prange((n + block - 1) // block):
@@ -208,9 +314,9 @@ def _closest_py(Q, V, F, order, lo, hi, first_leaf, leaf, d2_out, face_out, c_ou
             bf = -1
             bx, by, bz = np.nan, np.nan, np.nan
             if prev >= 0:
-                a, c, e = F[prev, 0], F[prev, 1], F[prev, 2]
-                bx, by, bz = _tri_closest_jit(px, py, pz, V[a, 0], V[a, 1], V[a, 2],
-                                              V[c, 0], V[c, 1], V[c, 2], V[e, 0], V[e, 1], V[e, 2])
+                t = tri[prev]
+                bx, by, bz = _tri_closest_jit(px, py, pz, t[0], t[1], t[2], t[3], t[4], t[5],
+                                              t[6], t[7], t[8])
                 best = (px - bx) ** 2 + (py - by) ** 2 + (pz - bz) ** 2
                 bf = prev
             stack[0] = 0
@@ -224,42 +330,46 @@ def _closest_py(Q, V, F, order, lo, hi, first_leaf, leaf, d2_out, face_out, c_ou
                 if k >= first_leaf:
                     j0 = (k - first_leaf) * leaf
                     for j in range(j0, min(j0 + leaf, m)):
-                        f = order[j]
-                        a, c, e = F[f, 0], F[f, 1], F[f, 2]
-                        x, y, z = _tri_closest_jit(px, py, pz, V[a, 0], V[a, 1], V[a, 2],
-                                                   V[c, 0], V[c, 1], V[c, 2],
-                                                   V[e, 0], V[e, 1], V[e, 2])
+                        t = tri[j]
+                        x, y, z = _tri_closest_jit(px, py, pz, t[0], t[1], t[2], t[3], t[4],
+                                                   t[5], t[6], t[7], t[8])
                         d2 = (px - x) ** 2 + (py - y) ** 2 + (pz - z) ** 2
                         if d2 < best:
-                            best, bf, bx, by, bz = d2, f, x, y, z
+                            best, bf, bx, by, bz = d2, j, x, y, z
                 else:
                     l, r = 2 * k + 1, 2 * k + 2
                     dl = _box_d2_jit(lo, hi, l, px, py, pz)
                     dr = _box_d2_jit(lo, hi, r, px, py, pz)
                     if dl > dr:
                         l, r, dl, dr = r, l, dr, dl
+                    if dr < best and r >= frame_from:
+                        dr = max(dr, _frame_d2_jit(frame, r - frame_from, px, py, pz))
                     if dr < best:
                         stack[sp] = r
                         sd[sp] = dr
                         sp += 1
+                    if dl < best and l >= frame_from:
+                        dl = max(dl, _frame_d2_jit(frame, l - frame_from, px, py, pz))
                     if dl < best:
                         stack[sp] = l
                         sd[sp] = dl
                         sp += 1
             d2_out[i] = best
-            face_out[i] = bf
+            face_out[i] = order[bf] if bf >= 0 else -1
             c_out[i, 0], c_out[i, 1], c_out[i, 2] = bx, by, bz
             prev = bf
 
 
 prange = range
 _box_d2_jit = _box_d2
+_frame_d2_jit = _frame_d2
 _tri_closest_jit = _tri_closest
 
 
 def _closest_kernel():
     k = _jit.compiled(globals(), ("_closest_py",), parallel=("_closest_py",),
-                      helpers={"_box_d2_jit": "_box_d2", "_tri_closest_jit": "_tri_closest"})
+                      helpers={"_box_d2_jit": "_box_d2", "_frame_d2_jit": "_frame_d2",
+                               "_tri_closest_jit": "_tri_closest"})
     return k[0] if k is not None else None
 
 
@@ -270,8 +380,8 @@ def bvh_closest(bvh: FaceBVH, V: FloatArray, F: IntArray, Q: FloatArray, *,
     n = len(Q)
     d2, face, C = np.empty(n), np.empty(n, np.int64), np.empty((n, 3))
     kern = _closest_kernel() if compiled else None
-    (kern or _closest_py)(Q, V, F, bvh.order, bvh.lo, bvh.hi, bvh.first_leaf, bvh.leaf,
-                          d2, face, C)
+    (kern or _closest_py)(Q, bvh.tri, bvh.order, bvh.lo, bvh.hi, bvh.frame, bvh.frame_from,
+                          bvh.first_leaf, bvh.leaf, d2, face, C)
     return d2, face, C
 
 
