@@ -193,8 +193,11 @@ def boundary_distance(V: FloatArray, F: IntArray, loops: list[IntArray]) -> Floa
     """Distance (mm) of every vertex to the mesh boundary along the edge graph (Dijkstra)."""
     e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]).astype(np.int64)
     n = len(V)
-    # Unique undirected edges, in (min, max) lexicographic order, through one integer key.
-    key = np.unique(np.minimum(e[:, 0], e[:, 1]) * n + np.maximum(e[:, 0], e[:, 1]))
+    # Unique undirected edges, in (min, max) lexicographic order, through one integer key
+    # (sorted and thinned here: NumPy 2.4's np.unique of integers hashes, 25 x slower than the
+    # sort on the 3M keys of a 1M-face mesh).
+    key = np.sort(np.minimum(e[:, 0], e[:, 1]) * n + np.maximum(e[:, 0], e[:, 1]))
+    key = key[np.concatenate([[True], key[1:] != key[:-1]])]
     e = np.column_stack([key // n, key % n])
     L = np.linalg.norm(V[e[:, 0]] - V[e[:, 1]], axis=1)
     G = sp.coo_matrix((L, (e[:, 0], e[:, 1])), shape=(n, n)).tocsr()
