@@ -80,3 +80,46 @@ def test_bullnose_on_a_fixed_axis_meets_the_bars_without_turning_a_rotary_axis()
     assert p.axes.mode == "fixed" and res.analysis.tool_axis == (0.0, 0.0, 1.0)
     # The strips were planned for the vertical axis: no rotary motion anywhere.
     assert np.ptp(p.joints[:, 3]) < 1e-9 and np.ptp(p.joints[:, 4]) < 1e-9
+
+
+@pytest.mark.parametrize("length", [0.3, 0.45])
+def test_short_fed_moves_are_probed_between_their_ends(length):
+    """The joint-linear motion between two clear positions of a flat end mill crossing a
+    spike narrower than the move: realise's motion check (realise._clear_motion) probes every
+    move at least at its middle and every MOTION_PROBE_MM, and makes a lifted program point
+    where the cutter would cut in, however short the move (a 0.49 mm move of a bullnose:5:1
+    on nefertiti's face once dipped 0.010 mm unprobed, past the gouge bar)."""
+    from ofdpath.check.verify import subdivide_moves
+    from ofdpath.machine.dropcutter import axial_lift
+    from ofdpath.machine.ik import machine_coords
+    from ofdpath.machine.machines import load_machine
+    from ofdpath.machine.refine import Refined
+    from ofdpath.plan.realise import MOTION_LIFT_MM, _clear_motion
+
+    machine = load_machine("haas-vf2tr")
+    tool = ToolConfig(shape="flat", radius_mm=0.1, scallop_mm=0.01)
+    # A plane at z = 0 with a spike 0.05 mm high at the origin.
+    V = np.array([[-5, -5, 0], [5, -5, 0], [5, 5, 0], [-5, 5, 0],
+                  [-0.02, -0.02, 0], [0.02, -0.02, 0], [0.0, 0.03, 0], [0.0, 0.0, 0.05]], float)
+    F = np.array([[0, 1, 4], [1, 5, 4], [1, 2, 5], [2, 6, 5], [2, 3, 6], [3, 4, 6], [3, 0, 4],
+                  [4, 5, 7], [5, 6, 7], [6, 4, 7]], np.int64)
+    mesh = from_arrays(V, F, name="spike")
+    tip = np.array([[-length / 2, 0.0, 0.04], [length / 2, 0.0, 0.04]])
+    axis = np.array([[0.0, 0.0, 1.0]] * 2)
+    assert (axial_lift(tool, V, F, tip, axis) <= 0).all()          # both ends clear
+    J = np.zeros((2, 5))
+    J[:, :3] = machine_coords(machine, tip, J)
+    _, Js = subdivide_moves(machine, J[:1], J[1:], radius_mm=0.1, tol_mm=0.002,
+                            max_piece_mm=10.0, min_steps=2)
+    assert len(Js) == 3                                             # the middle, at least
+    ref = Refined(joints=J, index=np.arange(2), frac=np.ones(2), max_dev_mm=0.0, rounds=0)
+    out = _clear_motion(tool, mesh, machine, ref, np.array([2, 0], np.int8), reach_mm=5.0)
+    assert len(out.joints) > 2
+    from ofdpath.machine.ik import fk
+    t, a = fk(machine, out.joints)
+    assert t[1:-1, 2].max() >= 0.05 - MOTION_LIFT_MM                # lifted over the spike
+    # The motion between the program points no longer cuts in beyond the threshold.
+    move, Jd = subdivide_moves(machine, out.joints[:-1], out.joints[1:], radius_mm=0.1,
+                               tol_mm=0.002, max_piece_mm=0.01)
+    td, ad = fk(machine, Jd)
+    assert axial_lift(tool, V, F, td, ad).max() <= 0.0105

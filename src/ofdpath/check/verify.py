@@ -313,14 +313,15 @@ def move_steps(machine, j0: FloatArray, j1: FloatArray, *, radius_mm: float, tol
 
 
 def subdivide_moves(machine, j0: FloatArray, j1: FloatArray, *, radius_mm: float, tol_mm: float,
-                    max_piece_mm: float, max_sub: int = 20000) -> tuple[IntArray, FloatArray]:
+                    max_piece_mm: float, max_sub: int = 20000,
+                    min_steps: int = 1) -> tuple[IntArray, FloatArray]:
     """Joint-space sub-points of the moves ``j0 -> j1`` (linear in every joint).
 
     The number of steps of a move bounds the chord error of the ball-centre path in part
     coordinates: a point moving linearly in machine coordinates seen from the rotating part has
     ``|p''| <= theta^2 rho + 2 theta |dm|`` (theta the rotary travel in radians, rho its distance
     from the pivot), so ``n >= sqrt(|p''| / (8 tol))`` steps keep it within ``tol``; the steps
-    are also at most ``max_piece_mm`` long (:func:`move_steps`).
+    are also at most ``max_piece_mm`` long (:func:`move_steps`), and at least ``min_steps``.
 
     Returns
     -------
@@ -332,6 +333,7 @@ def subdivide_moves(machine, j0: FloatArray, j1: FloatArray, *, radius_mm: float
     j1 = np.asarray(j1, float).reshape(-1, 5)
     n = move_steps(machine, j0, j1, radius_mm=radius_mm, tol_mm=tol_mm,
                    max_piece_mm=max_piece_mm, max_sub=max_sub)
+    n = np.maximum(n, min_steps)
     move = np.repeat(np.arange(len(j0), dtype=np.int64), n + 1)
     k = np.arange(len(move)) - np.repeat(np.cumsum(n + 1) - (n + 1), n + 1)
     s = k / n[move]

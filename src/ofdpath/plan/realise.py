@@ -54,8 +54,10 @@ def program_feeds(timing: Timing, f0_mm_s: float) -> tuple[np.ndarray, np.ndarra
 
 
 #: Sub-positions of the joint-linear motion of a flat or bull-nose cutter tested against the
-#: part (the verifier's spacing, mm), and the depth from which one becomes a program point.
-MOTION_PROBE_MM = 0.5
+#: part (mm: half the verifier's gouge spacing, whose probes fall anywhere along a move; at
+#: 0.5 mm nefertiti's face with a bullnose:5:1 kept dips of 0.010 mm between probes), and the
+#: depth from which one becomes a program point.
+MOTION_PROBE_MM = 0.25
 MOTION_LIFT_MM = 0.003
 
 
@@ -85,8 +87,11 @@ def _clear_motion(tool, mesh, machine, ref: Refined, link: np.ndarray, *, reach_
         seg = np.flatnonzero((lk[1:] != 2) & fresh[1:])   # move seg -> seg + 1 is fed
         if not len(seg):
             break
+        # Every move probed at least at its middle: a move shorter than MOTION_PROBE_MM
+        # has no other inner point, and the verifier's probes fall anywhere along it (on
+        # nefertiti's face a 0.49 mm move of a bullnose:5:1 dipped 0.010 mm unprobed).
         move, Js = subdivide_moves(machine, J[seg], J[seg + 1], radius_mm=R, tol_mm=0.002,
-                                   max_piece_mm=MOTION_PROBE_MM)
+                                   max_piece_mm=MOTION_PROBE_MM, min_steps=2)
         inner = np.concatenate([[False], move[1:] == move[:-1]]) & \
             np.concatenate([move[1:] == move[:-1], [False]])
         if not inner.any():
