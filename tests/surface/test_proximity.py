@@ -122,3 +122,25 @@ def test_oriented_boxes_hold_their_faces_and_change_no_answer(monkeypatch):
     assert plain.frame_from == len(plain.lo) and len(plain.frame) == 0
     for x, y in zip(with_frames, px.bvh_closest(plain, V, F, Q)):
         assert np.array_equal(x, y)
+
+
+def test_support_points_give_the_part_top_in_every_pose():
+    """The hull's vertices hold the highest point of the part in any pose of the table (the
+    retract heights read them instead of every vertex): the same top_z to the bit on a
+    curved part in 200 random poses; a flat part (no 3-D hull) keeps all its vertices."""
+    from ofdpath.machine.ik import top_z
+    from ofdpath.machine.machines import load_machine
+    from ofdpath.surface.builtin import plane
+
+    V, F = _mesh(41)
+    S = px.support_points(V, F)
+    assert 4 <= len(S) < len(V) // 4
+    assert px.support_points(V, F) is S                     # once per mesh
+    machine = load_machine("haas-vf2tr")
+    rng = np.random.default_rng(2)
+    J = np.zeros((200, 5))
+    J[:, 3] = rng.uniform(*machine.tilt_limits_deg, 200)
+    J[:, 4] = rng.uniform(-360.0, 360.0, 200)
+    assert np.array_equal(top_z(machine, S, J), top_z(machine, V, J))
+    Vp, Fp = plane(10.0, 5)
+    assert len(px.support_points(Vp, Fp)) == len(Vp)

@@ -26,7 +26,7 @@ from ofdpath.plan.settle import settle_spacing
 from ofdpath.plan.stages import ProgressFn, StageTimer
 from ofdpath.plan.workers import fork_map, jobs
 from ofdpath.surface.intake import Mesh, place_on_table
-from ofdpath.surface.proximity import ray_mesh
+from ofdpath.surface.proximity import ray_mesh, support_points
 from ofdpath.surface.select import translate
 
 __all__ = ["plan", "prepare", "check_fits", "choose", "tracks_for", "QUICK_MARGIN", "SETTLE_MARGIN",
@@ -342,10 +342,12 @@ def _warm(analysis: Analysis) -> None:
     """Build, before the planner forks its workers, what most of them would otherwise each
     build again for themselves (each is built once and then read): the parameter map's face
     gradient operator and vertex-face table (the level-set and iso-scallop generators) and
-    the faces' smallest normal curvature (iso-scallop widths)."""
+    the faces' smallest normal curvature (iso-scallop widths); the part's hull vertices
+    (retract heights)."""
     smap = analysis.smap
     smap.gradient_operator
     smap.vertex_faces
+    support_points(analysis.obstacle.V, analysis.obstacle.F)
     if analysis.tool_axis is None:
         analysis.face_kappa_min
 

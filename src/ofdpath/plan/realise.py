@@ -26,6 +26,7 @@ from ofdpath.machine.shape import AXIS_HOLD_DEG, held_lead_margin, lead_for, tip
 from ofdpath.machine.stepped import hold_rotaries
 from ofdpath.machine.timing import Timing, machining_time
 from ofdpath.paths.toolpath import Toolpath
+from ofdpath.surface.proximity import support_points
 from ofdpath.surface.curvature import interpolate
 from ofdpath.plan.products import Analysis, Program
 from ofdpath.plan.stages import StageTimer
@@ -488,7 +489,8 @@ def _realise(analysis: Analysis, toolpath: Toolpath, strategy: str, alpha_deg: f
             clear_z = np.full(len(joints), safe_z)
             rets = np.flatnonzero(link == 2)
             if len(rets):
-                clear_z[rets] = top_z(machine, solid.V, joints[rets]) + R + RETRACT_CLEARANCE_MM
+                clear_z[rets] = top_z(machine, support_points(solid.V, solid.F),
+                                      joints[rets]) + R + RETRACT_CLEARANCE_MM
             retract_z = retract_heights(joints, link, safe_z, clear_z)
         with stage("time"):
             # l_k between CC points (eq 2.8); where the ball is lifted out of a groove its contact

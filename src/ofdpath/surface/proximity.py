@@ -70,6 +70,26 @@ def mesh_cached(kind: str, V: np.ndarray, F: np.ndarray, build: Callable[[], Any
     return obj
 
 
+def support_points(V: FloatArray, F: IntArray) -> FloatArray:
+    """The vertices of ``V`` that may be the farthest in some direction: those of its convex
+    hull (SciPy's Qhull), or all of them where the hull is degenerate (a flat part). The
+    highest point of the part in any pose (a retract's height) is among them: 10 041 of the
+    500 000 vertices of the 1M-face bench field. Once per mesh (:func:`mesh_cached`)."""
+    V = np.asarray(V, float)
+
+    def build():
+        from scipy.spatial import ConvexHull, QhullError
+
+        if len(V) < 5:
+            return V
+        try:
+            return np.ascontiguousarray(V[np.sort(ConvexHull(V).vertices)])
+        except (QhullError, ValueError):
+            return V
+
+    return mesh_cached("support", V, F, build)
+
+
 def ray_mesh(V: FloatArray, F: IntArray):
     """The mesh as a ``trimesh.Trimesh`` with its Embree ray scene built, once per mesh
     (:func:`mesh_cached`): the shank clearance and the wall thickness of the verification cast
