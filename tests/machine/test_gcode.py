@@ -446,6 +446,14 @@ def test_low_retracts_only_where_the_table_stands_still(seed, n):
     turns = mv.rapid & (np.abs(mv.joints[:, 3:] - prev_j[:, 3:]) > 1e-6).any(axis=1)
     np.testing.assert_allclose(mv.joints[turns, 2], safe, atol=1e-4)
     np.testing.assert_allclose(mv.joints[~mv.rapid], j, atol=0.51e-4)
+    # Heights that hold over the turns (the planner's, top_z_over_turns) are used there too.
+    z2 = G.retract_heights(j, link, safe, clear, 2.0, clear_over_turns=True)
+    assert z2[0] == safe
+    every = ret.copy()
+    every[0] = False
+    assert (z2[~every] == z[~every]).all() and (z2[low] == z[low]).all()
+    assert (z2[every] >= np.minimum(clear[every], safe) - 1e-12).all() and (z2 <= safe).all()
+    assert (z2[every] >= np.maximum(prev[every], j[every, 2] + 2.0) - 1e-12).all()
 
 
 def test_join_programs_runs_both_in_one_program():

@@ -12,7 +12,8 @@ from scipy.optimize import minimize
 
 from ofdpath.machine.ik import (
     LIMIT_PENALTY, branch_joints, c_candidates, choose_branch, compose_maps, fk, ik, ik_checked,
-    ik_pointwise, machine_coords, part_coords, prefix_scan, tool_axis, top_z, wrap_deg,
+    ik_pointwise, machine_coords, part_coords, prefix_scan, tool_axis, top_z, top_z_over_turns,
+    wrap_deg,
 )
 from ofdpath.machine.machines import Machine, builtin_machines, load_machine
 from ofdpath.machine.refine import refine_path
@@ -593,3 +594,28 @@ def test_top_z_is_the_highest_point_in_each_pose(seed, kind, offset, k):
                               rng.uniform(-720, 720, k)])
     want = np.array([machine_coords(m, p, joints[i])[:, 2].max() for i in range(k)])
     np.testing.assert_allclose(top_z(m, p, joints, chunk=7), want, atol=1e-9)
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), kind=st.sampled_from(["xyzac-trt", "xyzbc-trt"]),
+       offset=st.tuples(*[st.floats(-100, 100)] * 3), k=st.integers(1, 12))
+def test_top_z_over_turns_bounds_every_pose_of_the_turn(seed, kind, offset, k):
+    """The retract height over a table turn: at least the part's top in every pose of the
+    joint-linear turn (checked every 0.01 deg), at most 2 rho sin of a step above the
+    highest sampled pose; a turn that does not turn gives top_z."""
+    rng = np.random.default_rng(seed)
+    m = _machine(kind, offset=offset)
+    p = rng.normal(size=(200, 3)) * 40
+    a = np.column_stack([rng.normal(size=(k, 3)), rng.uniform(-120, 120, k),
+                         rng.uniform(-360, 360, k)])
+    b = a.copy()
+    b[:, 3:] += rng.uniform(-40, 40, (k, 2))
+    got = top_z_over_turns(m, p, a, b, step_deg=2.0)
+    for i in range(k):
+        n = int(np.ceil(np.abs(b[i, 3:] - a[i, 3:]).max() / 0.01)) + 1
+        t = np.linspace(0.0, 1.0, n)[:, None]
+        dense = top_z(m, p, a[i] + t * (b[i] - a[i])).max()
+        assert got[i] >= dense - 1e-9
+        rho = np.linalg.norm(p - np.asarray(m.pivot_offset_mm), axis=1).max()
+        assert got[i] <= dense + rho * np.radians(4.0) + 1e-9
+    np.testing.assert_allclose(top_z_over_turns(m, p, a, a), top_z(m, p, a), atol=1e-12)

@@ -85,7 +85,7 @@ def test_bullnose_on_a_fixed_axis_meets_the_bars_without_turning_a_rotary_axis()
 @pytest.mark.parametrize("length", [0.3, 0.45])
 def test_short_fed_moves_are_probed_between_their_ends(length):
     """The joint-linear motion between two clear positions of a flat end mill crossing a
-    spike narrower than the move: realise's motion check (realise._clear_motion) probes every
+    spike narrower than the move: realise's motion check (realise.clear_motion) probes every
     move at least at its middle and every MOTION_PROBE_MM, and makes a lifted program point
     where the cutter would cut in, however short the move (a 0.49 mm move of a bullnose:5:1
     on nefertiti's face once dipped 0.010 mm unprobed, past the gouge bar)."""
@@ -94,7 +94,7 @@ def test_short_fed_moves_are_probed_between_their_ends(length):
     from ofdpath.machine.ik import machine_coords
     from ofdpath.machine.machines import load_machine
     from ofdpath.machine.refine import Refined
-    from ofdpath.plan.realise import MOTION_LIFT_MM, _clear_motion
+    from ofdpath.plan.realise import MOTION_LIFT_MM, clear_motion
 
     machine = load_machine("haas-vf2tr")
     tool = ToolConfig(shape="flat", radius_mm=0.1, scallop_mm=0.01)
@@ -113,7 +113,7 @@ def test_short_fed_moves_are_probed_between_their_ends(length):
                             max_piece_mm=10.0, min_steps=2)
     assert len(Js) == 3                                             # the middle, at least
     ref = Refined(joints=J, index=np.arange(2), frac=np.ones(2), max_dev_mm=0.0, rounds=0)
-    out = _clear_motion(tool, mesh, machine, ref, np.array([2, 0], np.int8), reach_mm=5.0)
+    out = clear_motion(tool, mesh, machine, ref, np.array([2, 0], np.int8), reach_mm=5.0)
     assert len(out.joints) > 2
     from ofdpath.machine.ik import fk
     t, a = fk(machine, out.joints)

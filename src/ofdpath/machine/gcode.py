@@ -155,12 +155,16 @@ def _check_range(name: str, values: np.ndarray) -> None:
 
 
 def retract_heights(joints: FloatArray, link: np.ndarray, safe_z_mm: float,
-                    clear_z_mm: FloatArray | None, approach_mm: float = 2.0) -> FloatArray:
+                    clear_z_mm: FloatArray | None, approach_mm: float = 2.0, *,
+                    clear_over_turns: bool = False) -> FloatArray:
     """The Z every retract block rises to, (N,) (used at the link-2 points).
 
     Safe Z where the table turns (the printed rotary words change) and for the first point;
     elsewhere ``clear_z_mm`` of the point (the part's top in its pose plus a clearance) when
     given, but never below the point left or the approach point, nor above safe Z.
+    ``clear_over_turns``: ``clear_z_mm`` holds over the turn too (the part's top in every pose
+    the table passes through, :func:`ofdpath.plan.realise.turn_clear_z`), and is used at the
+    retracts that turn the table as well.
     """
     j = np.asarray(joints, dtype=np.float64)
     n = len(j)
@@ -171,6 +175,8 @@ def retract_heights(joints: FloatArray, link: np.ndarray, safe_z_mm: float,
     lk = np.asarray(link).reshape(-1)
     rot = np.column_stack([_rounded(j[:, a], ANGLE_DECIMALS) for a in (3, 4)])
     still = np.concatenate([[False], (rot[1:] == rot[:-1]).all(axis=1)])
+    if clear_over_turns:
+        still[1:] = True
     use = (lk == 2) & still
     clear = np.asarray(clear_z_mm, dtype=np.float64).reshape(-1)
     if clear.shape != (n,) or not np.isfinite(clear[use]).all():
@@ -197,6 +203,7 @@ def write_program(
     length_mm: FloatArray | None = None,
     blend_tol_mm: float | None = None,
     clear_z_mm: FloatArray | None = None,
+    clear_over_turns: bool = False,
     modal: bool = True,
     comments: Sequence[str] = (),
 ) -> str:
@@ -242,7 +249,8 @@ def write_program(
         (LinuxCNC's blending tolerance); without it the controller's default G64.
     clear_z_mm : (N,) float, optional
         Where the table does not turn, a retract before point i rises only to this Z (see
-        :func:`retract_heights`); safe Z everywhere without it.
+        :func:`retract_heights`); safe Z everywhere without it. ``clear_over_turns``: where
+        it turns too (the heights hold over the turn).
     modal : bool
         Cutting lines carry only the words whose printed value changes (all five after a
         retract block are set by it); False writes every word on every line.
@@ -306,7 +314,7 @@ def write_program(
     switch = g93 != np.concatenate([[False], g93[:-1]])   # the header says G94
 
     # Feed words: mm/min (FEED_DECIMALS) or inverse minutes (INVERSE_TIME_DECIMALS).
-    z_retract = retract_heights(j, lk, safe, clear_z_mm, appr)
+    z_retract = retract_heights(j, lk, safe, clear_z_mm, appr, clear_over_turns=clear_over_turns)
     plunge_len = np.where(appr > 0, appr, np.maximum(z_retract - j[:, 2], 0.0))
     if duration_s is not None:
         dur = np.asarray(duration_s, dtype=np.float64).reshape(-1)

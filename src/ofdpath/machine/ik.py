@@ -147,6 +147,31 @@ def top_z(machine: Machine, p_part: FloatArray, joints: FloatArray, chunk: int =
     return out + o[2]
 
 
+def top_z_over_turns(machine: Machine, p_part: FloatArray, j_from: FloatArray,
+                     j_to: FloatArray, *, step_deg: float = 0.5) -> FloatArray:
+    """An upper bound of the highest machine Z of the part points p_part (n, 3) while the
+    table turns joint-linearly from each pose of ``j_from`` (k, 5) to the same row of
+    ``j_to``: the highest Z of the poses every ``step_deg`` (or less) of both rotaries, plus
+    the most a point can rise between two of them, ``ρ (δa + δc)`` for a point ``ρ`` from the
+    pivot (its arc over both rotations). Equal poses give :func:`top_z`."""
+    p = np.asarray(p_part, dtype=np.float64).reshape(-1, 3)
+    a = np.asarray(j_from, dtype=np.float64).reshape(-1, 5)
+    b = np.asarray(j_to, dtype=np.float64).reshape(-1, 5)
+    if len(a) == 0:
+        return np.zeros(0)
+    d = np.abs(b[:, 3:5] - a[:, 3:5])
+    n = np.ceil(d.max(axis=1) / float(step_deg)).astype(np.int64)
+    n = np.maximum(n, 1)
+    turn = np.repeat(np.arange(len(a)), n + 1)
+    t = (np.arange(len(turn)) - np.repeat(np.cumsum(n + 1) - (n + 1), n + 1)) / n[turn]
+    poses = a[turn] + t[:, None] * (b - a)[turn]
+    z = top_z(machine, p, poses)
+    out = np.full(len(a), -np.inf)
+    np.maximum.at(out, turn, z)
+    rho = float(np.linalg.norm(p - np.asarray(machine.pivot_offset_mm, float), axis=1).max())
+    return out + rho * np.radians(d.sum(axis=1) / n)
+
+
 def part_coords(machine: Machine, m_machine: FloatArray, joints: FloatArray) -> FloatArray:
     """Inverse of :func:`machine_coords`: part coordinates (N, 3) of machine points."""
     m = np.asarray(m_machine, dtype=np.float64).reshape(-1, 3)

@@ -20,7 +20,7 @@ from ofdpath.machine.cutter import (RAPID_CLEARANCE_MM, clear_retracts, lift_cle
 from ofdpath.machine.controller_model import predict_time
 from ofdpath.machine.dropcutter import axial_lift, drop_clear, refine_drop
 from ofdpath.machine.gcode import retract_heights, write_program
-from ofdpath.machine.ik import fk, ik, machine_coords, tool_axis, top_z
+from ofdpath.machine.ik import fk, ik, machine_coords, tool_axis, top_z_over_turns
 from ofdpath.machine.refine import Refined, refine_path
 from ofdpath.machine.shape import AXIS_HOLD_DEG, held_lead_margin, lead_for, tip_from_contact
 from ofdpath.machine.stepped import hold_rotaries
@@ -31,7 +31,7 @@ from ofdpath.surface.curvature import interpolate
 from ofdpath.plan.products import Analysis, Program
 from ofdpath.plan.stages import StageTimer
 
-__all__ = ["realise", "program_feeds", "RETRACT_CLEARANCE_MM"]
+__all__ = ["realise", "program_feeds", "clear_motion", "RETRACT_CLEARANCE_MM"]
 
 #: Where the table stands still over a retract, the tool tip clears the part's top in its pose
 #: by this much plus the ball's radius (mm).
@@ -62,7 +62,7 @@ MOTION_PROBE_MM = 0.25
 MOTION_LIFT_MM = 0.003
 
 
-def _clear_motion(tool, mesh, machine, ref: Refined, link: np.ndarray, *, reach_mm: float,
+def clear_motion(tool, mesh, machine, ref: Refined, link: np.ndarray, *, reach_mm: float,
                   rounds: int = 4) -> Refined:
     """The controller moves every joint linearly between two program points; the corner of a
     flat or bull-nose cutter, off the axis, then swings on curves of its own where the axis
@@ -475,7 +475,7 @@ def _realise(analysis: Analysis, toolpath: Toolpath, strategy: str, alpha_deg: f
                               tol_mm=config.kin_tol_mm, unsplit=unsplit)
             joints = ref.joints
             if not ball and not quick:
-                ref = _clear_motion(tool, solid, machine, ref, link, reach_mm=tool.shank_length_mm + R)
+                ref = clear_motion(tool, solid, machine, ref, link, reach_mm=tool.shank_length_mm + R)
                 joints = ref.joints
             cc, normal, centre = ref.take(cc), ref.take(normal, unit=True), ref.take(centre)
             lift_mm, track, link = ref.take(lift_mm), ref.take_int(track), ref.take_link(link)
@@ -484,14 +484,18 @@ def _realise(analysis: Analysis, toolpath: Toolpath, strategy: str, alpha_deg: f
             # the ball, the approach distance and a clearance.
             pivot = np.asarray(machine.pivot_offset_mm, float)
             safe_z = float(np.linalg.norm(solid.V - pivot, axis=1).max() + pivot[2]) + 2 * R + 2.0 + 10.0
-            # Where the table does not turn, a retract need only lift the tool tip above the
-            # part's top in that pose (and the ball's height above the point it leaves).
+            # A retract need only lift the tool tip above the part's top in every pose the
+            # table passes through while it turns (in that pose where it does not turn), and
+            # the ball's height above the point it leaves: the tool stands vertical above
+            # its tip, so nothing of it can meet the part.
             clear_z = np.full(len(joints), safe_z)
             rets = np.flatnonzero(link == 2)
+            rets = rets[rets > 0]
             if len(rets):
-                clear_z[rets] = top_z(machine, support_points(solid.V, solid.F),
-                                      joints[rets]) + R + RETRACT_CLEARANCE_MM
-            retract_z = retract_heights(joints, link, safe_z, clear_z)
+                clear_z[rets] = top_z_over_turns(machine, support_points(solid.V, solid.F),
+                                                 joints[rets - 1], joints[rets]) \
+                    + R + RETRACT_CLEARANCE_MM
+            retract_z = retract_heights(joints, link, safe_z, clear_z, clear_over_turns=True)
         with stage("time"):
             # l_k between CC points (eq 2.8); where the ball is lifted out of a groove its contact
             # jumps between the rims or stands still, and the ball-centre step is the path length.
@@ -512,6 +516,7 @@ def _realise(analysis: Analysis, toolpath: Toolpath, strategy: str, alpha_deg: f
             text = write_program(joints, feed_in, link, machine=machine, safe_z_mm=safe_z,
                                  feed_mode=config.feed_mode, duration_s=duration,
                                  blend_tol_mm=config.kin_tol_mm, clear_z_mm=clear_z,
+                                 clear_over_turns=True,
                                  comments=comments)
         with stage("controller"):
             # The time the user reads and the planner minimises: LinuxCNC's planner on the text.
