@@ -170,3 +170,32 @@ def test_plain_python_tree_kernel_equals_the_compiled_one():
     assert np.max(np.abs(got - ref)) <= 1e-12
     with pytest.raises(ValueError, match="search"):
         axial_lift(tool, V, F, T, U, search="all")
+
+
+def test_edge_bound_is_above_every_sample_of_the_stretch():
+    # The corner's samples of an edge are skipped where this bound is no higher than the
+    # lift so far: it must hold over the whole stretch, for edges over the flat bottom, the
+    # corner and both.
+    from ofdpath.machine import dropcutter as D
+
+    a, rc = 4.0, 1.0
+    rng = np.random.default_rng(5)
+    tight = []
+    for _ in range(2000):
+        p0 = np.r_[rng.uniform(-6, 6, 2), rng.uniform(-1, 1)]
+        d = np.r_[rng.uniform(-4, 4, 2), rng.uniform(-1, 1)]
+        aa = d[0] ** 2 + d[1] ** 2
+        bb = 2.0 * (p0[0] * d[0] + p0[1] * d[1])
+        s0, s1 = np.sort(rng.uniform(0, 1, 2))
+        s = np.linspace(s0, s1, 401)
+        q = p0[None, :] + s[:, None] * d[None, :]
+        rho = np.hypot(q[:, 0], q[:, 1])
+        inside = rho <= a + rc
+        if not inside.any():
+            continue
+        val = q[inside, 2] - np.array([D._prof_py(r, a, rc) for r in rho[inside]])
+        bound = D._edge_bound(*p0, *d, aa, bb, s0, s1, a, rc)
+        assert bound >= val.max()
+        tight.append(bound - val.max())
+    # And it is a bound worth testing against: often within a tenth of a mm.
+    assert len(tight) > 500 and np.median(tight) < 0.1

@@ -13,7 +13,9 @@ along any axis and for the profile ``z(ρ) = 0`` for ``ρ <= a`` and
   the plane, lies inside the triangle, the lift is exact;
 * edge: the part of the edge over the flat bottom (``ρ <= a``, clipped exactly) needs its
   highest point's height; over the corner (``a < ρ <= R``) the edge is sampled every
-  ``step_mm`` (the missed lift between samples is below ``step² / (8 rc)``).
+  ``step_mm`` (the missed lift between samples is below ``step² / (8 rc)``), unless the
+  stretch's higher end less the profile at its point nearest the axis cannot raise the lift
+  found so far (:func:`_edge_bound`; the lifts are the same, the samples fewer).
 
 The lift of a position is the largest over its triangles (0 when clear). Triangles are found
 by a descent of the face hierarchy (:func:`drop_tree`: the Morton-ordered tree of
@@ -69,6 +71,19 @@ def _tri_vertices(px, py, pz, a, rc, R, best):
             if val > best:
                 best = val
     return best
+
+
+def _edge_bound(x0, y0, z0, dxe, dye, dze, aa, bb, s0, s1, a, rc):
+    """The most the stretch ``s0 <= s <= s1`` of the edge ``p(s) = (x0, y0, z0) + s (dxe,
+    dye, dze)`` (cutter frame; ``aa = dxe² + dye²``, ``bb = 2 (x0 dxe + y0 dye)``) can lift
+    the cutter: its higher end less the profile at its point nearest the axis (the profile
+    rises with ρ), with a margin for rounding."""
+    sn = min(max(-bb / (2 * aa), s0), s1)
+    xn, yn = x0 + sn * dxe, y0 + sn * dye
+    rn = math.sqrt(xn * xn + yn * yn) * (1.0 - 1e-12) - 1e-12
+    top = max(z0 + s0 * dze, z0 + s1 * dze)
+    low = 0.0 if rn <= a else _prof_jit(rn, a, rc)
+    return top - low + 1e-12 * (1.0 + abs(top))
 
 
 def _tri_facet_edges(px, py, pz, a, rc, R, step, best):
@@ -131,7 +146,9 @@ def _tri_facet_edges(px, py, pz, a, rc, R, step, best):
             s1 = min(1.0, (-bb + sq) / (2 * aa))
             # A stretch wholly over the flat bottom has no sample over the
             # corner (the disc is convex).
-            if s0 < s1 and not (sa0 <= s0 and s1 <= sa1):
+            # A stretch that cannot raise the lift is not sampled (:func:`_edge_bound`).
+            if s0 < s1 and not (sa0 <= s0 and s1 <= sa1) and \
+                    _edge_bound_jit(x0, y0, z0, dxe, dye, dze, aa, bb, s0, s1, a, rc) > best:
                 ln_e = (s1 - s0) * math.sqrt(aa)
                 m = int(ln_e / step) + 2
                 a2, R2 = a * a, R * R
@@ -485,7 +502,7 @@ def drop_tree(V: FloatArray, F: IntArray, *, compiled: bool = True) -> DropTree:
 _HELPERS = {"_prof_jit": "_prof_py", "_cell_run_jit": "cell_run", "_tri_frame_jit": "_tri_frame",
             "_tri_vertices_jit": "_tri_vertices", "_tri_facet_edges_jit": "_tri_facet_edges",
             "_tri_kept_jit": "_tri_kept", "_node_bound_jit": "_node_bound",
-            "_tri_bound_jit": "_tri_bound"}
+            "_tri_bound_jit": "_tri_bound", "_edge_bound_jit": "_edge_bound"}
 
 
 def _kernel():
@@ -505,6 +522,7 @@ _tri_facet_edges_jit = _tri_facet_edges
 _tri_kept_jit = _tri_kept
 _node_bound_jit = _node_bound
 _tri_bound_jit = _tri_bound
+_edge_bound_jit = _edge_bound
 
 
 def _frames(U: FloatArray) -> tuple[FloatArray, FloatArray]:
