@@ -199,3 +199,20 @@ def test_edge_bound_is_above_every_sample_of_the_stretch():
         tight.append(bound - val.max())
     # And it is a bound worth testing against: often within a tenth of a mm.
     assert len(tight) > 500 and np.median(tight) < 0.1
+
+
+@pytest.mark.parametrize("search", ["tree", "grid"])
+def test_least_lift_gives_the_lifts_above_it(search):
+    # A caller that acts only on lifts above a threshold asks for max(lift, threshold): the
+    # lifts above it must be the very same numbers.
+    V, F = _grid(81)
+    tool = TOOLS[0]
+    T, U = _positions(V, F, tool, 800, seed=4)
+    ref = axial_lift(tool, V, F, T, U, search=search, reach_mm=35.0)
+    for least in (0.0, 0.003, 0.5):
+        got = axial_lift(tool, V, F, T, U, search=search, reach_mm=35.0, least_mm=least)
+        assert np.array_equal(got, np.maximum(ref, least))
+        assert (ref > least).sum() > 50 and (ref <= least).sum() > 50
+    got = axial_lift(tool, V, F, T[:60], U[:60], search=search, reach_mm=35.0, least_mm=0.003,
+                     compiled=False)
+    assert np.array_equal(got, np.maximum(ref[:60], 0.003))

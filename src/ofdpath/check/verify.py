@@ -783,7 +783,9 @@ def _verify_inclined(V, F, N, joints, rapid, *, tool, machine, samples, seed, to
     if len(tips):
         # The mesh's vertices and edges inside the cutter (the samples see the faces).
         sub = slice(None, None, max(1, int(round(0.5 / SWEEP_STEP_MM))))
-        depth = axial_lift(tool, VO, FO, tips[sub], axes[sub], reach_mm=R, floor_mm=0.0)
+        # Depths below 0 count as none (max_gouge is at least 0).
+        depth = axial_lift(tool, VO, FO, tips[sub], axes[sub], reach_mm=R, floor_mm=0.0,
+                           least_mm=0.0)
         depth = np.where(np.isfinite(depth), depth, 0.0)
         max_gouge = max(0.0, float(depth.max()))
         g = depth > gouge_tol_mm

@@ -184,7 +184,7 @@ def _tri_kept(cen, rad, f, cx, cy, cz, qr, tx, ty, tz, ux, uy, uz, floor, R):
 
 
 def _lift_py(T, U, E1, E2, V, F, cen, rad, order, ukeys, starts, origin, cs, a, rc, R, reach,
-             step, floor, radmax, out):
+             step, floor, radmax, least, out):
     """The lift of every position over the triangles of the hash grid's cells round its axis
     (the plain search that :func:`_lift_bvh_py` is tested equal to)."""
     n = T.shape[0]
@@ -198,7 +198,7 @@ def _lift_py(T, U, E1, E2, V, F, cen, rad, order, ukeys, starts, origin, cs, a, 
         qr = math.sqrt((0.5 * reach) ** 2 + R * R)
         # Cells hold bounding-sphere centres: reach out by the largest radius too.
         qc = qr + radmax
-        best = -1e300
+        best = least
         px = np.empty(3)
         py = np.empty(3)
         pz = np.empty(3)
@@ -312,7 +312,7 @@ def _tri_bound(px, py, pz, a, rc):
 
 
 def _lift_bvh_py(T, U, E1, E2, V, F, cen, rad, order, ND, first_leaf, leaf,
-                 a, rc, R, reach, step, floor, radmax, out):
+                 a, rc, R, reach, step, floor, radmax, least, out):
     """:func:`_lift_py` through the face hierarchy (:func:`drop_tree`): a depth-first descent,
     the most promising node first, that skips every node whose triangles cannot lift the
     cutter above the lift found so far (:func:`_node_bound`), lie beyond the query sphere or
@@ -339,7 +339,7 @@ def _lift_bvh_py(T, U, E1, E2, V, F, cen, rad, order, ND, first_leaf, leaf,
             ax_, ay_, az_ = E1[i, 0], E1[i, 1], E1[i, 2]
             bx_, by_, bz_ = E2[i, 0], E2[i, 1], E2[i, 2]
             cx, cy, cz = tx + 0.5 * reach * ux, ty + 0.5 * reach * uy, tz + 0.5 * reach * uz
-            best = -1e300
+            best = least
             bf = -1
             if prev >= 0:
                 kept, zc = _tri_kept_jit(cen, rad, prev, cx, cy, cz, qr, tx, ty, tz,
@@ -547,11 +547,15 @@ def _spheres(V: FloatArray, F: IntArray) -> tuple[FloatArray, FloatArray]:
 
 def axial_lift(tool: ToolConfig, V: FloatArray, F: IntArray, tip: FloatArray, axis: FloatArray,
                *, reach_mm: float | None = None, step_mm: float = 0.05,
-               floor_mm: float = 1.0, search: str = "tree",
+               floor_mm: float = 1.0, least_mm: float | None = None, search: str = "tree",
                compiled: bool = True) -> FloatArray:
     """Signed lift (mm) along each axis that makes the cutter at ``tip`` touch the mesh
     without cutting into it (positive: it cuts in now; ``-1e300`` where no triangle is within
     ``reach_mm`` above the tip, default 4 R, or higher than ``floor_mm`` below it).
+
+    ``least_mm``: for a caller that acts only on lifts above it, ``max(lift, least_mm)``
+    (the same lifts above it, ``least_mm`` for the others): the search then skips every
+    triangle that cannot lift the cutter more than that (most, where the cutter is clear).
 
     ``search``: ``"tree"`` descends the face hierarchy (:func:`_lift_bvh_py`), ``"grid"``
     visits every triangle round the axis (:func:`_lift_py`); both test the same triangles the
@@ -572,8 +576,9 @@ def axial_lift(tool: ToolConfig, V: FloatArray, F: IntArray, tip: FloatArray, ax
     cen, rad = _spheres(V, F)
     E1, E2 = _frames(U)
     E1, E2 = np.ascontiguousarray(E1), np.ascontiguousarray(E2)
+    least = -1e300 if least_mm is None else float(least_mm)
     tail = (float(a), float(rc), float(R), float(reach), float(step_mm), float(floor_mm),
-            float(rad.max()), out)
+            float(rad.max()), least, out)
     if search == "tree":
         t = drop_tree(V, F, compiled=compiled)
         kern = _bvh_kernel() if compiled else None
@@ -601,7 +606,7 @@ def drop_clear(tool: ToolConfig, V: FloatArray, F: IntArray, tip: FloatArray, ax
     """
     tip = np.asarray(tip, float)
     axis = np.asarray(axis, float)
-    lift = axial_lift(tool, V, F, tip, axis, reach_mm=reach_mm)
+    lift = axial_lift(tool, V, F, tip, axis, reach_mm=reach_mm, least_mm=tol_mm)
     lift = np.where(lift > tol_mm, lift, 0.0)
     max_lift = 3.0 * tool.radius_mm if max_lift_mm is None else float(max_lift_mm)
     ok = lift <= max_lift
@@ -639,7 +644,9 @@ def refine_drop(tool: ToolConfig, V: FloatArray, F: IntArray, tip: FloatArray, a
         mt = (1 - f)[:, None] * tip[k] + f[:, None] * tip[k + 1]
         ma = (1 - f)[:, None] * axis[k] + f[:, None] * axis[k + 1]
         ma /= np.linalg.norm(ma, axis=1, keepdims=True)
-        lf = axial_lift(tool, V, F, mt, ma, reach_mm=reach_mm).reshape(len(seg), probes)
+        # Only probes deeper than tol_mm are acted on (the deepest of each segment).
+        lf = axial_lift(tool, V, F, mt, ma, reach_mm=reach_mm,
+                        least_mm=tol_mm).reshape(len(seg), probes)
         lf = np.where(np.isfinite(lf), lf, -np.inf)
         j = np.argmax(lf, axis=1)
         worst = lf[np.arange(len(seg)), j]

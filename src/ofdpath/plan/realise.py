@@ -74,7 +74,7 @@ def _clear_motion(tool, mesh, machine, ref: Refined, link: np.ndarray, *, reach_
     idx = np.flatnonzero(frac < 1.0)
     if len(idx):
         tip, ax = fk(machine, J[idx])
-        lift = axial_lift(tool, mesh.V, mesh.F, tip, ax, reach_mm=reach_mm)
+        lift = axial_lift(tool, mesh.V, mesh.F, tip, ax, reach_mm=reach_mm, least_mm=0.001)
         up = np.isfinite(lift) & (lift > 0.001)
         J[idx[up], :3] = machine_coords(machine, tip[up] + lift[up, None] * ax[up], J[idx[up]])
     # Only the moves a round made are probed in the next (the others have the same ends).
@@ -92,7 +92,9 @@ def _clear_motion(tool, mesh, machine, ref: Refined, link: np.ndarray, *, reach_
         if not inner.any():
             break
         tip, ax = fk(machine, Js[inner])
-        lift = axial_lift(tool, mesh.V, mesh.F, tip, ax, reach_mm=reach_mm)
+        # Only probes deeper than MOTION_LIFT_MM are acted on (the deepest of each move).
+        lift = axial_lift(tool, mesh.V, mesh.F, tip, ax, reach_mm=reach_mm,
+                          least_mm=MOTION_LIFT_MM)
         lift = np.where(np.isfinite(lift), lift, -np.inf)
         mv = move[inner]
         worst = np.full(len(seg), -np.inf)
