@@ -217,6 +217,25 @@ M30
     np.testing.assert_allclose(mv.feed_mm_s[-1], 25.4 * 2 / 60)  # 25.4 mm in 1/2 min
 
 
+def test_start_joints_read_as_behind_a_rapid_to_them():
+    # What the machine holds before the program: the axes the first moves leave out keep it,
+    # exactly as if the program were read behind a G0 to those joints (and read once).
+    text = "G21 G90 G94\nG0 Z50\nG0 X1 Y2 A10\nG93 G1 X3 C5 F2\nG94 G1 Y4 F600\n"
+    j0 = np.array([7.25, -3.5, 60.0, 1.5, -12.0])
+    behind = G.read_program("G0 X7.25 Y-3.5 Z60 A1.5 C-12\n" + text, HAAS)
+    for start in (j0, lambda moves: j0):
+        mv = G.read_program(text, HAAS, start=start)
+        np.testing.assert_array_equal(mv.joints, behind.joints[1:])
+        np.testing.assert_array_equal(mv.feed_mm_s, behind.feed_mm_s[1:])
+        assert mv.line.tolist() == (behind.line[1:] - 1).tolist()
+        assert mv.rapid.tolist() == behind.rapid[1:].tolist()
+    assert mv.joints[0].tolist() == [7.25, -3.5, 50.0, 1.5, -12.0]
+    seen = []
+    zero = G.read_program(text, HAAS, start=lambda moves: seen.append(moves) or None)
+    np.testing.assert_array_equal(zero.joints, G.read_program(text, HAAS).joints)
+    assert zero.joints[0].tolist() == [0, 0, 50, 0, 0] and len(seen) == 1
+
+
 @pytest.mark.parametrize("line, needle", [
     ("G2 X1 Y1 I1", "line 2: unsupported G2"),
     ("G91", "unsupported G91"),

@@ -761,32 +761,31 @@ def predict_time(program_text: str, machine: Machine | str = "haas-vf2tr",
     """
     t0 = time.perf_counter()
     mach = load_machine(machine)
-    moves = read_program(program_text, machine=mach)
-    if isinstance(start, str):
-        if start != "auto":
-            raise ValueError(f"start must be joints, None or 'auto', got {start!r}")
-        start_j = _program_start(np.asarray(moves.joints, dtype=np.float64).reshape(-1, 5),
-                                 moves.rapid)
-    else:
-        start_j = None if start is None else np.asarray(start, dtype=np.float64).reshape(5)
-    line_shift = 0
-    if start_j is not None:
-        # The machine stands at start_j when the program begins: axes the first blocks do not
-        # name stay where they are (read_program starts from zeros), so the program is read
-        # again behind a move to start_j, which is then dropped.
-        words = " ".join(f"{a}{float(v):.6f}" for a, v in zip(mach.axis_names, start_j))
-        moves = read_program(f"G0 {words}\n" + program_text, machine=mach)
-        line_shift = 1
-        start_j = np.asarray(moves.joints[0], dtype=np.float64)
-        sel = slice(1, None)
-    else:
-        start_j = np.zeros(5)
-        sel = slice(0, None)
-    joints = np.asarray(moves.joints, dtype=np.float64).reshape(-1, 5)[sel]
-    rapid = np.asarray(moves.rapid, dtype=bool)[sel]
-    f_word = np.asarray(moves.f_word, dtype=np.float64)[sel]
-    inverse = np.asarray(moves.inverse_time, dtype=bool)[sel]
-    move_line = np.asarray(moves.line, dtype=np.int64)[sel] - line_shift
+    if isinstance(start, str) and start != "auto":
+        raise ValueError(f"start must be joints, None or 'auto', got {start!r}")
+    found: list[np.ndarray] = []
+
+    def where_from(moves) -> np.ndarray | None:
+        """The machine stands at the start joints when the program begins: axes the first
+        blocks do not name stay where they are (read_program starts from zeros), as behind a
+        G0 to them written to 6 decimals (what controller_time runs)."""
+        if isinstance(start, str):
+            j = _program_start(np.asarray(moves.joints, dtype=np.float64).reshape(-1, 5),
+                               moves.rapid)
+        else:
+            j = None if start is None else np.asarray(start, dtype=np.float64).reshape(5)
+        if j is None:
+            return None
+        found.append(np.array([float(f"{float(v):.6f}") for v in j]))
+        return found[0]
+
+    moves = read_program(program_text, machine=mach, start=where_from)
+    start_j = found[0] if found else np.zeros(5)
+    joints = np.asarray(moves.joints, dtype=np.float64).reshape(-1, 5)
+    rapid = np.asarray(moves.rapid, dtype=bool)
+    f_word = np.asarray(moves.f_word, dtype=np.float64)
+    inverse = np.asarray(moves.inverse_time, dtype=bool)
+    move_line = np.asarray(moves.line, dtype=np.int64)
     if len(joints) == 0:
         return ModelTime(0.0, 0, wall_s=time.perf_counter() - t0)
     vmax = np.asarray(mach.vmax, dtype=np.float64)

@@ -651,7 +651,7 @@ def fast_records(data: np.ndarray, starts: np.ndarray, ends: np.ndarray,
 
 
 def read_program(text: str, machine: Machine | str | None = None, *,
-                 name: str = "program") -> Moves:
+                 name: str = "program", start=None) -> Moves:
     """Parse the moves of a program (what :func:`write_program` writes plus common variants).
 
     Accepts comments in parentheses and after ';', N words, lowercase, spaces inside words,
@@ -671,6 +671,11 @@ def read_program(text: str, machine: Machine | str | None = None, *,
         Gives the rotary letters; None: taken from the program (A or B, with C).
     name : str
         Named in error messages (e.g. the file name).
+    start : (5,) float, or a function of :class:`Moves`, optional
+        Where the machine stands before the program: the axes the first moves do not name
+        keep these values (default zeros, as ``rs274`` assumes), as if the program were read
+        behind a G0 to them. A function is given the moves read from zeros and returns the
+        joints (or None: zeros); the text is read once either way.
 
     Raises
     ------
@@ -760,17 +765,29 @@ def read_program(text: str, machine: Machine | str | None = None, *,
     vals = rec[:, 1:6].copy()
     vals[:, :3] *= scale[:, None]
     sel = np.flatnonzero(is_move)
-    joints = np.column_stack([_ffill(vals[sel, a], 0.0) for a in range(5)]) if len(sel) else \
-        np.zeros((0, 5))
     rapid = rapid_all[sel]
     fword = np.where(rapid, np.nan, feed[sel])
     inv = inverse[sel] & ~rapid
-    feed_mm_s = fword / 60.0
-    if inv.any():
-        tip = part_coords(mach, joints[:, :3], joints)
-        prev = np.vstack([part_coords(mach, np.zeros((1, 3)), np.zeros(5)), tip[:-1]])
-        dist = np.linalg.norm(tip - prev, axis=1)
-        feed_mm_s = np.where(inv, dist * fword / 60.0, feed_mm_s)
-    return Moves(joints=joints, rapid=rapid, feed_mm_s=feed_mm_s,
-                 line=lineno[sel].astype(np.int64), inverse_time=inv, f_word=fword,
-                 axis_names=tuple(letters))
+
+    def moves_from(j0: np.ndarray) -> Moves:
+        joints = np.column_stack([_ffill(vals[sel, a], float(j0[a])) for a in range(5)]) \
+            if len(sel) else np.zeros((0, 5))
+        feed_mm_s = fword / 60.0
+        if inv.any():
+            tip = part_coords(mach, joints[:, :3], joints)
+            prev = np.vstack([part_coords(mach, j0[None, :3], j0), tip[:-1]])
+            dist = np.linalg.norm(tip - prev, axis=1)
+            feed_mm_s = np.where(inv, dist * fword / 60.0, feed_mm_s)
+        return Moves(joints=joints, rapid=rapid, feed_mm_s=feed_mm_s,
+                     line=lineno[sel].astype(np.int64), inverse_time=inv, f_word=fword,
+                     axis_names=tuple(letters))
+
+    if start is None:
+        return moves_from(np.zeros(5))
+    if callable(start):
+        j0 = start(moves_from(np.zeros(5)))
+        if j0 is None:
+            return moves_from(np.zeros(5))
+    else:
+        j0 = start
+    return moves_from(np.asarray(j0, dtype=np.float64).reshape(5))
