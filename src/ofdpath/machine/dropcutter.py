@@ -13,7 +13,9 @@ along any axis and for the profile ``z(ρ) = 0`` for ``ρ <= a`` and
   the plane, lies inside the triangle, the lift is exact;
 * edge: the part of the edge over the flat bottom (``ρ <= a``, clipped exactly) needs its
   highest point's height; over the corner (``a < ρ <= R``) the edge is sampled every
-  ``step_mm`` (the missed lift between samples is below ``step² / (8 rc)``).
+  ``step_mm`` (the missed lift between samples is below ``step² / (8 rc)``), unless the
+  stretch's higher end less the profile at its point nearest the axis cannot raise the lift
+  found so far (:func:`_edge_bound`; the lifts are the same, the samples fewer).
 
 The lift of a position is the largest over its triangles (0 when clear). Triangles are found
 by a descent of the face hierarchy (:func:`drop_tree`: the Morton-ordered tree of
@@ -69,6 +71,19 @@ def _tri_vertices(px, py, pz, a, rc, R, best):
             if val > best:
                 best = val
     return best
+
+
+def _edge_bound(x0, y0, z0, dxe, dye, dze, aa, bb, s0, s1, a, rc):
+    """The most the stretch ``s0 <= s <= s1`` of the edge ``p(s) = (x0, y0, z0) + s (dxe,
+    dye, dze)`` (cutter frame; ``aa = dxe² + dye²``, ``bb = 2 (x0 dxe + y0 dye)``) can lift
+    the cutter: its higher end less the profile at its point nearest the axis (the profile
+    rises with ρ), with a margin for rounding."""
+    sn = min(max(-bb / (2 * aa), s0), s1)
+    xn, yn = x0 + sn * dxe, y0 + sn * dye
+    rn = math.sqrt(xn * xn + yn * yn) * (1.0 - 1e-12) - 1e-12
+    top = max(z0 + s0 * dze, z0 + s1 * dze)
+    low = 0.0 if rn <= a else _prof_jit(rn, a, rc)
+    return top - low + 1e-12 * (1.0 + abs(top))
 
 
 def _tri_facet_edges(px, py, pz, a, rc, R, step, best):
@@ -131,7 +146,9 @@ def _tri_facet_edges(px, py, pz, a, rc, R, step, best):
             s1 = min(1.0, (-bb + sq) / (2 * aa))
             # A stretch wholly over the flat bottom has no sample over the
             # corner (the disc is convex).
-            if s0 < s1 and not (sa0 <= s0 and s1 <= sa1):
+            # A stretch that cannot raise the lift is not sampled (:func:`_edge_bound`).
+            if s0 < s1 and not (sa0 <= s0 and s1 <= sa1) and \
+                    _edge_bound_jit(x0, y0, z0, dxe, dye, dze, aa, bb, s0, s1, a, rc) > best:
                 ln_e = (s1 - s0) * math.sqrt(aa)
                 m = int(ln_e / step) + 2
                 a2, R2 = a * a, R * R
@@ -167,7 +184,7 @@ def _tri_kept(cen, rad, f, cx, cy, cz, qr, tx, ty, tz, ux, uy, uz, floor, R):
 
 
 def _lift_py(T, U, E1, E2, V, F, cen, rad, order, ukeys, starts, origin, cs, a, rc, R, reach,
-             step, floor, radmax, out):
+             step, floor, radmax, least, out):
     """The lift of every position over the triangles of the hash grid's cells round its axis
     (the plain search that :func:`_lift_bvh_py` is tested equal to)."""
     n = T.shape[0]
@@ -181,7 +198,7 @@ def _lift_py(T, U, E1, E2, V, F, cen, rad, order, ukeys, starts, origin, cs, a, 
         qr = math.sqrt((0.5 * reach) ** 2 + R * R)
         # Cells hold bounding-sphere centres: reach out by the largest radius too.
         qc = qr + radmax
-        best = -1e300
+        best = least
         px = np.empty(3)
         py = np.empty(3)
         pz = np.empty(3)
@@ -295,7 +312,7 @@ def _tri_bound(px, py, pz, a, rc):
 
 
 def _lift_bvh_py(T, U, E1, E2, V, F, cen, rad, order, ND, first_leaf, leaf,
-                 a, rc, R, reach, step, floor, radmax, out):
+                 a, rc, R, reach, step, floor, radmax, least, out):
     """:func:`_lift_py` through the face hierarchy (:func:`drop_tree`): a depth-first descent,
     the most promising node first, that skips every node whose triangles cannot lift the
     cutter above the lift found so far (:func:`_node_bound`), lie beyond the query sphere or
@@ -322,7 +339,7 @@ def _lift_bvh_py(T, U, E1, E2, V, F, cen, rad, order, ND, first_leaf, leaf,
             ax_, ay_, az_ = E1[i, 0], E1[i, 1], E1[i, 2]
             bx_, by_, bz_ = E2[i, 0], E2[i, 1], E2[i, 2]
             cx, cy, cz = tx + 0.5 * reach * ux, ty + 0.5 * reach * uy, tz + 0.5 * reach * uz
-            best = -1e300
+            best = least
             bf = -1
             if prev >= 0:
                 kept, zc = _tri_kept_jit(cen, rad, prev, cx, cy, cz, qr, tx, ty, tz,
@@ -485,7 +502,7 @@ def drop_tree(V: FloatArray, F: IntArray, *, compiled: bool = True) -> DropTree:
 _HELPERS = {"_prof_jit": "_prof_py", "_cell_run_jit": "cell_run", "_tri_frame_jit": "_tri_frame",
             "_tri_vertices_jit": "_tri_vertices", "_tri_facet_edges_jit": "_tri_facet_edges",
             "_tri_kept_jit": "_tri_kept", "_node_bound_jit": "_node_bound",
-            "_tri_bound_jit": "_tri_bound"}
+            "_tri_bound_jit": "_tri_bound", "_edge_bound_jit": "_edge_bound"}
 
 
 def _kernel():
@@ -505,6 +522,7 @@ _tri_facet_edges_jit = _tri_facet_edges
 _tri_kept_jit = _tri_kept
 _node_bound_jit = _node_bound
 _tri_bound_jit = _tri_bound
+_edge_bound_jit = _edge_bound
 
 
 def _frames(U: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -529,11 +547,15 @@ def _spheres(V: FloatArray, F: IntArray) -> tuple[FloatArray, FloatArray]:
 
 def axial_lift(tool: ToolConfig, V: FloatArray, F: IntArray, tip: FloatArray, axis: FloatArray,
                *, reach_mm: float | None = None, step_mm: float = 0.05,
-               floor_mm: float = 1.0, search: str = "tree",
+               floor_mm: float = 1.0, least_mm: float | None = None, search: str = "tree",
                compiled: bool = True) -> FloatArray:
     """Signed lift (mm) along each axis that makes the cutter at ``tip`` touch the mesh
     without cutting into it (positive: it cuts in now; ``-1e300`` where no triangle is within
     ``reach_mm`` above the tip, default 4 R, or higher than ``floor_mm`` below it).
+
+    ``least_mm``: for a caller that acts only on lifts above it, ``max(lift, least_mm)``
+    (the same lifts above it, ``least_mm`` for the others): the search then skips every
+    triangle that cannot lift the cutter more than that (most, where the cutter is clear).
 
     ``search``: ``"tree"`` descends the face hierarchy (:func:`_lift_bvh_py`), ``"grid"``
     visits every triangle round the axis (:func:`_lift_py`); both test the same triangles the
@@ -554,8 +576,9 @@ def axial_lift(tool: ToolConfig, V: FloatArray, F: IntArray, tip: FloatArray, ax
     cen, rad = _spheres(V, F)
     E1, E2 = _frames(U)
     E1, E2 = np.ascontiguousarray(E1), np.ascontiguousarray(E2)
+    least = -1e300 if least_mm is None else float(least_mm)
     tail = (float(a), float(rc), float(R), float(reach), float(step_mm), float(floor_mm),
-            float(rad.max()), out)
+            float(rad.max()), least, out)
     if search == "tree":
         t = drop_tree(V, F, compiled=compiled)
         kern = _bvh_kernel() if compiled else None
@@ -583,7 +606,7 @@ def drop_clear(tool: ToolConfig, V: FloatArray, F: IntArray, tip: FloatArray, ax
     """
     tip = np.asarray(tip, float)
     axis = np.asarray(axis, float)
-    lift = axial_lift(tool, V, F, tip, axis, reach_mm=reach_mm)
+    lift = axial_lift(tool, V, F, tip, axis, reach_mm=reach_mm, least_mm=tol_mm)
     lift = np.where(lift > tol_mm, lift, 0.0)
     max_lift = 3.0 * tool.radius_mm if max_lift_mm is None else float(max_lift_mm)
     ok = lift <= max_lift
@@ -621,7 +644,9 @@ def refine_drop(tool: ToolConfig, V: FloatArray, F: IntArray, tip: FloatArray, a
         mt = (1 - f)[:, None] * tip[k] + f[:, None] * tip[k + 1]
         ma = (1 - f)[:, None] * axis[k] + f[:, None] * axis[k + 1]
         ma /= np.linalg.norm(ma, axis=1, keepdims=True)
-        lf = axial_lift(tool, V, F, mt, ma, reach_mm=reach_mm).reshape(len(seg), probes)
+        # Only probes deeper than tol_mm are acted on (the deepest of each segment).
+        lf = axial_lift(tool, V, F, mt, ma, reach_mm=reach_mm,
+                        least_mm=tol_mm).reshape(len(seg), probes)
         lf = np.where(np.isfinite(lf), lf, -np.inf)
         j = np.argmax(lf, axis=1)
         worst = lf[np.arange(len(seg)), j]
