@@ -163,7 +163,7 @@ def retract_heights(joints: FloatArray, link: np.ndarray, safe_z_mm: float,
     elsewhere ``clear_z_mm`` of the point (the part's top in its pose plus a clearance) when
     given, but never below the point left or the approach point, nor above safe Z.
     ``clear_over_turns``: ``clear_z_mm`` holds over the turn too (the part's top in every pose
-    the table passes through, :func:`ofdpath.plan.realise.turn_clear_z`), and is used at the
+    the table passes through, :func:`ofdpath.machine.ik.top_z_over_turns`), and is used at the
     retracts that turn the table as well.
     """
     j = np.asarray(joints, dtype=np.float64)

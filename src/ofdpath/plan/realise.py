@@ -484,8 +484,10 @@ def _realise(analysis: Analysis, toolpath: Toolpath, strategy: str, alpha_deg: f
             axis = tool_axis(machine, joints)
             # Above this machine Z any table rotation is clear: the part's radius about the pivot,
             # the ball, the approach distance and a clearance.
+            # (The farthest point from the pivot is a hull vertex too.)
+            hull = support_points(solid.V, solid.F)
             pivot = np.asarray(machine.pivot_offset_mm, float)
-            safe_z = float(np.linalg.norm(solid.V - pivot, axis=1).max() + pivot[2]) + 2 * R + 2.0 + 10.0
+            safe_z = float(np.linalg.norm(hull - pivot, axis=1).max() + pivot[2]) + 2 * R + 2.0 + 10.0
             # A retract need only lift the tool tip above the part's top in every pose the
             # table passes through while it turns (in that pose where it does not turn), and
             # the ball's height above the point it leaves: the tool stands vertical above
@@ -494,8 +496,7 @@ def _realise(analysis: Analysis, toolpath: Toolpath, strategy: str, alpha_deg: f
             rets = np.flatnonzero(link == 2)
             rets = rets[rets > 0]
             if len(rets):
-                clear_z[rets] = top_z_over_turns(machine, support_points(solid.V, solid.F),
-                                                 joints[rets - 1], joints[rets]) \
+                clear_z[rets] = top_z_over_turns(machine, hull, joints[rets - 1], joints[rets]) \
                     + R + RETRACT_CLEARANCE_MM
             retract_z = retract_heights(joints, link, safe_z, clear_z, clear_over_turns=True)
         with stage("time"):
