@@ -178,7 +178,7 @@ def face_bvh(V: FloatArray, F: IntArray, leaf: int = BVH_LEAF) -> FaceBVH:
         hi[k0:k0 + level // 2] = np.maximum(hi[kids[0::2]], hi[kids[1::2]])
         level //= 2
     tri = np.ascontiguousarray(V[F[order]].reshape(m, 9), dtype=np.float64)
-    frame, frame_from = _oriented_boxes(tri, first, leaf, compiled=len(F) >= BVH_MIN_FACES)
+    frame, frame_from = _oriented_boxes(tri, first, leaf)
     return FaceBVH(order=order, lo=lo, hi=hi, first_leaf=first, leaf=leaf, tri=tri,
                    frame=frame, frame_from=frame_from)
 
