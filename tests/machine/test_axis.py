@@ -255,3 +255,28 @@ def test_held_axes_are_piecewise_constant_within_the_band_and_turn_little_betwee
     gh = held[:, :2] / held[:, 2:3]
     travel = lambda x: np.abs(np.diff(x, axis=0)).sum()
     assert travel(gh) < travel(mid[label])
+
+
+def test_fed_link_samples_lean_as_the_track_they_leave_not_along_the_bare_normal():
+    # Two anti-parallel passes of a zigzag on a plane joined by a fed link of three samples,
+    # each of them a piece of its own (link 1): the link keeps the first pass's lean (the
+    # second pass leans the same way, travelling back), so a held axis never turns there.
+    from ofdpath.machine.axis import inclined_axes, lean_directions
+
+    V, F = plane()
+    x = np.linspace(-10, 10, 21)
+    first = np.column_stack([x, np.zeros_like(x), np.zeros_like(x)])
+    link = np.column_stack([np.full(3, 10.0), [0.5, 1.0, 1.5], np.zeros(3)])
+    second = np.column_stack([x[::-1], np.full_like(x, 2.0), np.zeros_like(x)])
+    cc = np.vstack([first, link, second])
+    nrm = np.tile([0.0, 0.0, 1.0], (len(cc), 1))
+    links = np.concatenate([[2], np.zeros(20), [1, 1, 1], [1], np.zeros(20)]).astype(np.int8)
+    piece = np.cumsum(links != 0)
+    t = lean_directions(cc, nrm, piece)
+    assert np.allclose(t, [1.0, 0.0, 0.0], atol=1e-12)
+    bull = ToolConfig(radius_mm=5.0, corner_radius_mm=1.0, shape="bullnose")
+    res = inclined_axes(cc, nrm, piece, np.full(len(cc), np.radians(5.0)), V=V, F=F, tool=bull,
+                        config=AxisConfig(collision_check=False, smooth_mm=0.0))
+    lean = np.degrees(np.arctan2(res.axis[:, 0], res.axis[:, 2]))
+    assert np.allclose(lean, 5.0, atol=1e-9)           # the link too (it was 0: the normal)
+    assert np.allclose(res.axis[:, 1], 0.0, atol=1e-12)

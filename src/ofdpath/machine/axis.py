@@ -732,6 +732,22 @@ def orient_pieces(tangent: FloatArray, piece: IntArray) -> FloatArray:
     return t * sign[inv][:, None]
 
 
+def lean_directions(cc: FloatArray, normal: FloatArray, piece: IntArray) -> FloatArray:
+    """The directions a flat or bull-nose cutter leans to at each point: the feed directions
+    with one sense across neighbouring anti-parallel pieces (:func:`orient_pieces`), and a
+    point with no feed direction of its own (a piece of one point: the samples of a fed link
+    between tracks) leaning as the point before it does (the first ones as the first point
+    that has one), so that the link is cut on the axis the track it leaves ends on instead
+    of the bare normal, two turns of the rotary axes fewer at every such link."""
+    t = orient_pieces(feed_directions(cc, normal, piece), piece)
+    has = np.linalg.norm(t, axis=1) > 0.5 if len(t) else np.zeros(0, bool)
+    if not has.any() or has.all():
+        return t
+    src = np.maximum.accumulate(np.where(has, np.arange(len(t)), -1))
+    src = np.where(src < 0, int(np.argmax(has)), src)
+    return t[src]
+
+
 def held_axes(ideal: FloatArray, run: IntArray, tol_deg: float) -> FloatArray:
     """Axes held constant over stretches of each ``run``, each within ``√2 tol_deg`` of its
     point's ``ideal`` axis: the fewest stretches (greedy stabbing,
@@ -787,7 +803,7 @@ def inclined_axes(cc: FloatArray, normal: FloatArray, piece: IntArray, lead_rad:
     n = len(cc)
     lam = np.asarray(lead_rad, float).copy()
     lam = np.where(np.isfinite(lam), lam, np.radians(tool.lead_max_deg))
-    t = orient_pieces(feed_directions(cc, normal, piece), piece)
+    t = lean_directions(cc, normal, piece)
     s = _arc_length(cc, piece)
     if n and config.smooth_mm > 0:
         step = float(np.median(np.diff(s))) if n > 1 else 1.0

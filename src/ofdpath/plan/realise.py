@@ -13,7 +13,7 @@ import numpy as np
 from ofdpath.check.verify import subdivide_moves, verify_program
 from ofdpath.errors import ConfigError, MachineError
 from ofdpath.geom import barycentric, unit
-from ofdpath.machine.axis import (AxisConfig, Clearance, feed_directions, fixed_cutter_axes,
+from ofdpath.machine.axis import (AxisConfig, Clearance, fixed_cutter_axes, lean_directions,
                                   inclined_axes, tool_axes)
 from ofdpath.machine.cutter import (RAPID_CLEARANCE_MM, clear_retracts, lift_clear, ray_clear,
                                     refine_segments, retract_ends)
@@ -264,7 +264,7 @@ def cc_leads(analysis: Analysis, tp: Toolpath, piece: np.ndarray) -> np.ndarray:
     if not ok.any():
         return lam
     bary = barycentric(tp.cc[ok], mesh.V[mesh.F[face[ok]]])
-    t = feed_directions(tp.cc, tp.normal, piece)[ok]
+    t = lean_directions(tp.cc, tp.normal, piece)[ok]
     nrm = tp.normal[ok]
     across = interpolate(analysis.curvature, mesh.F, face[ok], bary, np.cross(nrm, t))
     along = interpolate(analysis.curvature, mesh.F, face[ok], bary, t)
