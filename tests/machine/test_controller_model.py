@@ -22,6 +22,12 @@ def _t(program: str, **kw) -> float:
     return predict_time(H + program + END, start=None, **kw).time_s
 
 
+_TURNS = "".join(
+    f"G1 X{10 * k + 8:.1f} Y0 Z0 F2100\n{{pre}}G1 Z0.2\nG93 G1 X{10 * k + 9:.1f} Z0.6 "
+    f"A{2.5 * (k + 1):.1f} C{7.0 * (k + 1):.1f} F1500\n{{post}}G94 G1 Z0.4 F2100\n"
+    for k in range(6))
+
+
 def _trapezoid(length: float, v: float, a: float) -> float:
     """Rest to rest at speed v and acceleration a."""
     if v * v / a >= length:
@@ -131,6 +137,10 @@ LCNC_PROGRAMS = {
     "rotary": "G1 C90 F3000\n",
     "g93": "G93\nG1 X20 A30 F6\nG1 X40 A0 F12\n",
     "rotary-200": _ROT_ROWS,
+    # Turns in place between a cut, a short lift and a plunge (a bull-nose's held axis),
+    # blended (G64) and stopping exactly (G61 on the lift and the turn).
+    "turns-g64": "G64 P0.005\n" + _TURNS.format(pre="", post=""),
+    "turns-g61": "G64 P0.005\n" + _TURNS.format(pre="G61\n", post="G64 P0.005\n"),
 }
 
 
@@ -150,3 +160,13 @@ def test_model_matches_linuxcnc(lcnc, name):
     measured = lcnc(prog, start=None).time_s
     model = predict_time(prog, start=None).time_s
     assert model == pytest.approx(measured, rel=0.01, abs=5 * DT)
+
+
+def test_turns_in_place_stopping_exactly_are_faster(lcnc):
+    # Under G64 LinuxCNC 2.9 halves a rotary block's acceleration for the parabolic blend
+    # with its neighbours (and plans it to stop at its end anyway); stopping exactly it turns
+    # at the axes' full acceleration: faster, on the controller as on the model.
+    blended, exact = (H + LCNC_PROGRAMS[k] + END for k in ("turns-g64", "turns-g61"))
+    t_b, t_e = lcnc(blended, start=None).time_s, lcnc(exact, start=None).time_s
+    assert t_e < 0.95 * t_b
+    assert predict_time(exact, start=None).time_s < 0.95 * predict_time(blended, start=None).time_s

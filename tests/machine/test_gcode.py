@@ -501,3 +501,44 @@ def test_join_programs_runs_both_in_one_program():
     assert np.allclose(both.joints[n0 + 2:], parts[1].joints[2:])
     assert np.array_equal(both.rapid[n0:], parts[1].rapid)
     assert (both.joints[n0 - 1:n0 + 2, 2] == 60.0).all()
+
+
+@needs_rs274
+def test_exact_stop_runs_between_g61_and_the_headers_g64(tmp_path):
+    rng = np.random.default_rng(5)
+    j, feed, link, safe = random_path(rng, 200, n_retracts=5)
+    fed = np.flatnonzero(link != 2)
+    stop = np.zeros(len(j), bool)
+    stop[fed[10:12]] = True          # a run of two moves
+    stop[fed[40]] = True             # a run of one
+    stop[fed[-1]] = True             # the program's last move
+    plain = G.write_program(j, feed, link, machine=HAAS, safe_z_mm=safe, blend_tol_mm=0.005)
+    text = G.write_program(j, feed, link, machine=HAAS, safe_z_mm=safe, blend_tol_mm=0.005,
+                           exact_stop=stop)
+    lines = text.splitlines()
+    # The same lines, with a G61 before every run and the header's G64 after it.
+    assert [ln for ln in lines if ln != "G61"][:2] == plain.splitlines()[:2]
+    body = [ln for ln in lines[2:] if ln not in ("G61", "G64 P0.005")]
+    assert body == plain.splitlines()[2:]
+    assert lines.count("G61") == 3 and lines.count("G64 P0.005") == 1 + 3
+    # The fed lines between a G61 and the next G64 are those of the stopping moves.
+    plain_fed = [ln for ln in plain.splitlines() if ln.startswith(("G1", "G93 G1", "G94 G1"))]
+    mode, flagged = None, []
+    for ln in lines:
+        if ln == "G61":
+            mode = "stop"
+        elif ln.startswith("G64"):
+            mode = None
+        elif ln.startswith(("G1", "G93 G1", "G94 G1")) and mode == "stop":
+            flagged.append(ln)
+    # (each point's one fed line: its cut, or the plunge of a retract point)
+    assert len(plain_fed) == len(j)
+    assert flagged == [plain_fed[k] for k in np.flatnonzero(stop)]
+    rc, canon, _, err = run_rs274(text, tmp_path)
+    assert rc == 0, err
+    np.testing.assert_allclose(canon_to_joints(canon, HAAS), G.read_program(text, HAAS).joints,
+                               atol=1e-4)
+    bad = np.zeros(len(j), bool)
+    bad[np.flatnonzero(link == 2)[1]] = True
+    with pytest.raises(ValueError, match="exact_stop"):
+        G.write_program(j, feed, link, machine=HAAS, safe_z_mm=safe, exact_stop=bad)

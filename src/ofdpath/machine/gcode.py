@@ -204,6 +204,7 @@ def write_program(
     blend_tol_mm: float | None = None,
     clear_z_mm: FloatArray | None = None,
     clear_over_turns: bool = False,
+    exact_stop: np.ndarray | None = None,
     modal: bool = True,
     comments: Sequence[str] = (),
 ) -> str:
@@ -251,6 +252,14 @@ def write_program(
         Where the table does not turn, a retract before point i rises only to this Z (see
         :func:`retract_heights`); safe Z everywhere without it. ``clear_over_turns``: where
         it turns too (the heights hold over the turn).
+    exact_stop : (N,) bool, optional
+        Fed moves into point i that the controller plans to stop exactly at their end
+        (``G61`` before each run of them, the header's ``G64`` after it): LinuxCNC 2.9
+        plans a block that turns a rotary axis to stop at its end anyway, and under G64
+        halves its acceleration for the blend with its neighbours; a turn in place between
+        two short lifts (a flat or bull-nose cutter's held axis) is faster stopping exactly
+        at its full acceleration (on the demo surface's bullnose:5:1 program, 91.20 against
+        94.53 s, on LinuxCNC 2.9 as on its model). A run must not hold a retract.
     modal : bool
         Cutting lines carry only the words whose printed value changes (all five after a
         retract block are set by it); False writes every word on every line.
@@ -285,6 +294,12 @@ def write_program(
         i = int(np.argmax(top > safe + 1e-9))
         raise ValueError(f"safe_z_mm={safe:g} is below point {i} (Z {j[i, 2]:.4f} + approach)")
     fed = lk != 2
+    stop = np.zeros(n, bool) if exact_stop is None else np.asarray(exact_stop, bool).reshape(-1)
+    if stop.shape != (n,):
+        raise ValueError("exact_stop must be (N,) bool")
+    if (stop & ~fed).any():
+        raise ValueError(f"exact_stop: point {int(np.flatnonzero(stop & ~fed)[0])} is reached "
+                         "by a retract, not a fed move")
     if plunge_feed_mm_s is None:
         plunge = feed.copy()
     else:
@@ -408,6 +423,22 @@ def write_program(
         rows.append(_lines(parts))
         keys.append(5 * cut + 4)
 
+    blend = "G64"
+    if blend_tol_mm is not None:
+        tol = float(blend_tol_mm)
+        if not (math.isfinite(tol) and 0 < tol < _MAX_ABS):
+            raise ValueError(f"blend_tol_mm must be positive, got {blend_tol_mm!r}")
+        blend = f"G64 P{format_fixed(tol, LINEAR_DECIMALS)}"
+    keys = [4 * k for k in keys]
+    if stop.any():
+        # G61 just before the first line of each run of exact-stop moves, G64 just after
+        # its last (each move's line has key 5i + 4).
+        edge = np.diff(np.concatenate([[0], stop.astype(np.int8), [0]]))
+        first, last = np.flatnonzero(edge == 1), np.flatnonzero(edge == -1) - 1
+        rows.append(_lines([_literal("G61", len(first))]))
+        keys.append(4 * (5 * first + 4) - 1)
+        rows.append(_lines([_literal(blend, len(last))]))
+        keys.append(4 * (5 * last + 4) + 1)
     width = max(r.shape[1] for r in rows)
     body = np.zeros((sum(len(r) for r in rows), width), dtype=np.uint8)
     allkeys = np.concatenate(keys)
@@ -429,10 +460,7 @@ def write_program(
         head.append(f"({clean[:240]})")
     head.append("G21 G90 G94 G17 G40 G49")
     if blend_tol_mm is not None:
-        tol = float(blend_tol_mm)
-        if not (math.isfinite(tol) and 0 < tol < _MAX_ABS):
-            raise ValueError(f"blend_tol_mm must be positive, got {blend_tol_mm!r}")
-        head.append(f"G64 P{format_fixed(tol, LINEAR_DECIMALS)}")
+        head.append(blend)
     head += [
         f"T{int(tool_number)} M6",
         f"S{format_fixed(float(spindle_rpm), 1)} M3",

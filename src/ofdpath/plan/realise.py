@@ -464,14 +464,18 @@ def _realise(analysis: Analysis, toolpath: Toolpath, strategy: str, alpha_deg: f
                 joints = _hold(analysis, joints, link, centre, normal, exact, axis_cfg,
                                clear_check=not quick,
                                ends=None if quick else ends)
+            # The lift and the turn of every turn in place are planned to stop exactly (at
+            # the axes' full acceleration: write_program's exact_stop).
+            stop = np.zeros(len(joints), bool)
             if len(turns):
                 joints, centre, lift_mm, unsplit, keep = _lift_turns(machine, joints, centre, axis,
                                                                      lift_mm, turns, r)
                 link = link.copy()
                 link[turns[~keep[turns[:, 1]], 2] + 1] = 2
+                stop[turns[:, 1]] = stop[turns[:, 2]] = True
                 joints, centre, lift_mm, unsplit = joints[keep], centre[keep], lift_mm[keep], unsplit[keep]
                 cc, normal, axis, track, link = cc[keep], normal[keep], axis[keep], track[keep], link[keep]
-                tip = tip[keep]
+                tip, stop = tip[keep], stop[keep]
             # Kinematic error: insert points where the joint-linear motion leaves the path.
             ref = refine_path(machine, joints, link, tool_radius_mm=r, centres=centre,
                               tol_mm=config.kin_tol_mm, unsplit=unsplit)
@@ -481,6 +485,7 @@ def _realise(analysis: Analysis, toolpath: Toolpath, strategy: str, alpha_deg: f
                 joints = ref.joints
             cc, normal, centre = ref.take(cc), ref.take(normal, unit=True), ref.take(centre)
             lift_mm, track, link = ref.take(lift_mm), ref.take_int(track), ref.take_link(link)
+            stop = ref.take_int(stop)       # a move split keeps its stop on each piece
             axis = tool_axis(machine, joints)
             # Above this machine Z any table rotation is clear: the part's radius about the pivot,
             # the ball, the approach distance and a clearance.
@@ -519,7 +524,7 @@ def _realise(analysis: Analysis, toolpath: Toolpath, strategy: str, alpha_deg: f
             text = write_program(joints, feed_in, link, machine=machine, safe_z_mm=safe_z,
                                  feed_mode=config.feed_mode, duration_s=duration,
                                  blend_tol_mm=config.kin_tol_mm, clear_z_mm=clear_z,
-                                 clear_over_turns=True,
+                                 clear_over_turns=True, exact_stop=stop,
                                  comments=comments)
         with stage("controller"):
             # The time the user reads and the planner minimises: LinuxCNC's planner on the text.
