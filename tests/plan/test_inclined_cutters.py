@@ -123,3 +123,31 @@ def test_short_fed_moves_are_probed_between_their_ends(length):
                                tol_mm=0.002, max_piece_mm=0.01)
     td, ad = fk(machine, Jd)
     assert axial_lift(tool, V, F, td, ad).max() <= 0.0105
+
+
+def test_a_held_axis_turns_the_way_the_controller_runs_faster():
+    """realise plans both ways to turn a bull-nose's held axis between stretches (in place,
+    along the move) up to the controller's time, and probes the motion (clear_motion) of the
+    faster only: the program kept is, to the byte, the faster of the two each planned with
+    its motion probes, and its verdict is the simulation's (realise.verified)."""
+    from ofdpath.plan.realise import realise, verified
+    from ofdpath.plan.stages import StageTimer
+
+    tool = ToolConfig(radius_mm=4.0, corner_radius_mm=1.0, shape="bullnose", scallop_mm=0.05)
+    res = plan(_part(), PlanConfig(tool=tool, strategy="zigzag", verify=False))
+    a, p, stage = res.analysis, res.program, StageTimer()
+
+    def again(**kw):
+        return realise(a, p.toolpath, p.strategy, p.alpha_deg, stage, verify=False, **kw)
+
+    along, in_place = again(turn_in_place=False), again(turn_in_place=True)
+    # The two ways give different programs (else the choice would test nothing).
+    assert along.gcode != in_place.gcode and along.time_s != in_place.time_s
+    faster = min((along, in_place), key=lambda q: q.time_s)
+    kept = again()
+    assert kept.gcode == faster.gcode == p.gcode and kept.time_s == faster.time_s
+    assert kept.verify is None
+    checked = verified(a, kept, stage)
+    assert checked.gcode == kept.gcode and checked.verify is not None
+    assert checked.verify.judged_samples > 1000
+    assert checked.verify.max_gouge_mm <= 0.01 and checked.verify.rapid_contacts == 0

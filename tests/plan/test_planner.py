@@ -226,7 +226,7 @@ def test_a_gouging_program_is_never_written(tmp_path, monkeypatch):
     import dataclasses
 
     import ofdpath.check.verify as verify
-    from ofdpath.plan import planner, realise
+    from ofdpath.plan import realise
 
     real = verify.verify_program
 
@@ -234,8 +234,8 @@ def test_a_gouging_program_is_never_written(tmp_path, monkeypatch):
         return dataclasses.replace(real(*a, **k), max_gouge_mm=0.5, gouge_fraction=0.02,
                                    rapid_contacts=3)
 
-    # Every simulation the planner runs (the kept program's and the settling trials').
-    monkeypatch.setattr(planner, "verify_program", gouging)
+    # Every simulation the planner runs (the kept program's and the settling trials', all
+    # through realise.verified).
     monkeypatch.setattr(realise, "verify_program", gouging)
     V, F = sphere_cap(radius=30, n_rings=10)
     err = _plan_refused(tmp_path, "cap.stl", V, F)

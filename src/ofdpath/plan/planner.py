@@ -12,7 +12,7 @@ import dataclasses
 
 import numpy as np
 
-from ofdpath.check.verify import GOUGE_BAR_MM, prepare_samples, verify_program
+from ofdpath.check.verify import GOUGE_BAR_MM, prepare_samples
 from ofdpath.config import MAX_CC_POINTS, PlanConfig
 from ofdpath.errors import ConfigError, MeshError
 from ofdpath.field.ofd import flat_strip_width
@@ -21,7 +21,7 @@ from ofdpath.machine.machines import Machine, load_machine
 from ofdpath.plan.analyse import analyse
 from ofdpath.plan.candidates import auto_candidates, make_tracks, needs_square_map, planar_angle
 from ofdpath.plan.products import Analysis, Plan, Program, rounded
-from ofdpath.plan.realise import realise
+from ofdpath.plan.realise import realise, verified
 from ofdpath.plan.settle import settle_spacing
 from ofdpath.plan.stages import ProgressFn, StageTimer
 from ofdpath.plan.workers import fork_map, jobs
@@ -263,10 +263,7 @@ def choose(analysis: Analysis, stage: StageTimer) -> tuple[Program, list[dict], 
         pool = [_Lazy.of(best)]
 
     def settle_one(p: Program, st: StageTimer) -> tuple[Program, list[str]]:
-        with st("verify"):
-            p = dataclasses.replace(p, verify=verify_program(
-                analysis.mesh, p.gcode, tool=config.tool, machine=analysis.machine,
-                samples=config.verify_samples, seed=config.seed, part=analysis.part))
+        p = verified(analysis, p, st)
         if p.verify.evidence_problem is not None:
             # The judged samples depend on the surface, the ball and the samples, not on the
             # program: no other candidate can do better, and a pass on no evidence is no pass.

@@ -31,7 +31,7 @@ from ofdpath.surface.curvature import interpolate
 from ofdpath.plan.products import Analysis, Program
 from ofdpath.plan.stages import StageTimer
 
-__all__ = ["realise", "program_feeds", "clear_motion", "RETRACT_CLEARANCE_MM"]
+__all__ = ["realise", "verified", "program_feeds", "clear_motion", "RETRACT_CLEARANCE_MM"]
 
 #: Where the table stands still over a retract, the tool tip clears the part's top in its pose
 #: by this much plus the ball's radius (mm).
@@ -168,6 +168,14 @@ def _hold(analysis: Analysis, joints: np.ndarray, link: np.ndarray, centre: np.n
     return held
 
 
+#: A flat or bull-nose cutter's ways to turn its held axis (in place, along the move) whose
+#: programs without the motion probes take at most this share longer than the fastest are
+#: probed (:func:`clear_motion`) and compared again; the others are not. The probes added
+#: 0.0-2.4 % to a program's time on the shared meshes (the most to turns along the move, on
+#: nefertiti, where the two ways came within 1.2 %), so a way left out that much slower
+#: could not have won.
+TURNS_CLOSE = 0.04
+
 #: Least lift (mm) of a flat or bull-nose cutter turned in place between held axes.
 TURN_LIFT_MM = 0.02
 #: Most lift (mm) of a turn in place; a turn that would need more (the table swinging far
@@ -274,7 +282,7 @@ def cc_leads(analysis: Analysis, tp: Toolpath, piece: np.ndarray) -> np.ndarray:
 
 def realise(analysis: Analysis, toolpath: Toolpath, strategy: str, alpha_deg: float | None,
             stage: StageTimer, *, verify: bool, quick: bool = False,
-            axis_mode: str | None = None) -> Program:
+            axis_mode: str | None = None, turn_in_place: bool | None = None) -> Program:
     """Tool axes -> cutter location -> kinematics -> time -> G-code (-> verification).
 
     ``quick=True`` ranks a candidate only: no collision check and no refinement of centre
@@ -282,8 +290,11 @@ def realise(analysis: Analysis, toolpath: Toolpath, strategy: str, alpha_deg: fl
     program) is then an estimate of the full program's.
     Should the min-rotation axes spread for an even table turn (``AxisConfig.spread_c``) leave
     the machine's range where the plain ones stay inside it, the plain ones are used.
+    ``turn_in_place``: how a flat or bull-nose cutter's held axis turns between stretches, in
+    place (True) or along the move (False); None (the default) plans both up to the
+    controller's time and keeps the faster.
     """
-    kw = dict(verify=verify, quick=quick, axis_mode=axis_mode)
+    kw = dict(verify=verify, quick=quick, axis_mode=axis_mode, turn_in_place=turn_in_place)
     try:
         return _realise(analysis, toolpath, strategy, alpha_deg, stage, spread_c=True, **kw)
     except MachineError:
@@ -294,7 +305,7 @@ def realise(analysis: Analysis, toolpath: Toolpath, strategy: str, alpha_deg: fl
 
 def _realise(analysis: Analysis, toolpath: Toolpath, strategy: str, alpha_deg: float | None,
              stage: StageTimer, *, verify: bool, quick: bool, axis_mode: str | None,
-             spread_c: bool) -> Program:
+             turn_in_place: bool | None, spread_c: bool) -> Program:
     config, machine, mesh = analysis.config, analysis.machine, analysis.mesh
     # The collision and gouge checks see the whole part (a selection's other faces too).
     solid, clear = analysis.obstacle, analysis.clear_distance
@@ -420,9 +431,9 @@ def _realise(analysis: Analysis, toolpath: Toolpath, strategy: str, alpha_deg: f
             cc, normal, centre = cc[src], normal[src], centre[src]
             lift_mm, track = lift_mm[src], track[src]
 
-    def machine_stages(in_place, cc, normal, axis, centre, lift_mm, track, link, turned):
-        """Kinematics -> time -> G-code -> the controller's time, with the turns of a held
-        axis made in place (:func:`_turns_in_place`) or not."""
+    def kinematics(in_place, cc, normal, axis, centre, lift_mm, track, link, turned):
+        """The joints and their kinematic refinement, with the turns of a held axis made in
+        place (:func:`_turns_in_place`) or not: the arrays :func:`machine_stages` reads."""
         unsplit = None
         turns = np.zeros((0, 3), np.int64)
         if in_place:
@@ -475,10 +486,16 @@ def _realise(analysis: Analysis, toolpath: Toolpath, strategy: str, alpha_deg: f
             # Kinematic error: insert points where the joint-linear motion leaves the path.
             ref = refine_path(machine, joints, link, tool_radius_mm=r, centres=centre,
                               tol_mm=config.kin_tol_mm, unsplit=unsplit)
+        return dict(cc=cc, normal=normal, centre=centre, lift_mm=lift_mm, track=track,
+                    link=link, turned=turned, ref=ref)
+
+    def machine_stages(kin, ref):
+        """The refined path ``ref`` of the :func:`kinematics` ``kin`` -> time -> G-code -> the
+        controller's time."""
+        cc, normal, centre, lift_mm = kin["cc"], kin["normal"], kin["centre"], kin["lift_mm"]
+        track, link, turned = kin["track"], kin["link"], kin["turned"]
+        with stage("kinematics"):
             joints = ref.joints
-            if not ball and not quick:
-                ref = clear_motion(tool, solid, machine, ref, link, reach_mm=tool.shank_length_mm + R)
-                joints = ref.joints
             cc, normal, centre = ref.take(cc), ref.take(normal, unit=True), ref.take(centre)
             lift_mm, track, link = ref.take(lift_mm), ref.take_int(track), ref.take_link(link)
             axis = tool_axis(machine, joints)
@@ -532,11 +549,34 @@ def _realise(analysis: Analysis, toolpath: Toolpath, strategy: str, alpha_deg: f
     # block each), or along the move (split by the kinematic refinement); the program keeps
     # whichever LinuxCNC's planner runs faster (in place on the demo surface, 93.5 s against
     # 107.4 s; along the move on the crown, 406.8 s against 503.0 s).
-    best = None
-    for in_place in ((False, True) if not ball else (False,)):
-        got = machine_stages(in_place, cc, normal, axis, centre, lift_mm, track, link, turned)
-        if best is None or got["controller"].time_s < best["controller"].time_s:
-            best = got
+    ways = (False,) if ball else (False, True) if turn_in_place is None else (turn_in_place,)
+    kins = [kinematics(in_place, cc, normal, axis, centre, lift_mm, track, link, turned)
+            for in_place in ways]
+    probe = not ball and not quick
+    rough = [machine_stages(kin, kin["ref"]) for kin in kins] \
+        if len(kins) > 1 or not probe else [None]
+    t = [0.0 if g is None else g["controller"].time_s for g in rough]
+    first = min(range(len(kins)), key=lambda k: t[k])
+    best = rough[first]
+    if probe:
+        # The motion probes (clear_motion) add the few points where the swinging corner
+        # would dip into the part, and cost as much as the rest of these stages: only the
+        # ways whose time without them is within TURNS_CLOSE of the fastest are probed, and
+        # the faster probed program kept (at 7636eeb both were probed: the same choice on
+        # the demo surface, the 200k bench mesh, 19.stl, inspired_mesh and nefertiti).
+        best = None
+        for k, kin in enumerate(kins):
+            if t[k] > (1.0 + TURNS_CLOSE) * t[first]:
+                continue
+            with stage("kinematics"):
+                ref = clear_motion(tool, solid, machine, kin["ref"], kin["link"],
+                                   reach_mm=tool.shank_length_mm + R)
+            got = rough[k]
+            if got is None or not (ref.joints.shape == kin["ref"].joints.shape
+                                   and np.array_equal(ref.joints, kin["ref"].joints)):
+                got = machine_stages(kin, ref)      # (else no point moved: the program is made)
+            if best is None or got["controller"].time_s < best["controller"].time_s:
+                best = got
     cc, normal, axis, centre = best["cc"], best["normal"], best["axis"], best["centre"]
     lift_mm, track, link, turned = best["lift_mm"], best["track"], best["link"], best["turned"]
     joints, timing, text = best["joints"], best["timing"], best["text"]
@@ -546,14 +586,19 @@ def _realise(analysis: Analysis, toolpath: Toolpath, strategy: str, alpha_deg: f
                        normal=normal, axis=axis, track=track, link=link, joints=joints,
                        timing=timing, controller=controller, gcode="", safe_z_mm=safe_z,
                        centre=centre, lift_mm=lift_mm, n_dropped=int(len(tp.cc) - len(sel)))
-    checked = None
-    if verify:
-        with stage("verify"):
-            checked = verify_program(mesh, text, tool=config.tool, machine=machine,
-                                     samples=config.verify_samples, seed=config.seed,
-                                     part=analysis.part)
-    return Program(strategy=strategy, alpha_deg=alpha_deg, toolpath=tp, axes=axes, cc=cc,
+    prog = Program(strategy=strategy, alpha_deg=alpha_deg, toolpath=tp, axes=axes, cc=cc,
                    normal=normal, axis=axis, track=track, link=link, joints=joints, timing=timing,
                    controller=controller, gcode=text, safe_z_mm=safe_z, centre=centre, lift_mm=lift_mm,
                    n_dropped=int(len(tp.cc) - len(sel)), n_turned=int(turned.sum()),
-                   n_blocked_ends=n_blocked, verify=checked)
+                   n_blocked_ends=n_blocked)
+    return verified(analysis, prog, stage) if verify else prog
+
+
+def verified(analysis: Analysis, prog: Program, stage: StageTimer) -> Program:
+    """``prog`` with the simulation's verdict on its G-code (:func:`verify_program`)."""
+    config = analysis.config
+    with stage("verify"):
+        checked = verify_program(analysis.mesh, prog.gcode, tool=config.tool,
+                                 machine=analysis.machine, samples=config.verify_samples,
+                                 seed=config.seed, part=analysis.part)
+    return dataclasses.replace(prog, verify=checked)
