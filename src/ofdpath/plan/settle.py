@@ -17,7 +17,7 @@ from ofdpath.paths.isoscallop import local_factors
 from ofdpath.paths.rest import with_rest_pass
 from ofdpath.plan.candidates import make_tracks
 from ofdpath.plan.products import Analysis, Program
-from ofdpath.plan.realise import realise
+from ofdpath.plan.realise import realise, verified
 from ofdpath.plan.stages import StageTimer
 
 __all__ = ["settle_spacing", "adapt_locally", "REPAIR_FACTORS", "WIDEN_FACTORS"]
@@ -63,15 +63,23 @@ def settle_spacing(analysis: Analysis, prog: Program, stage: StageTimer, *,
     """
     notes: list[str] = []
 
-    def again(factor: float, local=None) -> Program:
+    def again(factor: float, local=None, *, verify: bool = True) -> Program:
         local = prog.toolpath.meta.get("local_factor") if local is None else local
         with stage("tracks"):
             tp = make_tracks(analysis, prog.strategy, prog.alpha_deg, width_factor=factor,
                              local_factor=local)
         angle = prog.alpha_deg if prog.alpha_deg is not None else tp.meta.get("angle_deg")
-        out = realise(analysis, tp, prog.strategy, angle, stage, verify=True,
+        out = realise(analysis, tp, prog.strategy, angle, stage, verify=verify,
                       axis_mode=prog.axes.mode)
         return dataclasses.replace(out, width_factor=factor)
+
+    def again_if_faster(factor: float, than_s: float) -> Program | None:
+        """The trial at ``factor``, verified, or None where it is no faster than ``than_s``
+        (such a trial is never kept: its verification would be wasted)."""
+        trial = again(factor, verify=False)
+        if trial.time_s >= than_s:
+            return None
+        return verified(analysis, trial, stage)
 
     def rest_passes(prog: Program) -> tuple[Program, list[str]]:
         """Up to REST_ROUNDS rest passes on ``prog``, each kept only if it helps."""
@@ -135,8 +143,8 @@ def settle_spacing(analysis: Analysis, prog: Program, stage: StageTimer, *,
                 # Unless one tightening step that meets the bar costs less (a rest pass
                 # retracts between distant spots).
                 if factors and fixed is not prog:
-                    trial = again(factors[0])
-                    if trial.verify.passed and trial.time_s < fixed.time_s:
+                    trial = again_if_faster(factors[0], fixed.time_s)
+                    if trial is not None and trial.verify.passed:
                         notes.append(
                             f"{label}repair: {100 * v.scallop_ok_fraction:.2f} % of reachable "
                             f"samples within the scallop height: spacing {factors[0]:g} x the "
@@ -175,10 +183,10 @@ def settle_spacing(analysis: Analysis, prog: Program, stage: StageTimer, *,
             or not v.passed):
         return prog, notes
     for factor in WIDEN_FACTORS:
-        trial = again(factor)
-        tv = trial.verify
-        if not tv.passed or trial.time_s >= prog.time_s:
+        trial = again_if_faster(factor, prog.time_s)
+        if trial is None or not trial.verify.passed:
             break
+        tv = trial.verify
         notes.append(
             f"{label}slack: {100 * v.scallop_ok_fraction:.2f} % of reachable samples within the "
             f"scallop height; spacing widened to {factor:g} x the strip width: "
