@@ -150,3 +150,20 @@ def test_model_matches_linuxcnc(lcnc, name):
     measured = lcnc(prog, start=None).time_s
     model = predict_time(prog, start=None).time_s
     assert model == pytest.approx(measured, rel=0.01, abs=5 * DT)
+
+
+_WAVE = "G64 P0.01\n" + "\n".join(
+    "G1 X%.4f Y%.4f Z%.4f F%d" % (0.5 * i, 5 * np.sin(i / 7), np.cos(i / 5), 600 + 40 * (i % 9))
+    for i in range(1, 301)) + "\n"
+
+
+@pytest.mark.parametrize("program, cycles", [(_ROT_ROWS, 6434), ("G64\n" + SQUARE, 4001),
+                                             (_WAVE, 17190)])
+def test_the_cycle_count_is_that_of_blend_speeds_taken_every_cycle(program, cycles):
+    """The queue's run takes the blend speeds of its head into the next segment once per head
+    (they depend on neither's progress): the cycles are those of 7636eeb, which took them every
+    cycle, on blended rotary rows, a blended square and a wave of changing feeds with a
+    path tolerance."""
+    got = predict_time(H + program + END, start=None)
+    assert got.cycles == cycles
+    assert sum(got.line_time_s.values()) == pytest.approx(got.time_s - WINDOW, abs=1e-9)

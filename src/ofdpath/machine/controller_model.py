@@ -557,6 +557,11 @@ def _run(n, kind, target, reqvel, maxvel, maxacc, term, blend_prev, kink_vel, kr
     per_src = np.zeros(n_src, np.int64)
     head = 0
     cycles = 0
+    # The blend speeds of the head into the segment after it depend on neither's progress:
+    # taken once per head, not every cycle.
+    blend_head = -1
+    bv_c = 0.0
+    bv_n = 0.0
     while head < n and cycles < max_cycles:
         c = head
         nx = head + 1 if head + 1 < n else -1
@@ -591,12 +596,15 @@ def _run(n, kind, target, reqvel, maxvel, maxacc, term, blend_prev, kink_vel, kr
                       target, reqvel, maxvel, maxacc, term, blend_prev, kra, krp, kind, finalvel,
                       dt)
             if nx >= 0:
-                tv_c = min(reqvel[c], maxvel[c])
-                tv_n = min(reqvel[nx], maxvel[nx])
-                v_c, v_n, _ = _blend_vel_jit(c, nx, tv_c, tv_n, target, finalized, maxacc, kind,
-                                             term, blend_prev, kra, krp, tol, ux, uy, uz)
-                blend_vel[c] = v_c
-                blend_vel[nx] = v_n
+                if blend_head != c:
+                    tv_c = min(reqvel[c], maxvel[c])
+                    tv_n = min(reqvel[nx], maxvel[nx])
+                    bv_c, bv_n, _ = _blend_vel_jit(c, nx, tv_c, tv_n, target, finalized, maxacc,
+                                                   kind, term, blend_prev, kra, krp, tol, ux, uy,
+                                                   uz)
+                    blend_head = c
+                blend_vel[c] = bv_c
+                blend_vel[nx] = bv_n
             else:
                 blend_vel[c] = 0.0
             if nx >= 0:
