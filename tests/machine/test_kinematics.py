@@ -464,6 +464,14 @@ def test_refine_path_bounds_joint_linear_deviation(seed, tol, kind):
     assert (l2[ref.inserted] == 0).all() and (l2[orig] == link).all()
     assert (np.diff(ref.index) >= 0).all() and ((ref.frac > 0) & (ref.frac <= 1)).all()
     assert not np.isin(ref.index[ref.inserted], [0, n // 2]).any()
+    # Each round measures only the segments a split made: the deviation it reports is that
+    # of every fed segment of the result measured afresh, and the splits (n ~ sqrt(dev /
+    # tol), the error quadratic in the step) need a second round at most to mop up.
+    assert ref.rounds <= 3
+    again = refine_path(m, ref.joints, l2, tool_radius_mm=r, centres=c2, tol_mm=tol)
+    assert again.n_inserted == 0 and again.rounds == 1
+    assert again.max_dev_mm == pytest.approx(ref.max_dev_mm, rel=1e-6, abs=1e-12)
+    assert ref.max_dev_mm <= 0.8 * tol
     # Moves marked unsplit (a cutter turned in place, clear of the part) are left whole.
     keep = np.zeros(n, bool)
     keep[1::3] = True

@@ -160,9 +160,19 @@ def refine_path(machine: Machine, joints: FloatArray, link: IntArray, *, tool_ra
     aim = 0.8 * tol_mm  # measure against a margin: the sampled maximum may miss the peak
     rounds = 0
     dev = np.zeros(0)
-    for rounds in range(1, max_rounds + 1):
+    # The deviation of the segment into every point; a round measures only the segments a
+    # split made (the others have the same ends, and keep their deviation).
+    dev_in = np.zeros(n)
+    fresh = fed.copy()
+
+    def measure() -> tuple[np.ndarray, np.ndarray]:
+        new = np.flatnonzero(fresh[1:])
+        dev_in[new + 1] = _segment_deviation(machine, J, C, new, r, samples)
         seg = np.flatnonzero(fed[1:])
-        dev = _segment_deviation(machine, J, C, seg, r, samples)
+        return seg, dev_in[seg + 1]
+
+    for rounds in range(1, max_rounds + 1):
+        seg, dev = measure()
         over = dev > aim
         if not over.any():
             break
@@ -183,9 +193,14 @@ def refine_path(machine: Machine, joints: FloatArray, link: IntArray, *, tool_ra
         C = np.concatenate([C, Cn])[order]
         u = np.concatenate([u, un])[order]
         fed = np.concatenate([fed, np.ones(len(un), bool)])[order]
+        dev_in = np.concatenate([dev_in, np.zeros(len(un))])[order]
+        # New: the segments into the inserted points and into the point after each.
+        added = np.concatenate([np.zeros(len(order) - len(un), bool), np.ones(len(un), bool)])[order]
+        fresh = added.copy()
+        fresh[1:] |= added[:-1]
+        fresh &= fed
     else:
-        seg = np.flatnonzero(fed[1:])
-        dev = _segment_deviation(machine, J, C, seg, r, samples)
+        seg, dev = measure()
     index = np.ceil(u - 1e-12).astype(np.int64)
     frac = np.where(np.abs(u - np.round(u)) < 1e-12, 1.0, u - (index - 1))
     index = np.where(frac == 1.0, np.round(u).astype(np.int64), index)
