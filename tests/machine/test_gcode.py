@@ -258,7 +258,8 @@ def test_reader_errors_name_the_line(line, needle):
 
 _PIECES = ["G0", "G1", "G01", " X1.5", " X-0.25", " Y.5", " Z12", " Z-3.", " A-1.0001", " C7",
            " F100", " F0.5", " X1..2", " X-", " Y1-2", " B3", " Q2", " X1 X2", "  ", " (c)", ";x",
-           " F-3", " G93", " G94", " G20", " G21", " N5", " C1234567890123456.5", "\r", " x2"]
+           " F-3", " G93", " G94", " G20", " G21", " N5", " C1234567890123456.5", "\r", " x2",
+           "G93 G1", "G94 G0", "G94 G1", "G93 G01", "G93  G1", "G93 G"]
 
 
 @settings(max_examples=200, deadline=None)
@@ -302,7 +303,10 @@ def test_fast_reader_takes_the_writers_lines():
         ends = np.concatenate([nl, [len(data)]])
         idx, rec = G.fast_records(data, starts, ends, HAAS.axis_names)
         lines = text.split("\n")
-        motion = [i for i, s in enumerate(lines) if s.startswith(("G0 ", "G1 "))]
+        motion = [i for i, s in enumerate(lines)
+                  if s.startswith(("G0 ", "G1 ", "G93 G0 ", "G93 G1 ", "G94 G0 ", "G94 G1 "))]
+        # The writer switches the feed mode on the move's own line (inverse time).
+        assert inverse is any(s.startswith(("G93 G", "G94 G")) for s in lines)
         assert idx.tolist() == motion
         ref = np.array([G.parse_line(lines[i], i + 1, {c: k for k, c in
                                          enumerate(HAAS.axis_names)}, "B", HAAS.axis_names,

@@ -571,7 +571,8 @@ def fast_records(data: np.ndarray, starts: np.ndarray, ends: np.ndarray,
                  letters: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
     """Records of the lines in the writer's own form, parsed on the bytes with numpy.
 
-    A line qualifies when it is ``G0`` or ``G1`` followed by words `` <L><number>`` with L in
+    A line qualifies when it is ``G0`` or ``G1``, or ``G93 `` or ``G94 `` and then one of
+    them (the writer's switches of feed mode), followed by words `` <L><number>`` with L in
     X Y Z tilt C F, in that order, numbers made of an optional '-', digits and at most one
     '.'. Anything else is left to the general parser.
 
@@ -581,6 +582,28 @@ def fast_records(data: np.ndarray, starts: np.ndarray, ends: np.ndarray,
         Indices of the qualifying lines.
     rec : (k, RECORD_COLUMNS) float
     """
+    length = ends - starts
+    pad = np.concatenate([data, np.zeros(5, dtype=np.uint8)])
+    pre = ((length >= 6) & (pad[starts] == ord("G")) & (pad[starts + 1] == ord("9"))
+           & ((pad[starts + 2] == ord("3")) | (pad[starts + 2] == ord("4")))
+           & (pad[starts + 3] == ord(" ")) & (pad[starts + 4] == ord("G")))
+    if not pre.any():
+        return _motion_records(data, starts, ends, letters)
+    # The feed-mode word taken off the front (the bytes closed up), the rest read as a
+    # motion line, and the mode put in the record as the general parser puts it.
+    drop = np.zeros(len(data), dtype=bool)
+    drop[(starts[pre][:, None] + np.arange(4)).ravel()] = True
+    before = np.cumsum(pre) - pre
+    idx, rec = _motion_records(data[~drop], starts - 4 * before, ends - 4 * (before + pre),
+                               letters)
+    mode = np.where(pad[starts + 2] == ord("3"), 1.0, 0.0)
+    rec[:, 7] = np.where(pre[idx], mode[idx], rec[:, 7])
+    return idx, rec
+
+
+def _motion_records(data: np.ndarray, starts: np.ndarray, ends: np.ndarray,
+                    letters: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`fast_records` of the lines that begin with ``G0`` or ``G1``."""
     nb = len(data)
     nlines = len(starts)
     length = ends - starts
