@@ -172,7 +172,7 @@ def _hold(analysis: Analysis, joints: np.ndarray, link: np.ndarray, centre: np.n
 #: programs without the motion probes take at most this share longer than the fastest are
 #: probed (:func:`clear_motion`) and compared again; the others are not. The probes added
 #: 0.0-2.4 % to a program's time on the shared meshes (the most to turns along the move, on
-#: nefertiti, where the two ways came within 1.2 %), so a way left out that much slower
+#: nefertiti, where the two ways came within 0.9 %), so a way left out that much slower
 #: could not have won.
 TURNS_CLOSE = 0.04
 
