@@ -170,3 +170,20 @@ def test_turns_in_place_stopping_exactly_are_faster(lcnc):
     t_b, t_e = lcnc(blended, start=None).time_s, lcnc(exact, start=None).time_s
     assert t_e < 0.95 * t_b
     assert predict_time(exact, start=None).time_s < 0.95 * predict_time(blended, start=None).time_s
+
+
+_WAVE = "G64 P0.01\n" + "\n".join(
+    "G1 X%.4f Y%.4f Z%.4f F%d" % (0.5 * i, 5 * np.sin(i / 7), np.cos(i / 5), 600 + 40 * (i % 9))
+    for i in range(1, 301)) + "\n"
+
+
+@pytest.mark.parametrize("program, cycles", [(_ROT_ROWS, 6434), ("G64\n" + SQUARE, 4001),
+                                             (_WAVE, 17190)])
+def test_the_cycle_count_is_that_of_blend_speeds_taken_every_cycle(program, cycles):
+    """The queue's run takes the blend speeds of its head into the next segment once per head
+    (they depend on neither's progress): the cycles are those of 7636eeb, which took them every
+    cycle, on blended rotary rows, a blended square and a wave of changing feeds with a
+    path tolerance."""
+    got = predict_time(H + program + END, start=None)
+    assert got.cycles == cycles
+    assert sum(got.line_time_s.values()) == pytest.approx(got.time_s - WINDOW, abs=1e-9)
