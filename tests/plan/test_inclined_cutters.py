@@ -60,12 +60,13 @@ def test_bullnose_and_flat_programs_meet_the_bars_and_the_bullnose_beats_the_bal
     # Each lift and turn is planned to stop exactly at the axes' full acceleration (G61),
     # the blending (the header's G64 P) restored right after the turn.
     lines = pb.gcode.splitlines()
+    blend = next(ln for ln in lines if ln.startswith("G64"))     # the header's
     at = [k for k, ln in enumerate(lines) if ln == "G61"]
     assert 0 < len(at) <= len(turns)
     for k in at:
         assert re.fullmatch(r"G1 Z-?[\d.]+ F[\d.]+", lines[k + 1]), lines[k + 1]
         assert lines[k + 2].startswith("G93 G1") and (" A" in lines[k + 2] or " C" in lines[k + 2])
-        assert lines[k + 3] == lines[[i for i, ln in enumerate(lines) if ln.startswith("G64")][0]]
+        assert lines[k + 3] == blend
 
     # plan.json says how far the inclined cutters leaned along their paths (the lead of the
     # axis to the surface in the feed direction); the ball's tool axis summary is as before.

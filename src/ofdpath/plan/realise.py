@@ -552,8 +552,9 @@ def _realise(analysis: Analysis, toolpath: Toolpath, strategy: str, alpha_deg: f
 
     # A flat or bull-nose cutter's held axis turns between stretches: in place, lifted (one
     # block each), or along the move (split by the kinematic refinement); the program keeps
-    # whichever LinuxCNC's planner runs faster (in place on the demo surface, 93.5 s against
-    # 107.4 s; along the move on the crown, 406.8 s against 503.0 s).
+    # whichever LinuxCNC's planner runs faster (in place on the demo surface, inspired_mesh
+    # and nefertiti, along the move on the crown 19.stl; the two 0.9-32 % apart on the
+    # shared meshes).
     ways = (False,) if ball else (False, True) if turn_in_place is None else (turn_in_place,)
     kins = [kinematics(in_place, cc, normal, axis, centre, lift_mm, track, link, turned)
             for in_place in ways]
